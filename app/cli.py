@@ -1,0 +1,121 @@
+"""`clickbot` command line: one subcommand per job.
+
+Every subcommand reads config.yaml (or --config), applies --set overrides, then hands
+(args, config) to a handler `main(args, cfg) -> int` in the module that owns the job. Handlers are
+imported lazily so `clickbot sim` does not pay for torch, and `clickbot bench odmd` not for pybullet.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from app.config import ConfigError, load_config
+
+# subcommand path -> "module:function"
+HANDLERS = {
+    "sim": "sim_driver.node:main",
+    "demo": "app.demo:main",
+    "run tidy-up": "app.missions:tidy_up",
+    "run sentry": "app.missions:sentry",
+    "swap place": "app.hot_swap:main",
+    "annotate": "app.annotation_server:main",
+    "bench transport": "app.bench.transport:main",
+    "bench tfod": "app.bench.tfod:main",
+    "bench vs-learning": "app.bench.vs_learning:main",
+    "bench odmd": "app.bench.odmd:main",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="clickbot", description=__doc__.splitlines()[0])
+    parser.add_argument("--config", default=None, help="config file (default: the project's config.yaml)")
+    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                        help="override a config value, e.g. --set servo.alpha=0.3 (repeatable)")
+    parser.add_argument("--log-level", default="INFO")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("sim", help="run the pybullet HSR simulation as a zenoh node (headless)")
+    p.add_argument("--scene", default=None, help="scene name (config sim.scene)")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--mode", choices=["lockstep", "realtime"], default=None)
+    p.add_argument("--namespace", default=None, help="zenoh key prefix, e.g. bot1")
+    p.set_defaults(handler="sim")
+
+    p = sub.add_parser("demo", help="short sim demo: move the robot and save hand-camera frames")
+    p.add_argument("--out", default="runs/demo", help="folder for the saved frames")
+    p.add_argument("--seconds", type=float, default=5.0)
+    p.set_defaults(handler="demo")
+
+    run = sub.add_parser("run", help="run a mission").add_subparsers(dest="mission", required=True)
+    for name, text in (("tidy-up", "learn and tidy up every object into its bin"),
+                       ("sentry", "repeated Find without its failure criterion; manipulate what is found")):
+        p = run.add_parser(name, help=text)
+        p.add_argument("--scene", default=None)
+        p.add_argument("--seed", type=int, default=None)
+        p.add_argument("--annotator", choices=["oracle", "web"], default="oracle")
+        p.add_argument("--report", default=None, help="write the mission report JSON here")
+        p.add_argument("--store", default=None, help="TFOD store folder (config tfod.store_dir)")
+        p.add_argument("--max-seconds", type=float, default=None, help="stop after this much wall time")
+        p.set_defaults(handler=f"run {name}")
+
+    swap = sub.add_parser("swap", help="hot-swap a subtree of the running mission").add_subparsers(
+        dest="subtree", required=True)
+    p = swap.add_parser("place", help="replace the Place subtree")
+    p.add_argument("variant", help="bin-by-colour | moving-bin | person")
+    p.set_defaults(handler="swap place")
+
+    p = sub.add_parser("annotate", help="serve the annotation page for a TFOD store")
+    p.add_argument("--store", default=None)
+    p.add_argument("--host", default=None)
+    p.add_argument("--port", type=int, default=None)
+    p.set_defaults(handler="annotate")
+
+    bench = sub.add_parser("bench", help="benchmarks that print JSON").add_subparsers(dest="bench", required=True)
+    p = bench.add_parser("transport", help="zenoh frame transport: rate, latency, drops")
+    p.add_argument("--seconds", type=float, default=10.0)
+    p.add_argument("--json", default=None, help="also write the JSON here")
+    p.set_defaults(handler="bench transport")
+
+    p = bench.add_parser("tfod", help="few-shot detection on the TFOD benchmark (COCO AP)")
+    p.add_argument("--data", default="../shared/data/tfod")
+    p.add_argument("--k", type=int, nargs="+", default=[1, 2, 4])
+    p.add_argument("--trials", type=int, default=1)
+    p.add_argument("--eval", default="tfod_benchmark.json", help="evaluation COCO file inside --data")
+    p.add_argument("--json", default=None)
+    p.set_defaults(handler="bench tfod")
+
+    p = bench.add_parser("vs-learning", help="learn visual servo control from detection (paper's table)")
+    p.add_argument("--trials", type=int, default=10)
+    p.add_argument("--oracle-boxes", action="store_true",
+                   help="sim boxes with the detector-noise model instead of the fitted detector")
+    p.add_argument("--json", default=None)
+    p.add_argument("--plot", default=None, help="PNG of the learned entries per update")
+    p.set_defaults(handler="bench vs-learning")
+
+    p = bench.add_parser("odmd", help="depth from motion and detection on ODMD .npz sets")
+    p.add_argument("--data", default="../shared/data/odmd")
+    p.add_argument("--json", default=None)
+    p.set_defaults(handler="bench odmd")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        cfg = load_config(args.config, args.set)
+    except ConfigError as exc:
+        print(f"clickbot: bad configuration\n{exc}", file=sys.stderr)
+        return 2
+    module_name, func_name = HANDLERS[args.handler].split(":")
+    handler = getattr(importlib.import_module(module_name), func_name)
+    try:
+        return int(handler(args, cfg) or 0)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,213 @@
+"""Typed configuration: config.yaml validated by pydantic.
+
+One model per section of config.yaml. Unknown keys are errors (a typo must not silently fall
+back to a default). `load_config` turns any validation problem into a `ConfigError` that names
+the file, the dotted field and the reason, so a bad value stops the program with a readable line.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "config.yaml"
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, unknown or invalid."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Topics(_Section):
+    hand_image: str = "hsrb/hand_camera/image_raw"
+    head_rgb: str = "hsrb/head_rgbd_sensor/rgb/image_rect_color"
+    head_depth: str = "hsrb/head_rgbd_sensor/depth_registered/image_raw"
+    joint_states: str = "hsrb/joint_states"
+    odom: str = "hsrb/odom"
+    base_cmd: str = "hsrb/command_velocity"
+    arm_cmd: str = "hsrb/arm_trajectory_controller/command"
+    head_cmd: str = "hsrb/head_trajectory_controller/command"
+    gripper_cmd: str = "hsrb/gripper_controller/command"
+    gripper_grasp: str = "hsrb/gripper_controller/grasp"
+
+    @field_validator("*")
+    @classmethod
+    def _no_leading_slash(cls, v: str) -> str:
+        if not v or v.startswith("/") or " " in v:
+            raise ValueError("a zenoh key: non-empty, no leading '/', no spaces")
+        return v
+
+
+class HandCamera(_Section):
+    width: int = Field(640, gt=0)
+    height: int = Field(480, gt=0)
+    fx: float = Field(205.5, gt=0)
+    fy: float = Field(205.5, gt=0)
+    cx: float = 320.5
+    cy: float = 240.5
+    rate_hz: float = Field(25.0, gt=0)
+
+
+class HeadCamera(_Section):
+    width: int = Field(640, gt=0)
+    height: int = Field(480, gt=0)
+    f: float = Field(550.0, gt=0)
+    rate_hz: float = Field(10.0, gt=0)
+
+
+class Gripper(_Section):
+    max_opening_m: float = Field(0.135, gt=0, le=0.5)
+    grasp_force_n: float = Field(10.0, gt=0)
+
+
+class Robot(_Section):
+    kind: Literal["sim", "hsr"] = "sim"
+    namespace: str = ""
+    topics: Topics = Topics()
+    hand_camera: HandCamera = HandCamera()
+    head_camera: HeadCamera = HeadCamera()
+    gripper: Gripper = Gripper()
+    frame_timeout_s: float = Field(5.0, gt=0)
+
+    @field_validator("namespace")
+    @classmethod
+    def _namespace(cls, v: str) -> str:
+        if v.startswith("/") or v.endswith("/") or " " in v:
+            raise ValueError("a key prefix such as 'bot1': no leading/trailing '/', no spaces")
+        return v
+
+
+class Zenoh(_Section):
+    mode: Literal["peer", "client"] = "peer"
+    connect: list[str] = []
+    listen: list[str] = []
+    shared_memory: bool = True
+
+
+class Sim(_Section):
+    scene: str = "vosvs"
+    seed: int = 0
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+    physics_hz: float = Field(240.0, gt=0)
+    safety_stop_s: float = Field(0.2, gt=0)
+    startup_timeout_s: float = Field(60.0, gt=0)
+
+
+class Detector(_Section):
+    confidence: float = Field(0.9, ge=0, le=1)
+    checkpoint_dir: str = "runs/checkpoints"
+    iterations: int = Field(1000, gt=0)
+    seed: int = 0
+
+
+class Find(_Section):
+    n_poses: int = Field(8, ge=1)
+    sentry_period_s: float = Field(10.0, gt=0)
+
+
+class Servo(_Section):
+    discontinuity_px: float = Field(150.0, gt=0)
+    max_missing: int = Field(20, ge=1)
+    tolerance_depth_px: float = Field(10.0, gt=0)
+    tolerance_grasp_px: float = Field(5.0, gt=0)
+    s_star: tuple[float, float] = (320.5, 240.5)
+    max_steps: int = Field(400, ge=1)
+
+
+class VsLearning(_Section):
+    alpha: float = Field(0.5, gt=0, le=1)
+    convergence: float = Field(1e-6, gt=0)
+    step_m: float = Field(0.05, gt=0)
+    max_updates: int = Field(200, ge=1)
+
+
+class Depth(_Section):
+    stop_m: float = Field(0.2, gt=0)
+    aggregate_every_m: float = Field(0.05, gt=0)
+    speed_m_s: float = Field(0.05, gt=0)
+
+
+class Grasp(_Section):
+    above_m: float = Field(0.16, gt=0)
+    rotate_rad: float = Field(math.pi / 2, gt=0, le=math.pi)
+    lift_m: float = Field(0.2, gt=0)
+
+
+class Tfod(_Section):
+    store_dir: str = "runs/tfod"
+    seconds_per_box: float = Field(7.0, ge=0)
+    images_per_update: int = Field(1, ge=1)
+    add_negatives: bool = True
+
+
+class Annotation(_Section):
+    host: str = "127.0.0.1"
+    port: int = Field(8765, ge=1, le=65535)
+    token: str = ""
+
+    @model_validator(mode="after")
+    def _token_when_exposed(self) -> "Annotation":
+        if self.host not in ("127.0.0.1", "localhost", "::1") and not self.token:
+            raise ValueError("token: required when host is not loopback")
+        return self
+
+
+class Config(_Section):
+    robot: Robot = Robot()
+    zenoh: Zenoh = Zenoh()
+    sim: Sim = Sim()
+    detector: Detector = Detector()
+    find: Find = Find()
+    servo: Servo = Servo()
+    vs_learning: VsLearning = VsLearning()
+    depth: Depth = Depth()
+    grasp: Grasp = Grasp()
+    tfod: Tfod = Tfod()
+    annotation: Annotation = Annotation()
+
+
+def _apply_override(data: dict, dotted: str, raw: str, source: str) -> None:
+    """Set data[a][b][c] = yaml(raw) for an override 'a.b.c=raw'."""
+    keys = dotted.split(".")
+    node = data
+    for key in keys[:-1]:
+        child = node.setdefault(key, {})
+        if not isinstance(child, dict):
+            raise ConfigError(f"{source}: {dotted}: '{key}' is not a section")
+        node = child
+    node[keys[-1]] = yaml.safe_load(raw)
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
+    """Read and validate a config file; `overrides` are 'dotted.field=value' strings.
+
+    Raises ConfigError naming the file, the field and the reason.
+    """
+    path = Path(path) if path else DEFAULT_CONFIG
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: top level must be a mapping of sections")
+    for item in overrides or []:
+        if "=" not in item:
+            raise ConfigError(f"--set {item}: expected dotted.field=value")
+        dotted, raw = item.split("=", 1)
+        _apply_override(data, dotted.strip(), raw, f"--set {item}")
+    try:
+        return Config.model_validate(data)
+    except ValidationError as exc:
+        lines = []
+        for err in exc.errors():
+            field = ".".join(str(p) for p in err["loc"]) or "(top level)"
+            lines.append(f"{path}: {field}: {err['msg']}")
+        raise ConfigError("\n".join(lines)) from None

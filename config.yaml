@@ -1,0 +1,94 @@
+# ClickBot configuration. Every tunable lives here; defaults are the paper's.
+# Validated by app/config.py (pydantic); a bad value stops with the file, the field and the reason.
+# Any value can be overridden on the command line: clickbot --set servo.alpha=0.3 ...
+
+robot:
+  kind: sim                 # sim (pybullet process, started automatically) | hsr (real robot behind zenoh-bridge-ros2dds)
+  namespace: ""             # optional zenoh key prefix, e.g. "bot1" -> bot1/hsrb/...
+  topics:                   # ROS 2 topic names without the leading "/" (zenoh-bridge-ros2dds keys)
+    hand_image: hsrb/hand_camera/image_raw
+    head_rgb: hsrb/head_rgbd_sensor/rgb/image_rect_color
+    head_depth: hsrb/head_rgbd_sensor/depth_registered/image_raw
+    joint_states: hsrb/joint_states
+    odom: hsrb/odom
+    base_cmd: hsrb/command_velocity
+    arm_cmd: hsrb/arm_trajectory_controller/command
+    head_cmd: hsrb/head_trajectory_controller/command
+    gripper_cmd: hsrb/gripper_controller/command
+    gripper_grasp: hsrb/gripper_controller/grasp
+  hand_camera:              # HSR hand camera intrinsics
+    width: 640
+    height: 480
+    fx: 205.5
+    fy: 205.5
+    cx: 320.5
+    cy: 240.5
+    rate_hz: 25.0
+  head_camera:
+    width: 640
+    height: 480
+    f: 550.0
+    rate_hz: 10.0
+  gripper:
+    max_opening_m: 0.135
+    grasp_force_n: 10.0
+  frame_timeout_s: 5.0      # a missing robot/sim is reported after this long, never a hang
+
+zenoh:
+  mode: peer                # peer | client
+  connect: []               # e.g. ["tcp/127.0.0.1:7447"]
+  listen: []
+  shared_memory: true
+
+sim:
+  scene: vosvs              # vosvs | clutter | cups | empty
+  seed: 0
+  mode: lockstep            # lockstep (deterministic, as fast as rendering allows) | realtime
+  physics_hz: 240.0
+  safety_stop_s: 0.2        # base and arm stop when no command arrived for this long (sim time)
+  startup_timeout_s: 60.0
+
+detector:
+  confidence: 0.9           # paper: detections below 0.9 are ignored
+  checkpoint_dir: runs/checkpoints
+  iterations: 1000          # paper: 1,000 fine-tuning iterations per update (GPU); the CPU recipe may use fewer
+  seed: 0
+
+find:
+  n_poses: 8                # n kinematic poses, one image each
+  sentry_period_s: 10.0
+
+servo:
+  discontinuity_px: 150.0   # failure: ||s - s_{t-1}||_1 above this
+  max_missing: 20           # failure: no detection for this many consecutive steps
+  tolerance_depth_px: 10.0  # ||e|| below this before Depth
+  tolerance_grasp_px: 5.0   # ||e|| below this before Grasp
+  s_star: [320.5, 240.5]    # desired box centre (px)
+  max_steps: 400
+
+vs_learning:
+  alpha: 0.5
+  convergence: 1.0e-6       # ||L+_{t+1} - L+_t||_1 below this ends learning
+  step_m: 0.05              # the 8 motions of {-5, 0, 5} cm in x and y
+  max_updates: 200
+
+depth:
+  stop_m: 0.2               # done when the estimate is within this
+  aggregate_every_m: 0.05   # keep the latest estimate every 0.05 m of motion; median for grasping
+  speed_m_s: 0.05
+
+grasp:
+  above_m: 0.16             # camera this far above the estimated depth before grasp planning
+  rotate_rad: 1.5707963267948966
+  lift_m: 0.2
+
+tfod:
+  store_dir: runs/tfod
+  seconds_per_box: 7.0      # annotation cost booked per box (paper)
+  images_per_update: 1      # one failure image with task objects annotated per update (paper)
+  add_negatives: true
+
+annotation:
+  host: 127.0.0.1
+  port: 8765
+  token: ""                 # required when host is not loopback
