@@ -36,9 +36,9 @@ robot:
 
 zenoh:
   mode: peer                # peer | client
-  connect: []               # e.g. ["tcp/127.0.0.1:7447"]
-  listen: []
-  shared_memory: true
+  endpoint: tcp/127.0.0.1:7447   # the sim listens here; drivers connect here (for a real HSR: the bridge's router)
+  multicast_scouting: false # loopback by default; enable to discover peers on a LAN
+  shared_memory: true       # zenoh shared memory for large payloads between local processes
 
 sim:
   scene: vosvs              # vosvs | clutter | cups | empty

@@ -85,9 +85,17 @@ class Robot(_Section):
 
 class Zenoh(_Section):
     mode: Literal["peer", "client"] = "peer"
-    connect: list[str] = []
-    listen: list[str] = []
+    endpoint: str = "tcp/127.0.0.1:7447"
+    multicast_scouting: bool = False
     shared_memory: bool = True
+
+    @field_validator("endpoint")
+    @classmethod
+    def _endpoint(cls, v: str) -> str:
+        proto, sep, rest = v.partition("/")
+        if not sep or proto not in ("tcp", "udp", "unixsock-stream", "quic", "tls") or not rest:
+            raise ValueError("a zenoh locator such as tcp/127.0.0.1:7447")
+        return v
 
 
 class Sim(_Section):
