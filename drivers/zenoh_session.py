@@ -1,0 +1,93 @@
+"""Zenoh sessions and key names shared by the drivers and the simulator node.
+
+Keys follow zenoh-bridge-ros2dds: the ROS 2 topic name without its leading '/', prefixed by the
+robot namespace when one is set (`bot1/hsrb/odom`), so the same driver talks to the simulator and
+to a real HSR behind the bridge. The robot side (simulator, or the bridge's router) listens on
+`cfg.zenoh.endpoint`; drivers, benchmarks and tests connect to it. Multicast scouting is off
+unless configured, so tests on loopback ports never see each other. Zenoh's shared-memory
+transport optimisation (large payloads between processes on one host go through shared memory
+instead of the TCP socket) is on when `cfg.zenoh.shared_memory` is set.
+"""
+from __future__ import annotations
+
+import json
+import struct
+import time
+import logging
+from typing import Literal
+
+import zenoh
+
+from app.config import Config, Robot
+
+log = logging.getLogger(__name__)
+
+Role = Literal["robot", "driver"]
+
+
+def key(robot: Robot, topic: str) -> str:
+    """`<namespace>/<topic>` or `<topic>`; `topic` is a ROS 2 name with or without its leading '/'."""
+    topic = topic.lstrip("/")
+    if not topic:
+        raise ValueError("empty topic name")
+    return f"{robot.namespace}/{topic}" if robot.namespace else topic
+
+
+def sim_key(robot: Robot, service: str) -> str:
+    """Key of a simulator-only service queryable: `<namespace>/sim/<service>`."""
+    return key(robot, f"sim/{service}")
+
+
+def zenoh_config(cfg: Config, role: Role, endpoint: str | None = None) -> zenoh.Config:
+    """The zenoh configuration for one side: the robot listens on the endpoint, a driver connects."""
+    endpoint = endpoint or cfg.zenoh.endpoint
+    zc = zenoh.Config()
+    zc.insert_json5("mode", json.dumps(cfg.zenoh.mode))
+    if role == "robot":
+        zc.insert_json5("listen/endpoints", json.dumps([endpoint]))
+    elif role == "driver":
+        zc.insert_json5("connect/endpoints", json.dumps([endpoint]))
+        zc.insert_json5("listen/endpoints", json.dumps([]))
+    else:
+        raise ValueError(f"role must be 'robot' or 'driver', got {role!r}")
+    zc.insert_json5("scouting/multicast/enabled", json.dumps(cfg.zenoh.multicast_scouting))
+    zc.insert_json5("transport/shared_memory/enabled", json.dumps(cfg.zenoh.shared_memory))
+    zc.insert_json5("transport/shared_memory/transport_optimization/enabled", json.dumps(cfg.zenoh.shared_memory))
+    return zc
+
+
+def open_session(cfg: Config, role: Role = "driver", endpoint: str | None = None) -> zenoh.Session:
+    """Open a zenoh session for `role` on `endpoint` (default cfg.zenoh.endpoint).
+
+    A driver session opens even when nothing listens yet (zenoh retries in the background); the
+    driver reports a missing robot when no data arrives within cfg.robot.frame_timeout_s.
+    """
+    zc = zenoh_config(cfg, role, endpoint)
+    try:
+        return zenoh.open(zc)
+    except zenoh.ZError as exc:
+        where = endpoint or cfg.zenoh.endpoint
+        raise ConnectionError(f"zenoh: cannot open a {role} session on {where}: {exc}") from None
+
+
+# -- publish time, for transport latency ---------------------------------------------------
+# A publisher may attach its wall-clock publish time (time.time(), seconds) to a sample as an
+# 8-byte little-endian float64 zenoh attachment. The driver then measures publish -> receive
+# latency; a real HSR behind the bridge sends no attachment and the latency is simply unknown.
+_PUBLISH_TIME = struct.Struct("<d")
+
+
+def publish_time_attachment(now: float | None = None) -> bytes:
+    """The attachment bytes that carry the publish wall time (default: now)."""
+    return _PUBLISH_TIME.pack(time.time() if now is None else now)
+
+
+def publish_time_of(sample: zenoh.Sample) -> float | None:
+    """The publish wall time a sample carries, or None when it has no (valid) attachment."""
+    att = sample.attachment
+    if att is None:
+        return None
+    raw = att.to_bytes()
+    if len(raw) != _PUBLISH_TIME.size:
+        return None
+    return _PUBLISH_TIME.unpack(raw)[0]
