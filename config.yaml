@@ -33,6 +33,19 @@ robot:
     max_opening_m: 0.135
     grasp_force_n: 10.0
   frame_timeout_s: 5.0      # a missing robot/sim is reported after this long, never a hang
+  control:                  # driver-side whole-body QP (osqp) and closed loops
+    rate_hz: 20.0           # QP solve + command publish rate
+    damping: 0.001          # QP damping on arm joint velocities
+    base_damping: 0.01      # base motion costs more than arm motion
+    twist_hold_s: 0.3       # a move_camera twist lapses after this without a new call
+    gain: 2.0               # 1/s, proportional gain of move_camera_by / move_base_relative
+    max_angular_rad_s: 0.3  # camera rotation speed cap for move_camera_by
+    base_speed_m_s: 0.2     # move_base_relative speed cap
+    position_tolerance_m: 0.002
+    angle_tolerance_rad: 0.005
+    joint_tolerance: 0.01   # rad or m: go_to_pose / set_head reached
+    stall_s: 1.5            # a closed loop without progress for this long gives up
+    held_min_opening_m: 0.004  # grasp: held when the fingers stayed at least this far apart
 
 zenoh:
   mode: peer                # peer | client

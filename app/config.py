@@ -66,6 +66,23 @@ class Gripper(_Section):
     grasp_force_n: float = Field(10.0, gt=0)
 
 
+class Control(_Section):
+    """Driver-side motion control: whole-body QP and the closed loops around it."""
+
+    rate_hz: float = Field(20.0, gt=0)              # QP solve + command publish rate
+    damping: float = Field(1e-3, ge=0)              # QP damping on arm joint velocities
+    base_damping: float = Field(1e-2, ge=0)         # base motion costs more than arm motion
+    twist_hold_s: float = Field(0.3, gt=0)          # a move_camera twist lapses after this without a new call
+    gain: float = Field(2.0, gt=0)                  # 1/s, proportional gain of move_camera_by / move_base_relative
+    max_angular_rad_s: float = Field(0.3, gt=0)     # camera rotation speed cap for move_camera_by
+    base_speed_m_s: float = Field(0.2, gt=0)        # move_base_relative speed cap
+    position_tolerance_m: float = Field(0.002, gt=0)
+    angle_tolerance_rad: float = Field(0.005, gt=0)
+    joint_tolerance: float = Field(0.01, gt=0)      # rad or m, go_to_pose / set_head reached
+    stall_s: float = Field(1.5, gt=0)               # a closed loop with no progress this long gives up
+    held_min_opening_m: float = Field(0.004, ge=0)  # grasp: fingers stayed at least this far apart
+
+
 class Robot(_Section):
     kind: Literal["sim", "hsr"] = "sim"
     namespace: str = ""
@@ -74,6 +91,7 @@ class Robot(_Section):
     head_camera: HeadCamera = HeadCamera()
     gripper: Gripper = Gripper()
     frame_timeout_s: float = Field(5.0, gt=0)
+    control: Control = Control()
 
     @field_validator("namespace")
     @classmethod
