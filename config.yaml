@@ -41,7 +41,7 @@ robot:
     gain: 2.0               # 1/s, proportional gain of move_camera_by / move_base_relative
     max_angular_rad_s: 0.3  # camera rotation speed cap for move_camera_by
     base_speed_m_s: 0.2     # move_base_relative speed cap
-    position_tolerance_m: 0.002
+    position_tolerance_m: 0.001
     angle_tolerance_rad: 0.005
     joint_tolerance: 0.01   # rad or m: go_to_pose / set_head reached
     stall_s: 1.5            # a closed loop without progress for this long gives up
@@ -70,6 +70,8 @@ detector:
 find:
   n_poses: 8                # n kinematic poses, one image each
   sentry_period_s: 10.0
+  pose: find_floor          # named pose of the first sweep image
+  yaw_step_rad: 0.7853981633974483   # base turn between sweep images (8 x 45 deg looks all around)
 
 servo:
   discontinuity_px: 150.0   # failure: ||s - s_{t-1}||_1 above this
@@ -89,11 +91,15 @@ depth:
   stop_m: 0.2               # done when the estimate is within this
   aggregate_every_m: 0.05   # keep the latest estimate every 0.05 m of motion; median for grasping
   speed_m_s: 0.05
+  max_missing: 3            # failure F: the detection is gone this many frames in a row
+  max_travel_m: 1.0         # give up (no example) after advancing this far
 
 grasp:
   above_m: 0.16             # camera this far above the estimated depth before grasp planning
   rotate_rad: 1.5707963267948966
   lift_m: 0.2
+  rotate_steps: 6           # views while rotating through rotate_rad
+  max_missing: 3            # failure F: the detection is gone this many frames in a row
 
 tfod:
   store_dir: runs/tfod
@@ -105,3 +111,18 @@ annotation:
   host: 127.0.0.1
   port: 8765
   token: ""                 # required when host is not loopback
+  allow_new_classes: true   # a typed new class name is accepted (the robot meets new objects)
+
+place:
+  variant: bin              # bin | bin-by-colour | moving-bin | person (hot-swappable: clickbot swap place VARIANT)
+  bin_prefix: bin           # detector labels starting with this are bins
+  person_label: person
+  tolerance_px: 10.0        # servo the bin under the gripper to this before releasing
+  max_attempts: 3
+
+mission:
+  max_attempts: 3           # passes in a row without a TFOD update before an object is skipped
+  max_passes_per_object: 12
+  lplus_file: runs/lplus.npy            # learned L+ (6x2), learned once and reused
+  swap_file: runs/swap_place.json       # `clickbot swap place` also writes here; the runner watches it
+  oracle_min_visible: 0.3   # the sim oracle boxes objects at least this visible

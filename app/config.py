@@ -76,7 +76,7 @@ class Control(_Section):
     gain: float = Field(2.0, gt=0)                  # 1/s, proportional gain of move_camera_by / move_base_relative
     max_angular_rad_s: float = Field(0.3, gt=0)     # camera rotation speed cap for move_camera_by
     base_speed_m_s: float = Field(0.2, gt=0)        # move_base_relative speed cap
-    position_tolerance_m: float = Field(0.002, gt=0)
+    position_tolerance_m: float = Field(0.001, gt=0)
     angle_tolerance_rad: float = Field(0.005, gt=0)
     joint_tolerance: float = Field(0.01, gt=0)      # rad or m, go_to_pose / set_head reached
     stall_s: float = Field(1.5, gt=0)               # a closed loop with no progress this long gives up
@@ -135,6 +135,8 @@ class Detector(_Section):
 class Find(_Section):
     n_poses: int = Field(8, ge=1)
     sentry_period_s: float = Field(10.0, gt=0)
+    pose: str = "find_floor"                           # named pose of the first sweep image
+    yaw_step_rad: float = Field(math.pi / 4, gt=0)     # base turn between sweep images (8 x 45 deg = all around)
 
 
 class Servo(_Section):
@@ -157,12 +159,32 @@ class Depth(_Section):
     stop_m: float = Field(0.2, gt=0)
     aggregate_every_m: float = Field(0.05, gt=0)
     speed_m_s: float = Field(0.05, gt=0)
+    max_missing: int = Field(3, ge=1)                  # failure F: the detection is gone this many frames in a row
+    max_travel_m: float = Field(1.0, gt=0)             # give up (no example) after advancing this far
 
 
 class Grasp(_Section):
     above_m: float = Field(0.16, gt=0)
     rotate_rad: float = Field(math.pi / 2, gt=0, le=math.pi)
     lift_m: float = Field(0.2, gt=0)
+    rotate_steps: int = Field(6, ge=1)                 # views while rotating through rotate_rad
+    max_missing: int = Field(3, ge=1)                  # failure F: the detection is gone this many frames in a row
+
+
+class Place(_Section):
+    variant: Literal["bin", "bin-by-colour", "moving-bin", "person"] = "bin"
+    bin_prefix: str = "bin"                            # detector labels starting with this are bins
+    person_label: str = "person"
+    tolerance_px: float = Field(10.0, gt=0)            # servo the bin under the gripper to this before release
+    max_attempts: int = Field(3, ge=1)
+
+
+class Mission(_Section):
+    max_attempts: int = Field(3, ge=1)                 # passes in a row without a TFOD update before skipping an object
+    max_passes_per_object: int = Field(12, ge=1)
+    lplus_file: str = "runs/lplus.npy"                 # learned L+ (6x2); learned once, reused by later missions
+    swap_file: str = "runs/swap_place.json"            # `clickbot swap` writes here too; the runner watches it
+    oracle_min_visible: float = Field(0.3, ge=0, le=1) # the sim oracle boxes objects at least this visible
 
 
 class Tfod(_Section):
@@ -176,6 +198,7 @@ class Annotation(_Section):
     host: str = "127.0.0.1"
     port: int = Field(8765, ge=1, le=65535)
     token: str = ""
+    allow_new_classes: bool = True     # the page may add a class by typing its name (TFOD meets new objects)
 
     @model_validator(mode="after")
     def _token_when_exposed(self) -> "Annotation":
@@ -196,6 +219,8 @@ class Config(_Section):
     grasp: Grasp = Grasp()
     tfod: Tfod = Tfod()
     annotation: Annotation = Annotation()
+    place: Place = Place()
+    mission: Mission = Mission()
 
 
 def _apply_override(data: dict, dotted: str, raw: str, source: str) -> None:

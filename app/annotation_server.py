@@ -1,0 +1,486 @@
+"""The annotation page and live monitor: a person draws boxes on TFOD failure images.
+
+`clickbot annotate --store DIR [--host H] [--port N]` serves one store; a mission run with
+`--annotator web` calls `start_server(store, ...)` and gets the same page in-process.
+
+    /            queue of pending failure images (task + reason), canvas to draw / move / resize /
+                 delete boxes, class picker (typed new names allowed), negative, submit, keyboard
+                 shortcuts, time per box; retrain progress bar
+    /monitor     behaviour tree with each node's status, latest hand frame with detections,
+                 mission counters - fed in-process by `Monitor.update(...)`
+    /api/...     JSON API used by both pages (see `create_app`), COCO export / import
+
+Bound to 127.0.0.1 by default. Any other host needs a token (cfg.annotation.token), sent as
+`Authorization: Bearer T`, header `X-Token: T` or `?token=T`. Every refusal is a 4xx JSON
+{"error": ...} and leaves the store unchanged; files are only ever read or written through the
+TfodStore (image ids and file names it knows), so no request reaches outside the store folder.
+"""
+from __future__ import annotations
+
+import io
+import json
+import logging
+import secrets
+import tempfile
+import threading
+import time
+import zipfile
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from fastapi import FastAPI, HTTPException, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse, JSONResponse, Response
+from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from pydantic import BaseModel, ConfigDict, Field
+
+from app.tfod_store import InvalidBox, StoreError, TfodStore, UnknownClass, UnknownImage
+from app.trainer import Trainer, read_progress
+
+log = logging.getLogger(__name__)
+
+WEB_DIR = Path(__file__).resolve().parent / "web"
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
+MAX_BODY = 1 << 20            # 1 MiB: plenty for the boxes of one image
+MAX_IMPORT_BODY = 64 << 20    # 64 MiB: a zipped COCO export with its images
+
+
+# ---------------------------------------------------------------------------------------------
+# live monitor
+
+
+def tree_snapshot(node: Any) -> dict:
+    """A py_trees behaviour (or an already plain dict) -> {name, type, status, message, children}."""
+    if isinstance(node, dict):
+        return {"name": str(node.get("name", "?")), "type": str(node.get("type", "")),
+                "status": str(node.get("status", "INVALID")), "message": str(node.get("message", "")),
+                "children": [tree_snapshot(c) for c in node.get("children", [])]}
+    status = getattr(node, "status", None)
+    return {"name": str(getattr(node, "name", "?")), "type": type(node).__name__,
+            "status": getattr(status, "name", str(status)),
+            "message": str(getattr(node, "feedback_message", "") or ""),
+            "children": [tree_snapshot(c) for c in getattr(node, "children", [])]}
+
+
+def _detection_tuple(d: Any) -> dict:
+    """A models/ Detection (.box, .label, .score) or a (x1, y1, x2, y2, label[, score]) -> dict."""
+    if isinstance(d, dict):
+        box, label, score = d["box"], d["label"], d.get("score")
+    elif hasattr(d, "box"):
+        box, label, score = d.box, d.label, getattr(d, "score", None)
+    else:
+        *box, label = d[:5]
+        score = d[5] if len(d) > 5 else None
+    return {"box": [float(v) for v in box], "label": str(label), "score": None if score is None else float(score)}
+
+
+def draw_detections(image: np.ndarray, detections: Iterable[dict]) -> np.ndarray:
+    """RGB image with each detection's box and 'label score' drawn on a copy."""
+    out = np.ascontiguousarray(image.copy())
+    for d in detections:
+        x1, y1, x2, y2 = (int(round(v)) for v in d["box"])
+        cv2.rectangle(out, (x1, y1), (x2, y2), (0, 255, 0), 2)
+        text = d["label"] + ("" if d["score"] is None else f" {d['score']:.2f}")
+        cv2.putText(out, text, (x1 + 2, max(12, y1 - 4)), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 255, 0), 1, cv2.LINE_AA)
+    return out
+
+
+class Monitor:
+    """What the running mission shows on /monitor; `update` is thread-safe and cheap (no encoding).
+
+    update(tree=root behaviour or dict, frame=RGB array or drivers Frame, detections=[Detection],
+    counters={"clicks": n, "picks": n, ...}); any argument left None keeps its previous value.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._tree: dict | None = None
+        self._frame: np.ndarray | None = None
+        self._frame_stamp: float | None = None
+        self._detections: list[dict] = []
+        self._counters: dict = {}
+        self._seq = 0
+        self._updated: float | None = None
+        self._jpeg: tuple[int, bytes] | None = None
+
+    def update(self, tree: Any = None, frame: Any = None, detections: Iterable[Any] | None = None,
+               counters: dict | None = None) -> None:
+        snap = tree_snapshot(tree) if tree is not None else None
+        dets = [_detection_tuple(d) for d in detections] if detections is not None else None
+        image = getattr(frame, "image", frame) if frame is not None else None
+        if image is not None and (not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 3):
+            raise ValueError("monitor frame must be an HxWx3 uint8 RGB array (or a Frame)")
+        with self._lock:
+            if snap is not None:
+                self._tree = snap
+            if image is not None:
+                self._frame = image
+                self._frame_stamp = getattr(frame, "stamp", None)
+            if dets is not None:
+                self._detections = dets
+            if counters is not None:
+                self._counters = json.loads(json.dumps(counters, default=float))
+            self._seq += 1
+            self._updated = time.time()
+
+    def snapshot(self) -> dict:
+        with self._lock:
+            return {"seq": self._seq, "updated": self._updated, "tree": self._tree, "counters": dict(self._counters),
+                    "detections": list(self._detections), "has_frame": self._frame is not None,
+                    "frame_stamp": self._frame_stamp}
+
+    def frame_jpeg(self) -> bytes | None:
+        with self._lock:
+            if self._frame is None:
+                return None
+            if self._jpeg is not None and self._jpeg[0] == self._seq:
+                return self._jpeg[1]
+            seq, image, dets = self._seq, self._frame, list(self._detections)
+        ok, buf = cv2.imencode(".jpg", cv2.cvtColor(draw_detections(image, dets), cv2.COLOR_RGB2BGR),
+                               [cv2.IMWRITE_JPEG_QUALITY, 85])
+        data = buf.tobytes() if ok else b""
+        with self._lock:
+            self._jpeg = (seq, data)
+        return data
+
+
+# ---------------------------------------------------------------------------------------------
+# request bodies
+
+
+class BoxIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    x1: float
+    y1: float
+    x2: float
+    y2: float
+    label: str = Field(max_length=64)
+    seconds: float | None = Field(None, ge=0, le=3600)
+
+
+class AnnotationIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    boxes: list[BoxIn] = Field(max_length=200)
+    seconds: float | None = Field(None, ge=0, le=24 * 3600)
+
+
+class NegativeIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    seconds: float = Field(0.0, ge=0, le=24 * 3600)
+
+
+def _error(status: int, message: str) -> JSONResponse:
+    return JSONResponse({"error": message}, status_code=status)
+
+
+class _BodyLimit:
+    """ASGI middleware: refuse bodies over the limit (by Content-Length and while streaming) with 413."""
+
+    def __init__(self, app, max_body: int, max_import_body: int):
+        self.app, self.max_body, self.max_import_body = app, max_body, max_import_body
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        limit = self.max_import_body if scope["path"] == "/api/import" else self.max_body
+        for name, value in scope.get("headers", []):
+            if name == b"content-length" and value.isdigit() and int(value) > limit:
+                return await _error(413, f"request body over {limit} bytes")(scope, receive, send)
+        seen = 0
+
+        async def limited():
+            nonlocal seen
+            message = await receive()
+            if message["type"] == "http.request":
+                seen += len(message.get("body", b""))
+                if seen > limit:
+                    raise _TooLarge(limit)
+            return message
+
+        try:
+            await self.app(scope, limited, send)
+        except _TooLarge as exc:  # only reached when raised outside FastAPI's handlers
+            await _error(413, exc.detail)(scope, receive, send)
+
+
+class _TooLarge(HTTPException):
+    def __init__(self, limit: int):
+        super().__init__(413, f"request body over {limit} bytes")
+        self.limit = limit
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def create_app(store: TfodStore, trainer: Trainer | None = None, monitor: Monitor | None = None,
+               token: str = "", max_body: int = MAX_BODY, max_import_body: int = MAX_IMPORT_BODY) -> FastAPI:
+    """The FastAPI app of the page, the monitor and the JSON API for one store.
+
+    trainer: started (submit) after every annotation that leaves E with boxes; None = no retrain.
+    token: when non-empty every request must carry it.
+    """
+    monitor = monitor or Monitor()
+    app = FastAPI(title="ClickBot annotation", docs_url=None, redoc_url=None, openapi_url=None)
+    app.state.store, app.state.trainer, app.state.monitor = store, trainer, monitor
+
+    @app.middleware("http")
+    async def _auth(request: Request, call_next):
+        public = request.url.path in ("/", "/monitor") or request.url.path.startswith("/static/")
+        if token and not public:  # the page and its assets hold no data; every /api/ call needs the token
+            given = request.headers.get("x-token") or request.query_params.get("token") or ""
+            auth = request.headers.get("authorization", "")
+            if auth.lower().startswith("bearer "):
+                given = auth[7:].strip()
+            if not secrets.compare_digest(given.encode(), token.encode()):
+                return _error(401, "missing or wrong token")
+        response = await call_next(request)
+        response.headers.setdefault("Cache-Control", "no-store")
+        response.headers.setdefault("X-Content-Type-Options", "nosniff")
+        return response
+
+    @app.exception_handler(StoreError)
+    async def _store_error(request: Request, exc: StoreError):
+        status = 404 if isinstance(exc, UnknownImage) else 422 if isinstance(exc, (InvalidBox, UnknownClass)) else 400
+        return _error(status, str(exc))
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(request: Request, exc: StarletteHTTPException):
+        return _error(exc.status_code, str(exc.detail))
+
+    @app.exception_handler(RequestValidationError)
+    async def _bad_request(request: Request, exc: RequestValidationError):
+        parts = []
+        for err in exc.errors()[:5]:
+            where = ".".join(str(p) for p in err.get("loc", ()) if p != "body")
+            parts.append(f"{where or 'body'}: {err.get('msg')}")
+        return _error(422, "; ".join(parts))
+
+    def trainer_progress() -> dict:
+        return trainer.progress() if trainer is not None else read_progress(store.root)
+
+    def retrain(reason: str) -> dict | None:
+        if trainer is None:
+            return None
+        coco, _ = store.examples()
+        if not coco["annotations"]:
+            return trainer.progress()
+        return trainer.submit(reason)
+
+    def page(name: str) -> FileResponse:
+        return FileResponse(WEB_DIR / name, media_type="text/html")
+
+    @app.get("/")
+    async def index():
+        return page("annotate.html")
+
+    @app.get("/monitor")
+    async def monitor_page():
+        return page("monitor.html")
+
+    @app.get("/api/state")
+    async def state():
+        return {"pending": store.pending(), "classes": store.classes, "counters": store.counters(),
+                "allow_new_classes": store.allow_new_classes, "seconds_per_box": store.seconds_per_box,
+                "trainer": trainer_progress(), "version": store.version}
+
+    @app.get("/api/images/{image_id}")
+    async def image_entry(image_id: int):
+        entry = store.image(image_id)
+        entry["boxes"] = [b.__dict__ for b in store.boxes(image_id)]
+        return entry
+
+    @app.get("/api/images/{image_id}/png")
+    async def image_png(image_id: int):
+        return FileResponse(store.image_path(image_id), media_type="image/png")
+
+    @app.post("/api/annotate/{image_id}")
+    async def annotate(image_id: int, body: AnnotationIn):
+        entry = store.annotate(image_id, [b.model_dump() for b in body.boxes], seconds=body.seconds)
+        return {"image": entry, "trainer": retrain(f"image {image_id} annotated"), "counters": store.counters()}
+
+    @app.post("/api/negative/{image_id}")
+    async def negative(image_id: int, body: NegativeIn | None = None):
+        entry = store.mark_negative(image_id, seconds=(body.seconds if body else 0.0))
+        return {"image": entry, "trainer": retrain(f"image {image_id} negative"), "counters": store.counters()}
+
+    @app.get("/api/trainer")
+    async def trainer_state():
+        return trainer_progress()
+
+    @app.post("/api/retrain")
+    async def retrain_now():
+        if trainer is None:
+            return _error(409, "this server has no trainer")
+        return retrain("requested on the page")
+
+    @app.get("/api/export.json")
+    async def export_json(states: str = "pending,annotated,negative"):
+        return store.export_coco([s for s in states.split(",") if s])
+
+    @app.get("/api/export.zip")
+    async def export_zip(states: str = "pending,annotated,negative"):
+        coco = store.export_coco([s for s in states.split(",") if s])
+        buf = io.BytesIO()
+        with zipfile.ZipFile(buf, "w", zipfile.ZIP_STORED) as z:
+            for image in coco["images"]:
+                z.write(store.image_path(image["id"]), f"images/{image['file_name']}")
+                image["file_name"] = f"images/{image['file_name']}"
+            z.writestr("annotations.json", json.dumps(coco, indent=1))
+        return Response(buf.getvalue(), media_type="application/zip",
+                        headers={"Content-Disposition": 'attachment; filename="tfod_coco.zip"'})
+
+    @app.post("/api/import")
+    async def import_coco(request: Request, task: str = "find", negatives: bool = False):
+        raw = await request.body()
+        kind = request.headers.get("content-type", "").split(";")[0].strip()
+        if kind == "application/json":
+            try:
+                coco = json.loads(raw)
+            except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+                return _error(400, f"COCO import: body is not JSON: {exc}")
+            counts = store.import_coco(coco, None, task=task, negatives=negatives)
+        elif kind in ("application/zip", "application/x-zip-compressed"):
+            counts = _import_zip(store, raw, task, negatives)
+        else:
+            return _error(415, "import takes application/json (COCO for images already in the store) "
+                               "or application/zip (annotations.json + images/)")
+        return {"imported": counts, "trainer": retrain("COCO import"), "counters": store.counters()}
+
+    @app.get("/api/monitor")
+    async def monitor_state():
+        snap = monitor.snapshot()
+        snap["store"] = store.counters()
+        snap["trainer"] = trainer_progress()
+        return snap
+
+    @app.get("/api/monitor/frame.jpg")
+    async def monitor_frame():
+        data = monitor.frame_jpeg()
+        if data is None:
+            return _error(404, "no frame published yet")
+        return Response(data, media_type="image/jpeg")
+
+    app.mount("/static", StaticFiles(directory=WEB_DIR), name="static")
+    app.add_middleware(_BodyLimit, max_body=max_body, max_import_body=max_import_body)
+    return app
+
+
+def _import_zip(store: TfodStore, raw: bytes, task: str, negatives: bool) -> dict:
+    """Unpack a COCO zip (Label Studio / CVAT layout) into a temp folder, refusing unsafe names."""
+    try:
+        archive = zipfile.ZipFile(io.BytesIO(raw))
+    except zipfile.BadZipFile as exc:
+        raise StoreError(f"COCO import: not a zip file: {exc}") from None
+    with archive, tempfile.TemporaryDirectory(prefix="clickbot-import-") as tmp:
+        root = Path(tmp).resolve()
+        total = 0
+        json_names = []
+        for info in archive.infolist():
+            name = info.filename
+            target = (root / name).resolve()
+            if name.startswith(("/", "\\")) or ".." in Path(name.replace("\\", "/")).parts or not target.is_relative_to(root):
+                raise StoreError(f"COCO import: unsafe file name {name!r} in the zip")
+            total += info.file_size
+            if total > 4 * MAX_IMPORT_BODY:
+                raise StoreError("COCO import: zip expands to too much data")
+            if name.endswith(".json"):
+                json_names.append(name)
+        if len(json_names) != 1:
+            raise StoreError(f"COCO import: the zip must hold exactly one .json COCO file, found {len(json_names)}")
+        archive.extractall(root)
+        coco_path = root / json_names[0]
+        return store.import_coco(coco_path, coco_path.parent, task=task, negatives=negatives)
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+class AnnotationServer:
+    """A running server (uvicorn in a background thread): url, monitor, trainer, stop()."""
+
+    def __init__(self, server, thread: threading.Thread, url: str, monitor: Monitor, trainer: Trainer | None,
+                 owns_trainer: bool):
+        self._server, self._thread = server, thread
+        self.url, self.monitor, self.trainer = url, monitor, trainer
+        self._owns_trainer = owns_trainer
+
+    def stop(self, timeout: float = 10.0) -> None:
+        self._server.should_exit = True
+        self._thread.join(timeout)
+        if self._owns_trainer and self.trainer is not None:
+            self.trainer.close()
+
+    def __enter__(self) -> "AnnotationServer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+def _check_exposure(host: str, token: str) -> None:
+    if host not in LOOPBACK and not token:
+        raise ValueError(f"annotation server on {host!r} (not loopback) needs a token: set annotation.token")
+
+
+def start_server(store: TfodStore, *, host: str = "127.0.0.1", port: int = 8765, token: str = "",
+                 trainer: Trainer | None = None, monitor: Monitor | None = None, cfg=None,
+                 startup_timeout: float = 10.0) -> AnnotationServer:
+    """Serve the page + monitor for `store` from a background thread; returns once it accepts requests.
+
+    trainer: the mission's Trainer (shared, so page submits and mission refits are one job);
+    None with cfg given builds one on the project's detector (closed by stop()).
+    port=0 picks a free port (see .url). cfg (the Config) supplies annotation.token when token is "".
+    """
+    import uvicorn
+
+    token = token or (cfg.annotation.token if cfg is not None else "")
+    _check_exposure(host, token)
+    owns = False
+    if trainer is None and cfg is not None:
+        from app.trainer import detector_fit
+        trainer = Trainer(store, cfg.detector.checkpoint_dir, detector_fit(cfg))
+        owns = True
+    monitor = monitor or Monitor()
+    app = create_app(store, trainer, monitor, token=token)
+    config = uvicorn.Config(app, host=host, port=port, log_level="warning", access_log=False, lifespan="off")
+    server = uvicorn.Server(config)
+    thread = threading.Thread(target=server.run, name="annotation-server", daemon=True)
+    thread.start()
+    deadline = time.monotonic() + startup_timeout
+    while not server.started:
+        if not thread.is_alive() or time.monotonic() > deadline:
+            server.should_exit = True
+            raise RuntimeError(f"annotation server did not start on {host}:{port}")
+        time.sleep(0.02)
+    bound = server.servers[0].sockets[0].getsockname()[1] if port == 0 else port
+    shown = f"[{host}]" if ":" in host else host
+    url = f"http://{shown}:{bound}/" + (f"?token={token}" if token else "")
+    log.info("annotation page at %s (monitor at %smonitor)", url, url.split("?")[0])
+    return AnnotationServer(server, thread, url, monitor, trainer, owns)
+
+
+def main(args, cfg) -> int:
+    """`clickbot annotate --store DIR [--host H] [--port N]`: serve until Ctrl-C."""
+    host = args.host or cfg.annotation.host
+    port = args.port if args.port is not None else cfg.annotation.port
+    try:
+        _check_exposure(host, cfg.annotation.token)
+    except ValueError as exc:
+        print(f"clickbot annotate: {exc}")
+        return 2
+    store = TfodStore(args.store or cfg.tfod.store_dir, seconds_per_box=cfg.tfod.seconds_per_box,
+                      allow_new_classes=cfg.annotation.allow_new_classes)
+    server = start_server(store, host=host, port=port, cfg=cfg)
+    print(f"annotation page: {server.url}\nlive monitor:    {server.url.split('?')[0]}monitor", flush=True)
+    try:
+        while server._thread.is_alive():
+            server._thread.join(0.5)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.stop()
+    return 0
