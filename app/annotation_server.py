@@ -31,7 +31,7 @@ from typing import Any
 
 import cv2
 import numpy as np
-from fastapi import FastAPI, HTTPException, Request
+from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
@@ -178,7 +178,8 @@ def _error(status: int, message: str) -> JSONResponse:
 
 
 class _BodyLimit:
-    """ASGI middleware: refuse bodies over the limit (by Content-Length and while streaming) with 413."""
+    """ASGI middleware: refuse bodies over the limit with 413, by Content-Length or, for chunked
+    bodies, by reading at most limit + 1 bytes before the app sees any of it."""
 
     def __init__(self, app, max_body: int, max_import_body: int):
         self.app, self.max_body, self.max_import_body = app, max_body, max_import_body
@@ -187,30 +188,35 @@ class _BodyLimit:
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
         limit = self.max_import_body if scope["path"] == "/api/import" else self.max_body
-        for name, value in scope.get("headers", []):
-            if name == b"content-length" and value.isdigit() and int(value) > limit:
+        headers = dict(scope.get("headers", []))
+        length = headers.get(b"content-length")
+        if length is not None:
+            if not length.isdigit() or int(length) > limit:
                 return await _error(413, f"request body over {limit} bytes")(scope, receive, send)
-        seen = 0
-
-        async def limited():
-            nonlocal seen
+            return await self.app(scope, receive, send)
+        if scope["method"] in ("GET", "HEAD"):
+            return await self.app(scope, receive, send)
+        chunks, seen = [], 0
+        while True:
             message = await receive()
-            if message["type"] == "http.request":
-                seen += len(message.get("body", b""))
-                if seen > limit:
-                    raise _TooLarge(limit)
-            return message
+            if message["type"] != "http.request":
+                return
+            chunks.append(message.get("body", b""))
+            seen += len(chunks[-1])
+            if seen > limit:
+                return await _error(413, f"request body over {limit} bytes")(scope, receive, send)
+            if not message.get("more_body", False):
+                break
+        body, replayed = b"".join(chunks), False
 
-        try:
-            await self.app(scope, limited, send)
-        except _TooLarge as exc:  # only reached when raised outside FastAPI's handlers
-            await _error(413, exc.detail)(scope, receive, send)
+        async def replay():
+            nonlocal replayed
+            if not replayed:
+                replayed = True
+                return {"type": "http.request", "body": body, "more_body": False}
+            return await receive()
 
-
-class _TooLarge(HTTPException):
-    def __init__(self, limit: int):
-        super().__init__(413, f"request body over {limit} bytes")
-        self.limit = limit
+        await self.app(scope, replay, send)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -157,16 +157,17 @@ class Trainer:
             self._cond.notify_all()
 
     def _report(self, fraction: float) -> None:
+        """The fit's progress callback; raises Cancelled once close(cancel=True) was called."""
+        if self._cancel.is_set():
+            raise Cancelled("fit cancelled")
         fraction = min(max(float(fraction), 0.0), 1.0)
         with self._cond:
-            # write at most ~every 1 % or 0.5 s: the file is for humans and pollers
+            # write the file at most every 1 % or 0.5 s: it is for humans and pollers
             last = self._progress["fraction"]
             if fraction - last < 0.01 and time.time() - self._progress["updated"] < 0.5 and fraction < 1.0:
                 self._progress["fraction"] = fraction
                 return
         self._set(fraction=fraction)
-        if self._cancel.is_set():
-            raise Cancelled("fit cancelled")
 
     def _run(self) -> None:
         while True:

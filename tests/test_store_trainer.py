@@ -1,0 +1,133 @@
+"""Retrain job machinery: one fit at a time, a submit during a fit queues ONE refit, failures reported.
+
+The fit function here is a gate the test opens and closes, so the job's states can be observed at
+known moments; it writes a real checkpoint file. The detector's own fit is exercised in the slow test.
+"""
+from __future__ import annotations
+
+import json
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.tfod_store import TfodStore
+from app.trainer import Trainer, read_progress
+
+
+class GatedFit:
+    """Reports progress, waits for the test to release it, writes checkpoint N as JSON."""
+
+    def __init__(self, fail: bool = False, gate: bool = True):
+        self.gate = gate
+        self.release = threading.Event()
+        self.entered = threading.Event()
+        self.calls: list[int] = []      # number of images in E per call
+        self.fail = fail
+
+    def __call__(self, coco, image_root, checkpoint_dir: Path, progress, cancel):
+        self.calls.append(len(coco["images"]))
+        assert all((image_root / i["file_name"]).is_file() for i in coco["images"])
+        progress(0.5)
+        self.entered.set()
+        while not self.release.wait(0.01):
+            if cancel.is_set():
+                progress(0.5)           # the trainer turns a cancelled progress report into Cancelled
+        if self.gate:
+            self.release.clear()
+        if self.fail:
+            raise RuntimeError("loss is NaN")
+        version = len(self.calls)
+        (checkpoint_dir / f"v{version:04d}.json").write_text(json.dumps({"images": self.calls[-1]}))
+        progress(1.0)
+        return version
+
+
+def _store(tmp_path, n=1):
+    store = TfodStore(tmp_path / "store")
+    for k in range(n):
+        (i,) = store.add_failure(np.full((40, 60, 3), k, np.uint8), "find", "none", float(k))
+        store.annotate(i, [(5, 5, 30, 30, "cup")])
+    return store
+
+
+def _wait_for(cond, timeout=5.0):
+    ev = threading.Event()
+    for _ in range(int(timeout / 0.01)):
+        if cond():
+            return
+        ev.wait(0.01)
+    raise AssertionError("condition not reached")
+
+
+def test_fit_runs_in_background_and_reports_progress(tmp_path):
+    store = _store(tmp_path)
+    fit = GatedFit()
+    with Trainer(store, tmp_path / "ckpt", fit) as trainer:
+        assert trainer.progress()["state"] == "idle"
+        trainer.submit("first box")
+        assert fit.entered.wait(5)
+        p = trainer.progress()
+        assert p["state"] == "running" and p["fraction"] == 0.5 and p["examples"] == 1 and p["boxes"] == 1
+        assert read_progress(store.root)["state"] == "running"     # what another process sees
+        fit.release.set()
+        done = trainer.wait(5)
+    assert done["state"] == "done" and done["fraction"] == 1.0 and done["checkpoint_version"] == 1
+    assert (tmp_path / "ckpt" / "v0001.json").is_file()
+    assert read_progress(store.root)["checkpoint_version"] == 1 and done["training_seconds"] > 0
+
+
+def test_submit_during_fit_queues_one_refit_on_the_newer_examples(tmp_path):
+    store = _store(tmp_path)
+    fit = GatedFit()
+    with Trainer(store, tmp_path / "ckpt", fit) as trainer:
+        trainer.submit()
+        assert fit.entered.wait(5)
+        fit.entered.clear()
+        (i,) = store.add_failure(np.zeros((40, 60, 3), np.uint8), "servo", "jump", 1.0)
+        store.annotate(i, [(1, 1, 9, 9, "cup")])
+        for _ in range(3):                       # three submits while busy fold into one refit
+            assert trainer.submit()["queued"] is True
+        assert trainer.progress()["state"] == "running"
+        fit.release.set()
+        assert fit.entered.wait(5)               # the refit started by itself
+        assert trainer.progress()["job"] == 2
+        fit.release.set()
+        final = trainer.wait(5)
+    assert fit.calls == [1, 2] and final["checkpoint_version"] == 2 and final["queued"] is False
+
+
+def test_failed_fit_is_reported_and_the_job_keeps_serving(tmp_path):
+    store = _store(tmp_path)
+    fit = GatedFit(fail=True)
+    with Trainer(store, tmp_path / "ckpt", fit) as trainer:
+        trainer.submit()
+        assert fit.entered.wait(5)
+        fit.release.set()
+        p = trainer.wait(5)
+        assert p["state"] == "failed" and "loss is NaN" in p["error"]
+        fit.fail = False
+        trainer.submit()
+        assert fit.entered.wait(5)
+        fit.release.set()
+        assert trainer.wait(5)["state"] == "done"
+
+
+def test_nothing_to_learn_and_cancel(tmp_path):
+    empty = TfodStore(tmp_path / "empty")
+    with Trainer(empty, tmp_path / "c0", GatedFit()) as trainer:
+        trainer.submit()
+        p = trainer.wait(5)
+    assert p["state"] == "failed" and "nothing to learn" in p["error"]
+
+    store = _store(tmp_path)
+    fit = GatedFit()
+    trainer = Trainer(store, tmp_path / "c1", fit)
+    trainer.submit()
+    assert fit.entered.wait(5)
+    trainer.close(cancel=True, timeout=5)
+    assert read_progress(store.root)["state"] == "cancelled"
+    assert not list((tmp_path / "c1").glob("v*.json"))            # no checkpoint from a cancelled fit
+    with pytest.raises(RuntimeError, match="closed"):
+        trainer.submit()
