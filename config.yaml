@@ -100,6 +100,7 @@ grasp:
   lift_m: 0.2
   rotate_steps: 6           # views while rotating through rotate_rad
   max_missing: 3            # failure F: the detection is gone this many frames in a row
+  held_min_opening_m: 0.005 # after the lift, fingers further apart than this = held
 
 tfod:
   store_dir: runs/tfod
