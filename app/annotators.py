@@ -1,0 +1,163 @@
+"""Who draws the boxes for TFOD: the sim oracle (ground truth) or a person on the annotation page.
+
+`Annotator.annotate(image_ids, failure)` is awaited by the TFOD learner after a failure's images
+are in the store; it returns what was annotated. Both implementations book annotation the way the
+paper counts it: one image with task objects annotated per update, a click (7 s) per box, images
+without any object optionally added as true negatives.
+
+`OracleAnnotator` plays the person in simulation. It answers from the simulator's ground-truth
+boxes of each image's frame stamp (drivers.sim_services.SimServices: the only door to simulator
+state, which the mission code never sees). The simulator keeps a short frame history, so the app
+lets the oracle `remember(frame)` the ground truth of every frame the detector is run on.
+`HumanAnnotator` waits, without blocking the event loop, until a person has handled the images on
+the annotation page (app/annotation_server.py), which writes the same store.
+"""
+from __future__ import annotations
+
+import abc
+import asyncio
+import logging
+from collections import OrderedDict
+
+from behaviours.placement_labels import is_placement_label
+from behaviours.tfod import AnnotationResult
+
+log = logging.getLogger(__name__)
+
+
+class Annotator(abc.ABC):
+    @abc.abstractmethod
+    async def annotate(self, image_ids: list[int], failure) -> AnnotationResult:
+        """Annotate (some of) the failure images `image_ids` already in the store."""
+
+    def remember(self, frame) -> None:
+        """Called for every frame the detector sees (the oracle caches its ground truth)."""
+
+
+def task_labels(task: str, label: str, place_cfg) -> bool:
+    """Which objects count as task objects: placement targets for Place, everything else otherwise."""
+    placement = is_placement_label(label, place_cfg)
+    return placement if task == "place" else not placement
+
+
+class OracleAnnotator(Annotator):
+    """Annotates from simulator ground truth; books cfg.tfod.seconds_per_box per box."""
+
+    def __init__(self, store, sim_services, cfg, cache_size: int = 3000):
+        self.store = store
+        self.sim = sim_services
+        self.cfg = cfg
+        self.clicks = 0
+        self.seconds = 0.0
+        self._cache: OrderedDict[float, list] = OrderedDict()
+        self._cache_size = cache_size
+        self._pending: set[asyncio.Task] = set()
+        self.misses = 0
+
+    def remember(self, frame) -> None:
+        stamp = float(frame.stamp)
+        if stamp in self._cache:
+            return
+        task = asyncio.get_running_loop().create_task(self._fetch(stamp))
+        self._pending.add(task)
+        task.add_done_callback(self._pending.discard)
+
+    async def _fetch(self, stamp: float) -> list | None:
+        try:
+            result = await asyncio.to_thread(self.sim.boxes, stamp, "hand")
+        except Exception as exc:
+            self.misses += 1
+            log.debug("oracle: no ground truth for stamp %.3f: %s", stamp, exc)
+            return None
+        boxes = list(result.boxes)
+        self._cache[stamp] = boxes
+        while len(self._cache) > self._cache_size:
+            self._cache.popitem(last=False)
+        return boxes
+
+    async def _truth(self, stamp: float) -> list | None:
+        if self._pending:
+            await asyncio.gather(*list(self._pending), return_exceptions=True)
+        if stamp in self._cache:
+            return self._cache[stamp]
+        return await self._fetch(stamp)
+
+    def _task_boxes(self, truth: list, task: str) -> list[tuple]:
+        min_visible = self.cfg.mission.oracle_min_visible
+        out = []
+        for b in truth:
+            label, box = _field(b, "label"), _field(b, "box")
+            vis = float(_field(b, "visible_fraction", 1.0))
+            if vis < min_visible or not task_labels(task, label, self.cfg.place):
+                continue
+            x1, y1, x2, y2 = (float(v) for v in box)
+            if x2 - x1 < 2 or y2 - y1 < 2:
+                continue
+            out.append((x1, y1, x2, y2, label))
+        return out
+
+    def _any_object(self, truth: list) -> bool:
+        min_visible = self.cfg.mission.oracle_min_visible
+        return any(_field(b, "kind", "object") != "support" and float(_field(b, "visible_fraction", 1.0)) >= min_visible
+                   for b in truth)
+
+    async def annotate(self, image_ids: list[int], failure) -> AnnotationResult:
+        per_update = self.cfg.tfod.images_per_update
+        annotated, negatives, boxes_drawn = [], [], 0
+        for image_id in image_ids:
+            entry = self.store.image(image_id)
+            truth = await self._truth(float(entry["stamp"]))
+            if truth is None:
+                continue                                   # stamp too old for the sim's history: left pending
+            boxes = self._task_boxes(truth, failure.task)
+            if boxes and len(annotated) < per_update:
+                await asyncio.to_thread(self.store.annotate, image_id, boxes,
+                                        self.cfg.tfod.seconds_per_box * len(boxes))
+                annotated.append(image_id)
+                boxes_drawn += len(boxes)
+            elif not self._any_object(truth) and self.cfg.tfod.add_negatives:   # nothing in view: true negative
+                await asyncio.to_thread(self.store.mark_negative, image_id, 0.0)
+                negatives.append(image_id)
+        seconds = self.cfg.tfod.seconds_per_box * boxes_drawn
+        self.clicks += boxes_drawn
+        self.seconds += seconds
+        log.info("oracle: %s failure -> %d annotated (%d boxes), %d negative, %d left pending",
+                 failure.task, len(annotated), boxes_drawn, len(negatives),
+                 len(image_ids) - len(annotated) - len(negatives))
+        return AnnotationResult(annotated=annotated, negatives=negatives, boxes=boxes_drawn, seconds=seconds)
+
+
+class HumanAnnotator(Annotator):
+    """Waits on the store until a person annotated one of the images or handled all of them."""
+
+    def __init__(self, store, poll_s: float = 0.5, timeout_s: float | None = None):
+        self.store = store
+        self.poll_s = poll_s
+        self.timeout_s = timeout_s
+
+    async def annotate(self, image_ids: list[int], failure) -> AnnotationResult:
+        ids = [int(i) for i in image_ids]
+        log.info("waiting for annotation of %s failure images %s on the annotation page", failure.task, ids)
+        loop = asyncio.get_running_loop()
+        deadline = None if self.timeout_s is None else loop.time() + self.timeout_s
+        version = -1
+        while True:
+            if self.store.version != version:
+                version = self.store.version
+                entries = [self.store.image(i) for i in ids]
+                annotated = [e["id"] for e in entries if e["state"] == "annotated"]
+                done = all(e["state"] != "pending" for e in entries)
+                if annotated or done:
+                    negatives = [e["id"] for e in entries if e["state"] == "negative"]
+                    boxes = sum(len(self.store.boxes(i)) for i in annotated)
+                    seconds = sum(float(e.get("seconds") or 0.0) for e in entries if e["state"] != "pending")
+                    return AnnotationResult(annotated=annotated, negatives=negatives, boxes=boxes, seconds=seconds)
+            if deadline is not None and loop.time() > deadline:
+                raise asyncio.TimeoutError(f"no annotation of images {ids} within {self.timeout_s} s")
+            await asyncio.sleep(self.poll_s)
+
+
+def _field(obj, name, default=None):
+    if isinstance(obj, dict):
+        return obj.get(name, default)
+    return getattr(obj, name, default)

@@ -1,0 +1,86 @@
+"""Scores a simulated mission's stages against the simulator (the mission itself never sees this).
+
+The mission emits stage events (found, servoed, depth, closed, grasped, placed) with the object's
+label; this scorer, which may read simulator state through drivers.sim_services.SimServices,
+checks each against ground truth at that moment:
+- servoed: the object's ground-truth box centre is within 2x the servo tolerance of s*;
+- depth (the VOSVS criterion, checked when the gripper closes): the fingers close on the object
+  (it is between them or touched by both) and touch no support;
+- grasped: the simulator reports the object held after the lift;
+- placed: the object rests inside a bin's footprint after release.
+"""
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+class MissionScorer:
+    def __init__(self, sim_services, cfg):
+        self.sim = sim_services
+        self.cfg = cfg
+        self.scores: dict[str, dict] = {}
+        self.errors = 0
+
+    def _rec(self, label: str) -> dict:
+        return self.scores.setdefault(label, {"found": False, "servoed": False, "depth": False,
+                                              "grasped": False, "placed": False})
+
+    def _ids(self, label: str) -> tuple[list[int], list[int], list]:
+        poses = self.sim.object_poses()
+        ids = [o.id for o in poses.objects if o.label == label]
+        supports = [o.id for o in poses.objects if o.kind == "support"]
+        return ids, supports, poses.objects
+
+    async def on_event(self, stage: str, label: str) -> None:
+        try:
+            await asyncio.to_thread(self._score, stage, label)
+        except Exception as exc:   # scoring must never stop the mission
+            self.errors += 1
+            log.warning("scorer: %s %s: %s", stage, label, exc)
+
+    def _score(self, stage: str, label: str) -> None:
+        rec = self._rec(label)
+        if stage == "found":
+            ids, _, _ = self._ids(label)
+            rec["found"] = rec["found"] or bool(ids)
+        elif stage == "servoed":
+            fb = self.sim.boxes(None, "hand")
+            s_star = np.asarray(self.cfg.servo.s_star)
+            for b in fb.boxes:
+                if b.label == label:
+                    c = np.array([(b.box[0] + b.box[2]) / 2, (b.box[1] + b.box[3]) / 2])
+                    if np.linalg.norm(c - s_star) <= 2 * self.cfg.servo.tolerance_depth_px:
+                        rec["servoed"] = True
+        elif stage == "closed":
+            ids, supports, _ = self._ids(label)
+            c = self.sim.contacts()
+            on_object = any(i in c.between_fingers or (i in c.left_finger and i in c.right_finger) for i in ids)
+            hit_support = any(s in c.left_finger or s in c.right_finger for s in supports)
+            rec["depth"] = rec["depth"] or (on_object and not hit_support)
+            rec["closed_on_object"] = on_object
+            rec["hit_support"] = hit_support
+        elif stage == "grasped":
+            ids, _, _ = self._ids(label)
+            rec["grasped"] = rec["grasped"] or self.sim.contacts().held in ids
+        elif stage == "placed":
+            time.sleep(1.0)        # let it fall
+            ids, _, objects = self._ids(label)
+            bins = [o for o in objects if o.kind == "bin"]
+            for o in objects:
+                if o.id in ids:
+                    for b in bins:
+                        dx, dy = abs(o.position[0] - b.position[0]), abs(o.position[1] - b.position[1])
+                        if dx <= b.size[0] / 2 and dy <= b.size[1] / 2:
+                            rec["placed"] = True
+
+    def summary(self) -> dict:
+        n = len(self.scores)
+        rate = {s: (sum(1 for r in self.scores.values() if r.get(s)) / n if n else None)
+                for s in ("found", "servoed", "depth", "grasped", "placed")}
+        return {"objects": self.scores, "rates": rate, "errors": self.errors}

@@ -1,0 +1,131 @@
+"""A py_trees leaf whose work is an asyncio task: the lifecycle the mission's leaves share.
+
+`setup` receives the mission services (driver, perception, config) once; `initialise` starts the
+motion coroutine `run()` as an asyncio task; `update` only polls it (RUNNING until done, then
+SUCCESS, or FAILURE keeping a `TaskFailure` for the TFOD decorator); `terminate` cancels a task
+that is still running and stops the robot. Leaves never block the event loop, so the runner keeps
+ticking once per hand-camera frame while the robot moves.
+"""
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+
+import py_trees
+from py_trees.common import Access, Status
+
+from behaviours import keys
+from behaviours.failure import TaskAborted, TaskFailure
+
+log = logging.getLogger(__name__)
+
+
+class AsyncTask(py_trees.behaviour.Behaviour):
+    """Base leaf: subclasses implement `async run()` (return normally = SUCCESS)."""
+
+    task_name = "task"         # TFOD task this leaf belongs to
+    reads: tuple[str, ...] = ()
+    writes: tuple[str, ...] = ()
+
+    def __init__(self, name: str):
+        super().__init__(name=name)
+        self.bb = self.attach_blackboard_client(name=name, namespace=keys.NAMESPACE)
+        for key in self.reads:
+            self.bb.register_key(key=key, access=Access.READ)
+        for key in set(self.writes) | {keys.LOG}:
+            self.bb.register_key(key=key, access=Access.WRITE)
+        self.services = None
+        self.failure: TaskFailure | None = None
+        self.error: BaseException | None = None
+        self._task: asyncio.Task | None = None
+        self._started = 0.0
+
+    # -- py_trees lifecycle ----------------------------------------------------------------
+    def setup(self, **kwargs) -> None:
+        services = kwargs.get("services")
+        if services is None:
+            raise ValueError(f"{self.name}: setup needs services=MissionServices(...)")
+        self.services = services
+
+    def initialise(self) -> None:
+        if self.services is None:
+            raise RuntimeError(f"{self.name}: initialise before setup (call tree.setup(services=...))")
+        self.failure = None
+        self.error = None
+        self._started = time.monotonic()
+        self._task = asyncio.get_running_loop().create_task(self._guarded(), name=self.name)
+
+    def update(self) -> Status:
+        task = self._task
+        if task is None:
+            return Status.INVALID
+        if not task.done():
+            return Status.RUNNING
+        self._book_time()
+        if task.cancelled():
+            return Status.FAILURE
+        exc = task.exception()
+        if exc is None:
+            return Status.SUCCESS
+        if isinstance(exc, TaskFailure):
+            self.failure = exc
+            log.info("%s: failure criterion: %s", self.name, exc.reason)
+        elif isinstance(exc, TaskAborted):
+            self.error = exc
+            log.info("%s: %s", self.name, exc)
+        else:
+            self.error = exc
+            log.error("%s: %s: %s", self.name, type(exc).__name__, exc, exc_info=exc)
+        return Status.FAILURE
+
+    def terminate(self, new_status: Status) -> None:
+        task = self._task
+        if task is not None and not task.done():
+            task.cancel()
+            self._book_time()
+            driver = getattr(self.services, "driver", None)
+            if driver is not None:
+                asyncio.get_running_loop().create_task(driver.stop())
+        self._task = None
+
+    # -- helpers for subclasses ------------------------------------------------------------
+    async def run(self) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    async def _guarded(self) -> None:
+        try:
+            await self.run()
+        except asyncio.CancelledError:
+            raise
+        except (TaskFailure, TaskAborted):
+            await self._safe_stop()
+            raise
+        except BaseException:
+            await self._safe_stop()
+            raise
+
+    async def _safe_stop(self) -> None:
+        try:
+            await self.services.driver.stop()
+        except Exception as exc:  # the robot may be gone; the original error matters more
+            log.warning("%s: stop after failure failed: %s", self.name, exc)
+
+    def _book_time(self) -> None:
+        if self._started:
+            mission_log = self.bb.get(keys.LOG) if self.bb.exists(keys.LOG) else None
+            if mission_log is not None:
+                mission_log.add_robot_time(time.monotonic() - self._started)
+            self._started = 0.0
+
+    @property
+    def cfg(self):
+        return self.services.cfg
+
+    @property
+    def driver(self):
+        return self.services.driver
+
+    @property
+    def mission_log(self):
+        return self.bb.get(keys.LOG)

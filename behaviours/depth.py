@@ -1,0 +1,78 @@
+"""Depth: advance the camera toward the object, re-estimating its depth from every detection.
+
+While the camera moves along its optical axis (and keeps the object centred with the learned
+servo control), each detection with its kinematic camera pose is added to models/depth.py's
+ActiveDepthEstimator (Box_LS; the latest estimate per 0.05 m of motion is kept). Done when the
+estimate is within 0.2 m; the median of the kept estimates is the depth used for grasping.
+Failure F: the detection disappears (depth.max_missing frames in a row) -> the last image is saved.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from behaviours import keys
+from behaviours.async_task import AsyncTask
+from behaviours.failure import TaskAborted
+from behaviours.servo import servo_to
+from models.depth import ActiveDepthEstimator, CannotEstimate
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class DepthResult:
+    depth_m: float                 # median estimate along the optical axis of `camera_pose`
+    camera_pose: np.ndarray        # the camera pose the depth refers to
+    n_estimates: int
+
+
+def box_xywh(box) -> list[float]:
+    x1, y1, x2, y2 = box
+    return [(x1 + x2) / 2.0, (y1 + y2) / 2.0, x2 - x1, y2 - y1]
+
+
+class Depth(AsyncTask):
+    task_name = "depth"
+    reads = (keys.LPLUS, keys.TARGET)
+    writes = (keys.DEPTH,)
+
+    async def run(self) -> None:
+        target = self.bb.get(keys.TARGET)
+        if target is None:
+            raise TaskAborted("depth", "no target on the blackboard")
+        cfg = self.cfg
+        estimator = ActiveDepthEstimator.from_config(cfg)
+        start = {}
+        last_pose = {}
+
+        def on_detection(frame, box) -> bool:
+            pose = np.asarray(frame.camera_pose, dtype=float)
+            start.setdefault("pose", pose)
+            last_pose["pose"] = pose
+            if box is not None:
+                estimator.add(box_xywh(box), pose)
+            travelled = float(np.linalg.norm(pose[:3, 3] - start["pose"][:3, 3]))
+            if travelled > cfg.depth.max_travel_m:
+                raise TaskAborted("depth", f"advanced {travelled:.2f} m without reaching {cfg.depth.stop_m} m")
+            return estimator.done
+
+        await servo_to(self, target.label, cfg.servo.s_star, cfg.servo.tolerance_depth_px, "depth",
+                       start=target.centre, extra_twist=[0.0, 0.0, cfg.depth.speed_m_s, 0.0, 0.0, 0.0],
+                       on_detection=on_detection, max_missing=cfg.depth.max_missing)
+        pose = self.driver_camera_pose(last_pose.get("pose"))
+        result = estimator.grasp_depth(pose)
+        if isinstance(result, CannotEstimate):
+            raise TaskAborted("depth", f"cannot estimate depth: {result.reason}")
+        self.bb.set(keys.DEPTH, DepthResult(depth_m=float(result.depth_m), camera_pose=pose,
+                                            n_estimates=int(result.n_observations)))
+        log.info("%s: %s at %.3f m (median of %d)", self.name, target.label, result.depth_m, result.n_observations)
+        self.mission_log.mark(target.label, "depth")
+        ev = self.services.emit("depth", target.label)
+        if ev is not None and hasattr(ev, "__await__"):
+            await ev
+
+    def driver_camera_pose(self, fallback):
+        return np.asarray(fallback, dtype=float)

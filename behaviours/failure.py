@@ -1,0 +1,61 @@
+"""What a detection-based task hands to TFOD when its failure criterion F fires.
+
+A task raises `TaskFailure` from its motion coroutine; the leaf keeps it and returns FAILURE; the
+TFOD decorator above it reads it, saves the images I_F and starts learning. A task that fails for
+a reason that is not a detection failure (the gripper closed on nothing, the robot timed out)
+raises `TaskAborted`: no example is made, the mission simply retries from Find.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+TASKS = ("find", "servo", "depth", "grasp", "place")
+
+
+@dataclass(frozen=True)
+class FailureImage:
+    """One saved failure image I_F with the robot state it was taken in."""
+
+    image: np.ndarray            # HxWx3 uint8 RGB
+    stamp: float                 # robot time of the exposure
+    camera_pose: np.ndarray      # 4x4 camera -> odom
+
+
+class TaskFailure(Exception):
+    """A task's failure criterion F fired: `images` are I_F, `labels` the labels the task wanted."""
+
+    def __init__(self, task: str, reason: str, images: list[FailureImage], labels: tuple[str, ...] = ()):
+        if task not in TASKS:
+            raise ValueError(f"unknown task {task!r}; expected one of {TASKS}")
+        if not images:
+            raise ValueError(f"{task}: a failure must save at least one image")
+        super().__init__(f"{task} failed: {reason}")
+        self.task = task
+        self.reason = reason
+        self.images = list(images)
+        self.labels = tuple(labels)
+
+
+class TaskAborted(Exception):
+    """The task failed without a detection failure (no TFOD example); retry from Find."""
+
+    def __init__(self, task: str, reason: str):
+        super().__init__(f"{task} aborted: {reason}")
+        self.task = task
+        self.reason = reason
+
+
+@dataclass
+class LearningOutcome:
+    """What one TFOD update did: examples added per state, and whether D was re-fitted."""
+
+    task: str
+    reason: str
+    image_ids: list = field(default_factory=list)
+    annotated: int = 0           # images annotated with boxes (positive examples)
+    negatives: int = 0           # images added as true negatives
+    boxes: int = 0               # clicks
+    refitted: bool = False
+    detector_version: int | None = None

@@ -1,0 +1,94 @@
+"""Find: a sweep of n kinematic poses, one image each, until a task label is detected.
+
+Pose 0 is the named find pose (arm looking down at the floor); every further pose turns the base by
+`find.yaw_step_rad`, so n poses look all around the robot. Failure F: all n images without a
+detection -> every image is saved (I_F = all n). In sentry mode F is discontinued: an empty sweep is
+not a false negative, just nothing to do (TaskAborted, no example).
+
+Pick Find looks for every learned class except placement labels and skipped (placed / given up)
+labels, and ignores objects lying inside a detected placement target (already tidied). Placement
+Find looks for the labels of the current placement variant.
+"""
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from behaviours import keys
+from behaviours.async_task import AsyncTask
+from behaviours.failure import TaskAborted, TaskFailure
+from behaviours.placement_labels import is_placement_label, placement_labels_for
+from behaviours.target import Target, box_centre, failure_image, inside
+
+log = logging.getLogger(__name__)
+
+
+class Find(AsyncTask):
+    reads = (keys.SKIP_LABELS, keys.HOLDING)
+    writes = (keys.TARGET, keys.PLACEMENT)
+
+    def __init__(self, name: str = "Find", placement: bool = False, sentry: bool = False,
+                 variant: str | None = None):
+        super().__init__(name)
+        self.placement = placement
+        self.sentry = sentry
+        self.variant = variant
+        self.task_name = "place" if placement else "find"
+
+    def wanted_labels(self) -> list[str]:
+        classes = self.services.perception.classes
+        cfg = self.cfg
+        if self.placement:
+            holding = self.bb.get(keys.HOLDING)
+            return placement_labels_for(self.variant or cfg.place.variant, classes, holding, cfg.place)
+        skip = self.bb.get(keys.SKIP_LABELS) or {}
+        return [c for c in classes if not is_placement_label(c, cfg.place) and c not in skip]
+
+    async def move_to_sweep_pose(self, i: int) -> None:
+        cfg = self.cfg.find
+        if i == 0:
+            await self.driver.go_to_pose(cfg.pose)
+        else:
+            await self.driver.move_base_relative(0.0, 0.0, cfg.yaw_step_rad)
+
+    async def run(self) -> None:
+        cfg = self.cfg
+        images = []
+        s_star = np.asarray(cfg.servo.s_star, dtype=float)
+        for i in range(cfg.find.n_poses):
+            await self.move_to_sweep_pose(i)
+            await self.driver.stop()
+            after = self.driver.joint_state().stamp
+            frame = await self.driver.latest_frame("hand", newer_than=after, timeout=cfg.robot.frame_timeout_s)
+            labels = self.wanted_labels()
+            dets = await self.services.perception.detect(frame, None)
+            candidates = [d for d in dets if d.label in labels]
+            if not self.placement:
+                bins = [d.box for d in dets if is_placement_label(d.label, cfg.place)]
+                candidates = [d for d in candidates if not any(inside(box_centre(d.box), b) for b in bins)]
+            if candidates:
+                best = min(candidates, key=lambda d: float(np.abs(box_centre(d.box) - s_star).sum()))
+                target = Target(label=best.label, box=tuple(map(float, best.box)), score=float(best.score),
+                                stamp=frame.stamp, camera_pose=np.asarray(frame.camera_pose))
+                if self.placement:
+                    self.bb.set(keys.PLACEMENT, target)
+                else:
+                    self.bb.set(keys.TARGET, target)
+                    self.mission_log.current = target.label
+                    rec = self.mission_log.obj(target.label)
+                    rec.attempts += 1
+                    self.mission_log.mark(target.label, "found")
+                    await _maybe(self.services.emit("found", target.label))
+                log.info("%s: %s at pose %d (score %.2f)", self.name, best.label, i, best.score)
+                return
+            images.append(failure_image(frame))
+        if self.sentry:
+            raise TaskAborted(self.task_name, f"nothing in {len(images)} views (sentry mode)")
+        raise TaskFailure(self.task_name, f"no detection in all {len(images)} find images", images,
+                          labels=tuple(self.wanted_labels()))
+
+
+async def _maybe(value) -> None:
+    if value is not None and hasattr(value, "__await__"):
+        await value

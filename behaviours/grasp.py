@@ -1,0 +1,117 @@
+"""Grasp: active grasp planning from detection, a force grasp, a lift and a success check.
+
+The camera moves 0.16 m above the estimated depth, servos the object under the gripper (5 px),
+rotates about the gripper's approach axis through pi/2 collecting boxes, and models/grasp.py picks
+the angle with the narrowest box side (an antipodal grasp at the box centre). The open gripper is
+turned to it, lowered to the estimated depth, closed with force, lifted; the grasp succeeded if the
+fingers stay apart. Failure F: the detection disappears -> the last image is saved. A grasp that
+closes on nothing is no detection failure (TaskAborted: retry from Find, no example).
+
+Where the gripper is relative to the camera comes from the robot description (drivers/kinematics).
+"""
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from behaviours import keys
+from behaviours.async_task import AsyncTask
+from behaviours.failure import TaskAborted, TaskFailure
+from behaviours.servo import servo_to
+from behaviours.target import box_centre, failure_image
+from drivers import kinematics
+from models import grasp as grasp_model
+
+log = logging.getLogger(__name__)
+
+
+def grasp_offset_in_camera() -> np.ndarray:
+    """The grasp centre (between the fingertips) in the hand-camera frame, from the robot description."""
+    q = kinematics.pose_joints("find_floor")
+    cam = kinematics.link_pose("hand_camera_frame", q, np.eye(4))
+    grip = kinematics.link_pose("hand_grasp_frame", q, np.eye(4))
+    return (np.linalg.inv(cam) @ grip)[:3, 3]
+
+
+def gripper_pixel(offset: np.ndarray, depth_m: float, cam) -> np.ndarray:
+    """Pixel where the gripper's approach axis meets the plane at `depth_m` (pinhole projection)."""
+    return np.array([cam.cx + cam.fx * offset[0] / depth_m, cam.cy + cam.fy * offset[1] / depth_m])
+
+
+def rotation_about_axis(angle: float, axis_point: np.ndarray) -> np.ndarray:
+    """Camera displacement (t, rotvec) that turns the camera by `angle` about the optical-axis-parallel
+    line through `axis_point` (the gripper axis), so an object under the gripper stays under it."""
+    r = Rotation.from_rotvec([0.0, 0.0, angle])
+    p = np.array([axis_point[0], axis_point[1], 0.0])
+    t = p - r.apply(p)
+    return np.concatenate([t, [0.0, 0.0, angle]])
+
+
+class Grasp(AsyncTask):
+    task_name = "grasp"
+    swap_guard = True
+    reads = (keys.LPLUS, keys.TARGET, keys.DEPTH)
+    writes = (keys.HOLDING,)
+
+    async def run(self) -> None:
+        target = self.bb.get(keys.TARGET)
+        depth = self.bb.get(keys.DEPTH)
+        if target is None or depth is None:
+            raise TaskAborted("grasp", "no target or depth on the blackboard")
+        cfg, driver, label = self.cfg, self.driver, target.label
+        cam = cfg.robot.hand_camera
+        offset = grasp_offset_in_camera()
+        await driver.open_gripper()
+        # 1. camera above_m above the estimated depth
+        made = await driver.move_camera_by(np.array([0, 0, depth.depth_m - cfg.grasp.above_m, 0, 0, 0]))
+        d = depth.depth_m - float(made[2])
+        # 2. servo the object under the gripper
+        s_grip = gripper_pixel(offset, d, cam)
+        await servo_to(self, label, s_grip, cfg.servo.tolerance_grasp_px, "grasp", start=s_grip,
+                       max_missing=cfg.grasp.max_missing)
+        # 3. rotate through pi/2 about the gripper axis, keeping every view's box
+        views = []
+        step = cfg.grasp.rotate_rad / cfg.grasp.rotate_steps
+        angle, missing, frame = 0.0, 0, None
+        for i in range(cfg.grasp.rotate_steps + 1):
+            if i:
+                made = await driver.move_camera_by(rotation_about_axis(step, offset))
+                angle += float(made[5])
+            frame = await driver.latest_frame("hand", newer_than=driver.joint_state().stamp,
+                                              timeout=cfg.robot.frame_timeout_s)
+            dets = await self.services.perception.detect(frame, [label])
+            if not dets:
+                missing += 1
+                if missing >= cfg.grasp.max_missing:
+                    raise TaskFailure("grasp", f"{label} not detected while rotating", [failure_image(frame)],
+                                      labels=(label,))
+                continue
+            missing = 0
+            box = min(dets, key=lambda det: float(np.abs(box_centre(det.box) - s_grip).sum())).box
+            views.append((angle, tuple(float(v) for v in box)))
+        plan = grasp_model.plan_grasp(views, depth_m=d, fx=cam.fx, fy=cam.fy,
+                                      max_opening_m=cfg.robot.gripper.max_opening_m)
+        if isinstance(plan, grasp_model.NotGraspable):
+            raise TaskAborted("grasp", f"not graspable: {plan.reason}")
+        # 4. align the open gripper with the narrowest side, lower to the depth, close with force, lift
+        await driver.move_camera_by(rotation_about_axis(plan.gripper_angle - angle, offset))
+        await driver.move_camera_by(np.array([0, 0, d - offset[2], 0, 0, 0]))
+        result = await driver.grasp(cfg.robot.gripper.grasp_force_n)
+        await self._emit("closed", label)
+        await driver.move_camera_by(np.array([0, 0, -cfg.grasp.lift_m, 0, 0, 0]))
+        opening = kinematics.gripper_opening_m(driver.joint_state().position.get("hand_motor_joint", 0.0))
+        if not result.held or opening < cfg.grasp.held_min_opening_m:
+            await driver.open_gripper()
+            raise TaskAborted("grasp", f"fingers closed on nothing (opening {opening * 1000:.0f} mm)")
+        self.bb.set(keys.HOLDING, label)
+        self.mission_log.mark(label, "grasped")
+        await self._emit("grasped", label)
+        log.info("%s: holding %s (opening %.0f mm)", self.name, label, opening * 1000)
+
+    async def _emit(self, stage: str, label: str) -> None:
+        ev = self.services.emit(stage, label)
+        if ev is not None and hasattr(ev, "__await__"):
+            await ev

@@ -1,0 +1,14 @@
+"""Blackboard keys the mission's leaves share (registered per leaf with READ/WRITE access).
+
+One namespace, `/mission`; each key is written by one kind of leaf and read by the next ones.
+"""
+NAMESPACE = "/mission"
+
+TARGET = "target"                  # Target found by Find: label, box, frame (pick objects)
+PLACEMENT = "placement"            # Target found by the placement Find (bin / person)
+LPLUS = "lplus"                    # learned 6x2 pseudoinverse feature Jacobian L+ (numpy)
+DEPTH = "depth"                    # DepthResult: median depth for grasping and the camera pose it refers to
+HOLDING = "holding"                # label of the object in the gripper, or None
+SCENE_CLEAR = "scene_clear"        # Find saw nothing and the annotator found no task object in its images
+SKIP_LABELS = "skip_labels"        # labels not to pick again (placed, or given up after repeated failures)
+LOG = "log"                        # MissionLog: per-object outcome and counters (app reads it for the report)

@@ -1,0 +1,59 @@
+"""The mission's own account of what happened to each object, and where robot time went.
+
+Leaves record stage outcomes per object label ("found", "servoed", ...) as the robot believes them;
+the app turns this into the report (and, in simulation, a scorer checks the same stages against the
+simulator). Robot seconds are the wall time task leaves spend moving the robot, excluding time spent
+waiting for annotation and training.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+STAGES = ("found", "servoed", "depth", "grasped", "placed")
+
+
+@dataclass
+class ObjectRecord:
+    name: str
+    found: bool = False
+    servoed: bool = False
+    depth: bool = False
+    grasped: bool = False
+    placed: bool = False
+    attempts: int = 0
+    robot_seconds: float = 0.0
+    first_seen_wall: float = field(default_factory=time.monotonic)
+    done_wall: float | None = None
+
+    def as_report(self) -> dict:
+        out = {s: bool(getattr(self, s)) for s in STAGES}
+        out.update(name=self.name, attempts=self.attempts, robot_seconds=round(self.robot_seconds, 2))
+        out["wall_seconds"] = None if self.done_wall is None else round(self.done_wall - self.first_seen_wall, 2)
+        return out
+
+
+@dataclass
+class MissionLog:
+    objects: dict[str, ObjectRecord] = field(default_factory=dict)
+    robot_seconds: float = 0.0
+    training_seconds: float = 0.0
+    updates: list = field(default_factory=list)      # LearningOutcome per TFOD update
+    events: list = field(default_factory=list)       # (wall time, event, label) for scorers and the monitor
+    current: str | None = None                       # label being manipulated
+
+    def obj(self, label: str) -> ObjectRecord:
+        if label not in self.objects:
+            self.objects[label] = ObjectRecord(name=label)
+        return self.objects[label]
+
+    def mark(self, label: str, stage: str) -> None:
+        if stage not in STAGES:
+            raise ValueError(f"unknown stage {stage!r}")
+        setattr(self.obj(label), stage, True)
+        self.events.append((time.monotonic(), stage, label))
+
+    def add_robot_time(self, seconds: float) -> None:
+        self.robot_seconds += seconds
+        if self.current is not None:
+            self.obj(self.current).robot_seconds += seconds

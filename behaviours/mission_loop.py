@@ -1,0 +1,102 @@
+"""The mission's outer loop: pick-and-place one object per pass, retry from Find after failures.
+
+`MissionLoop` re-runs its child (Find -> Servo -> Depth -> Grasp -> Place) until the TFOD Find
+decorator reports the scene clear. A pass that ends in SUCCESS finished one object; a pass that ends
+in FAILURE is retried from Find (after a TFOD update the detector is better; after a non-detection
+failure the robot simply tries again), and an object that fails `max_attempts` passes in a row without a
+TFOD update (or `max_passes_per_object` passes in all) is skipped, so one unreachable object cannot
+stall the mission.
+
+In sentry mode (`sentry_period_s` set) nothing ever ends the loop: when Find sees nothing the loop
+waits the sentry period (RUNNING, without ticking the child) before looking again.
+"""
+from __future__ import annotations
+
+import logging
+import time
+
+import py_trees
+from py_trees.common import Access, Status
+
+from behaviours import keys
+
+log = logging.getLogger(__name__)
+
+
+class MissionLoop(py_trees.decorators.Decorator):
+    def __init__(self, child: py_trees.behaviour.Behaviour, max_attempts: int = 3,
+                 max_passes_per_object: int = 12, sentry_period_s: float | None = None,
+                 name: str = "MissionLoop"):
+        super().__init__(name=name, child=child)
+        self.max_attempts = max_attempts
+        self.max_passes_per_object = max_passes_per_object
+        self.sentry_period_s = sentry_period_s
+        self.bb = self.attach_blackboard_client(name=name, namespace=keys.NAMESPACE)
+        for key in (keys.SCENE_CLEAR, keys.SKIP_LABELS, keys.LOG, keys.TARGET, keys.HOLDING):
+            self.bb.register_key(key=key, access=Access.WRITE)
+        self.passes = 0
+        self.picked = 0
+        self._failures_in_row: dict[str, int] = {}
+        self._wait_until = 0.0
+
+    def tick(self):
+        if self._wait_until and time.monotonic() < self._wait_until:
+            self.status = Status.RUNNING
+            yield self
+            return
+        self._wait_until = 0.0
+        yield from super().tick()
+
+    def update(self) -> Status:
+        status = self.decorated.status
+        if status == Status.RUNNING:
+            return Status.RUNNING
+        if status == Status.INVALID:
+            return Status.RUNNING
+        self.passes += 1
+        mission_log = self.bb.get(keys.LOG)
+        label = mission_log.current
+        if status == Status.SUCCESS:
+            self.picked += 1
+            if label is not None:
+                rec = mission_log.obj(label)
+                rec.done_wall = time.monotonic()
+                self._skip(label, "done")
+                self._failures_in_row.pop(label, None)
+            mission_log.current = None
+            self.bb.set(keys.TARGET, None)
+            return Status.RUNNING
+        # FAILURE
+        if self.bb.get(keys.SCENE_CLEAR):
+            if self.sentry_period_s is None:
+                log.info("%s: scene clear after %d passes, %d objects", self.name, self.passes, self.picked)
+                return Status.SUCCESS
+            self.bb.set(keys.SCENE_CLEAR, False)
+        if label is not None:
+            rec = mission_log.obj(label)
+            learned = self._learned_last_pass()
+            n = self._failures_in_row.get(label, 0) + (0 if learned else 1)
+            self._failures_in_row[label] = n
+            if n >= self.max_attempts or rec.attempts >= self.max_passes_per_object:
+                log.warning("%s: %s failed %d passes without learning (%d attempts); skipping it",
+                            self.name, label, n, rec.attempts)
+                self._skip(label, "given up")
+                mission_log.current = None
+        if self.sentry_period_s is not None and self.bb.get(keys.TARGET) is None:
+            self._wait_until = time.monotonic() + self.sentry_period_s
+        self.bb.set(keys.TARGET, None)
+        return Status.RUNNING
+
+    def _learned_last_pass(self) -> bool:
+        """A pass that ended in a TFOD update is progress, not a failed attempt."""
+        for node in self.decorated.iterate():
+            outcome = getattr(node, "last_outcome", None)
+            if outcome is not None and getattr(node, "_consumed", None) is not outcome:
+                node._consumed = outcome
+                return True
+        return False
+
+    def _skip(self, label: str, why: str) -> None:
+        skip = dict(self.bb.get(keys.SKIP_LABELS) or {})
+        skip[label] = why
+        self.bb.set(keys.SKIP_LABELS, skip)

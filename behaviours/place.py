@@ -1,0 +1,81 @@
+"""Place: a second Find with placement labels, move there, release — one subtree per variant.
+
+Variants (hot-swappable at run time, app/hot_swap.py):
+- `bin`: any learned bin label; `moving-bin`: the same, re-found for every placement (the bin may
+  have moved since; nothing about its last location is reused — which `bin` does not reuse either,
+  so the two differ only in name and labels logged); `bin-by-colour`: the bin whose colour word
+  matches the held object's label (cup_red -> bin_red); `person`: the `person` label.
+The placement Find's failure criterion is TFOD's Place example (bins are learned like objects).
+After the target is found the robot servos it under the gripper and opens the gripper.
+"""
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import py_trees
+
+from behaviours import keys
+from behaviours.async_task import AsyncTask
+from behaviours.failure import TaskAborted
+from behaviours.find import Find
+from behaviours.grasp import grasp_offset_in_camera, gripper_pixel
+from behaviours.placement_labels import VARIANTS
+from behaviours.servo import servo_to
+from behaviours.tfod import TfodOnFailure
+
+log = logging.getLogger(__name__)
+
+
+class GoToPlacement(AsyncTask):
+    """Servo the placement target under the gripper (place.tolerance_px)."""
+
+    task_name = "place"
+    swap_guard = True
+    reads = (keys.LPLUS, keys.PLACEMENT)
+
+    async def run(self) -> None:
+        placement = self.bb.get(keys.PLACEMENT)
+        if placement is None:
+            raise TaskAborted("place", "no placement target on the blackboard")
+        cfg = self.cfg
+        depth_guess = max(0.3, float(np.asarray(placement.camera_pose)[2, 3]) - 0.1)  # bin rim below the camera
+        s_drop = gripper_pixel(grasp_offset_in_camera(), depth_guess, cfg.robot.hand_camera)
+        await servo_to(self, placement.label, s_drop, cfg.place.tolerance_px, "place", start=placement.centre)
+
+
+class Release(AsyncTask):
+    """Open the gripper over the placement target; the object is placed."""
+
+    task_name = "place"
+    swap_guard = True
+    writes = (keys.HOLDING,)
+
+    async def run(self) -> None:
+        holding = self.bb.get(keys.HOLDING)
+        await self.driver.open_gripper()
+        self.bb.set(keys.HOLDING, None)
+        if holding is not None:
+            self.mission_log.mark(holding, "placed")
+            ev = self.services.emit("placed", holding)
+            if ev is not None and hasattr(ev, "__await__"):
+                await ev
+
+
+class PlaceRetry(py_trees.decorators.Retry):
+    is_place_subtree = True
+
+
+def build_place(variant: str, cfg) -> py_trees.behaviour.Behaviour:
+    """The Place subtree for `variant` (retried after a placement TFOD update, up to place.max_attempts)."""
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown placement variant {variant!r}; expected one of {VARIANTS}")
+    seq = py_trees.composites.Sequence(name=f"Place[{variant}]", memory=True, children=[
+        Find(name=f"FindPlacement[{variant}]", placement=True, variant=variant),
+        GoToPlacement(name="GoToPlacement"),
+        Release(name="Release"),
+    ])
+    node = PlaceRetry(name=f"PlaceRetry[{variant}]", child=TfodOnFailure("place", seq),
+                      num_failures=cfg.place.max_attempts)
+    node.variant = variant
+    return node

@@ -1,0 +1,78 @@
+"""What every leaf receives in `setup`: the robot, perception and learning services of one mission.
+
+Built by the app (app/missions.py) and handed to `tree.setup(services=...)`. Nothing in here gives
+access to simulator state: the driver is the robot interface (drivers/interface.py), perception is
+the detector, learning is the TFOD store + annotator + trainer.
+"""
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from drivers.interface import Frame, RobotDriver
+
+
+class DetectorSource(Protocol):
+    """The detector as the mission sees it: predictions, its version, its classes (hot-reloading)."""
+
+    def predict(self, image: np.ndarray) -> list: ...
+    @property
+    def version(self) -> int: ...
+    @property
+    def classes(self) -> list[str]: ...
+
+
+class Perception:
+    """Runs the detector off the event loop and keeps the latest detections for the monitor."""
+
+    def __init__(self, detector: DetectorSource):
+        self.detector = detector
+        self.latest: tuple[Frame | None, list] = (None, [])
+        self.calls = 0
+        self.seconds = 0.0
+        self._lock = asyncio.Lock()
+
+    async def detect(self, frame: Frame, labels: Iterable[str] | None = None) -> list:
+        """Detections in `frame` above the configured confidence, optionally only of `labels`."""
+        async with self._lock:           # one inference at a time: 2 cores
+            t0 = time.perf_counter()
+            dets = await asyncio.to_thread(self.detector.predict, frame.image)
+            self.seconds += time.perf_counter() - t0
+            self.calls += 1
+        self.latest = (frame, list(dets))
+        if labels is not None:
+            wanted = set(labels)
+            dets = [d for d in dets if d.label in wanted]
+        return list(dets)
+
+    @property
+    def version(self) -> int:
+        return int(self.detector.version)
+
+    @property
+    def classes(self) -> list[str]:
+        return list(self.detector.classes)
+
+
+@dataclass
+class MissionServices:
+    cfg: Any                                  # app.config.Config
+    driver: RobotDriver
+    perception: Perception
+    learner: Any = None                       # behaviours.tfod.TfodLearner (store + annotator + trainer)
+    lplus_path: Path | None = None            # learned L+ is saved here and loaded on the next mission
+    on_event: Callable[[str, str], Any] | None = None   # (stage, label): scorers/monitor hook
+    placement_variant: str = "bin"
+    extra: dict = field(default_factory=dict)
+
+    def emit(self, stage: str, label: str):
+        """Tell observers a stage happened; returns an awaitable when the observer is async."""
+        if self.on_event is not None:
+            return self.on_event(stage, label)
+        return None

@@ -1,0 +1,94 @@
+"""Servo: visual servo control from detection, v = -L+ e, until ||e|| is below a tolerance.
+
+The features s are the box centre of the target label (nearest box to s_{t-1}, s_{t-1} reused
+when the label is missing; started from s*), e = s - s*; the control is the learned L+ (6x2) from
+the blackboard. Failure F: a discontinuity ||s - s_{t-1}||_1 > 150 px, or no detection for 20
+consecutive steps -> the last image is saved. 10 px before Depth, 5 px before Grasp.
+
+`servo_to(...)` is the loop itself, shared with Grasp (servo under the gripper) and Place
+(servo over the bin). The feature and control equations are models/servo.py's.
+"""
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from behaviours import keys
+from behaviours.async_task import AsyncTask
+from behaviours.failure import TaskAborted, TaskFailure
+from behaviours.target import failure_image
+from models import servo as vs
+
+log = logging.getLogger(__name__)
+
+
+async def servo_to(leaf: AsyncTask, label: str, s_star, tolerance_px: float, task: str,
+                   start: np.ndarray | None = None, max_speed: float = 0.08, extra_twist=None,
+                   on_detection=None, max_missing: int | None = None) -> np.ndarray:
+    """Servo `label` to pixel `s_star` until ||e|| < tolerance; returns the final s.
+
+    extra_twist: a constant twist added to -L+ e (Depth advances along the optical axis with it);
+    with it the loop ends only when `on_detection(frame, box)` returns True.
+    on_detection(frame, box or None) is called every step (Depth feeds its estimator with it).
+    Raises TaskFailure (F) with the last image, or TaskAborted when max_steps pass.
+    """
+    cfg = leaf.cfg
+    lplus = leaf.bb.get(keys.LPLUS)
+    if lplus is None:
+        raise TaskAborted(task, "no learned L+ on the blackboard")
+    s_star = np.asarray(s_star, dtype=float)
+    track = vs.FeatureTracker(label=label, s_init=s_star if start is None else np.asarray(start, float),
+                              discontinuity_px=cfg.servo.discontinuity_px,
+                              max_missing=max_missing or cfg.servo.max_missing)
+    driver = leaf.driver
+    stamp = None
+    for _step in range(cfg.servo.max_steps):
+        frame = await driver.latest_frame("hand", newer_than=stamp, timeout=cfg.robot.frame_timeout_s)
+        stamp = frame.stamp
+        dets = await leaf.services.perception.detect(frame, [label])
+        obs = track.update(dets)
+        if obs.failure is not None:
+            await driver.stop()
+            raise TaskFailure(task, obs.failure, [failure_image(frame)], labels=(label,))
+        if on_detection is not None:
+            finished = on_detection(frame, obs.box)
+            if extra_twist is not None and finished:
+                await driver.stop()
+                return obs.s
+        e = vs.feature_error(obs.s, s_star)
+        if extra_twist is None and float(np.linalg.norm(e)) < tolerance_px and obs.box is not None:
+            await driver.stop()
+            return obs.s
+        v = vs.control(lplus, e)
+        speed = float(np.linalg.norm(v[:3]))
+        if speed > max_speed:
+            v = v * (max_speed / speed)
+        if extra_twist is not None:
+            v = v + np.asarray(extra_twist, dtype=float)
+        await driver.move_camera(v)
+    await driver.stop()
+    raise TaskAborted(task, f"no convergence in {cfg.servo.max_steps} steps")
+
+
+class Servo(AsyncTask):
+    """Centre the found target at s* to `tolerance_px` (10 px before Depth)."""
+
+    task_name = "servo"
+    reads = (keys.LPLUS,)
+    writes = (keys.TARGET,)
+
+    def __init__(self, name: str = "Servo", tolerance_px: float | None = None):
+        super().__init__(name)
+        self.tolerance_px = tolerance_px
+
+    async def run(self) -> None:
+        target = self.bb.get(keys.TARGET)
+        if target is None:
+            raise TaskAborted("servo", "no target on the blackboard")
+        tol = self.tolerance_px or self.cfg.servo.tolerance_depth_px
+        await servo_to(self, target.label, self.cfg.servo.s_star, tol, "servo", start=None)
+        self.mission_log.mark(target.label, "servoed")
+        ev = self.services.emit("servoed", target.label)
+        if ev is not None and hasattr(ev, "__await__"):
+            await ev

@@ -1,0 +1,36 @@
+"""The object a task works on: a detection with the frame it came from."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from behaviours.failure import FailureImage
+
+
+@dataclass(frozen=True)
+class Target:
+    label: str
+    box: tuple[float, float, float, float]     # x1, y1, x2, y2 px
+    score: float
+    stamp: float
+    camera_pose: np.ndarray
+
+    @property
+    def centre(self) -> np.ndarray:
+        x1, y1, x2, y2 = self.box
+        return np.array([(x1 + x2) / 2.0, (y1 + y2) / 2.0])
+
+
+def box_centre(box) -> np.ndarray:
+    x1, y1, x2, y2 = box
+    return np.array([(x1 + x2) / 2.0, (y1 + y2) / 2.0])
+
+
+def failure_image(frame) -> FailureImage:
+    return FailureImage(image=frame.image, stamp=frame.stamp, camera_pose=np.asarray(frame.camera_pose))
+
+
+def inside(point, box) -> bool:
+    x1, y1, x2, y2 = box
+    return x1 <= point[0] <= x2 and y1 <= point[1] <= y2

@@ -1,0 +1,64 @@
+"""The mission trees: tidy-up (learn from zero annotation, pick and place every object) and sentry.
+
+    MissionLoop                          re-run per object until Find reports the scene clear
+      PickAndPlace (Sequence, memory)
+        TFOD(find)   Find                sweep of n poses
+        TFOD(servo)  LearnServo, Servo   L+ once, then 10 px
+        TFOD(depth)  Depth               advance, Box_LS, 0.2 m, median per 5 cm
+        TFOD(grasp)  Grasp               0.16 m above, 5 px under the gripper, rotate pi/2, force grasp
+        PlaceRetry   TFOD(place) Place[variant]   (the hot-swappable subtree)
+
+Sentry mode is the same tree with Find's failure criterion discontinued, looking again every
+find.sentry_period_s.
+"""
+from __future__ import annotations
+
+import py_trees
+
+from behaviours import keys
+from behaviours.depth import Depth
+from behaviours.find import Find
+from behaviours.grasp import Grasp
+from behaviours.learn_servo import LearnServo
+from behaviours.mission_log import MissionLog
+from behaviours.mission_loop import MissionLoop
+from behaviours.place import build_place
+from behaviours.servo import Servo
+from behaviours.tfod import TfodOnFailure
+
+
+def pick_and_place(cfg, variant: str, sentry: bool = False) -> py_trees.behaviour.Behaviour:
+    servo = py_trees.composites.Sequence(name="ServoTask", memory=True, children=[
+        LearnServo(name="LearnServo"), Servo(name="Servo", tolerance_px=cfg.servo.tolerance_depth_px)])
+    return py_trees.composites.Sequence(name="PickAndPlace", memory=True, children=[
+        TfodOnFailure("find", Find(name="Find", sentry=sentry)),
+        TfodOnFailure("servo", servo),
+        TfodOnFailure("depth", Depth(name="Depth")),
+        TfodOnFailure("grasp", Grasp(name="Grasp")),
+        build_place(variant, cfg),
+    ])
+
+
+def tidy_up_tree(cfg, variant: str | None = None) -> MissionLoop:
+    return MissionLoop(pick_and_place(cfg, variant or cfg.place.variant),
+                       max_attempts=cfg.mission.max_attempts,
+                       max_passes_per_object=cfg.mission.max_passes_per_object, name="TidyUp")
+
+
+def sentry_tree(cfg, variant: str | None = None) -> MissionLoop:
+    return MissionLoop(pick_and_place(cfg, variant or cfg.place.variant, sentry=True),
+                       max_attempts=cfg.mission.max_attempts,
+                       max_passes_per_object=cfg.mission.max_passes_per_object,
+                       sentry_period_s=cfg.find.sentry_period_s, name="Sentry")
+
+
+def init_blackboard(lplus=None) -> MissionLog:
+    """Fresh mission state on the blackboard; returns the MissionLog the leaves will fill."""
+    bb = py_trees.blackboard.Client(name="mission", namespace=keys.NAMESPACE)
+    mission_log = MissionLog()
+    for key, value in ((keys.TARGET, None), (keys.PLACEMENT, None), (keys.LPLUS, lplus), (keys.DEPTH, None),
+                       (keys.HOLDING, None), (keys.SCENE_CLEAR, False), (keys.SKIP_LABELS, {}),
+                       (keys.LOG, mission_log)):
+        bb.register_key(key=key, access=py_trees.common.Access.WRITE)
+        bb.set(key, value)
+    return mission_log
