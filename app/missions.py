@@ -80,6 +80,17 @@ class MissionDetector:
 
 
 # -- wiring --------------------------------------------------------------------------------------
+def store_saver(store):
+    """The TFOD learner's `save`: a failure's images into the store with task, reason, time, pose, version."""
+    def save(failure, robot_pose, version):
+        return store.add_failure([im.image for im in failure.images], failure.task, failure.reason,
+                                 stamp=failure.images[-1].stamp, robot_pose=robot_pose, detector_version=version,
+                                 extra={"stamps": [im.stamp for im in failure.images],
+                                        "labels": list(failure.labels),
+                                        "camera_poses": [np.asarray(im.camera_pose).tolist() for im in failure.images]})
+    return save
+
+
 def _mission_config(args, cfg):
     overrides = list(getattr(args, "set", []) or [])
     if getattr(args, "scene", None):
@@ -231,14 +242,7 @@ async def run_mission(args, cfg, mission: str) -> int:
                 raise RuntimeError(f"detector refit {progress['state']}: {progress.get('error')}")
             return detector.version, time.monotonic() - t0
 
-        def save(failure, robot_pose, version):
-            return store.add_failure([im.image for im in failure.images], failure.task, failure.reason,
-                                     stamp=failure.images[-1].stamp, robot_pose=robot_pose,
-                                     detector_version=version,
-                                     extra={"stamps": [im.stamp for im in failure.images],
-                                            "labels": list(failure.labels)})
-
-        learner = TfodLearner(save=save, annotate=annotator.annotate, refit=refit,
+        learner = TfodLearner(save=store_saver(store), annotate=annotator.annotate, refit=refit,
                               detector_version=lambda: detector.version, robot_pose=driver.base_pose)
         services = MissionServices(cfg=cfg, driver=driver, perception=perception, learner=learner,
                                    lplus_path=Path(cfg.mission.lplus_file),

@@ -15,12 +15,11 @@ from __future__ import annotations
 
 import py_trees
 
-from behaviours import keys
+from behaviours.blackboard import init_blackboard  # noqa: F401  (re-exported)
 from behaviours.depth import Depth
 from behaviours.find import Find
 from behaviours.grasp import Grasp
 from behaviours.learn_servo import LearnServo
-from behaviours.mission_log import MissionLog
 from behaviours.mission_loop import MissionLoop
 from behaviours.place import build_place
 from behaviours.servo import Servo
@@ -50,15 +49,3 @@ def sentry_tree(cfg, variant: str | None = None) -> MissionLoop:
                        max_attempts=cfg.mission.max_attempts,
                        max_passes_per_object=cfg.mission.max_passes_per_object,
                        sentry_period_s=cfg.find.sentry_period_s, name="Sentry")
-
-
-def init_blackboard(lplus=None) -> MissionLog:
-    """Fresh mission state on the blackboard; returns the MissionLog the leaves will fill."""
-    bb = py_trees.blackboard.Client(name="mission", namespace=keys.NAMESPACE)
-    mission_log = MissionLog()
-    for key, value in ((keys.TARGET, None), (keys.PLACEMENT, None), (keys.LPLUS, lplus), (keys.DEPTH, None),
-                       (keys.HOLDING, None), (keys.SCENE_CLEAR, False), (keys.SKIP_LABELS, {}),
-                       (keys.LOG, mission_log)):
-        bb.register_key(key=key, access=py_trees.common.Access.WRITE)
-        bb.set(key, value)
-    return mission_log

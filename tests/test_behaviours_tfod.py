@@ -1,0 +1,135 @@
+"""TFOD failure decorators on the real leaf lifecycle, real TFOD store, real zenoh robot process.
+
+A forced failure of each task creates exactly one pending example of that task (with the time,
+robot pose and detector version); after a person annotates it and the detector is re-fitted the
+retried task succeeds; a Find failure whose images hold no task object ends the mission.
+"""
+import asyncio
+
+import py_trees
+import pytest
+from py_trees.common import Status
+
+from app.annotators import HumanAnnotator
+from app.config import load_config
+from app.missions import store_saver
+from app.tfod_store import TfodStore
+from behaviours import keys
+from behaviours.failure import TASKS
+from behaviours.mission_loop import MissionLoop
+from behaviours.services import MissionServices
+from behaviours.tfod import TfodLearner, TfodOnFailure
+from behaviours.blackboard import init_blackboard
+from drivers.zenoh_driver import ZenohDriver
+from test_mission_support import ScriptedTask, synthetic_robot
+
+
+@pytest.fixture(scope="module")
+def robot():
+    with synthetic_robot() as endpoint:
+        yield endpoint
+
+
+class Versions:
+    """Counts refits (the detector's version) — the trainer's part is tested in test_store_trainer."""
+
+    def __init__(self):
+        self.version = 0
+
+    async def refit(self):
+        self.version += 1
+        return self.version, 0.0
+
+
+def make_services(cfg, driver, store, annotator, versions):
+    learner = TfodLearner(save=store_saver(store), annotate=annotator.annotate, refit=versions.refit,
+                          detector_version=lambda: versions.version, robot_pose=driver.base_pose)
+    return MissionServices(cfg=cfg, driver=driver, perception=None, learner=learner)
+
+
+async def tick_until(tree, cond, timeout=20.0, period=0.04):
+    deadline = asyncio.get_running_loop().time() + timeout
+    while not cond():
+        assert asyncio.get_running_loop().time() < deadline, "condition not reached in time"
+        tree.tick()
+        await asyncio.sleep(period)
+
+
+@pytest.mark.parametrize("task", TASKS)
+async def test_forced_failure_creates_one_pending_example_of_its_task(robot, tmp_path, task):
+    cfg = load_config()
+    store = TfodStore(tmp_path / "store")
+    versions = Versions()
+    init_blackboard()
+    async with ZenohDriver(cfg, robot) as driver:
+        leaf = ScriptedTask("Forced", task, fail_times=1)
+        deco = TfodOnFailure(task, leaf)
+        tree = py_trees.trees.BehaviourTree(MissionLoop(py_trees.composites.Sequence(
+            "Pass", memory=True, children=[deco])))
+        tree.setup(services=make_services(cfg, driver, store, HumanAnnotator(store, poll_s=0.05), versions))
+        await tick_until(tree, lambda: deco.learning)
+        await asyncio.sleep(0.2)
+        tree.tick()
+        pending = store.pending()
+        assert len(pending) == 1, pending
+        entry = pending[0]
+        assert entry["task"] == task and entry["reason"] == "forced failure 1"
+        assert entry["detector_version"] == 0 and entry["robot_pose"] is not None and entry["stamp"] > 0
+        assert deco.status == Status.RUNNING and leaf.runs == 1      # waits for annotation, no re-run
+        tree.interrupt()
+
+
+async def test_retry_after_annotation_succeeds(robot, tmp_path):
+    cfg = load_config()
+    store = TfodStore(tmp_path / "store")
+    versions = Versions()
+    mission_log = init_blackboard()
+    async with ZenohDriver(cfg, robot) as driver:
+        find = ScriptedTask("Find", "find", fail_times=0)
+        depth = ScriptedTask("Depth", "depth", fail_times=1)
+        seq = py_trees.composites.Sequence("Pass", memory=True, children=[
+            TfodOnFailure("find", find), TfodOnFailure("depth", depth)])
+        tree = py_trees.trees.BehaviourTree(seq)
+        tree.setup(services=make_services(cfg, driver, store, HumanAnnotator(store, poll_s=0.05), versions))
+
+        async def person():
+            while not store.pending():
+                await asyncio.sleep(0.05)
+            image = store.pending()[0]
+            store.annotate(image["id"], [(10, 10, 60, 50, "mug")])
+
+        helper = asyncio.create_task(person())
+        await tick_until(tree, lambda: seq.status == Status.FAILURE)     # learned, then failed for a retry
+        await helper
+        assert versions.version == 1 and depth.runs == 1
+        assert mission_log.updates[-1].annotated == 1 and mission_log.updates[-1].refitted
+        await tick_until(tree, lambda: seq.status == Status.SUCCESS)     # retried from Find
+        assert find.runs == 2 and depth.successes == 1
+        counters = store.counters()
+        assert counters["examples"]["depth"] == 1 and counters["clicks"] == 1
+        assert counters["annotation_seconds"] == pytest.approx(7.0)
+
+
+async def test_find_failure_without_task_objects_ends_the_mission(robot, tmp_path):
+    cfg = load_config()
+    store = TfodStore(tmp_path / "store")
+    versions = Versions()
+    init_blackboard()
+    async with ZenohDriver(cfg, robot) as driver:
+        find = ScriptedTask("Find", "find", fail_times=99)
+        root = MissionLoop(py_trees.composites.Sequence("Pass", memory=True, children=[
+            TfodOnFailure("find", find)]))
+        tree = py_trees.trees.BehaviourTree(root)
+        tree.setup(services=make_services(cfg, driver, store, HumanAnnotator(store, poll_s=0.05), versions))
+
+        async def person():
+            while not store.pending():
+                await asyncio.sleep(0.05)
+            store.mark_negative(store.pending()[0]["id"])
+
+        helper = asyncio.create_task(person())
+        await tick_until(tree, lambda: root.status == Status.SUCCESS)
+        await helper
+        bb = py_trees.blackboard.Blackboard
+        assert bb.storage[f"{keys.NAMESPACE}/{keys.SCENE_CLEAR}"] is True
+        assert store.counters()["images"]["negative"] == 1 and find.runs == 1
