@@ -438,7 +438,8 @@ def start_server(store: TfodStore, *, host: str = "127.0.0.1", port: int = 8765,
     """Serve the page + monitor for `store` from a background thread; returns once it accepts requests.
 
     trainer: the mission's Trainer (shared, so page submits and mission refits are one job);
-    None with cfg given builds one on the project's detector (closed by stop()).
+    None with cfg given builds one on the project's detector, checkpoints in <store>/checkpoints
+    (closed by stop()); None without cfg: no retrain (the page shows <store>/trainer.json).
     port=0 picks a free port (see .url). cfg (the Config) supplies annotation.token when token is "".
     """
     import uvicorn
@@ -448,7 +449,7 @@ def start_server(store: TfodStore, *, host: str = "127.0.0.1", port: int = 8765,
     owns = False
     if trainer is None and cfg is not None:
         from app.trainer import detector_fit
-        trainer = Trainer(store, cfg.detector.checkpoint_dir, detector_fit(cfg))
+        trainer = Trainer(store, store.root / "checkpoints", detector_fit(cfg))  # the mission's layout
         owns = True
     monitor = monitor or Monitor()
     app = create_app(store, trainer, monitor, token=token)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import re
 import threading
 import time
 import traceback
@@ -44,14 +45,30 @@ def read_progress(store_dir: str | Path) -> dict:
         return {"state": "idle", "fraction": 0.0, "job": 0, "queued": False, "checkpoint_version": None}
 
 
-def detector_fit(cfg) -> FitFn:
-    """The project's detector as a fit function (fine-tunes from the base model on all of E)."""
-    from models.detector import fit_checkpoint  # the detector owner's API; imported lazily (torch)
+def detector_fit(cfg, **fit_overrides) -> FitFn:
+    """The project's detector as a fit function: a fresh FewShotDetector fine-tuned from the base
+    model on all of E (models.detector), saved as the next versioned checkpoint in checkpoint_dir.
+
+    fit_overrides go to models.detector.FitConfig (e.g. samples=48, iterations=120 for CI sizes).
+    """
+    from models.detector import FewShotDetector, FitCancelled, fit_config_from  # lazily: torch
 
     def fit(coco: dict, image_root: Path, checkpoint_dir: Path, progress, cancel) -> Any:
-        return fit_checkpoint(coco, image_root, checkpoint_dir, cfg=cfg, progress=progress, cancel=cancel)
+        detector = FewShotDetector(confidence=cfg.detector.confidence)
+        try:
+            detector.fit(coco, image_root, config=fit_config_from(cfg.detector, **fit_overrides),
+                         progress=progress, cancel=cancel, show_progress=False)
+        except FitCancelled as exc:
+            raise Cancelled(str(exc)) from None
+        return checkpoint_version(detector.save(checkpoint_dir))
 
     return fit
+
+
+def checkpoint_version(path: str | Path) -> int | str:
+    """The version number in a checkpoint file name (its last run of digits), else the name."""
+    digits = re.findall(r"\d+", Path(path).stem)
+    return int(digits[-1]) if digits else Path(path).name
 
 
 class Trainer:
