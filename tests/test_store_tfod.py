@@ -191,3 +191,27 @@ def test_coco_export_import_round_trip(tmp_path):
     with pytest.raises(InvalidBox, match="outside"):
         other.import_coco(bad, image_root=tmp_path / "export")
     assert other.path.read_bytes() == before
+
+
+CONCURRENT = textwrap.dedent("""
+    import sys, numpy as np
+    from app.tfod_store import TfodStore
+    store = TfodStore(sys.argv[1])
+    for k in range(15):
+        (i,) = store.add_failure(np.full((24, 32, 3), k, np.uint8), "servo", sys.argv[2], float(k))
+        store.annotate(i, [(1, 1, 10, 10, "cup" + sys.argv[2])])
+""")
+
+
+def test_two_processes_writing_at_once_lose_nothing(tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    procs = [subprocess.Popen([sys.executable, "-c", CONCURRENT, str(tmp_path), tag], env=env, cwd=ROOT)
+             for tag in ("a", "b")]
+    assert [p.wait(60) for p in procs] == [0, 0]
+    store = TfodStore(tmp_path)
+    assert store.verify() == []
+    images = store.images("annotated")
+    assert len(images) == 30 and len({i["id"] for i in images}) == 30
+    assert sorted(store.classes) == ["cupa", "cupb"] and store.counters()["clicks"] == 30
+    for image in images:                              # each image kept its own writer's box
+        assert store.boxes(image["id"])[0].label == "cup" + image["reason"]
