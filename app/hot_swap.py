@@ -119,8 +119,7 @@ class SwapListener:
             self._pending = cmd
         log.info("swap command received: %s -> %s", cmd.subtree, cmd.variant)
 
-    def poll(self) -> SwapCommand | None:
-        """The newest command not yet taken (checks the swap file); None if there is none."""
+    def _check_file(self) -> None:
         try:
             mtime = self.path.stat().st_mtime_ns
         except FileNotFoundError:
@@ -131,11 +130,17 @@ class SwapListener:
                 self._offer(self.path.read_text())
             except OSError:
                 pass
+
+    def poll(self) -> SwapCommand | None:
+        """The newest command not yet taken (checks the swap file); None if there is none."""
+        self._check_file()
         with self._lock:
             cmd, self._pending = self._pending, None
             return cmd
 
     def peek(self) -> SwapCommand | None:
+        """The newest command not yet taken, left in place."""
+        self._check_file()
         with self._lock:
             return self._pending
 

@@ -249,8 +249,9 @@ async def run_mission(args, cfg, mission: str) -> int:
                                    on_event=scorer.on_event if scorer else None,
                                    placement_variant=cfg.place.variant)
         root = tidy_up_tree(cfg) if mission == "tidy-up" else sentry_tree(cfg)
-        session = getattr(driver, "session", None)
-        swap = SwapListener(cfg, session=session)
+        from drivers.zenoh_session import open_session
+        swap_session = open_session(cfg, "driver", getattr(driver, "endpoint", None))
+        swap = SwapListener(cfg, session=swap_session)
 
         def on_tick(r, frame):
             if server is not None:
@@ -261,8 +262,11 @@ async def run_mission(args, cfg, mission: str) -> int:
 
         runner = MissionRunner(root, services, swap_listener=swap, place_factory=lambda v: build_place(v, cfg),
                                max_seconds=getattr(args, "max_seconds", None), on_tick=on_tick)
-        status = await runner.run()
-        swap.close()
+        try:
+            status = await runner.run()
+        finally:
+            swap.close()
+            swap_session.close()
         log.info("%s finished: %s", mission, status.name)
         return 0
     finally:
