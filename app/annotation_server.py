@@ -381,7 +381,8 @@ def _import_zip(store: TfodStore, raw: bytes, task: str, negatives: bool) -> dic
         archive = zipfile.ZipFile(io.BytesIO(raw))
     except zipfile.BadZipFile as exc:
         raise StoreError(f"COCO import: not a zip file: {exc}") from None
-    with archive, tempfile.TemporaryDirectory(prefix="clickbot-import-") as tmp:
+    # unpacked inside the store folder (removed after): no endpoint touches files outside the store
+    with archive, tempfile.TemporaryDirectory(prefix=".import-", dir=store.root) as tmp:
         root = Path(tmp).resolve()
         total = 0
         json_names = []

@@ -124,7 +124,13 @@ def test_draw_submit_negative_and_monitor_in_chromium(tmp_path, browser_page):
         drag((350, 60), (360, 70))                    # move it by (+10, +10)
         drag((430, 120), (434, 123))                  # resize its bottom-right corner
         drag((20, 300), (80, 360))                    # a stray box...
-        page.keyboard.press("Delete")                 # ...deleted (it is selected)
+        page.fill("#class-input", "bowl")
+        page.press("#class-input", "Enter")           # ...relabelled as a second typed class...
+        assert page.evaluate("window.annotator.boxes[1].label") == "bowl"
+        assert page.locator(".class-key").all_inner_texts() == ["1 power drill", "2 bowl"]
+        page.keyboard.press("1")                      # ...digit 1 picks the first class again...
+        assert page.evaluate("window.annotator.boxes[1].label") == "power drill"
+        page.keyboard.press("Delete")                 # ...and deleted (it is selected)
         boxes = page.evaluate("window.annotator.boxes")
         assert len(boxes) == 1 and boxes[0]["label"] == "power drill"
         b = boxes[0]

@@ -23,8 +23,9 @@ function setError(msg) { $("error").textContent = msg || ""; }
 function setMessage(msg) { $("message").textContent = msg || ""; }
 function currentClass() { return $("class-input").value.trim(); }
 function colourOf(label) {
-  const i = view.classes.indexOf(label);
-  return COLOURS[(i < 0 ? view.classes.length : i) % COLOURS.length];
+  const names = knownClasses();
+  const i = names.indexOf(label);
+  return COLOURS[(i < 0 ? names.length : i) % COLOURS.length];
 }
 
 // ---- queue and state --------------------------------------------------------------------
@@ -41,9 +42,16 @@ function renderQueue() {
   $("pending-count").textContent = String(view.queue.length);
 }
 
+function knownClasses() {
+  // the store's classes, then names typed on this image that the store does not have yet
+  const typed = view.boxes.map((b) => b.label).filter((l) => l && !view.classes.includes(l));
+  return [...view.classes, ...new Set(typed)];
+}
+
 function renderClasses() {
-  $("class-list").replaceChildren(...view.classes.map((c) => el("option", { value: c })));
-  $("class-keys").replaceChildren(...view.classes.slice(0, 9).map((c, i) => {
+  const names = knownClasses();
+  $("class-list").replaceChildren(...names.map((c) => el("option", { value: c })));
+  $("class-keys").replaceChildren(...names.slice(0, 9).map((c, i) => {
     const s = el("span", { class: "class-key", "data-class": c }, (i + 1) + " " + c);
     s.style.borderColor = colourOf(c);
     s.addEventListener("click", () => pickClass(c));
@@ -135,6 +143,8 @@ function draw() {
 
 function updateBoxCount() {
   $("box-count").textContent = view.boxes.length + " box" + (view.boxes.length === 1 ? "" : "es");
+  const names = knownClasses().join("\n");
+  if (names !== view.shownClasses) { view.shownClasses = names; renderClasses(); }
 }
 
 function corners(b) { return [[b.x1, b.y1], [b.x2, b.y1], [b.x1, b.y2], [b.x2, b.y2]]; }
@@ -310,7 +320,7 @@ $("class-input").addEventListener("keydown", (ev) => {
 document.addEventListener("keydown", (ev) => {
   if (ev.target instanceof HTMLInputElement) return;     // typing a class name
   if (ev.key >= "1" && ev.key <= "9") {
-    const c = view.classes[Number(ev.key) - 1];
+    const c = knownClasses()[Number(ev.key) - 1];
     if (c) pickClass(c);
   } else if (ev.key === "Delete" || ev.key === "Backspace") {
     ev.preventDefault(); deleteSelected();
