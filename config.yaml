@@ -60,6 +60,8 @@ sim:
   physics_hz: 240.0
   safety_stop_s: 0.2        # base and arm stop when no command arrived for this long (sim time)
   startup_timeout_s: 60.0
+  state_rate_hz: 50.0       # joint_states + odom publish rate (sim time)
+  head_camera: true         # render/publish the head RGB-D (off saves CPU)
 
 detector:
   confidence: 0.9           # paper: detections below 0.9 are ignored

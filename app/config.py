@@ -123,6 +123,8 @@ class Sim(_Section):
     physics_hz: float = Field(240.0, gt=0)
     safety_stop_s: float = Field(0.2, gt=0)
     startup_timeout_s: float = Field(60.0, gt=0)
+    state_rate_hz: float = Field(50.0, gt=0)          # joint_states + odom publish rate (sim time)
+    head_camera: bool = True                          # render/publish the head RGB-D (off saves CPU)
 
 
 class Detector(_Section):

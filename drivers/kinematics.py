@@ -91,7 +91,8 @@ ROLL_TO_PALM = 0.08        # wrist_roll -> palm
 FINGER_LENGTH = 0.07       # palm -> fingertip along the approach axis
 FINGER_WIDTH = 0.022       # finger extent across the closing direction (palm x)
 FINGER_THICK = 0.012       # finger pad thickness along the closing direction (palm y)
-HAND_CAMERA_OFFSET = 0.045  # camera beside the gripper: +x of the palm
+HAND_CAMERA_OFFSET = 0.06   # camera beside the gripper: +x of the palm
+HAND_CAMERA_BACK = 0.03     # and this far behind the palm plane (fingertips in view, finger roots not)
 GRASP_DEPTH = 0.045        # grasp centre: this far from the palm along the approach axis
 
 MAX_OPENING_M = 0.135
@@ -112,7 +113,7 @@ LINKS: tuple[Link, ...] = (
     Link("wrist_flex_link", 0.5, (Shape("cylinder", (0.03, 0.06), (0.0, 0.0, WRIST_TO_ROLL / 2), rgba=_GREY),)),
     Link("wrist_roll_link", 0.4, (Shape("box", (0.06, 0.08, ROLL_TO_PALM), (0.0, 0.0, ROLL_TO_PALM / 2), rgba=_DARK),)),
     Link("hand_palm_link", 0.3, (Shape("box", (0.05, 0.16, 0.012), (0.0, 0.0, -0.006), rgba=_BLUE),
-                                 Shape("box", (0.03, 0.03, 0.02), (HAND_CAMERA_OFFSET, 0.0, -0.01),
+                                 Shape("box", (0.03, 0.03, 0.02), (HAND_CAMERA_OFFSET, 0.0, -HAND_CAMERA_BACK - 0.015),
                                        rgba=_DARK, collide=False))),
     Link("hand_l_finger_link", 0.05, (Shape("box", (FINGER_WIDTH, FINGER_THICK, FINGER_LENGTH),
                                             (0.0, FINGER_THICK / 2, FINGER_LENGTH / 2), rgba=_DARK),), friction=1.5),
@@ -140,7 +141,8 @@ JOINTS: tuple[Joint, ...] = (
           axis=(0, 1, 0), lower=0.0, upper=MAX_OPENING_M / 2, velocity=0.1, effort=100.0),
     Joint("hand_r_finger_joint", "prismatic", "hand_palm_link", "hand_r_finger_link", (0.0, 0.0, 0.0),
           axis=(0, -1, 0), lower=0.0, upper=MAX_OPENING_M / 2, velocity=0.1, effort=100.0),
-    Joint("hand_camera_joint", "fixed", "hand_palm_link", "hand_camera_frame", (HAND_CAMERA_OFFSET, 0.0, 0.0),
+    Joint("hand_camera_joint", "fixed", "hand_palm_link", "hand_camera_frame",
+          (HAND_CAMERA_OFFSET, 0.0, -HAND_CAMERA_BACK),
           rpy=(0.0, 0.0, -math.pi / 2)),
     Joint("hand_grasp_joint", "fixed", "hand_palm_link", "hand_grasp_frame", (0.0, 0.0, GRASP_DEPTH)),
     Joint("torso_lift_joint", "prismatic", "base_link", "torso_lift_link", (0.0, 0.0, 0.752),
@@ -256,6 +258,8 @@ def joint_value(joint: Joint, positions: dict[str, float]) -> float:
     if joint.mimic is not None:
         driver, ratio = joint.mimic
         return ratio * _position(positions, driver)
+    if joint.name in FINGER_JOINTS and joint.name not in positions:   # the HSR reports the motor only
+        return gripper_opening_m(float(positions.get("hand_motor_joint", HAND_MOTOR_OPEN_RAD))) / 2
     return _position(positions, joint.name)
 
 

@@ -1,0 +1,380 @@
+"""`clickbot sim`: the pybullet HSR as a zenoh node that looks like an HSR behind zenoh-bridge-ros2dds.
+
+Publishes (CDR, header.stamp = sim time): hand camera rgb8, head rgb8 + depth 32FC1, joint
+states (arm, head, hand_motor_joint), odometry. Subscribes: base Twist, arm/head
+JointTrajectory (velocity-only points stream velocities; points with positions are position
+trajectories), gripper JointTrajectory on `gripper_cmd` (hand_motor_joint opening target, rad)
+and std_msgs/Float64 on `gripper_grasp` (force grasp, N). Sim-only JSON queryables under
+`<ns>/sim/`: reset, step, boxes, object_poses, contacts, status, move_object. Message use and the
+JSON schemas are specified in sim_driver/README.md.
+
+Everything runs on one thread: zenoh delivers samples and queries into FIFO channels that the
+main loop drains between physics steps, so pybullet is never touched concurrently. Malformed
+commands are dropped, counted per (key, kind) and logged once per (key, kind).
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+import signal
+import sys
+import time
+from collections import defaultdict
+
+import numpy as np
+
+from app.config import Config
+from drivers import kinematics as kin
+from drivers import wire
+from drivers.zenoh_session import key, open_session, publish_time_attachment, sim_key
+
+log = logging.getLogger("sim_driver.node")
+
+SERVICES = ("reset", "step", "boxes", "object_poses", "contacts", "status", "move_object")
+COMMANDS = ("base_cmd", "arm_cmd", "head_cmd", "gripper_cmd", "gripper_grasp")
+
+
+class BadCommand(ValueError):
+    """A command that decodes but cannot be obeyed; `kind` names why."""
+
+    def __init__(self, kind: str, detail: str):
+        super().__init__(detail)
+        self.kind = kind
+
+
+class BadRequest(ValueError):
+    """A sim service request that cannot be served."""
+
+
+def _finite(values, what: str) -> None:
+    if not all(math.isfinite(float(v)) for v in values):
+        raise BadCommand("value", f"{what} not finite")
+
+
+class SimNode:
+    def __init__(self, cfg: Config, scene: str, seed: int, mode: str):
+        from sim_driver.world import SimWorld   # pybullet only when the node really runs
+
+        self.cfg = cfg
+        self.robot_cfg = cfg.robot
+        self.mode = mode
+        self.world = SimWorld(cfg, scene, seed)
+        self.session = open_session(cfg, "robot")
+        t = cfg.robot.topics
+        self.keys = {name: key(self.robot_cfg, getattr(t, name)) for name in
+                     ("hand_image", "head_rgb", "head_depth", "joint_states", "odom") + COMMANDS}
+        self.pubs = {name: self.session.declare_publisher(self.keys[name])
+                     for name in ("hand_image", "head_rgb", "head_depth", "joint_states", "odom")}
+        self.subs = {name: self.session.declare_subscriber(self.keys[name]) for name in COMMANDS}
+        self.queryables = {name: self.session.declare_queryable(sim_key(self.robot_cfg, name)) for name in SERVICES}
+        self.published: dict[str, int] = defaultdict(int)
+        self.received: dict[str, int] = defaultdict(int)
+        self.malformed: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
+        self._logged: set[tuple[str, str]] = set()
+        self.safety_stops = 0
+        self.paused = False
+        self.pending_steps = 0
+        self.step_queries: list = []
+        self.running = True
+        self._reset_clock()
+
+    # -- time ------------------------------------------------------------------------------
+    def _reset_clock(self) -> None:
+        hc, hd = self.cfg.robot.hand_camera, self.cfg.robot.head_camera
+        self.period = {"hand": 1.0 / hc.rate_hz, "head": 1.0 / hd.rate_hz, "state": 1.0 / self.cfg.sim.state_rate_hz}
+        self.next_due = {"hand": 0.0, "head": 0.0, "state": 0.0}
+        self.last_cmd = {"base_cmd": -math.inf, "arm_cmd": -math.inf, "head_cmd": -math.inf}
+        self.wall0 = time.monotonic()
+        self.sim0 = self.world.sim_time
+        self.wall_spent = 0.0
+
+    # -- publishing ------------------------------------------------------------------------
+    def _put(self, name: str, payload: bytes) -> None:
+        self.pubs[name].put(payload, attachment=publish_time_attachment())
+        self.published[self.keys[name]] += 1
+
+    def publish_state(self) -> None:
+        st = self.world.robot.state()
+        t = self.world.sim_time
+        self._put("joint_states", wire.encode_joint_state(t, {n: st.positions[n] for n in kin.REPORTED_JOINTS},
+                                                          st.velocities, st.efforts))
+        self._put("odom", wire.encode_odometry(t, kin.base_pose_matrix(*st.base), st.base_twist))
+
+    def publish_frame(self, camera: str) -> None:
+        frame = self.world.render(camera)
+        t = frame.stamp
+        if camera == "hand":
+            self._put("hand_image", wire.encode_image(frame.rgb, t, "rgb8", kin.CAMERA_LINKS["hand"]))
+        else:
+            self._put("head_rgb", wire.encode_image(frame.rgb, t, "rgb8", kin.CAMERA_LINKS["head"]))
+            self._put("head_depth", wire.encode_image(frame.depth, t, "32FC1", kin.CAMERA_LINKS["head"]))
+
+    def publish_due(self) -> None:
+        t = self.world.sim_time + 1e-9
+        if t >= self.next_due["state"]:
+            self.publish_state()
+            self.next_due["state"] += self.period["state"] * max(1, math.floor((t - self.next_due["state"]) / self.period["state"]) + 1)
+        for camera in ("hand", "head"):
+            if camera == "head" and not self.cfg.sim.head_camera:
+                continue
+            if t >= self.next_due[camera]:
+                behind = self.mode == "realtime" and self._wall_sim() - self.world.sim_time > self.period[camera]
+                if not behind:
+                    self.publish_frame(camera)
+                missed = math.floor((t - self.next_due[camera]) / self.period[camera])
+                self.next_due[camera] += self.period[camera] * (missed + 1)
+
+    def _wall_sim(self) -> float:
+        return self.sim0 + (time.monotonic() - self.wall0)
+
+    # -- commands --------------------------------------------------------------------------
+    def _count_malformed(self, name: str, kind: str, detail: str) -> None:
+        k = self.keys[name]
+        self.malformed[k][kind] += 1
+        if (k, kind) not in self._logged:
+            self._logged.add((k, kind))
+            log.warning("dropped malformed %s on %s: %s (further ones of this kind are only counted)", kind, k, detail)
+
+    def drain_commands(self) -> None:
+        for name, sub in self.subs.items():
+            while True:
+                sample = sub.try_recv()
+                if sample is None:
+                    break
+                self.received[self.keys[name]] += 1
+                try:
+                    self.apply_command(name, sample.payload.to_bytes())
+                except wire.MalformedMessage as exc:
+                    self._count_malformed(name, exc.kind, exc.detail)
+                except BadCommand as exc:
+                    self._count_malformed(name, exc.kind, str(exc))
+                except Exception as exc:   # rosbags raises assorted errors on garbage bytes
+                    self._count_malformed(name, "cdr", f"{type(exc).__name__}: {exc}")
+
+    def apply_command(self, name: str, payload: bytes) -> None:
+        robot = self.world.robot
+        t = self.world.sim_time
+        if name == "base_cmd":
+            v = wire.decode_twist(payload)
+            robot.set_base_velocity(v[0], v[1], v[5])
+            self.last_cmd["base_cmd"] = t
+        elif name in ("arm_cmd", "head_cmd"):
+            msg = wire.decode_joint_trajectory(payload)
+            allowed = kin.ARM_JOINTS if name == "arm_cmd" else kin.HEAD_JOINTS
+            unknown = [j for j in msg.joint_names if j not in allowed]
+            if unknown or not msg.joint_names:
+                raise BadCommand("joint", f"joint names {unknown or '[]'} not among {list(allowed)}")
+            if len(set(msg.joint_names)) != len(msg.joint_names):
+                raise BadCommand("joint", f"repeated joint names {msg.joint_names}")
+            if not msg.points:
+                raise BadCommand("empty", "JointTrajectory without points")
+            for p in msg.points:
+                _finite(list(p.positions) + list(p.velocities) + [p.time_from_start], "trajectory point")
+            if all(len(p.positions) == 0 for p in msg.points):
+                robot.set_joint_velocities(dict(zip(msg.joint_names, map(float, msg.points[0].velocities))))
+                self.last_cmd[name] = t
+            else:
+                knots = [(p.time_from_start, list(p.positions)) for p in msg.points if len(p.positions)]
+                robot.set_joint_trajectory(t, msg.joint_names, knots)
+        elif name == "gripper_cmd":
+            msg = wire.decode_joint_trajectory(payload)
+            if msg.joint_names != ["hand_motor_joint"]:
+                raise BadCommand("joint", f"gripper command needs joint_names ['hand_motor_joint'], got {msg.joint_names}")
+            pts = [p for p in msg.points if len(p.positions)]
+            if not pts:
+                raise BadCommand("empty", "gripper command without a position")
+            _finite(pts[-1].positions, "gripper position")
+            robot.set_gripper_opening(kin.gripper_opening_m(float(pts[-1].positions[0])))
+        elif name == "gripper_grasp":
+            force = wire.decode_float64(payload)
+            if not force > 0:
+                raise BadCommand("value", f"grasp force must be > 0 N, got {force}")
+            robot.grasp(force)
+
+    def safety_stop(self) -> None:
+        t = self.world.sim_time
+        limit = self.cfg.sim.safety_stop_s
+        robot = self.world.robot
+        if t - self.last_cmd["base_cmd"] > limit and np.any(robot.base_velocity != 0):
+            robot.set_base_velocity(0.0, 0.0, 0.0)
+            self.safety_stops += 1
+        for name, joints in (("arm_cmd", kin.ARM_JOINTS), ("head_cmd", kin.HEAD_JOINTS)):
+            if t - self.last_cmd[name] > limit and robot.stop_streaming(joints):
+                self.safety_stops += 1
+
+    # -- services --------------------------------------------------------------------------
+    def drain_queries(self) -> None:
+        for name, q in self.queryables.items():
+            while True:
+                query = q.try_recv()
+                if query is None:
+                    break
+                self.serve(name, query)
+
+    def _reply(self, query, data: dict) -> None:
+        query.reply(query.key_expr, json.dumps(data).encode())
+        query.drop()
+
+    def _reply_err(self, query, reason: str) -> None:
+        query.reply_err(json.dumps({"error": reason}).encode())
+        query.drop()
+
+    def serve(self, name: str, query) -> None:
+        try:
+            raw = query.payload.to_bytes() if query.payload is not None else b""
+            try:
+                req = json.loads(raw) if raw.strip() else {}
+            except ValueError:
+                raise BadRequest(f"request is not JSON: {raw[:100]!r}") from None
+            if not isinstance(req, dict):
+                raise BadRequest("request must be a JSON object")
+            if name == "step":
+                if req.get("run"):
+                    self.paused, self.pending_steps = False, 0
+                    self._reset_clock_keep_due()
+                    self._reply(query, {"sim_time": self.world.sim_time, "step": self.world.steps, "paused": False})
+                    return
+                n = req.get("n", 1)
+                if not isinstance(n, int) or isinstance(n, bool) or n < 0:
+                    raise BadRequest(f"n must be an integer >= 0, got {n!r}")
+                self.paused = True
+                self.pending_steps += n
+                if self.pending_steps == 0:
+                    self._reply(query, {"sim_time": self.world.sim_time, "step": self.world.steps, "paused": True})
+                else:
+                    self.step_queries.append(query)
+                return
+            self._reply(query, self.handle(name, req))
+        except (BadRequest, ValueError, KeyError, TypeError) as exc:
+            self._reply_err(query, str(exc))
+
+    def _reset_clock_keep_due(self) -> None:
+        self.wall0 = time.monotonic()
+        self.sim0 = self.world.sim_time
+
+    def handle(self, name: str, req: dict) -> dict:
+        w = self.world
+        if name == "status":
+            return self.status()
+        if name == "reset":
+            scene = req.get("scene", w.scene.name)
+            seed = req.get("seed", w.scene.seed)
+            if not isinstance(seed, int) or isinstance(seed, bool):
+                raise BadRequest(f"seed must be an integer, got {seed!r}")
+            w.reset(str(scene), seed)
+            for q in self.step_queries:
+                self._reply_err(q, "interrupted by sim/reset")
+            self.step_queries.clear()
+            self.paused, self.pending_steps = False, 0
+            self._reset_clock()
+            return {"ok": True, "scene": w.scene.name, "seed": w.scene.seed, "sim_time": w.sim_time,
+                    "objects": w.object_records()}
+        if name == "boxes":
+            camera = req.get("camera", "hand")
+            stamp = req.get("stamp")
+            min_pixels = int(req.get("min_pixels", 1))
+            frame = w.frame_at(camera, None if stamp is None else float(stamp))
+            intr = w.intrinsics[camera]
+            return {"stamp": frame.stamp, "camera": camera, "width": intr.width, "height": intr.height,
+                    "boxes": [b.as_json() for b in frame.boxes if b.pixels >= min_pixels]}
+        if name == "object_poses":
+            return w.object_poses()
+        if name == "contacts":
+            return w.contacts()
+        if name == "move_object":
+            if "id" not in req or "position" not in req:
+                raise BadRequest("move_object needs id and position")
+            w.move_object(int(req["id"]), list(req["position"]), req.get("yaw"))
+            return {"ok": True}
+        raise BadRequest(f"unknown service {name!r}")
+
+    def status(self) -> dict:
+        w = self.world
+        sim_elapsed = max(w.sim_time - self.sim0, 1e-9)
+        return {"sim_time": w.sim_time, "step": w.steps, "scene": w.scene.name, "seed": w.scene.seed,
+                "mode": self.mode, "paused": self.paused, "published": dict(self.published),
+                "received": dict(self.received),
+                "malformed": {k: dict(v) for k, v in self.malformed.items()},
+                "malformed_total": sum(sum(v.values()) for v in self.malformed.values()),
+                "safety_stops": self.safety_stops,
+                "render_ms": {c: round(float(np.mean(v)), 2) if v else 0.0 for c, v in w.render_ms.items()},
+                "wall_per_sim": round((time.monotonic() - self.wall0) / sim_elapsed, 3)}
+
+    # -- loop ------------------------------------------------------------------------------
+    def step_once(self) -> None:
+        self.world.step()
+        self.safety_stop()
+        self.publish_due()
+
+    def run(self, on_ready=None) -> None:
+        self.publish_due()            # the first state and frames at t = 0
+        if on_ready:
+            on_ready()
+        while self.running:
+            self.drain_commands()
+            self.drain_queries()
+            if self.paused:
+                if self.pending_steps > 0:
+                    self.step_once()
+                    self.pending_steps -= 1
+                    if self.pending_steps == 0:
+                        for q in self.step_queries:
+                            self._reply(q, {"sim_time": self.world.sim_time, "step": self.world.steps, "paused": True})
+                        self.step_queries.clear()
+                else:
+                    time.sleep(0.001)
+                continue
+            if self.mode == "realtime":
+                ahead = self.world.sim_time - self._wall_sim()
+                if ahead > 0:
+                    time.sleep(min(ahead, 0.005))
+                    continue
+            self.step_once()
+
+    def close(self) -> None:
+        for q in self.step_queries:
+            try:
+                self._reply_err(q, "simulator shutting down")
+            except Exception:
+                pass
+        self.step_queries.clear()
+        try:
+            self.session.close()
+        finally:
+            self.world.close()
+
+
+def main(args, cfg: Config) -> int:
+    """Handler of `clickbot sim`."""
+    scene = args.scene or cfg.sim.scene
+    seed = cfg.sim.seed if args.seed is None else args.seed
+    mode = args.mode or cfg.sim.mode
+    if args.namespace is not None:
+        cfg = cfg.model_copy(update={"robot": cfg.robot.model_copy(update={"namespace": args.namespace})})
+    from sim_driver.scenes import SCENES
+    if scene not in SCENES:
+        print(f"clickbot sim: unknown scene {scene!r}; known: {', '.join(SCENES)}", file=sys.stderr)
+        return 2
+    try:
+        node = SimNode(cfg, scene, seed, mode)
+    except ConnectionError as exc:
+        print(f"clickbot sim: {exc}", file=sys.stderr)
+        return 1
+
+    def stop(*_):
+        node.running = False
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+
+    def ready():
+        info = {"endpoint": cfg.zenoh.endpoint, "namespace": cfg.robot.namespace, "scene": scene, "seed": seed,
+                "mode": mode, "keys": node.keys}
+        print("ready " + json.dumps(info), flush=True)
+
+    try:
+        node.run(on_ready=ready)
+    finally:
+        node.close()
+    return 0

@@ -1,0 +1,175 @@
+"""Seeded scenes for the simulated HSR: what is where, the floor's texture and the light.
+
+Every scene has a placement target (`bin`, or colour bins `bin_<colour>` in `cups`) and varies
+floor texture and lighting with the seed. Object positions are in the world (= odom at reset)
+frame; the robot starts at the origin facing +x in the `find_floor` pose, whose hand camera
+sees the floor about x in [-0.4, 1.3] m, y in [-1.1, 1.2] m.
+
+- `vosvs`: three objects of one set on supports 0.0 / 0.125 / 0.25 m high, in view.
+- `clutter`: several objects touching each other, plus scattered distractors.
+- `cups`: scattered cups and colour-matched bins.
+- `empty`: only a bin.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pybullet as pb
+
+from sim_driver import objects as ob
+
+SCENES = ("vosvs", "clutter", "cups", "empty")
+VOSVS_HEIGHTS = (0.0, 0.125, 0.25)
+
+
+@dataclass(frozen=True)
+class Lighting:
+    """getCameraImage lighting (TinyRenderer)."""
+
+    direction: tuple[float, float, float]
+    colour: tuple[float, float, float]
+    ambient: float
+    diffuse: float
+    specular: float
+
+    def camera_kwargs(self) -> dict:
+        return dict(lightDirection=list(self.direction), lightColor=list(self.colour),
+                    lightAmbientCoeff=self.ambient, lightDiffuseCoeff=self.diffuse,
+                    lightSpecularCoeff=self.specular, shadow=0)
+
+
+@dataclass
+class Scene:
+    name: str
+    seed: int
+    objects: list[ob.SimObject] = field(default_factory=list)
+    lighting: Lighting | None = None
+    floor: int = -1
+    roles: dict[int, str] = field(default_factory=dict)       # body -> target | distractor | placement | support
+    support_of: dict[int, int] = field(default_factory=dict)  # object body -> support body (vosvs)
+
+    def by_body(self) -> dict[int, ob.SimObject]:
+        return {o.body: o for o in self.objects}
+
+
+def _lighting(rng: np.random.Generator) -> Lighting:
+    az, el = rng.uniform(0, 2 * math.pi), rng.uniform(math.radians(35), math.radians(80))
+    direction = (math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el))
+    colour = tuple(float(v) for v in np.clip(1.0 - rng.uniform(0, 0.15, 3), 0, 1))
+    return Lighting(direction=tuple(float(v) for v in direction), colour=colour,
+                    ambient=float(rng.uniform(0.45, 0.7)), diffuse=float(rng.uniform(0.3, 0.5)),
+                    specular=float(rng.uniform(0.0, 0.1)))
+
+
+def _floor_texture(rng: np.random.Generator) -> ob.Texture:
+    base = rng.uniform(0.35, 0.8, 3)
+    other = np.clip(base + rng.uniform(-0.2, 0.2, 3), 0, 1)
+    pattern = ["checker", "noise", "stripes", "dots"][int(rng.integers(4))]
+    return ob.Texture(pattern, tuple(float(v) for v in base), tuple(float(v) for v in other),
+                      int(rng.integers(8, 40)))
+
+
+def _free(xy, r, placed, margin=0.02) -> bool:
+    return all(math.hypot(xy[0] - x, xy[1] - y) >= r + rr + margin for (x, y, rr) in placed)
+
+
+def _radius(o: ob.SimObject) -> float:
+    return float(math.hypot(o.half_extents[0], o.half_extents[1]))
+
+
+def _scatter(specs, cid, rng, region, placed, role, scene: Scene, tries: int = 200):
+    (x0, x1), (y0, y1) = region
+    for s in specs:
+        obj = ob.spawn(s, cid, (50.0, 50.0), texture_seed=int(rng.integers(1 << 16)))
+        r = _radius(obj)
+        for _ in range(tries):
+            xy = (float(rng.uniform(x0, x1)), float(rng.uniform(y0, y1)))
+            if _free(xy, r, placed):
+                break
+        _place(obj, xy, float(rng.uniform(-math.pi, math.pi)), 0.0, cid)
+        placed.append((xy[0], xy[1], r))
+        scene.objects.append(obj)
+        scene.roles[obj.body] = role
+
+
+def _place(obj: ob.SimObject, xy, yaw: float, z_floor: float, cid: int) -> None:
+    """Put an object resting on `z_floor` at xy with yaw (its local AABB bottom on the surface)."""
+    bottom = obj.center_offset[2] - obj.half_extents[2]
+    pb.resetBasePositionAndOrientation(obj.body, [xy[0], xy[1], z_floor - bottom + 0.001],
+                                       pb.getQuaternionFromEuler([0, 0, yaw]), physicsClientId=cid)
+
+
+def _spawn_at(s, cid, rng, xy, yaw, z, scene: Scene, role: str) -> ob.SimObject:
+    obj = ob.spawn(s, cid, xy, yaw=yaw, z_floor=z, texture_seed=int(rng.integers(1 << 16)))
+    scene.objects.append(obj)
+    scene.roles[obj.body] = role
+    return obj
+
+
+def build(name: str, seed: int, cid: int) -> Scene:
+    """Create scene `name` with `seed` in the (empty but for nothing) pybullet world `cid`."""
+    if name not in SCENES:
+        raise ValueError(f"unknown scene {name!r}; known: {list(SCENES)}")
+    rng = np.random.default_rng([seed, SCENES.index(name)])
+    scene = Scene(name=name, seed=seed, lighting=_lighting(rng))
+    scene.floor = pb.loadURDF("plane.urdf", physicsClientId=cid)
+    tex = pb.loadTexture(ob.texture_file(_floor_texture(rng), seed), physicsClientId=cid)
+    pb.changeVisualShape(scene.floor, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1], physicsClientId=cid)
+    pb.changeDynamics(scene.floor, -1, lateralFriction=0.9, physicsClientId=cid)
+    placed: list[tuple[float, float, float]] = [(0.0, 0.0, 0.32)]    # the robot's base
+    if name == "vosvs":
+        set_name = ob.SETS[seed % len(ob.SETS)]
+        pool = ob.scene_objects((set_name,))
+        # objects that stand stably and fit a support top
+        pool = [s for s in pool if max(s.size[:2]) <= 0.2] or pool
+        picks = [pool[i] for i in rng.choice(len(pool), size=3, replace=False)]
+        heights = list(VOSVS_HEIGHTS)
+        rng.shuffle(heights)
+        for i, (s, h) in enumerate(zip(picks, heights)):
+            xy = (0.75 + float(rng.uniform(-0.05, 0.05)), -0.45 + 0.45 * i + float(rng.uniform(-0.04, 0.04)))
+            z = 0.0
+            if h > 0:
+                sup = _spawn_at(ob.support_spec(h), cid, rng, xy, float(rng.uniform(-0.3, 0.3)), 0.0, scene, "support")
+                z = h
+            obj = _spawn_at(s, cid, rng, xy, float(rng.uniform(-math.pi, math.pi)), z, scene, "target")
+            if h > 0:
+                scene.support_of[obj.body] = sup.body
+            placed.append((xy[0], xy[1], 0.2))
+        _spawn_at(ob.bin_spec(), cid, rng, (0.35, -0.85), 0.0, 0.0, scene, "placement")
+    elif name == "clutter":
+        pool = ob.scene_objects()
+        n = int(rng.integers(4, 7))
+        idx = rng.choice(len(pool), size=n + 3, replace=False)
+        centre = (0.75 + float(rng.uniform(-0.05, 0.05)), float(rng.uniform(-0.15, 0.15)))
+        cluster: list[tuple[float, float, float]] = []
+        for k in idx[:n]:
+            obj = _spawn_at(pool[k], cid, rng, (50.0, 50.0), 0.0, 0.0, scene, "target")
+            r = max(float(obj.half_extents[0]), float(obj.half_extents[1]))
+            xy = centre
+            if cluster:
+                for _ in range(300):
+                    ax, ay, ar = cluster[int(rng.integers(len(cluster)))]
+                    ang = rng.uniform(0, 2 * math.pi)
+                    xy = (ax + (ar + r + 0.003) * math.cos(ang), ay + (ar + r + 0.003) * math.sin(ang))
+                    if _free(xy, r, cluster, margin=0.0):
+                        break
+            _place(obj, xy, 0.0, 0.0, cid)
+            cluster.append((xy[0], xy[1], r))
+        placed.extend((x, y, r + 0.05) for x, y, r in cluster)
+        _scatter([pool[k] for k in idx[n:]], cid, rng, ((0.45, 1.15), (-0.9, 0.9)), placed, "distractor", scene)
+        _spawn_at(ob.bin_spec(), cid, rng, (0.35, -0.85), 0.0, 0.0, scene, "placement")
+        placed.append((0.35, -0.85, 0.25))
+    elif name == "cups":
+        colours = list(ob.COLOURS)[: int(rng.integers(3, 5))]
+        spots = [(0.3, -0.9), (0.3, 0.95), (1.25, -0.75), (1.25, 0.8)]
+        for c, xy in zip(colours, spots):
+            _spawn_at(ob.bin_spec(c), cid, rng, xy, 0.0, 0.0, scene, "placement")
+            placed.append((xy[0], xy[1], 0.25))
+        n = int(rng.integers(6, 10))
+        cups = [ob.cup_spec(colours[i % len(colours)]) for i in range(n)]
+        _scatter(cups, cid, rng, ((0.5, 1.1), (-0.65, 0.65)), placed, "target", scene)
+    else:   # empty
+        _spawn_at(ob.bin_spec(), cid, rng, (0.8, 0.0), 0.0, 0.0, scene, "placement")
+    return scene

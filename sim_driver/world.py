@@ -1,0 +1,203 @@
+"""The simulated world: a pybullet client with a scene, the robot, sim time, rendering and ground truth.
+
+Single-threaded: only the node's main loop calls into it. Ground truth (boxes, poses, contacts)
+is produced here for the sim-only services; it never goes on the robot topics.
+"""
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import time
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as pb
+import pybullet_data
+
+from app.config import Config
+from drivers import kinematics as kin
+from sim_driver import camera as cam
+from sim_driver import scenes
+from sim_driver.robot import SimRobot
+
+SETTLE_S = 0.5
+FRAME_HISTORY = 200
+
+
+@dataclass
+class Frame:
+    camera: str
+    stamp: float
+    rgb: np.ndarray
+    depth: np.ndarray | None
+    boxes: list[cam.BoxRecord]
+
+
+class SimWorld:
+    def __init__(self, cfg: Config, scene: str, seed: int):
+        self.cfg = cfg
+        self.cid = pb.connect(pb.DIRECT)
+        self.dt = 1.0 / cfg.sim.physics_hz
+        self._tmp = tempfile.mkdtemp(prefix="clickbot_sim_")
+        self.urdf_path = kin.write_urdf(os.path.join(self._tmp, "hsr_like.urdf"))
+        hc, hd = cfg.robot.hand_camera, cfg.robot.head_camera
+        self.intrinsics = {
+            "hand": cam.Intrinsics(hc.width, hc.height, hc.fx, hc.fy, hc.cx, hc.cy),
+            "head": cam.Intrinsics(hd.width, hd.height, hd.f, hd.f, (hd.width - 1) / 2, (hd.height - 1) / 2),
+        }
+        self.history: dict[str, OrderedDict[float, Frame]] = {"hand": OrderedDict(), "head": OrderedDict()}
+        self.render_ms: dict[str, list[float]] = {"hand": [], "head": []}
+        self.reset(scene, seed)
+
+    def close(self) -> None:
+        try:
+            pb.disconnect(self.cid)
+        except pb.error:
+            pass
+        for name in os.listdir(self._tmp):
+            os.unlink(os.path.join(self._tmp, name))
+        os.rmdir(self._tmp)
+
+    # -- scene -----------------------------------------------------------------------------
+    def reset(self, scene: str, seed: int) -> None:
+        if scene not in scenes.SCENES:
+            raise ValueError(f"unknown scene {scene!r}; known: {list(scenes.SCENES)}")
+        pb.resetSimulation(physicsClientId=self.cid)
+        pb.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.cid)
+        pb.setGravity(0, 0, -9.81, physicsClientId=self.cid)
+        pb.setTimeStep(self.dt, physicsClientId=self.cid)
+        pb.setPhysicsEngineParameter(numSolverIterations=60, deterministicOverlappingPairs=1, physicsClientId=self.cid)
+        self.scene = scenes.build(scene, seed, self.cid)
+        self.robot = SimRobot(self.cid, self.urdf_path)
+        self.lighting = self.scene.lighting.camera_kwargs()
+        self._objects = self.scene.by_body()
+        self.sim_time = 0.0
+        for _ in range(int(SETTLE_S / self.dt)):
+            self.robot.apply(0.0, self.dt)
+            pb.stepSimulation(physicsClientId=self.cid)
+        self.steps = 0
+        for h in self.history.values():
+            h.clear()
+
+    def step(self) -> None:
+        self.robot.apply(self.sim_time, self.dt)
+        pb.stepSimulation(physicsClientId=self.cid)
+        self.steps += 1
+        self.sim_time = self.steps * self.dt
+
+    # -- sensing ---------------------------------------------------------------------------
+    def camera_pose(self, camera: str) -> np.ndarray:
+        return self.robot.link_pose(kin.CAMERA_LINKS[camera])
+
+    def _corners(self, body: int) -> np.ndarray:
+        o = self._objects[body]
+        pos, orn = pb.getBasePositionAndOrientation(body, physicsClientId=self.cid)
+        r = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
+        local = o.center_offset + signs * o.half_extents
+        return local @ r.T + np.asarray(pos)
+
+    def render(self, camera: str) -> Frame:
+        intr = self.intrinsics[camera]
+        pose = self.camera_pose(camera)
+        t0 = time.perf_counter()
+        r = cam.render(self.cid, intr, pose, self.lighting, want_depth=(camera == "head"))
+        ms = (time.perf_counter() - t0) * 1000
+        log = self.render_ms[camera]
+        log.append(ms)
+        del log[:-100]
+        bodies = {b: (o.label, o.kind, self._corners(b)) for b, o in self._objects.items()}
+        frame = Frame(camera, self.sim_time, r.rgb, r.depth, cam.boxes_from_segmentation(r.segmentation, bodies, intr, pose))
+        hist = self.history[camera]
+        hist[round(self.sim_time, 6)] = frame
+        while len(hist) > FRAME_HISTORY:
+            hist.popitem(last=False)
+        return frame
+
+    # -- ground truth ----------------------------------------------------------------------
+    def frame_at(self, camera: str, stamp: float | None) -> Frame:
+        if camera not in self.history:
+            raise ValueError(f"unknown camera {camera!r}; use hand or head")
+        hist = self.history[camera]
+        if not hist:
+            raise ValueError(f"no {camera} frame rendered yet")
+        if stamp is None:
+            return next(reversed(hist.values()))
+        key = round(float(stamp), 6)
+        if key in hist:
+            return hist[key]
+        near = min(hist, key=lambda k: abs(k - stamp))
+        if abs(near - stamp) <= 1e-6:
+            return hist[near]
+        first, last = next(iter(hist)), next(reversed(hist))
+        raise ValueError(f"no {camera} frame with stamp {stamp:.6f}; kept {len(hist)} frames "
+                         f"from {first:.6f} to {last:.6f}")
+
+    def object_records(self) -> list[dict]:
+        out = []
+        for b, o in self._objects.items():
+            pos, orn = pb.getBasePositionAndOrientation(b, physicsClientId=self.cid)
+            out.append({"id": b, "label": o.label, "kind": o.kind, "set": o.set,
+                        "role": self.scene.roles.get(b, ""),
+                        "position": [round(v, 5) for v in pos], "quaternion": [round(v, 6) for v in orn],
+                        "size": o.size})
+        return out
+
+    def object_poses(self) -> dict:
+        st = self.robot.state()
+        return {"sim_time": self.sim_time, "objects": self.object_records(), "base": list(st.base),
+                "joints": {n: st.positions[n] for n in kin.REPORTED_JOINTS}}
+
+    def _touching(self, body: int, link: int | None = None) -> set[int]:
+        kw = {} if link is None else {"linkIndexA": link}
+        return {c[2] for c in pb.getContactPoints(bodyA=body, physicsClientId=self.cid, **kw)}
+
+    def contacts(self) -> dict:
+        rb = self.robot.body
+        left = self._touching(rb, self.robot.finger_links[0]) & set(self._objects)
+        right = self._touching(rb, self.robot.finger_links[1]) & set(self._objects)
+        st = self.robot.state()
+        palm_inv = np.linalg.inv(self.robot.link_pose("hand_palm_link"))
+        between = []
+        for b, o in self._objects.items():
+            pos, orn = pb.getBasePositionAndOrientation(b, physicsClientId=self.cid)
+            r = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
+            centre = palm_inv @ np.r_[r @ o.center_offset + np.asarray(pos), 1.0]
+            if (abs(centre[0]) < kin.FINGER_WIDTH / 2 + o.half_extents.max()
+                    and abs(centre[1]) < st.opening_m / 2 and -0.01 < centre[2] < kin.FINGER_LENGTH + 0.01):
+                between.append(b)
+        on: dict[str, list] = {}
+        held = None
+        for b in self._objects:
+            rests = []
+            z_centre = pb.getBasePositionAndOrientation(b, physicsClientId=self.cid)[0][2]
+            for c in pb.getContactPoints(bodyA=b, physicsClientId=self.cid):
+                other = c[2]
+                if other == rb:
+                    continue
+                if c[5][2] < z_centre and c[7][2] > 0.5:       # contact below, normal (on B -> A) up
+                    name = "floor" if other == self.scene.floor else other
+                    if name not in rests:
+                        rests.append(name)
+            if rests:
+                on[str(b)] = rests
+            if b in left and b in right:
+                others = {c[2] for c in pb.getContactPoints(bodyA=b, physicsClientId=self.cid)} - {rb}
+                if not others:
+                    held = b
+        return {"sim_time": self.sim_time, "opening_m": st.opening_m, "grasping": self.robot.gripper.mode == "force",
+                "between_fingers": between, "left_finger": sorted(left), "right_finger": sorted(right),
+                "held": held, "on": on}
+
+    def move_object(self, body: int, position, yaw: float | None) -> None:
+        if body not in self._objects:
+            raise ValueError(f"unknown object id {body}; known: {sorted(self._objects)}")
+        if len(position) != 3 or not all(math.isfinite(float(v)) for v in position):
+            raise ValueError("position must be 3 finite numbers")
+        orn = pb.getBasePositionAndOrientation(body, physicsClientId=self.cid)[1]
+        if yaw is not None:
+            orn = pb.getQuaternionFromEuler([0, 0, float(yaw)])
+        pb.resetBasePositionAndOrientation(body, [float(v) for v in position], orn, physicsClientId=self.cid)
+        pb.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0], physicsClientId=self.cid)

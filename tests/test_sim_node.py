@@ -1,0 +1,220 @@
+"""The simulator node on the wire: real `clickbot sim` subprocess, real zenoh, rosbags decoding."""
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from drivers import kinematics as kin
+from drivers import wire
+from drivers.zenoh_session import key, open_session, sim_key
+from sim_driver.process import SimProcess, SimStartError
+
+TP = wire.TrajectoryPoint
+# small renders keep the tests fast; intrinsics scaled with the image (same 99 deg field of view)
+SMALL = ["robot.hand_camera.width=160", "robot.hand_camera.height=120", "robot.hand_camera.fx=51.375",
+         "robot.hand_camera.fy=51.375", "robot.hand_camera.cx=80.0", "robot.hand_camera.cy=60.0",
+         "robot.head_camera.width=80", "robot.head_camera.height=60", "robot.head_camera.f=68.75",
+         "robot.head_camera.rate_hz=5.0"]
+
+
+class Client:
+    """Latest decoded message per topic, plus JSON calls to the sim services."""
+
+    def __init__(self, sim: SimProcess):
+        self.cfg = sim.cfg
+        self.robot = sim.cfg.robot
+        self.session = open_session(sim.cfg, "driver")
+        self.lock = threading.Lock()
+        self.latest: dict[str, object] = {}
+        self.count: dict[str, int] = {}
+        t = self.robot.topics
+        decoders = {t.hand_image: wire.decode_image, t.head_rgb: wire.decode_image, t.head_depth: wire.decode_image,
+                    t.joint_states: wire.decode_joint_state, t.odom: wire.decode_odometry}
+        self.subs = [self.session.declare_subscriber(key(self.robot, topic), self._on(topic, dec))
+                     for topic, dec in decoders.items()]
+
+    def _on(self, topic, decode):
+        def callback(sample):
+            msg = decode(sample.payload.to_bytes())
+            with self.lock:
+                self.latest[topic] = msg
+                self.count[topic] = self.count.get(topic, 0) + 1
+        return callback
+
+    def get(self, topic: str):
+        with self.lock:
+            return self.latest.get(topic)
+
+    def wait_for(self, topic: str, pred=lambda m: True, timeout: float = 20.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            msg = self.get(topic)
+            if msg is not None and pred(msg):
+                return msg
+            time.sleep(0.01)
+        raise TimeoutError(f"no {topic} message matching within {timeout} s (last: {self.get(topic)})")
+
+    def call(self, service: str, req: dict | None = None, timeout: float = 30.0) -> dict:
+        for reply in self.session.get(sim_key(self.robot, service), payload=json.dumps(req or {}).encode(),
+                                      timeout=timeout):
+            if reply.ok is None:
+                raise RuntimeError(reply.err.payload.to_bytes().decode())
+            return json.loads(reply.ok.payload.to_bytes())
+        raise TimeoutError(f"no reply from sim/{service}")
+
+    def put(self, topic: str, payload: bytes) -> None:
+        self.session.put(key(self.robot, topic), payload)
+
+    def close(self) -> None:
+        self.session.close()
+
+
+@pytest.fixture(scope="module")
+def sim():
+    with SimProcess(scene="vosvs", seed=1, overrides=SMALL, namespace="bot1") as proc:
+        yield proc
+
+
+@pytest.fixture
+def client(sim):
+    c = Client(sim)
+    c.call("reset", {"scene": "vosvs", "seed": 1})
+    yield c
+    c.close()
+
+
+def sim_time(c: Client) -> float:
+    return c.call("status")["sim_time"]
+
+
+def test_frames_and_state_arrive_decoded(client):
+    t = client.robot.topics
+    hand = client.wait_for(t.hand_image)
+    assert hand.encoding == "rgb8" and hand.array.shape == (120, 160, 3) and hand.array.dtype == np.uint8
+    assert hand.array.std() > 5                                  # a rendered scene, not a blank
+    depth = client.wait_for(t.head_depth)
+    assert depth.encoding == "32FC1" and depth.array.shape == (60, 80)
+    assert np.nanmin(depth.array) > 0.0
+    rgb = client.wait_for(t.head_rgb)
+    assert rgb.array.shape == (60, 80, 3)
+    js = client.wait_for(t.joint_states)
+    assert set(kin.REPORTED_JOINTS) <= set(js.position)
+    assert js.position["arm_flex_joint"] == pytest.approx(-1.85, abs=0.01)     # starts in find_floor
+    odom = client.wait_for(t.odom)
+    np.testing.assert_allclose(odom.pose, np.eye(4), atol=1e-3)
+    # ground-truth boxes of that very frame, keyed by its stamp; the namespace prefixes the keys
+    status = client.call("status")
+    assert any(k.startswith("bot1/hsrb/hand_camera") for k in status["published"])
+    frame = client.wait_for(t.hand_image, lambda m: m.stamp > hand.stamp)
+    boxes = client.call("boxes", {"stamp": frame.stamp})
+    assert boxes["stamp"] == pytest.approx(frame.stamp) and boxes["width"] == 160
+    labels = {b["label"] for b in boxes["boxes"]}
+    assert "bin" in labels and len(labels & {"apple", "gelatin_box", "soup_can"}) >= 2
+    for b in boxes["boxes"]:
+        x1, y1, x2, y2 = b["box"]
+        assert 0 <= x1 < x2 <= 160 and 0 <= y1 < y2 <= 120 and b["pixels"] > 0
+
+
+def test_arm_velocity_stream_and_position_trajectory_move_joints(client):
+    t = client.robot.topics
+    start = client.wait_for(t.joint_states).position
+    # velocity streaming: arm_lift down at 0.1 m/s, streamed faster than the safety stop
+    for _ in range(15):
+        client.put(t.arm_cmd, wire.encode_joint_trajectory(["arm_lift_joint"], [TP(np.zeros(0), np.array([-0.1]), 0.05)]))
+        time.sleep(0.05)
+    js = client.wait_for(t.joint_states, lambda m: m.position["arm_lift_joint"] < start["arm_lift_joint"] - 0.02)
+    assert js.position["arm_flex_joint"] == pytest.approx(start["arm_flex_joint"], abs=0.01)
+    # position trajectory on the head
+    client.put(t.head_cmd, wire.encode_joint_trajectory(["head_pan_joint"], [TP(np.array([0.5]), np.zeros(0), 1.0)]))
+    js = client.wait_for(t.joint_states, lambda m: abs(m.position["head_pan_joint"] - 0.5) < 0.01)
+    assert js.position["head_tilt_joint"] == pytest.approx(start["head_tilt_joint"], abs=0.01)
+
+
+def test_safety_stop_halts_base_without_commands(client):
+    t = client.robot.topics
+    for _ in range(20):
+        client.put(t.base_cmd, wire.encode_twist(np.array([0.2, 0, 0, 0, 0, 0])))
+        time.sleep(0.03)
+    moving = client.wait_for(t.odom, lambda m: m.twist[0] > 0.1)
+    stops_before = client.call("status")["safety_stops"]
+    # no more commands: after safety_stop_s (0.2 s sim) the base must be still
+    t_last = moving.stamp
+    stopped = client.wait_for(t.odom, lambda m: m.stamp > t_last + 0.6)
+    assert abs(stopped.twist[0]) < 1e-3
+    later = client.wait_for(t.odom, lambda m: m.stamp > stopped.stamp + 0.3)
+    assert later.pose[0, 3] == pytest.approx(stopped.pose[0, 3], abs=1e-4)
+    # it stopped within ~0.2 s of the last command: travelled at most 0.2 m/s * (0.2 s + stream gap)
+    assert client.call("status")["safety_stops"] > stops_before
+    assert stopped.pose[0, 3] - moving.pose[0, 3] < 0.2 * 0.45
+
+
+def test_malformed_commands_are_counted_and_dropped(client):
+    t = client.robot.topics
+    before = client.call("status")["malformed_total"]
+    client.put(t.base_cmd, b"\x00\x01garbage")
+    client.put(t.arm_cmd, wire.encode_joint_trajectory(["elbow_joint"], [TP(np.array([0.1]), np.zeros(0), 1.0)]))
+    client.put(t.gripper_grasp, wire.encode_float64(-5.0))
+    client.put(t.arm_cmd, wire.encode_twist(np.zeros(6)))                     # wrong type on the key
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline:
+        status = client.call("status")
+        if status["malformed_total"] >= before + 4:
+            break
+        time.sleep(0.05)
+    assert status["malformed_total"] == before + 4
+    arm_key = key(client.robot, t.arm_cmd)
+    assert sum(status["malformed"][arm_key].values()) >= 2
+    assert status["malformed"][arm_key].get("joint", 0) >= 1
+    # still alive and publishing
+    js = client.wait_for(t.joint_states)
+    client.wait_for(t.joint_states, lambda m: m.stamp > js.stamp)
+
+
+def test_force_grasp_holds_object_when_lifted(client):
+    t = client.robot.topics
+    objs = client.call("object_poses")["objects"]
+    can = next(o for o in objs if o["label"] == "soup_can")
+    q = kin.pose_joints("find_floor")
+    q["arm_lift_joint"] = 0.05
+    grasp = kin.link_pose("hand_grasp_frame", q)
+    client.call("step", {"n": 0})                                   # pause: stepped from here on
+    client.call("move_object", {"id": can["id"], "position": [grasp[0, 3], grasp[1, 3], 0.051]})
+    client.put(t.arm_cmd, wire.encode_joint_trajectory(
+        list(kin.ARM_JOINTS), [TP(np.array([q[n] for n in kin.ARM_JOINTS]), np.zeros(0), 4.0)]))
+    time.sleep(0.3)
+    client.call("step", {"n": 240 * 5})
+    contacts = client.call("contacts")
+    assert can["id"] in contacts["between_fingers"] and contacts["held"] is None
+    client.put(t.gripper_grasp, wire.encode_float64(10.0))
+    time.sleep(0.3)
+    client.call("step", {"n": 240})
+    client.put(t.arm_cmd, wire.encode_joint_trajectory(["arm_lift_joint"], [TP(np.array([0.35]), np.zeros(0), 2.5)]))
+    time.sleep(0.3)
+    client.call("step", {"n": 240 * 3})
+    contacts = client.call("contacts")
+    assert contacts["held"] == can["id"] and contacts["grasping"]
+    assert contacts["opening_m"] == pytest.approx(0.066, abs=0.01)             # the can's diameter
+    lifted = next(o for o in client.call("object_poses")["objects"] if o["id"] == can["id"])
+    assert lifted["position"][2] > 0.3
+    client.call("step", {"run": True})
+    js = client.wait_for(t.joint_states, lambda m: m.stamp > contacts["sim_time"])
+    assert kin.gripper_opening_m(js.position["hand_motor_joint"]) == pytest.approx(contacts["opening_m"], abs=0.005)
+    assert js.effort["hand_motor_joint"] == pytest.approx(10.0)
+
+
+def test_bad_service_requests_get_clear_errors(client):
+    with pytest.raises(RuntimeError, match="unknown scene"):
+        client.call("reset", {"scene": "moon"})
+    with pytest.raises(RuntimeError, match="no hand frame with stamp"):
+        client.call("boxes", {"stamp": 12345.0})
+    with pytest.raises(RuntimeError, match="n must be"):
+        client.call("step", {"n": -1})
+
+
+def test_start_failure_is_reported_not_hung():
+    with pytest.raises(SimStartError, match="exited with code 2"):
+        SimProcess(scene="nowhere", timeout_s=30).start()
