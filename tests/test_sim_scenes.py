@@ -1,0 +1,99 @@
+"""Object library, seeded scenes and rendered ground truth of the simulated world (in-process pybullet)."""
+from __future__ import annotations
+
+import numpy as np
+import pybullet as pb
+import pytest
+
+from app.config import load_config
+from drivers import kinematics as kin
+from sim_driver import objects as ob
+from sim_driver.world import SimWorld
+
+SMALL = ["robot.hand_camera.width=320", "robot.hand_camera.height=240", "robot.hand_camera.fx=102.75",
+         "robot.hand_camera.fy=102.75", "robot.hand_camera.cx=160.0", "robot.hand_camera.cy=120.0"]
+
+
+@pytest.fixture(scope="module")
+def world():
+    w = SimWorld(load_config(None, SMALL), "empty", 0)
+    yield w
+    w.close()
+
+
+def test_library_has_four_sets_of_graspable_ycb_sized_objects():
+    usable = ob.scene_objects()
+    assert len({s.label for s in usable}) >= 16
+    for set_name in ob.SETS:
+        assert len([s for s in usable if s.set == set_name]) >= 4, set_name
+    with pytest.raises(ValueError, match="unknown object"):
+        ob.spec("unicorn")
+    assert ob.spec("bin_red").kind == "bin" and ob.spec("cup_blue").kind == "cup"
+
+
+def test_spawned_sizes_are_ycb_like_and_graspable(world):
+    for s in ob.OBJECTS:
+        o = ob.spawn(s, world.cid, (20.0, 20.0))
+        size = 2 * o.half_extents
+        assert 0.004 <= size.min() and size.max() <= 0.47, (s.label, size)
+        if s.in_scenes:
+            assert sorted(size)[0] <= 0.12, (s.label, size)     # a narrow side fits the 135 mm gripper
+        pb.removeBody(o.body, physicsClientId=world.cid)
+
+
+def _layout(world):
+    return [(o.label, tuple(np.round(pb.getBasePositionAndOrientation(o.body, physicsClientId=world.cid)[0], 4)))
+            for o in world.scene.objects]
+
+
+@pytest.mark.parametrize("scene", ["vosvs", "clutter", "cups", "empty"])
+def test_scenes_are_seeded_and_have_a_bin(world, scene):
+    world.reset(scene, 3)
+    first, light = _layout(world), world.scene.lighting
+    labels = [label for label, _ in first]
+    assert any(label == "bin" or label.startswith("bin_") for label in labels)
+    world.reset(scene, 3)
+    assert _layout(world) == first and world.scene.lighting == light
+    world.reset(scene, 4)
+    assert world.scene.lighting != light
+
+
+def test_vosvs_objects_rest_at_the_three_support_heights(world):
+    world.reset("vosvs", 2)
+    bottoms = []
+    for o in world.scene.objects:
+        if world.scene.roles[o.body] != "target":
+            continue
+        lo, _ = pb.getAABB(o.body, physicsClientId=world.cid)
+        bottoms.append(lo[2])
+    assert sorted(np.round(bottoms, 2)) == pytest.approx([0.0, 0.125, 0.25], abs=0.015)
+
+
+def test_clutter_objects_touch(world):
+    world.reset("clutter", 5)
+    targets = [o.body for o in world.scene.objects if world.scene.roles[o.body] == "target"]
+    touching = {c[2] for b in targets for c in pb.getContactPoints(bodyA=b, physicsClientId=world.cid)}
+    assert len(set(targets) & touching) >= 2
+
+
+def test_ground_truth_boxes_contain_projected_object_centres(world):
+    world.reset("vosvs", 1)
+    frame = world.render("hand")
+    state = world.robot.state()
+    pose = kin.camera_pose(state.positions, kin.base_pose_matrix(*state.base), "hand")
+    intr = world.intrinsics["hand"]
+    by_id = {b.id: b for b in frame.boxes}
+    checked = 0
+    for o in world.scene.objects:
+        if world.scene.roles[o.body] != "target" or o.body not in by_id:
+            continue
+        pos, orn = pb.getBasePositionAndOrientation(o.body, physicsClientId=world.cid)
+        r = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        centre = np.r_[r @ o.center_offset + pos, 1.0]
+        p_cam = (np.linalg.inv(pose) @ centre)[:3]
+        u, v = intr.project(p_cam[None])[0]
+        x1, y1, x2, y2 = by_id[o.body].box
+        assert x1 - 1 <= u <= x2 + 1 and y1 - 1 <= v <= y2 + 1, (o.label, (u, v), by_id[o.body].box)
+        checked += 1
+    assert checked >= 2
+    assert frame.rgb.shape == (240, 320, 3)
