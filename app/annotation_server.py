@@ -35,6 +35,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
+from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -47,6 +48,7 @@ WEB_DIR = Path(__file__).resolve().parent / "web"
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 MAX_BODY = 1 << 20            # 1 MiB: plenty for the boxes of one image
 MAX_IMPORT_BODY = 64 << 20    # 64 MiB: a zipped COCO export with its images
+POST_TYPES = ("application/json", "application/zip", "application/x-zip-compressed")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -123,7 +125,7 @@ class Monitor:
             if dets is not None:
                 self._detections = dets
             if counters is not None:
-                self._counters = json.loads(json.dumps(counters, default=float))
+                self._counters = json.loads(json.dumps(counters, default=str))
             self._seq += 1
             self._updated = time.time()
 
@@ -171,6 +173,13 @@ class AnnotationIn(BaseModel):
 class NegativeIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
     seconds: float = Field(0.0, ge=0, le=24 * 3600)
+
+
+def _host_name(header: str) -> str:
+    """'127.0.0.1:8765' -> '127.0.0.1', '[::1]:8765' -> '::1', 'localhost' -> 'localhost'."""
+    if header.startswith("["):
+        return header[1:].split("]", 1)[0]
+    return header.rsplit(":", 1)[0] if header.count(":") == 1 else header
 
 
 def _error(status: int, message: str) -> JSONResponse:
@@ -223,11 +232,14 @@ class _BodyLimit:
 
 
 def create_app(store: TfodStore, trainer: Trainer | None = None, monitor: Monitor | None = None,
-               token: str = "", max_body: int = MAX_BODY, max_import_body: int = MAX_IMPORT_BODY) -> FastAPI:
+               token: str = "", max_body: int = MAX_BODY, max_import_body: int = MAX_IMPORT_BODY,
+               allowed_hosts: list[str] | None = None) -> FastAPI:
     """The FastAPI app of the page, the monitor and the JSON API for one store.
 
     trainer: started (submit) after every annotation that leaves E with boxes; None = no retrain.
-    token: when non-empty every request must carry it.
+    token: when non-empty every /api/ request must carry it.
+    allowed_hosts: Host header values accepted (None: any); a loopback server accepts only
+    loopback names, which stops DNS-rebinding pages from reaching the API.
     """
     monitor = monitor or Monitor()
     app = FastAPI(title="ClickBot annotation", docs_url=None, redoc_url=None, openapi_url=None)
@@ -235,6 +247,11 @@ def create_app(store: TfodStore, trainer: Trainer | None = None, monitor: Monito
 
     @app.middleware("http")
     async def _auth(request: Request, call_next):
+        if allowed_hosts and _host_name(request.headers.get("host", "")) not in allowed_hosts:
+            return _error(400, "Host header not allowed for this server (it serves loopback only)")
+        if request.method == "POST" and request.headers.get("content-type", "").split(";")[0].strip() not in POST_TYPES:
+            # a cross-site form can only send "simple" types; JSON/zip force a CORS preflight we never answer
+            return _error(415, "POST bodies must be application/json (or application/zip for /api/import)")
         public = request.url.path in ("/", "/monitor") or request.url.path.startswith("/static/")
         if token and not public:  # the page and its assets hold no data; every /api/ call needs the token
             given = request.headers.get("x-token") or request.query_params.get("token") or ""
@@ -288,13 +305,13 @@ def create_app(store: TfodStore, trainer: Trainer | None = None, monitor: Monito
         return page("monitor.html")
 
     @app.get("/api/state")
-    async def state():
+    def state():
         return {"pending": store.pending(), "classes": store.classes, "counters": store.counters(),
                 "allow_new_classes": store.allow_new_classes, "seconds_per_box": store.seconds_per_box,
                 "trainer": trainer_progress(), "version": store.version}
 
     @app.get("/api/images/{image_id}")
-    async def image_entry(image_id: int):
+    def image_entry(image_id: int):
         entry = store.image(image_id)
         entry["boxes"] = [b.__dict__ for b in store.boxes(image_id)]
         return entry
@@ -304,12 +321,12 @@ def create_app(store: TfodStore, trainer: Trainer | None = None, monitor: Monito
         return FileResponse(store.image_path(image_id), media_type="image/png")
 
     @app.post("/api/annotate/{image_id}")
-    async def annotate(image_id: int, body: AnnotationIn):
+    def annotate(image_id: int, body: AnnotationIn):
         entry = store.annotate(image_id, [b.model_dump() for b in body.boxes], seconds=body.seconds)
         return {"image": entry, "trainer": retrain(f"image {image_id} annotated"), "counters": store.counters()}
 
     @app.post("/api/negative/{image_id}")
-    async def negative(image_id: int, body: NegativeIn | None = None):
+    def negative(image_id: int, body: NegativeIn | None = None):
         entry = store.mark_negative(image_id, seconds=(body.seconds if body else 0.0))
         return {"image": entry, "trainer": retrain(f"image {image_id} negative"), "counters": store.counters()}
 
@@ -318,17 +335,17 @@ def create_app(store: TfodStore, trainer: Trainer | None = None, monitor: Monito
         return trainer_progress()
 
     @app.post("/api/retrain")
-    async def retrain_now():
+    def retrain_now():
         if trainer is None:
             return _error(409, "this server has no trainer")
         return retrain("requested on the page")
 
     @app.get("/api/export.json")
-    async def export_json(states: str = "pending,annotated,negative"):
+    def export_json(states: str = "pending,annotated,negative"):
         return store.export_coco([s for s in states.split(",") if s])
 
     @app.get("/api/export.zip")
-    async def export_zip(states: str = "pending,annotated,negative"):
+    def export_zip(states: str = "pending,annotated,negative"):
         coco = store.export_coco([s for s in states.split(",") if s])
         buf = io.BytesIO()
         with zipfile.ZipFile(buf, "w", zipfile.ZIP_STORED) as z:
@@ -348,23 +365,24 @@ def create_app(store: TfodStore, trainer: Trainer | None = None, monitor: Monito
                 coco = json.loads(raw)
             except (json.JSONDecodeError, UnicodeDecodeError) as exc:
                 return _error(400, f"COCO import: body is not JSON: {exc}")
-            counts = store.import_coco(coco, None, task=task, negatives=negatives)
+            counts = await run_in_threadpool(store.import_coco, coco, None, task=task, negatives=negatives)
         elif kind in ("application/zip", "application/x-zip-compressed"):
-            counts = _import_zip(store, raw, task, negatives)
+            counts = await run_in_threadpool(_import_zip, store, raw, task, negatives)
         else:
             return _error(415, "import takes application/json (COCO for images already in the store) "
                                "or application/zip (annotations.json + images/)")
-        return {"imported": counts, "trainer": retrain("COCO import"), "counters": store.counters()}
+        return {"imported": counts, "trainer": await run_in_threadpool(retrain, "COCO import"),
+                "counters": store.counters()}
 
     @app.get("/api/monitor")
-    async def monitor_state():
+    def monitor_state():
         snap = monitor.snapshot()
         snap["store"] = store.counters()
         snap["trainer"] = trainer_progress()
         return snap
 
     @app.get("/api/monitor/frame.jpg")
-    async def monitor_frame():
+    def monitor_frame():
         data = monitor.frame_jpeg()
         if data is None:
             return _error(404, "no frame published yet")
@@ -453,7 +471,8 @@ def start_server(store: TfodStore, *, host: str = "127.0.0.1", port: int = 8765,
         trainer = Trainer(store, store.root / "checkpoints", detector_fit(cfg))  # the mission's layout
         owns = True
     monitor = monitor or Monitor()
-    app = create_app(store, trainer, monitor, token=token)
+    hosts = list(LOOPBACK) if host in LOOPBACK else None
+    app = create_app(store, trainer, monitor, token=token, allowed_hosts=hosts)
     config = uvicorn.Config(app, host=host, port=port, log_level="warning", access_log=False, lifespan="off")
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, name="annotation-server", daemon=True)
@@ -462,7 +481,7 @@ def start_server(store: TfodStore, *, host: str = "127.0.0.1", port: int = 8765,
     while not server.started:
         if not thread.is_alive() or time.monotonic() > deadline:
             server.should_exit = True
-            raise RuntimeError(f"annotation server did not start on {host}:{port}")
+            raise RuntimeError(f"annotation server did not start on {host}:{port} (port in use? see the uvicorn error above)")
         time.sleep(0.02)
     bound = server.servers[0].sockets[0].getsockname()[1] if port == 0 else port
     shown = f"[{host}]" if ":" in host else host

@@ -165,6 +165,12 @@ def test_real_server_thread_and_cli_refuses_exposed_host_without_token(store, tm
         r = httpx.get(server.url + "api/state", timeout=5)
         assert r.status_code == 200 and len(r.json()["pending"]) == 2
         assert "<canvas" in httpx.get(server.url, timeout=5).text
+        # a DNS-rebinding page (foreign Host) and a cross-site form post (simple content type) are refused
+        assert httpx.get(server.url + "api/state", headers={"Host": "evil.example:80"}, timeout=5).status_code == 400
+        before = store.path.read_bytes()
+        r = httpx.post(server.url + "api/negative/1", content=b"", timeout=5,
+                       headers={"content-type": "application/x-www-form-urlencoded"})
+        assert r.status_code == 415 and store.path.read_bytes() == before
     finally:
         server.stop()
     p = subprocess.run([sys.executable, "-m", "app.cli", "annotate", "--store", str(tmp_path / "s"),
