@@ -32,6 +32,7 @@ from drivers.zenoh_session import key, open_session, publish_time_attachment, si
 log = logging.getLogger("sim_driver.node")
 
 SERVICES = ("reset", "step", "boxes", "object_poses", "contacts", "status", "move_object")
+REALTIME_MAX_LAG_S = 0.05
 COMMANDS = ("base_cmd", "arm_cmd", "head_cmd", "gripper_cmd", "gripper_grasp")
 
 
@@ -115,15 +116,20 @@ class SimNode:
         if t >= self.next_due["state"]:
             self.publish_state()
             self.next_due["state"] += self.period["state"] * max(1, math.floor((t - self.next_due["state"]) / self.period["state"]) + 1)
-        for camera in ("hand", "head"):
-            if camera == "head" and not self.cfg.sim.head_camera:
-                continue
-            if t >= self.next_due[camera]:
-                behind = self.mode == "realtime" and self._wall_sim() - self.world.sim_time > self.period[camera]
-                if not behind:
-                    self.publish_frame(camera)
-                missed = math.floor((t - self.next_due[camera]) / self.period[camera])
-                self.next_due[camera] += self.period[camera] * (missed + 1)
+        cams = ("hand", "head") if self.cfg.sim.head_camera else ("hand",)
+        due = [c for c in cams if t >= self.next_due[c]]
+        if not due:
+            return
+        if self.mode == "realtime":
+            # keep pace with the wall clock: render only when not lagging, the most overdue camera
+            # first; a frame that cannot be rendered in time waits (its rate drops), physics goes on
+            if self._wall_sim() - self.world.sim_time > REALTIME_MAX_LAG_S:
+                return
+            due = [max(due, key=lambda c: (t - self.next_due[c]) / self.period[c])]
+        for camera in due:
+            self.publish_frame(camera)
+            missed = math.floor((t - self.next_due[camera]) / self.period[camera])
+            self.next_due[camera] += self.period[camera] * (missed + 1)
 
     def _wall_sim(self) -> float:
         return self.sim0 + (time.monotonic() - self.wall0)

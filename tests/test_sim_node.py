@@ -218,3 +218,16 @@ def test_bad_service_requests_get_clear_errors(client):
 def test_start_failure_is_reported_not_hung():
     with pytest.raises(SimStartError, match="exited with code 2"):
         SimProcess(scene="nowhere", timeout_s=30).start()
+
+
+@pytest.mark.slow
+def test_realtime_mode_follows_the_wall_clock():
+    with SimProcess(scene="empty", mode="realtime", overrides=SMALL + ["sim.head_camera=false"]) as proc:
+        c = Client(proc)
+        try:
+            t0, w0 = c.call("status")["sim_time"], time.monotonic()
+            time.sleep(3.0)
+            t1, w1 = c.call("status")["sim_time"], time.monotonic()
+            assert (t1 - t0) / (w1 - w0) == pytest.approx(1.0, rel=0.2)
+        finally:
+            c.close()

@@ -97,3 +97,16 @@ def test_ground_truth_boxes_contain_projected_object_centres(world):
         checked += 1
     assert checked >= 2
     assert frame.rgb.shape == (240, 320, 3)
+
+
+def test_lockstep_physics_is_deterministic_for_a_seed(world):
+    runs = []
+    for _ in range(2):
+        world.reset("clutter", 2)
+        world.robot.set_base_velocity(0.1, 0.05, 0.2)
+        world.robot.set_joint_velocities({"arm_lift_joint": -0.05})
+        for _ in range(240):
+            world.step()
+        runs.append((_layout(world), world.robot.state().base))
+    assert runs[0] == runs[1]
+    assert runs[0][1][0] > 0.05                      # the base did move
