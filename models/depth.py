@@ -1,0 +1,196 @@
+"""Depth of a detected object from camera motion and its bounding boxes (no depth sensor).
+
+The pinhole model makes box size times depth constant: w_i * z_i = f * W. Moving the camera along
+its optical axis by a known amount and watching the box grow or shrink therefore gives the depth.
+Box_LS (ODMD, CVPR 2021) solves this in closed form by least squares; `ActiveDepthEstimator` is the
+Depth task's use of it: the camera advances, every detection re-estimates, and the latest estimate
+per 0.05 m of motion is aggregated by its median for grasping.
+
+Conventions (those of the ODMD data): boxes are [xc, yc, w, h] in any consistent unit (pixels or
+normalised; depth does not depend on it). dz_i is observation i's camera position along the final
+camera's optical axis, relative to the final camera (dz_n = 0; negative when observation i was
+farther from the object), so the depth at observation i is z_i = z - dz_i.
+A missing detection is a row with a non-positive width or height (ODMD writes zeros) or None; it
+takes the box of the nearest valid observation (the earlier one on a tie).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class DepthEstimate:
+    """A depth estimate at the last observation, metres."""
+
+    depth_m: float
+    method: str
+    n_observations: int
+
+
+@dataclass(frozen=True)
+class CannotEstimate:
+    """The observations do not determine a depth; `reason` says why (never a made-up number)."""
+
+    reason: str
+
+
+DepthResult = DepthEstimate | CannotEstimate
+# An estimator maps (boxes (n,4), dz (n,)) to a result.
+DepthMethod = Callable[[np.ndarray, np.ndarray], DepthResult]
+
+_MIN_DZ_SPAN_M = 1e-6
+
+
+def as_box_array(boxes: Sequence | np.ndarray) -> np.ndarray:
+    """(n,4) float array from a sequence of boxes where None means "no detection" (row of zeros)."""
+    if isinstance(boxes, np.ndarray):
+        arr = np.asarray(boxes, dtype=float)
+    else:
+        arr = np.array([[0.0, 0.0, 0.0, 0.0] if b is None else list(b) for b in boxes], dtype=float)
+    if arr.ndim != 2 or arr.shape[1] != 4:
+        raise ValueError(f"boxes: expected shape (n, 4) [xc, yc, w, h], got {arr.shape}")
+    return arr
+
+
+def valid_box_mask(boxes: np.ndarray) -> np.ndarray:
+    """True where a row is a detection (positive width and height)."""
+    return (boxes[:, 2] > 0) & (boxes[:, 3] > 0)
+
+
+def fill_missing_boxes(boxes: np.ndarray) -> np.ndarray:
+    """Replace each missing box by the nearest valid observation's box (earlier one on a tie)."""
+    valid = valid_box_mask(boxes)
+    filled = boxes.copy()
+    idx = np.flatnonzero(valid)
+    for j in np.flatnonzero(~valid):
+        filled[j] = boxes[idx[np.argmin(np.abs(idx - j))]]
+    return filled
+
+
+def box_ls_solve(w: np.ndarray, h: np.ndarray, dz: np.ndarray) -> np.ndarray:
+    """Box_LS (ODMD eq.): least squares of w_i z + c_w = w_i dz_i, h_i z + c_h = h_i dz_i.
+
+    Returns x = [z, c_w, c_h]; z is the depth at the last observation. No checks (see `box_ls`).
+    """
+    n = len(w)
+    a = np.zeros((2 * n, 3))
+    a[0::2, 0], a[0::2, 1] = w, 1.0
+    a[1::2, 0], a[1::2, 2] = h, 1.0
+    b = np.empty(2 * n)
+    b[0::2], b[1::2] = w * dz, h * dz
+    return np.linalg.lstsq(a, b, rcond=None)[0]
+
+
+def check_observations(boxes: np.ndarray, dz: np.ndarray) -> CannotEstimate | None:
+    """The reason these observations cannot give a depth, or None when they can."""
+    if len(boxes) != len(dz):
+        return CannotEstimate(f"{len(boxes)} boxes but {len(dz)} camera positions")
+    if not np.all(np.isfinite(dz)):
+        return CannotEstimate("camera motion contains NaN or inf")
+    if not np.all(np.isfinite(boxes)):
+        return CannotEstimate("boxes contain NaN or inf")
+    valid = valid_box_mask(boxes)
+    if not valid.any():
+        return CannotEstimate("no observation has a detection")
+    if valid.sum() < 2:
+        return CannotEstimate("only one observation with a detection; depth needs two or more")
+    if np.ptp(dz) < _MIN_DZ_SPAN_M:
+        return CannotEstimate("no camera motion along the optical axis")
+    return None
+
+
+def box_ls(boxes: np.ndarray, dz: np.ndarray) -> DepthResult:
+    """Box_LS with missing boxes filled, and explicit CannotEstimate for degenerate input."""
+    boxes = as_box_array(boxes)
+    dz = np.asarray(dz, dtype=float).reshape(-1)
+    problem = check_observations(boxes, dz)
+    if problem:
+        return problem
+    filled = fill_missing_boxes(boxes)
+    w, h = filled[:, 2], filled[:, 3]
+    if np.ptp(w) == 0 and np.ptp(h) == 0:
+        return CannotEstimate("box size does not change with motion (object too far or not moving)")
+    z = float(box_ls_solve(w, h, dz)[0])
+    if not math.isfinite(z) or z <= 0:
+        return CannotEstimate(f"least squares gave a non-positive depth ({z:.3g} m): inconsistent boxes")
+    return DepthEstimate(z, "box_ls", int(valid_box_mask(boxes).sum()))
+
+
+def relative_dz(camera_poses: Sequence[np.ndarray]) -> np.ndarray:
+    """dz_i from 4x4 camera->odom poses: z of camera i's origin in the last camera's optical frame."""
+    last_inv = np.linalg.inv(np.asarray(camera_poses[-1], dtype=float))
+    return np.array([(last_inv @ np.asarray(t, dtype=float))[2, 3] for t in camera_poses])
+
+
+class ActiveDepthEstimator:
+    """The Depth task's estimator: one `add` per detection while the camera advances.
+
+    Every detection (with its kinematic camera pose) re-estimates the depth from all observations.
+    The latest estimate in each 0.05 m bin of camera travel is kept; `grasp_depth` is their median.
+    An estimate is stored as the object's point on the optical axis in odom, so estimates made at
+    different camera positions aggregate consistently and give a depth from any later pose.
+    """
+
+    def __init__(self, stop_m: float = 0.2, aggregate_every_m: float = 0.05,
+                 method: DepthMethod = box_ls) -> None:
+        if stop_m <= 0 or aggregate_every_m <= 0:
+            raise ValueError("stop_m and aggregate_every_m must be positive")
+        self.stop_m = stop_m
+        self.aggregate_every_m = aggregate_every_m
+        self.method = method
+        self._boxes: list[np.ndarray] = []
+        self._poses: list[np.ndarray] = []
+        self._travel_m = 0.0
+        self._bins: dict[int, np.ndarray] = {}   # travel bin -> object point (odom, 3)
+        self.latest: DepthResult = CannotEstimate("no observation yet")
+
+    @classmethod
+    def from_config(cls, cfg, method: DepthMethod = box_ls) -> "ActiveDepthEstimator":
+        return cls(cfg.depth.stop_m, cfg.depth.aggregate_every_m, method)
+
+    def add(self, box: Sequence[float] | None, camera_pose: np.ndarray) -> DepthResult:
+        """Add one observation (box [xc, yc, w, h] or None when not detected) and re-estimate."""
+        pose = np.asarray(camera_pose, dtype=float)
+        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+            raise ValueError(f"camera_pose: expected a finite 4x4 transform, got shape {pose.shape}")
+        row = np.zeros(4) if box is None else np.asarray(box, dtype=float).reshape(4)
+        if self._poses:
+            self._travel_m += float(np.linalg.norm(pose[:3, 3] - self._poses[-1][:3, 3]))
+        self._boxes.append(row)
+        self._poses.append(pose)
+        result = self.method(np.array(self._boxes), relative_dz(self._poses))
+        self.latest = result
+        if isinstance(result, DepthEstimate):
+            axis = pose[:3, 2]
+            self._bins[int(self._travel_m // self.aggregate_every_m)] = pose[:3, 3] + result.depth_m * axis
+        return result
+
+    @property
+    def n_observations(self) -> int:
+        return len(self._poses)
+
+    @property
+    def done(self) -> bool:
+        """True once the latest estimate puts the object within stop_m of the camera."""
+        return isinstance(self.latest, DepthEstimate) and self.latest.depth_m <= self.stop_m
+
+    def aggregated_points(self) -> np.ndarray:
+        """(k,3) object points, the latest estimate of each travel bin."""
+        return np.array([self._bins[k] for k in sorted(self._bins)]).reshape(-1, 3)
+
+    def grasp_depth(self, camera_pose: np.ndarray | None = None) -> DepthResult:
+        """Median aggregated estimate as a depth along the optical axis of `camera_pose` (default:
+        the last observation's pose)."""
+        if not self._bins:
+            return self.latest if isinstance(self.latest, CannotEstimate) else CannotEstimate("no estimate")
+        pose = np.asarray(self._poses[-1] if camera_pose is None else camera_pose, dtype=float)
+        depths = (self.aggregated_points() - pose[:3, 3]) @ pose[:3, 2]
+        z = float(np.median(depths))
+        if z <= 0:
+            return CannotEstimate(f"the object is estimated behind the camera ({z:.3g} m)")
+        return DepthEstimate(z, "median_of_" + (self.latest.method if isinstance(self.latest, DepthEstimate)
+                                                 else "estimates"), len(depths))

@@ -1,0 +1,104 @@
+"""Grasp planning from detection boxes seen while the camera rotates about its optical axis.
+
+A bounding box is axis-aligned in the image, so turning the camera changes its width and height;
+the narrowest side over a rotation of pi/2 (height at theta = width at theta + pi/2; theta + pi
+repeats theta) is the best parallel-jaw grasp. The plan is an antipodal grasp at that box's centre:
+the camera rotation that puts the fingers' closing axis across the narrowest side, and the width
+in metres (side in px * depth / f). Wider than the gripper opens (135 mm on the HSR) gives an
+explicit NotGraspable instead of an attempt that cannot succeed.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal, Sequence
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class GraspPlan:
+    """An antipodal grasp: turn the camera to `gripper_angle` and close across `width_m`."""
+
+    gripper_angle: float              # camera rotation (rad, same reference as the views' angles)
+    view_angle: float                 # the view with the narrowest side
+    side: Literal["width", "height"]  # which box side was the narrowest in that view
+    width_px: float
+    width_m: float
+    centre_px: tuple[float, float]    # grasp point: the box centre in that view
+    depth_m: float
+
+
+@dataclass(frozen=True)
+class NotGraspable:
+    """No grasp is planned; `reason` says why (e.g. wider than the gripper opens)."""
+
+    reason: str
+    width_m: float | None = None
+
+
+View = tuple[float, Sequence[float]]   # (camera rotation angle rad, box (x1, y1, x2, y2) px)
+
+
+def narrowest_side(views: Sequence[View]) -> tuple[int, Literal["width", "height"], float]:
+    """(view index, side, length px) of the overall narrowest box side over all views."""
+    best = None
+    for i, (_angle, box) in enumerate(views):
+        x1, y1, x2, y2 = (float(v) for v in box)
+        for side, length in (("width", x2 - x1), ("height", y2 - y1)):
+            if best is None or length < best[2]:
+                best = (i, side, length)
+    return best
+
+
+def side_to_metres(length_px: float, depth_m: float, f_px: float) -> float:
+    """Pinhole back-projection of an image length at depth: L = l * z / f."""
+    return length_px * depth_m / f_px
+
+
+def gripper_angle_for(view_angle: float, side: str, closing_axis: str, near: float) -> float:
+    """Camera rotation that lays the closing axis across `side` of the box seen at `view_angle`.
+
+    The closing axis along the narrow side's image axis needs no turn; across the other one it
+    needs +-pi/2 (equivalent by the box's pi symmetry): the candidate nearest `near` is chosen.
+    """
+    if (side == "width") == (closing_axis == "x"):
+        candidates = [view_angle - math.pi, view_angle, view_angle + math.pi]
+    else:
+        candidates = [view_angle - math.pi / 2, view_angle + math.pi / 2]
+    return min(candidates, key=lambda a: abs(a - near))
+
+
+def plan_grasp(views: Sequence[View], depth_m: float, fx: float, fy: float | None = None,
+               max_opening_m: float = 0.135, closing_axis: Literal["x", "y"] = "x",
+               current_angle: float | None = None) -> GraspPlan | NotGraspable:
+    """Plan the antipodal grasp from (angle, box) views at the estimated depth.
+
+    closing_axis: the image axis along which the fingers close at camera rotation 0.
+    current_angle: where the camera is now (default: the last view), to pick the shorter turn.
+    """
+    fy = fx if fy is None else fy
+    if not (math.isfinite(depth_m) and depth_m > 0):
+        raise ValueError(f"depth_m must be a positive finite number of metres, got {depth_m!r}")
+    if fx <= 0 or fy <= 0:
+        raise ValueError(f"focal lengths must be positive, got fx={fx}, fy={fy}")
+    if closing_axis not in ("x", "y"):
+        raise ValueError(f"closing_axis: 'x' or 'y', got {closing_axis!r}")
+    clean = []
+    for angle, box in views:
+        b = np.asarray(box, dtype=float).reshape(-1)
+        if b.size != 4 or not np.all(np.isfinite(b)) or b[2] <= b[0] or b[3] <= b[1] or not math.isfinite(angle):
+            continue
+        clean.append((float(angle), tuple(b)))
+    if not clean:
+        return NotGraspable("no valid detection box in any view")
+    i, side, length_px = narrowest_side(clean)
+    angle, (x1, y1, x2, y2) = clean[i]
+    width_m = side_to_metres(length_px, depth_m, fx if side == "width" else fy)
+    if width_m > max_opening_m:
+        return NotGraspable(f"narrowest side is {width_m * 1000:.0f} mm at {depth_m:.2f} m, wider than the "
+                            f"gripper's {max_opening_m * 1000:.0f} mm opening", width_m)
+    near = clean[-1][0] if current_angle is None else float(current_angle)
+    return GraspPlan(gripper_angle=gripper_angle_for(angle, side, closing_axis, near), view_angle=angle,
+                     side=side, width_px=length_px, width_m=width_m,
+                     centre_px=((x1 + x2) / 2.0, (y1 + y2) / 2.0), depth_m=depth_m)

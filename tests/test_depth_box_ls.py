@@ -1,0 +1,113 @@
+"""Box_LS and the active depth estimator: exact on clean data, bounded under noise, explicit on
+degenerate input."""
+import numpy as np
+import pytest
+
+from models.depth import (ActiveDepthEstimator, CannotEstimate, DepthEstimate, box_ls, fill_missing_boxes,
+                          relative_dz)
+
+
+def sequence(z_final=0.6, size=(0.05, 0.08), f=205.5, n=10, travel=0.3):
+    """Camera advancing `travel` m toward an object; boxes [xc, yc, w, h] in px, dz per ODMD."""
+    dz = np.linspace(-travel, 0.0, n)                # observation i was |dz_i| farther away
+    z_i = z_final - dz
+    boxes = np.stack([np.full(n, 320.0), np.full(n, 240.0), f * size[0] / z_i, f * size[1] / z_i], axis=1)
+    return boxes, dz
+
+
+def test_box_ls_exact_on_synthetic_sequence():
+    boxes, dz = sequence()
+    r = box_ls(boxes, dz)
+    assert isinstance(r, DepthEstimate)
+    assert r.depth_m == pytest.approx(0.6, abs=1e-9)
+    assert r.n_observations == 10
+
+
+def test_box_ls_error_bounded_under_box_noise():
+    rng = np.random.default_rng(0)
+    errs = []
+    for _ in range(200):
+        z_true = rng.uniform(0.3, 1.0)
+        boxes, dz = sequence(z_final=z_true)
+        noisy = boxes.copy()
+        noisy[:, 2:] *= 1 + 0.01 * rng.standard_normal(noisy[:, 2:].shape)    # 1 % size noise
+        r = box_ls(noisy, dz)
+        assert isinstance(r, DepthEstimate)
+        errs.append(abs(r.depth_m - z_true) / z_true)
+    assert np.mean(errs) < 0.05 and np.max(errs) < 0.3
+
+
+def test_missing_boxes_take_nearest_valid_observation():
+    boxes, dz = sequence()
+    holed = boxes.copy()
+    holed[[0, 5, 9]] = 0.0
+    filled = fill_missing_boxes(holed)
+    np.testing.assert_array_equal(filled[0], boxes[1])
+    np.testing.assert_array_equal(filled[5], boxes[4])        # tie 4 / 6 -> the earlier
+    np.testing.assert_array_equal(filled[9], boxes[8])
+    r = box_ls(holed, dz)
+    assert isinstance(r, DepthEstimate) and r.n_observations == 7
+
+
+@pytest.mark.parametrize("boxes, dz, reason", [
+    (sequence()[0][:1], [0.0], "only one observation"),
+    (np.zeros((5, 4)), np.linspace(-0.2, 0, 5), "no observation has a detection"),
+    (sequence()[0], np.zeros(10), "no camera motion"),
+    (sequence()[0], np.r_[np.nan, np.zeros(9)], "NaN"),
+    (np.r_[sequence()[0][:9], [[np.nan, 1, 2, 3]]], sequence()[1], "NaN"),
+    (np.tile([[320, 240, 20.0, 30.0]], (10, 1)), sequence()[1], "does not change"),
+])
+def test_degenerate_input_is_cannot_estimate(boxes, dz, reason):
+    r = box_ls(np.asarray(boxes, float), np.asarray(dz, float))
+    assert isinstance(r, CannotEstimate)
+    assert reason in r.reason
+
+
+def test_shrinking_box_while_advancing_gives_no_number():
+    boxes, dz = sequence()
+    r = box_ls(boxes[::-1].copy(), dz)          # inconsistent: box shrinks while approaching
+    assert isinstance(r, CannotEstimate) and "non-positive" in r.reason
+
+
+def pose(z, yaw=0.0, x=0.0):
+    """Camera looking straight down (optical z = -world z) from height z, yawed about the axis."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    t = np.eye(4)
+    t[:3, :3] = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ np.diag([1, -1, -1])
+    t[:3, 3] = [x, 0, z]
+    return t
+
+
+def test_relative_dz_uses_the_last_optical_axis():
+    poses = [pose(1.0, 0.3), pose(0.8, 0.1, x=0.05), pose(0.5)]
+    np.testing.assert_allclose(relative_dz(poses), [-0.5, -0.3, 0.0], atol=1e-12)
+
+
+def test_active_estimator_done_within_stop_and_median_for_grasping():
+    rng = np.random.default_rng(1)
+    est = ActiveDepthEstimator(stop_m=0.2, aggregate_every_m=0.05)
+    obj_h, size = 0.05, 0.06                    # object top 5 cm above the floor
+    results = []
+    for cam_h in np.arange(0.9, 0.1, -0.01):
+        z = cam_h - obj_h
+        w = 205.5 * size / z * (1 + 0.005 * rng.standard_normal())
+        results.append(est.add([320, 240, w, w], pose(cam_h)))
+        if est.done:
+            break
+    assert isinstance(results[0], CannotEstimate)
+    assert est.done and est.latest.depth_m <= 0.2
+    g = est.grasp_depth()
+    true = cam_h - obj_h
+    assert isinstance(g, DepthEstimate) and abs(g.depth_m - true) < 0.01
+    assert g.n_observations == len(est.aggregated_points()) >= 10
+    # the aggregate refers to the object: from a pose 0.1 m higher the depth is 0.1 m more
+    assert est.grasp_depth(pose(cam_h + 0.1)).depth_m == pytest.approx(g.depth_m + 0.1, abs=1e-9)
+
+
+def test_active_estimator_missing_detection_and_bad_pose():
+    est = ActiveDepthEstimator()
+    assert isinstance(est.add(None, pose(0.8)), CannotEstimate)
+    with pytest.raises(ValueError, match="4x4"):
+        est.add([1, 2, 3, 4], np.eye(3))
+    assert not est.done
+    assert isinstance(est.grasp_depth(), CannotEstimate)

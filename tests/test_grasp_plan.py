@@ -1,0 +1,55 @@
+"""Grasp planning on a rotated rectangle seen while the camera turns through pi/2."""
+import math
+
+import numpy as np
+import pytest
+
+from models.grasp import GraspPlan, NotGraspable, plan_grasp
+
+F, DEPTH = 205.5, 0.3
+
+
+def views_of_rectangle(length_m, width_m, yaw, n=13, centre=(330.0, 250.0)):
+    """Axis-aligned boxes (px) of a length x width rectangle at DEPTH for camera rotations 0..pi/2."""
+    corners = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]]) * [length_m / 2, width_m / 2]
+    views = []
+    for theta in np.linspace(0, math.pi / 2, n):
+        a = yaw - theta                               # turning the camera turns the image the other way
+        r = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+        px = corners @ r.T * F / DEPTH + centre
+        views.append((float(theta), (px[:, 0].min(), px[:, 1].min(), px[:, 0].max(), px[:, 1].max())))
+    return views
+
+
+def test_narrowest_side_of_rotated_rectangle():
+    yaw = math.radians(30)
+    plan = plan_grasp(views_of_rectangle(0.12, 0.04, yaw), DEPTH, F, F, max_opening_m=0.135)
+    assert isinstance(plan, GraspPlan)
+    assert plan.width_m == pytest.approx(0.04, abs=0.002)
+    # the rectangle's short side is along image y when the camera has turned by yaw (30 deg),
+    # so the x-closing fingers need yaw +- pi/2; the candidate nearest the last view (pi/2)
+    assert plan.view_angle == pytest.approx(yaw, abs=math.radians(4))
+    assert plan.side == "height"
+    assert plan.gripper_angle == pytest.approx(yaw + math.pi / 2, abs=math.radians(4))
+    assert plan.centre_px == pytest.approx((330.0, 250.0))
+
+
+def test_closing_axis_y_turns_to_the_narrow_side_directly():
+    yaw = math.radians(30)
+    plan = plan_grasp(views_of_rectangle(0.12, 0.04, yaw), DEPTH, F, closing_axis="y")
+    assert plan.gripper_angle == pytest.approx(yaw, abs=math.radians(4))
+
+
+def test_too_wide_is_not_graspable_with_reason():
+    plan = plan_grasp(views_of_rectangle(0.30, 0.20, 0.2), DEPTH, F, F, max_opening_m=0.135)
+    assert isinstance(plan, NotGraspable)
+    assert "135 mm" in plan.reason and 0.20 <= plan.width_m < 0.23
+
+
+def test_no_views_and_bad_input():
+    assert isinstance(plan_grasp([], DEPTH, F), NotGraspable)
+    assert isinstance(plan_grasp([(0.0, (10, 10, 5, 20))], DEPTH, F), NotGraspable)   # x2 < x1
+    with pytest.raises(ValueError, match="depth_m"):
+        plan_grasp(views_of_rectangle(0.1, 0.05, 0), -0.1, F)
+    with pytest.raises(ValueError, match="focal"):
+        plan_grasp(views_of_rectangle(0.1, 0.05, 0), DEPTH, 0.0)

@@ -1,0 +1,53 @@
+"""Servo features from detections: label filter, nearest box, reuse on a miss, failure signals."""
+import numpy as np
+import pytest
+
+from models.servo import FeatureTracker, control, feature_error, image_features
+
+
+class Det:
+    def __init__(self, cx, cy, label="cup", half=10.0, score=0.95):
+        self.box, self.label, self.score = (cx - half, cy - half, cx + half, cy + half), label, score
+
+
+def test_label_filter_and_nearest_to_previous():
+    dets = [Det(100, 100, "bowl"), Det(300, 200), Det(500, 400)]
+    s, det = image_features(dets, "cup", np.array([320.5, 240.5]))
+    np.testing.assert_allclose(s, [300, 200])
+    s, det = image_features(dets, "cup", np.array([480, 390]))
+    np.testing.assert_allclose(s, [500, 400])
+    s, det = image_features(dets[:1], "cup", np.array([1.0, 2.0]))
+    assert det is None and tuple(s) == (1.0, 2.0)
+
+
+def test_tracker_starts_from_s_star_reuses_on_miss_and_fails_after_max_missing():
+    tr = FeatureTracker("cup", s_init=(320.5, 240.5), discontinuity_px=150, max_missing=3)
+    first = tr.update([Det(50, 40), Det(400, 300)])          # far from s*: no jump failure on the lock
+    assert first.failure is None and tuple(first.s) == (400, 300)
+    for k in (1, 2):
+        obs = tr.update([Det(10, 10, "bowl")])
+        assert obs.failure is None and obs.box is None and tuple(obs.s) == (400, 300) and obs.missing_steps == k
+    obs = tr.update([])
+    assert obs.failure and "3 consecutive" in obs.failure
+    assert tr.update([Det(402, 301)]).failure is None          # a detection resets the count
+    assert tr.missing == 0
+
+
+def test_tracker_flags_discontinuity_over_150px_l1():
+    tr = FeatureTracker("cup", s_init=(320.5, 240.5))
+    tr.update([Det(320, 240)])
+    assert tr.update([Det(320 + 100, 240 + 49)]).failure is None       # L1 149
+    bad = tr.update([Det(420 + 100, 289 + 51)])                         # L1 151
+    assert bad.failure and "jumped 151 px" in bad.failure
+    np.testing.assert_allclose(tr.s, [420, 289])                        # s_{t-1} kept
+
+
+def test_error_and_control_law():
+    e = feature_error([330.5, 230.5], (320.5, 240.5))
+    np.testing.assert_allclose(e, [10, -10])
+    lplus = np.zeros((6, 2))
+    lplus[0, 0] = lplus[1, 1] = -6e-4
+    v = control(lplus, e)
+    np.testing.assert_allclose(v, [6e-3, -6e-3, 0, 0, 0, 0])
+    with pytest.raises(ValueError, match="6x2"):
+        control(np.zeros((2, 6)), e)

@@ -1,0 +1,115 @@
+"""L+ update formulations against hand-worked examples, and the learner on a synthetic camera."""
+import asyncio
+
+import numpy as np
+import pytest
+
+from models import vs_learning as vl
+
+DX = np.array([0.05, 0, 0, 0, 0, 0.0])
+
+
+def test_clickbot_update_hand_worked():
+    # (dx - 0) de^T / |de|^2 = 0.05 * -80 / 6400 = -6.25e-4 at (0, 0); alpha 0.5 halves it; H masks (0, 1)
+    new = vl.clickbot_update(np.zeros((6, 2)), DX, [-80.0, 10.0], alpha=0.5)
+    expected = np.zeros((6, 2))
+    expected[0, 0] = 0.5 * 0.05 * -80 / 6500
+    np.testing.assert_allclose(new, expected, atol=1e-15)
+    assert new[0, 1] == 0.0
+
+
+def test_broyden_4_12_is_hb_without_mask():
+    new = vl.broyden_4_12_update(np.zeros((6, 2)), DX, [-80.0, 10.0], alpha=0.5)
+    assert new[0, 0] == pytest.approx(-3.0769230769e-4)
+    assert new[0, 1] == pytest.approx(0.5 * 0.05 * 10 / 6500)      # unmasked cross term
+    assert np.count_nonzero(new) == 2
+
+
+def test_vosvs_update_hand_worked():
+    l0 = vl.H_OPTICAL * 1e-3
+    # L de = (-0.08, 0); dx - L de = (0.13, 0); dx^T L = (5e-5, 0); denom = -4e-3
+    new = vl.vosvs_update(l0, DX, [-80.0, 0.0], alpha=0.5)
+    assert new[0, 0] == pytest.approx(1e-3 + 0.5 * 0.13 * 5e-5 / -4e-3)   # 1.875e-4
+    assert new[1, 1] == pytest.approx(1e-3)
+    assert np.count_nonzero(new) == 2
+
+
+def test_broyden_4_5_vs_vosvs_cross_terms():
+    l0 = vl.H_OPTICAL * 1e-3
+    dx = np.array([0.05, 0.05, 0, 0, 0, 0.0])
+    de = [-80.0, -80.0]
+    step = 0.5 * 0.13 * 5e-5 / -8e-3                                    # -4.0625e-4
+    b45 = vl.broyden_4_5_update(l0, dx, de, alpha=0.5)
+    np.testing.assert_allclose(b45[:2], [[1e-3 + step, step], [step, 1e-3 + step]], rtol=1e-12)
+    vos = vl.vosvs_update(l0, dx, de, alpha=0.5)
+    np.testing.assert_allclose(vos[:2], [[1e-3 + step, 0], [0, 1e-3 + step]], rtol=1e-12)
+    np.testing.assert_array_equal(b45[2:], 0)
+
+
+def test_degenerate_updates_leave_lplus_unchanged():
+    l0 = vl.H_OPTICAL * 1e-3
+    np.testing.assert_array_equal(vl.clickbot_update(l0, DX, [0.0, 0.0]), l0)
+    np.testing.assert_array_equal(vl.vosvs_update(np.zeros((6, 2)), DX, [-80.0, 0.0]), np.zeros((6, 2)))
+    with pytest.raises(ValueError, match="6x2"):
+        vl.clickbot_update(np.zeros((2, 6)), DX, [1.0, 0.0])
+
+
+def test_motion_cycle_is_the_eight_combinations_and_returns_to_start():
+    learner = vl.ServoLearner(step_m=0.05)
+    moves = np.array([learner.motion(k)[:2] for k in range(8)])
+    assert {tuple(m) for m in np.round(moves / 0.05).astype(int)} == \
+        {(x, y) for x in (-1, 0, 1) for y in (-1, 0, 1)} - {(0, 0)}
+    np.testing.assert_allclose(moves.sum(axis=0), 0, atol=1e-12)
+    np.testing.assert_allclose(np.cumsum(moves, axis=0)[3], 0, atol=1e-12)
+
+
+class Box:
+    def __init__(self, cx, cy, label="ball"):
+        self.box, self.label, self.score = (cx - 10, cy - 10, cx + 10, cy + 10), label, 0.99
+
+
+class PinholePlant:
+    """A camera 0.3 m above a floor point: s = c + f * (X - x) / Z (optical frame), imprecise motion."""
+
+    def __init__(self, rng, z=0.3, f=205.5, motion_noise=0.0, pixel_noise=0.0):
+        self.x = np.zeros(2)
+        self.pixel_noise = pixel_noise
+        self.obj = np.array([0.01, -0.02])
+        self.z, self.f, self.rng, self.motion_noise = z, f, rng, motion_noise
+
+    async def move_camera_by(self, delta, speed=0.05, timeout=20.0):
+        made = np.asarray(delta, float).copy()
+        made[:2] *= 1 + self.motion_noise * self.rng.standard_normal(2)
+        self.x += made[:2]
+        return made
+
+    async def observe(self):
+        s = np.array([320.5, 240.5]) + self.f * (self.obj - self.x) / self.z
+        s = s + self.pixel_noise * self.rng.standard_normal(2)
+        return [Box(*s), Box(s[0] + 300, s[1], "other")]
+
+
+@pytest.mark.parametrize("name", sorted(vl.FORMULATIONS))
+def test_learner_learns_pinhole_jacobian(name):
+    plant = PinholePlant(np.random.default_rng(0), motion_noise=0.05)
+    learner = vl.ServoLearner(name, max_updates=200)
+    lplus = asyncio.run(learner.learn(plant, plant.observe, label="ball"))
+    assert learner.record.converged, name
+    # exact answer: ds = -f/Z dx -> dx/ds = -Z/f on the diagonal, 0 across
+    np.testing.assert_allclose(np.diag(lplus[:2]), -0.3 / 205.5, rtol=0.02)
+    assert abs(lplus[0, 1]) < 2e-5 and abs(lplus[1, 0]) < 2e-5
+
+
+def test_mask_makes_clickbot_learn_faster_and_cleaner_under_detection_noise():
+    counts, cross = {}, {}
+    for name in ("clickbot", "broyden_4_12"):
+        n, c = [], []
+        for seed in range(8):
+            plant = PinholePlant(np.random.default_rng(seed), motion_noise=0.02, pixel_noise=0.05)
+            learner = vl.ServoLearner(name, max_updates=200)
+            lplus = asyncio.run(learner.learn(plant, plant.observe, label="ball"))
+            n.append(learner.updates)
+            c.append(abs(lplus[0, 1]) + abs(lplus[1, 0]) + np.abs(lplus[2:]).sum())
+        counts[name], cross[name] = np.mean(n), np.mean(c)
+    assert counts["clickbot"] < counts["broyden_4_12"], counts
+    assert cross["clickbot"] == 0.0 and cross["broyden_4_12"] > 0, cross
