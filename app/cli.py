@@ -75,6 +75,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks that print JSON").add_subparsers(dest="bench", required=True)
     p = bench.add_parser("transport", help="zenoh frame transport: rate, latency, drops")
     p.add_argument("--seconds", type=float, default=10.0)
+    p.add_argument("--source", choices=["sim", "synthetic"], default="sim",
+                   help="publisher: the simulator (default) or drivers.synthetic_robot (transport alone)")
     p.add_argument("--json", default=None, help="also write the JSON here")
     p.set_defaults(handler="bench transport")
 
@@ -92,10 +94,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sim boxes with the detector-noise model instead of the fitted detector")
     p.add_argument("--json", default=None)
     p.add_argument("--plot", default=None, help="PNG of the learned entries per update")
+    p.add_argument("--formulations", nargs="+", default=None,
+                   choices=["clickbot", "vosvs", "broyden_4_12", "broyden_4_5"], help="default: all four")
+    p.add_argument("--full-fit", action="store_true",
+                   help="fit the detector with config detector.* instead of the fast one-object recipe")
     p.set_defaults(handler="bench vs-learning")
 
     p = bench.add_parser("odmd", help="depth from motion and detection on ODMD .npz sets")
     p.add_argument("--data", default="../shared/data/odmd")
+    p.add_argument("--weights", default=None, help="depth network safetensors (default: models/weights/)")
     p.add_argument("--json", default=None)
     p.set_defaults(handler="bench odmd")
     return parser
