@@ -39,7 +39,7 @@ from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from pydantic import BaseModel, ConfigDict, Field
 
-from app.tfod_store import InvalidBox, StoreError, TfodStore, UnknownClass, UnknownImage
+from app.tfod_store import CorruptStore, InvalidBox, StoreError, TfodStore, UnknownClass, UnknownImage
 from app.trainer import Trainer, read_progress
 
 log = logging.getLogger(__name__)
@@ -190,8 +190,13 @@ class _BodyLimit:
     """ASGI middleware: refuse bodies over the limit with 413, by Content-Length or, for chunked
     bodies, by reading at most limit + 1 bytes before the app sees any of it."""
 
-    def __init__(self, app, max_body: int, max_import_body: int):
+    def __init__(self, app, max_body: int, max_import_body: int, refused: dict[str, int] | None = None):
         self.app, self.max_body, self.max_import_body = app, max_body, max_import_body
+        self.refused = refused if refused is not None else {}
+
+    def _too_large(self, limit: int) -> JSONResponse:
+        self.refused["413"] = self.refused.get("413", 0) + 1
+        return _error(413, f"request body over {limit} bytes")
 
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http":
@@ -201,7 +206,7 @@ class _BodyLimit:
         length = headers.get(b"content-length")
         if length is not None:
             if not length.isdigit() or int(length) > limit:
-                return await _error(413, f"request body over {limit} bytes")(scope, receive, send)
+                return await self._too_large(limit)(scope, receive, send)
             return await self.app(scope, receive, send)
         if scope["method"] in ("GET", "HEAD"):
             return await self.app(scope, receive, send)
@@ -213,7 +218,7 @@ class _BodyLimit:
             chunks.append(message.get("body", b""))
             seen += len(chunks[-1])
             if seen > limit:
-                return await _error(413, f"request body over {limit} bytes")(scope, receive, send)
+                return await self._too_large(limit)(scope, receive, send)
             if not message.get("more_body", False):
                 break
         body, replayed = b"".join(chunks), False
@@ -245,13 +250,20 @@ def create_app(store: TfodStore, trainer: Trainer | None = None, monitor: Monito
     app = FastAPI(title="ClickBot annotation", docs_url=None, redoc_url=None, openapi_url=None)
     app.state.store, app.state.trainer, app.state.monitor = store, trainer, monitor
 
+    refused: dict[str, int] = {}          # status code -> count of refused requests (shown in /api/state)
+    app.state.refused = refused
+
+    def refuse(status: int, message: str) -> JSONResponse:
+        refused[str(status)] = refused.get(str(status), 0) + 1
+        return _error(status, message)
+
     @app.middleware("http")
-    async def _auth(request: Request, call_next):
+    async def _guard(request: Request, call_next):
         if allowed_hosts and _host_name(request.headers.get("host", "")) not in allowed_hosts:
-            return _error(400, "Host header not allowed for this server (it serves loopback only)")
+            return refuse(400, "Host header not allowed for this server (it serves loopback only)")
         if request.method == "POST" and request.headers.get("content-type", "").split(";")[0].strip() not in POST_TYPES:
             # a cross-site form can only send "simple" types; JSON/zip force a CORS preflight we never answer
-            return _error(415, "POST bodies must be application/json (or application/zip for /api/import)")
+            return refuse(415, "POST bodies must be application/json (or application/zip for /api/import)")
         public = request.url.path in ("/", "/monitor") or request.url.path.startswith("/static/")
         if token and not public:  # the page and its assets hold no data; every /api/ call needs the token
             given = request.headers.get("x-token") or request.query_params.get("token") or ""
@@ -259,15 +271,18 @@ def create_app(store: TfodStore, trainer: Trainer | None = None, monitor: Monito
             if auth.lower().startswith("bearer "):
                 given = auth[7:].strip()
             if not secrets.compare_digest(given.encode(), token.encode()):
-                return _error(401, "missing or wrong token")
+                return refuse(401, "missing or wrong token")
         response = await call_next(request)
+        if 400 <= response.status_code < 500:
+            refused[str(response.status_code)] = refused.get(str(response.status_code), 0) + 1
         response.headers.setdefault("Cache-Control", "no-store")
         response.headers.setdefault("X-Content-Type-Options", "nosniff")
         return response
 
     @app.exception_handler(StoreError)
     async def _store_error(request: Request, exc: StoreError):
-        status = 404 if isinstance(exc, UnknownImage) else 422 if isinstance(exc, (InvalidBox, UnknownClass)) else 400
+        status = (404 if isinstance(exc, UnknownImage) else 422 if isinstance(exc, (InvalidBox, UnknownClass))
+                  else 500 if isinstance(exc, CorruptStore) else 400)
         return _error(status, str(exc))
 
     @app.exception_handler(StarletteHTTPException)
@@ -308,7 +323,7 @@ def create_app(store: TfodStore, trainer: Trainer | None = None, monitor: Monito
     def state():
         return {"pending": store.pending(), "classes": store.classes, "counters": store.counters(),
                 "allow_new_classes": store.allow_new_classes, "seconds_per_box": store.seconds_per_box,
-                "trainer": trainer_progress(), "version": store.version}
+                "trainer": trainer_progress(), "version": store.version, "refused": dict(refused)}
 
     @app.get("/api/images/{image_id}")
     def image_entry(image_id: int):
@@ -389,7 +404,7 @@ def create_app(store: TfodStore, trainer: Trainer | None = None, monitor: Monito
         return Response(data, media_type="image/jpeg")
 
     app.mount("/static", StaticFiles(directory=WEB_DIR), name="static")
-    app.add_middleware(_BodyLimit, max_body=max_body, max_import_body=max_import_body)
+    app.add_middleware(_BodyLimit, max_body=max_body, max_import_body=max_import_body, refused=refused)
     return app
 
 

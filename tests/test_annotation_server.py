@@ -106,6 +106,8 @@ def test_oversized_bodies_bad_json_and_file_names(store):
     assert r.status_code == 415
     assert not (store.root.parent.parent / "evil.png").exists()
     assert store.path.read_bytes() == before
+    refused = client.get("/api/state").json()["refused"]         # refusals are counted
+    assert refused["413"] == 2 and refused["404"] == 4 and refused["415"] == 1
 
 
 def test_token_is_required_for_the_api_when_set(store):
