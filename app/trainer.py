@@ -105,14 +105,15 @@ class Trainer:
             if self._closed:
                 raise RuntimeError("trainer is closed")
             self._requested = True
-            self._progress["queued"] = self._progress["state"] == "running"
+            self._progress["queued"] = True          # requested, not started yet (runs next / after the current fit)
             self._progress["reason"] = str(reason)
             self._write()
             self._cond.notify_all()
             return dict(self._progress)
 
     def progress(self) -> dict:
-        """state, fraction (0..1), job, queued, checkpoint_version, examples, error, seconds, ..."""
+        """state, fraction (0..1), job, queued (a fit is requested and not started yet),
+        checkpoint_version, examples, boxes, error, seconds, training_seconds, fits, ..."""
         with self._cond:
             return dict(self._progress)
 
@@ -194,6 +195,7 @@ class Trainer:
                 if self._closed:
                     return
                 self._requested = False
+                self._progress["queued"] = False     # taken; a submit from now on queues the next fit
                 job = self._progress["job"] + 1
             self._fit_once(job)
 
@@ -201,7 +203,7 @@ class Trainer:
         coco, image_root = self.store.examples()
         n_boxes = len(coco["annotations"])
         started = time.time()
-        self._set(state="running", fraction=0.0, job=job, queued=False, error=None, started=started,
+        self._set(state="running", fraction=0.0, job=job, error=None, started=started,
                   finished=None, seconds=None, examples=len(coco["images"]), boxes=n_boxes,
                   store_version=self.store.version)
         log.info("fit %d on %d images (%d boxes)", job, len(coco["images"]), n_boxes)

@@ -62,7 +62,7 @@ def _wait(cond, timeout=10.0, what="condition"):
 
 
 class SlowFit(GatedFit):
-    """Fit that takes ~1.5 s so the page shows the running state; writes a checkpoint."""
+    """Fit that takes ~3 s so the page (polling every second) shows the running state; writes a checkpoint."""
 
     def __init__(self):
         super().__init__(gate=False)
@@ -71,7 +71,7 @@ class SlowFit(GatedFit):
     def __call__(self, coco, image_root, checkpoint_dir, progress, cancel):
         for k in range(15):
             progress(k / 15)
-            time.sleep(0.1)
+            time.sleep(0.2)
         return super().__call__(coco, image_root, checkpoint_dir, progress, cancel)
 
 

@@ -61,7 +61,8 @@ function renderClasses() {
 
 function renderTrainer(t) {
   if (!t) return;
-  $("progress-state").textContent = t.state + (t.queued ? " (+ refit queued)" : "");
+  $("progress-state").textContent = t.state === "running" ? "running" + (t.queued ? " (+ refit queued)" : "")
+                                                             : (t.queued ? "starting" : t.state);
   $("progress").value = t.fraction || 0;
   const bits = [];
   if (t.state === "running") bits.push(Math.round(100 * (t.fraction || 0)) + " %");

@@ -19,7 +19,8 @@ function treeNode(n) {
 
 function renderTrainer(t) {
   if (!t) return;
-  $("progress-state").textContent = t.state + (t.queued ? " (+ refit queued)" : "");
+  $("progress-state").textContent = t.state === "running" ? "running" + (t.queued ? " (+ refit queued)" : "")
+                                                             : (t.queued ? "starting" : t.state);
   $("progress").value = t.fraction || 0;
   $("progress-detail").textContent = t.checkpoint_version != null ? "checkpoint v" + t.checkpoint_version : "";
 }
