@@ -562,8 +562,8 @@ class TfodStore:
                     task: str = "find", negatives: bool = False) -> dict:
         """Take a COCO file (e.g. a Label Studio / CVAT export) into the store.
 
-        Images whose base file name is already in the store get their boxes from it (an exported
-        queue annotated elsewhere comes back); other images are copied in from image_root (file
+        Images whose base file name (or Label Studio's "<hash>-<name>") is already in the store
+        get their boxes from it (an exported queue annotated elsewhere comes back); other images are copied in from image_root (file
         names may not leave image_root) as new examples of `task`. An image without boxes becomes
         negative only when negatives=True (otherwise an existing image keeps its state and a new
         one is pending). Everything is validated first; on any error nothing changes.
@@ -605,7 +605,8 @@ class TfodStore:
             staged = []  # (existing entry or None, coco entry, source path, boxes)
             for image_id, file_name, w, h in entries:
                 base = Path(file_name.replace("\\", "/")).name
-                existing = by_name.get(base)
+                # Label Studio stores uploads as "<8 hex>-<original name>"
+                existing = by_name.get(base) or (by_name.get(base.split("-", 1)[1]) if "-" in base else None)
                 source = None
                 if existing is None:
                     if root is None:
