@@ -320,6 +320,7 @@ $("class-input").addEventListener("keydown", (ev) => {
 
 document.addEventListener("keydown", (ev) => {
   if (ev.target instanceof HTMLInputElement) return;     // typing a class name
+  if (ev.target instanceof HTMLButtonElement && (ev.key === "Enter" || ev.key === " ")) return;  // the button's own click
   if (ev.key >= "1" && ev.key <= "9") {
     const c = knownClasses()[Number(ev.key) - 1];
     if (c) pickClass(c);
