@@ -49,7 +49,9 @@ class DriverStats:
     """Counters of what the driver received; `malformed` is per topic kind, `malformed_reasons`
     per 'topic:reason'. `gaps` counts frames missing between consecutive image stamps (the
     publisher's own drops or the transport's); `superseded` frames were replaced by a newer one
-    before anyone read them (latest-frame semantics, not a loss)."""
+    before anyone read them (latest-frame semantics, not a loss). `latency_ms[kind]` holds
+    publish -> decoded-in-the-callback times for samples that carry a publish time, and
+    `latency_ms["hand_frame"]` publish -> Frame ready on the asyncio side."""
 
     received: collections.Counter = field(default_factory=collections.Counter)
     malformed: collections.Counter = field(default_factory=collections.Counter)
@@ -68,6 +70,7 @@ class DriverStats:
 class _RawImage:
     msg: wire.ImageMsg
     received: float
+    published: float | None      # publisher's wall clock, when it attached one
 
 
 class ZenohDriver(RobotDriver):
@@ -77,9 +80,10 @@ class ZenohDriver(RobotDriver):
     #: controllers need; the simulator follows velocity-only points.
     velocity_points_with_positions = False
 
-    def __init__(self, cfg: Config, endpoint: str | None = None):
+    def __init__(self, cfg: Config, endpoint: str | None = None, extra_endpoints: list[str] | None = None):
         self.cfg = cfg
         self.endpoint = endpoint or cfg.zenoh.endpoint
+        self.extra_endpoints = list(extra_endpoints or [])   # further robot-side publishers
         self.stats = DriverStats()
         self._ctl = cfg.robot.control
         self._lock = threading.Lock()
@@ -102,16 +106,18 @@ class ZenohDriver(RobotDriver):
         # motion
         self._qp: WholeBodyQP | None = None
         self._twist = np.zeros(6)
-        self._twist_until = 0.0
+        self._twist_from, self._twist_until = 0.0, -1.0
         self._control_task: asyncio.Task | None = None
-        self._moving_arm = False
+        self._resets = 0
+        self._closing = False
 
     # -- lifecycle ---------------------------------------------------------------------------
     async def connect(self) -> None:
         self._loop = asyncio.get_running_loop()
         self._new_frame = {"hand": asyncio.Event(), "head": asyncio.Event()}
         self._new_state = asyncio.Event()
-        self._session = await self._loop.run_in_executor(None, open_session, self.cfg, "driver", self.endpoint)
+        self._session = await self._loop.run_in_executor(None, open_session, self.cfg, "driver",
+                                                         [self.endpoint, *self.extra_endpoints])
         r, t = self.cfg.robot, self.cfg.robot.topics
         subs = {t.hand_image: lambda s: self._on_image("hand", "hand_image", s),
                 t.head_rgb: lambda s: self._on_image("head", "head_rgb", s),
@@ -157,6 +163,7 @@ class ZenohDriver(RobotDriver):
     async def close(self) -> None:
         if self._session is None:
             return
+        self._closing = True
         try:
             if self._control_task is not None:
                 self._control_task.cancel()
@@ -190,11 +197,8 @@ class ZenohDriver(RobotDriver):
         if first:
             log.warning("dropped a malformed %s message (%s); further ones are only counted", kind, exc)
 
-    def _note_latency(self, kind: str, sample, received: float) -> None:
-        published = publish_time_of(sample)
-        if published is not None:
-            lat = self.stats.latency_ms.setdefault(kind, collections.deque(maxlen=_LATENCY_WINDOW))
-            lat.append((received - published) * 1e3)
+    def _add_latency(self, kind: str, ms: float) -> None:
+        self.stats.latency_ms.setdefault(kind, collections.deque(maxlen=_LATENCY_WINDOW)).append(ms)
 
     def _on_image(self, slot: str, kind: str, sample) -> None:
         try:
@@ -208,15 +212,17 @@ class ZenohDriver(RobotDriver):
             self._malformed(kind, exc)
             return
         received = time.time()
+        published = publish_time_of(sample)
         with self._lock:
             self.stats.received[kind] += 1
-            self._note_latency(kind, sample, received)
+            if published is not None:
+                self._add_latency(kind, (received - published) * 1e3)
             last = self._last_stamp.get(kind)
             rate = (self.cfg.robot.hand_camera.rate_hz if slot == "hand" else self.cfg.robot.head_camera.rate_hz)
             if last is not None and msg.stamp - last > 1.5 / rate:
                 self.stats.gaps[kind] += int(round((msg.stamp - last) * rate)) - 1
             self._last_stamp[kind] = msg.stamp
-            self._raw[slot] = _RawImage(msg, received)
+            self._raw[slot] = _RawImage(msg, received, published)
         loop = self._loop
         if loop is not None and not loop.is_closed():
             loop.call_soon_threadsafe(self._frame_ready, "hand" if slot == "hand" else "head")
@@ -229,7 +235,11 @@ class ZenohDriver(RobotDriver):
             return
         with self._lock:
             self.stats.received["joint_states"] += 1
-            self._note_latency("joint_states", sample, time.time())
+            published = publish_time_of(sample)
+            if published is not None:
+                self._add_latency("joint_states", (time.time() - published) * 1e3)
+            if self._joint_hist and msg.stamp < self._joint_hist[-1].stamp - 1e-9:
+                self._robot_time_went_back()
             if self._joint_hist:   # a partial message updates the last full one
                 msg = wire.JointStateMsg(msg.stamp, {**self._joint_hist[-1].position, **msg.position},
                                          {**self._joint_hist[-1].velocity, **msg.velocity}, msg.effort)
@@ -244,8 +254,17 @@ class ZenohDriver(RobotDriver):
             return
         with self._lock:
             self.stats.received["odom"] += 1
+            if self._odom_hist and msg.stamp < self._odom_hist[-1].stamp - 1e-9:
+                self._robot_time_went_back()
             self._odom_hist.append(msg)
         self._notify_state()
+
+    def _robot_time_went_back(self) -> None:
+        """A simulator reset restarts its clock: forget the history so stamps match again (under _lock)."""
+        self._joint_hist.clear()
+        self._odom_hist.clear()
+        self._last_stamp.clear()
+        self._resets += 1
 
     def _notify_state(self) -> None:
         loop = self._loop
@@ -298,6 +317,9 @@ class ZenohDriver(RobotDriver):
             self.stats.superseded[camera] += 1
         self._latest[camera] = Frame(image=image, stamp=raw.msg.stamp, camera_pose=pose, seq=self._seq[camera],
                                      depth=depth_m, camera=camera)
+        if raw.published is not None:      # publish -> Frame ready on the asyncio side
+            with self._lock:
+                self._add_latency(f"{camera}_frame", (time.time() - raw.published) * 1e3)
         event, self._new_frame[camera] = self._new_frame[camera], asyncio.Event()
         event.set()
 
@@ -322,8 +344,9 @@ class ZenohDriver(RobotDriver):
                     f"no {camera} frame{'' if newer_than is None else f' newer than {newer_than:.3f}'} "
                     f"within {timeout:g} s from {self.endpoint}")
             try:
-                await asyncio.wait_for(self._new_frame[camera].wait(), remaining)
-            except asyncio.TimeoutError:
+                async with asyncio.timeout(remaining):
+                    await self._new_frame[camera].wait()
+            except TimeoutError:
                 pass
 
     async def frames(self, camera: Camera = "hand") -> AsyncIterator[Frame]:
@@ -356,13 +379,34 @@ class ZenohDriver(RobotDriver):
         self._check_camera(camera)
         return kinematics.camera_pose(self.joint_state().position, self.base_pose(), camera)
 
-    async def _next_state(self, timeout: float) -> None:
-        """Wait for the next joint state or odometry sample (or `timeout`)."""
+    # -- robot time ------------------------------------------------------------------------------
+    # Closed loops, control periods and motion timeouts run on robot time (joint-state stamps):
+    # a lockstep simulator may run several times slower (or faster) than the wall clock. A robot
+    # that stops publishing is still caught on the wall clock (cfg.robot.frame_timeout_s).
+    def robot_time(self) -> float:
+        """The stamp of the latest joint state (robot time, s)."""
+        with self._lock:
+            if not self._joint_hist:
+                raise RobotNotResponding("no joint state received yet")
+            return self._joint_hist[-1].stamp
+
+    async def _next_state(self, timeout: float | None = None) -> None:
+        """Wait for the next joint state or odometry sample; RobotNotResponding after the timeout."""
+        timeout = self.cfg.robot.frame_timeout_s if timeout is None else timeout
         self._new_state.clear()
-        try:
-            await asyncio.wait_for(self._new_state.wait(), timeout)
-        except asyncio.TimeoutError:
-            pass
+        try:   # asyncio.timeout, not wait_for: 3.11's wait_for can swallow a cancellation
+            async with asyncio.timeout(timeout):
+                await self._new_state.wait()
+        except TimeoutError:
+            raise RobotNotResponding(f"no joint state or odometry from {self.endpoint} for {timeout:g} s") from None
+
+    async def _wait_robot_time(self, after: float, period: float) -> float:
+        """Wait until robot time reaches `after + period` (or jumps back: a reset); returns it."""
+        while True:
+            now = self.robot_time()
+            if now >= after + period - 1e-9 or now < after - 1e-9:
+                return now
+            await self._next_state()
 
     # -- publishing ------------------------------------------------------------------------------
     def _put(self, name: str, payload: bytes) -> None:
@@ -419,12 +463,21 @@ class ZenohDriver(RobotDriver):
         return qdot
 
     async def _control_loop(self) -> None:
-        """Re-solve the QP for the held camera twist every control period until it lapses."""
+        """Re-solve the QP for the held camera twist every control period (robot time) until it lapses."""
         period = 1.0 / self._ctl.rate_hz
         active = False
-        while True:
-            await asyncio.sleep(period)
-            if time.monotonic() < self._twist_until:
+        last = -np.inf
+        while not self._closing:
+            try:
+                if not active and not self._twist_active():
+                    await self._next_state(None if self._session else 1.0)
+                    last = self.robot_time()
+                    continue
+                last = await self._wait_robot_time(last, period)
+            except RobotNotResponding:
+                await asyncio.sleep(0.1)
+                continue
+            if self._twist_active():
                 try:
                     self._control_tick(self._twist)
                     active = True
@@ -433,6 +486,13 @@ class ZenohDriver(RobotDriver):
             elif active:
                 active = False
                 self._publish_stop()
+
+    def _twist_active(self) -> bool:
+        try:
+            now = self.robot_time()
+        except RobotNotResponding:
+            return False
+        return self._twist_from <= now < self._twist_until
 
     def _check_twist(self, twist) -> np.ndarray:
         v = np.asarray(twist, float).reshape(-1)
@@ -443,50 +503,55 @@ class ZenohDriver(RobotDriver):
     async def move_camera(self, twist: np.ndarray) -> None:
         v = self._check_twist(twist)
         self._require_connected()
+        now = self.robot_time()
         self._twist = v
-        self._twist_until = time.monotonic() + self._ctl.twist_hold_s
+        self._twist_from, self._twist_until = now, now + self._ctl.twist_hold_s
         self._control_tick(v)
 
-    async def stop(self) -> None:
+    def _release_twist(self) -> None:
         self._twist = np.zeros(6)
-        self._twist_until = 0.0
+        self._twist_from, self._twist_until = 0.0, -1.0
+
+    async def stop(self) -> None:
+        self._release_twist()
         self._publish_stop()
 
-    async def _settle(self, seconds: float = 0.3) -> None:
-        """Wait until the robot's measured joint velocities and base motion have died out."""
-        deadline = time.monotonic() + max(seconds * 5, 1.0)
+    async def _settle(self, seconds: float = 0.3, timeout: float = 3.0) -> None:
+        """Wait (robot time) until measured joint velocities and base motion have died out."""
+        start = self.robot_time()
         still_since = None
         last_pose = self.base_pose()
-        while time.monotonic() < deadline:
-            await self._next_state(0.1)
+        while self.robot_time() - start < timeout:
+            await self._next_state()
             js = self.joint_state()
             pose = self.base_pose()
-            moving = (max((abs(v) for v in js.velocity.values()), default=0.0) > 1e-3
+            moving = (max((abs(v) for n, v in js.velocity.items() if n != "hand_motor_joint"), default=0.0) > 2e-3
                       or np.abs(pose[:3, 3] - last_pose[:3, 3]).max() > 1e-4)
             last_pose = pose
-            now = time.monotonic()
             if moving:
                 still_since = None
             elif still_since is None:
-                still_since = now
-            elif now - still_since >= seconds:
+                still_since = js.stamp
+            elif js.stamp - still_since >= seconds:
                 return
 
     async def move_camera_by(self, delta: np.ndarray, speed: float = 0.05, timeout: float = 20.0) -> np.ndarray:
         """Closed loop on FK (joint states + odometry) until the camera made `delta`.
 
         Returns the displacement actually made (t, rotvec) in the starting camera frame; when the
-        target cannot be reached (joint limits, timeout, stall) it stops and returns what was made.
+        target cannot be reached (joint limits, `timeout` s of robot time, no progress for
+        cfg.robot.control.stall_s) it stops and returns what was made, with a warning.
         """
         d = self._check_twist(delta)
         if speed <= 0:
             raise ValueError("speed must be > 0")
         self._require_connected()
+        self._release_twist()
         start = self.camera_pose("hand")
         goal = start @ exp6(d)
         period = 1.0 / self._ctl.rate_hz
-        deadline = time.monotonic() + timeout
-        best, best_at = np.inf, time.monotonic()
+        t0 = last = self.robot_time()
+        best, best_at = np.inf, t0
         reason = "reached"
         while True:
             err = relative(self.camera_pose("hand"), goal)
@@ -494,13 +559,16 @@ class ZenohDriver(RobotDriver):
             if lin < self._ctl.position_tolerance_m and ang < self._ctl.angle_tolerance_rad:
                 break
             score = lin / self._ctl.position_tolerance_m + ang / self._ctl.angle_tolerance_rad
-            now = time.monotonic()
+            now = self.robot_time()
+            if now < t0:
+                reason = "interrupted by a robot reset"
+                break
             if score < best * 0.95:
                 best, best_at = score, now
             elif now - best_at > self._ctl.stall_s:
                 reason = "stalled"
                 break
-            if now > deadline:
+            if now - t0 > timeout:
                 reason = "timed out"
                 break
             v = self._ctl.gain * err
@@ -508,9 +576,8 @@ class ZenohDriver(RobotDriver):
                 v[:3] *= speed / np.linalg.norm(v[:3])
             if np.linalg.norm(v[3:]) > self._ctl.max_angular_rad_s:
                 v[3:] *= self._ctl.max_angular_rad_s / np.linalg.norm(v[3:])
-            self._twist_until = 0.0
             self._control_tick(v)
-            await self._next_state(period)
+            last = await self._wait_robot_time(last, period)
         await self.stop()
         await self._settle()
         made = relative(start, self.camera_pose("hand"))
@@ -519,7 +586,7 @@ class ZenohDriver(RobotDriver):
         return made
 
     async def move_base_relative(self, dx: float, dy: float, dyaw: float, timeout: float = 30.0) -> None:
-        """Closed loop on odometry; raises TimeoutError (naming the remaining error) if not reached."""
+        """Closed loop on odometry; TimeoutError (naming the remaining error) after `timeout` s robot time."""
         for name, value in (("dx", dx), ("dy", dy), ("dyaw", dyaw)):
             if not np.isfinite(value):
                 raise ValueError(f"{name} must be finite, got {value!r}")
@@ -527,14 +594,14 @@ class ZenohDriver(RobotDriver):
         await self.stop()
         goal = self.base_pose() @ kinematics.base_pose_matrix(dx, dy, dyaw)
         period = 1.0 / self._ctl.rate_hz
-        deadline = time.monotonic() + timeout
+        t0 = last = self.robot_time()
         vmax, wmax = self._ctl.base_speed_m_s, kinematics.BASE_LIMITS.angular_rad_s * 0.5
         while True:
             err = relative(self.base_pose(), goal)      # in the current base frame
             ex, ey, eyaw = err[0], err[1], err[5]
             if np.hypot(ex, ey) < self._ctl.position_tolerance_m * 2.5 and abs(eyaw) < self._ctl.angle_tolerance_rad * 2:
                 break
-            if time.monotonic() > deadline:
+            if not 0 <= self.robot_time() - t0 <= timeout:
                 self._publish_base(0.0, 0.0, 0.0)
                 raise TimeoutError(f"move_base_relative: {np.hypot(ex, ey):.3f} m / {eyaw:.3f} rad short "
                                    f"of the goal after {timeout:g} s")
@@ -543,31 +610,31 @@ class ZenohDriver(RobotDriver):
                 v *= vmax / np.linalg.norm(v)
             w = float(np.clip(self._ctl.gain * eyaw, -wmax, wmax))
             self._publish_base(v[0], v[1], w)
-            await self._next_state(period)
+            last = await self._wait_robot_time(last, period)
         await self.stop()
         await self._settle()
 
     async def _joints_to(self, pub: str, targets: dict[str, float], timeout: float, what: str) -> None:
-        """Publish a position target and wait until the joint states reach it."""
+        """Publish a position target and wait (robot time) until the joint states reach it."""
         q = self.joint_state().position
         for name, value in targets.items():
             lo, hi = kinematics.joint_limits(name)
-            if not lo - 1e-9 <= value <= hi + 1e-9:
+            if not np.isfinite(value) or not lo - 1e-9 <= value <= hi + 1e-9:
                 raise ValueError(f"{what}: {name} = {value:.3f} outside its limits [{lo:.3f}, {hi:.3f}]")
         duration = max(abs(v - q.get(n, v)) / kinematics.velocity_limit(n) for n, v in targets.items())
         duration = 1.2 * duration + 0.3
         self._publish_joint_positions(pub, targets, duration)
-        deadline = time.monotonic() + timeout
+        t0 = self.robot_time()
         while True:
             q = self.joint_state().position
             off = {n: q.get(n, np.inf) - v for n, v in targets.items()
                    if not abs(q.get(n, np.inf) - v) < self._ctl.joint_tolerance}
             if not off:
                 return
-            if time.monotonic() > deadline:
+            if not 0 <= self.robot_time() - t0 <= timeout:
                 raise TimeoutError(f"{what} not reached after {timeout:g} s; off by "
                                    + ", ".join(f"{n} {e:+.3f}" for n, e in off.items()))
-            await self._next_state(0.1)
+            await self._next_state()
 
     async def go_to_pose(self, name: str, timeout: float = 20.0) -> None:
         targets = kinematics.pose_joints(name)
@@ -589,24 +656,29 @@ class ZenohDriver(RobotDriver):
                               10.0, "head pose")
 
     # -- gripper -----------------------------------------------------------------------------------
-    async def _wait_gripper_still(self, timeout: float) -> float:
-        """Wait until hand_motor_joint stops moving; returns its position."""
-        deadline = time.monotonic() + timeout
+    async def _wait_gripper_still(self, timeout: float = 5.0, still_s: float = 0.3) -> float:
+        """Wait (robot time) until hand_motor_joint stops moving; returns its position."""
+        t0 = self.robot_time()
         last, still_since = None, None
-        while time.monotonic() < deadline:
-            await self._next_state(0.1)
-            q = self.joint_state().position.get("hand_motor_joint")
+        while 0 <= self.robot_time() - t0 < timeout:
+            await self._next_state()
+            js = self.joint_state()
+            q = js.position.get("hand_motor_joint")
             if q is None:
                 raise RuntimeError("joint states carry no hand_motor_joint: cannot read the gripper")
-            now = time.monotonic()
             if last is not None and abs(q - last) < 1e-3:
-                still_since = still_since or now
-                if now - still_since > 0.3:
+                still_since = js.stamp if still_since is None else still_since
+                if js.stamp - still_since > still_s:
                     return q
             else:
                 still_since = None
             last = q
         return self.joint_state().position.get("hand_motor_joint", 0.0)
+
+    async def _wait_robot_seconds(self, seconds: float) -> None:
+        t0 = self.robot_time()
+        while 0 <= self.robot_time() - t0 < seconds:
+            await self._next_state()
 
     async def open_gripper(self, width_m: float | None = None) -> None:
         width = self.cfg.robot.gripper.max_opening_m if width_m is None else float(width_m)
@@ -615,8 +687,8 @@ class ZenohDriver(RobotDriver):
         self._require_connected()
         target = kinematics.hand_motor_position(width)
         self._publish_joint_positions("gripper_cmd", {"hand_motor_joint": target}, 0.5)
-        await asyncio.sleep(0.2)
-        await self._wait_gripper_still(5.0)
+        await self._wait_robot_seconds(0.2)
+        await self._wait_gripper_still()
 
     async def grasp(self, force_n: float | None = None) -> GraspResult:
         force = self.cfg.robot.gripper.grasp_force_n if force_n is None else float(force_n)
@@ -624,7 +696,7 @@ class ZenohDriver(RobotDriver):
             raise ValueError(f"grasp force must be > 0 N, got {force_n!r}")
         self._require_connected()
         self._put("gripper_grasp", wire.encode_float64(force))
-        await asyncio.sleep(0.2)
-        q = await self._wait_gripper_still(5.0)
+        await self._wait_robot_seconds(0.2)
+        q = await self._wait_gripper_still()
         opening = kinematics.gripper_opening_m(q)
         return GraspResult(held=opening >= self._ctl.held_min_opening_m, opening_m=opening)

@@ -14,6 +14,7 @@ import json
 import struct
 import time
 import logging
+from collections.abc import Sequence
 from typing import Literal
 
 import zenoh
@@ -38,15 +39,25 @@ def sim_key(robot: Robot, service: str) -> str:
     return key(robot, f"sim/{service}")
 
 
-def zenoh_config(cfg: Config, role: Role, endpoint: str | None = None) -> zenoh.Config:
-    """The zenoh configuration for one side: the robot listens on the endpoint, a driver connects."""
-    endpoint = endpoint or cfg.zenoh.endpoint
+def _endpoints(cfg: Config, endpoint: str | Sequence[str] | None) -> list[str]:
+    if endpoint is None:
+        return [cfg.zenoh.endpoint]
+    return [endpoint] if isinstance(endpoint, str) else list(endpoint)
+
+
+def zenoh_config(cfg: Config, role: Role, endpoint: str | Sequence[str] | None = None) -> zenoh.Config:
+    """The zenoh configuration for one side: the robot listens on the endpoint(s), a driver connects.
+
+    Several endpoints are for a driver that reads from more than one robot-side process (zenoh
+    peers do not forward between each other, so a driver connects to each publisher it needs).
+    """
+    endpoints = _endpoints(cfg, endpoint)
     zc = zenoh.Config()
     zc.insert_json5("mode", json.dumps(cfg.zenoh.mode))
     if role == "robot":
-        zc.insert_json5("listen/endpoints", json.dumps([endpoint]))
+        zc.insert_json5("listen/endpoints", json.dumps(endpoints))
     elif role == "driver":
-        zc.insert_json5("connect/endpoints", json.dumps([endpoint]))
+        zc.insert_json5("connect/endpoints", json.dumps(endpoints))
         zc.insert_json5("listen/endpoints", json.dumps([]))
     else:
         raise ValueError(f"role must be 'robot' or 'driver', got {role!r}")
@@ -56,7 +67,7 @@ def zenoh_config(cfg: Config, role: Role, endpoint: str | None = None) -> zenoh.
     return zc
 
 
-def open_session(cfg: Config, role: Role = "driver", endpoint: str | None = None) -> zenoh.Session:
+def open_session(cfg: Config, role: Role = "driver", endpoint: str | Sequence[str] | None = None) -> zenoh.Session:
     """Open a zenoh session for `role` on `endpoint` (default cfg.zenoh.endpoint).
 
     A driver session opens even when nothing listens yet (zenoh retries in the background); the

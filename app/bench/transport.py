@@ -1,0 +1,174 @@
+"""`clickbot bench transport`: hand-camera frames over zenoh, measured where the driver gets them.
+
+Frames received, rate, publish -> driver latency percentiles, dropped and malformed counts for
+the hand camera stream (640x480 rgb8 at 25 Hz by default), received by the real `ZenohDriver`
+while a consumer reads `frames()`. The publish time comes from the 8-byte wall-clock attachment
+that both publishers put on every sample (`drivers.zenoh_session.publish_time_attachment`):
+
+- `--source sim` (default): the simulator; one is started (realtime mode) unless one answers on
+  cfg.zenoh.endpoint. Its rate is bounded by rendering on this machine.
+- `--source synthetic`: `drivers.synthetic_robot` in its own process, same codec and keys, no
+  rendering: the transport alone at the camera rate.
+
+`latency_ms` is publish -> decoded in the zenoh callback; `delivered_latency_ms` is publish ->
+Frame ready on the asyncio side (what `frames()` consumers see). `dropped` counts frames the
+publisher sent that never arrived (sim: its published counter; synthetic: gaps in the stamps).
+"""
+from __future__ import annotations
+
+import asyncio
+import collections
+import datetime
+import json
+import os
+import platform
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from app.config import Config
+from drivers.zenoh_driver import ZenohDriver
+from drivers.zenoh_session import key
+
+
+def _free_endpoint() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def _percentiles(values) -> dict[str, float | None]:
+    v = np.asarray(list(values), float)
+    if not len(v):
+        return {"p50": None, "p95": None, "p99": None}
+    p50, p95, p99 = np.percentile(v, [50, 95, 99])
+    return {"p50": round(float(p50), 3), "p95": round(float(p95), 3), "p99": round(float(p99), 3)}
+
+
+def write_json_atomic(path: str, data: dict) -> None:
+    directory = os.path.dirname(os.path.abspath(path))
+    os.makedirs(directory, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=directory, prefix=".bench-", suffix=".json")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(data, fh, indent=2)
+            fh.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+async def _measure(driver: ZenohDriver, seconds: float, warmup_s: float = 1.0,
+                   published_count=None) -> dict:
+    """Consume frames for warmup + `seconds`; counts and latencies of the measured window only."""
+    consumed = 0
+
+    async def consume():
+        nonlocal consumed
+        async for _ in driver.frames("hand"):
+            consumed += 1
+
+    task = asyncio.create_task(consume())
+    try:
+        await asyncio.sleep(warmup_s)
+        stats = driver.stats
+        for kind in ("hand_image", "hand_frame"):
+            stats.latency_ms.setdefault(kind, collections.deque(maxlen=200000)).clear()
+        received0, gaps0 = stats.received["hand_image"], stats.gaps["hand_image"]
+        malformed0 = sum(stats.malformed.values())
+        published0 = published_count() if published_count else None
+        consumed0, t0 = consumed, time.monotonic()
+        await asyncio.sleep(seconds)
+        elapsed = time.monotonic() - t0
+        published1 = published_count() if published_count else None
+        received = stats.received["hand_image"] - received0
+        gaps = stats.gaps["hand_image"] - gaps0
+        result = {
+            "frames": int(received),
+            "rate_hz": round(received / elapsed, 3),
+            "latency_ms": _percentiles(stats.latency_ms["hand_image"]),
+            "dropped": int(max(published1 - published0 - received, 0)) if published_count else int(gaps),
+            "malformed": int(sum(stats.malformed.values()) - malformed0),
+            "delivered_latency_ms": _percentiles(stats.latency_ms["hand_frame"]),
+            "stamp_gaps": int(gaps),
+            "consumed_frames": consumed - consumed0,
+            "seconds": round(elapsed, 3),
+        }
+        if published_count:
+            result["published"] = int(published1 - published0)
+        return result
+    finally:
+        task.cancel()
+        try:
+            await task
+        except (asyncio.CancelledError, Exception):
+            pass
+
+
+async def bench_synthetic(cfg: Config, seconds: float) -> dict:
+    endpoint = _free_endpoint()
+    cmd = [sys.executable, "-m", "drivers.synthetic_robot", "--endpoint", endpoint,
+           "--seconds", str(seconds + 30.0), "--set", f"zenoh.shared_memory={str(cfg.zenoh.shared_memory).lower()}"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+    try:
+        line = await asyncio.wait_for(asyncio.to_thread(proc.stdout.readline), 30.0)
+        if line.strip() != "ready":
+            raise RuntimeError(f"synthetic publisher did not start: {line!r}")
+        async with ZenohDriver(cfg, endpoint) as driver:
+            result = await _measure(driver, seconds)
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    result["source"] = "synthetic"
+    result["publish_time"] = "synthetic publisher attachment (drivers.synthetic_robot, same codec and keys)"
+    return result
+
+
+async def bench_sim(cfg: Config, seconds: float) -> dict:
+    from drivers.sim import SimDriver
+    from drivers.sim_services import SimServices
+
+    driver = SimDriver(cfg, start_sim=None, mode="realtime")
+    async with driver:
+        services = SimServices(cfg, driver.endpoint)
+        image_key = key(cfg.robot, cfg.robot.topics.hand_image)
+        try:
+            def published() -> int:
+                return int(services.status().published.get(image_key, 0))
+            result = await _measure(driver, seconds, published_count=published)
+            status = services.status()
+        finally:
+            services.close()
+    result["source"] = "sim"
+    result["publish_time"] = "simulator attachment (wall clock at publish)"
+    result["sim_mode"] = status.mode
+    result["sim_render_ms"] = status.render_ms
+    result["sim_started_here"] = driver.started_sim
+    return result
+
+
+def main(args, cfg: Config) -> int:
+    seconds = float(args.seconds)
+    if not seconds > 0:
+        print("bench transport: --seconds must be > 0", file=sys.stderr)
+        return 2
+    source = getattr(args, "source", "sim")
+    run = bench_sim if source == "sim" else bench_synthetic
+    result = asyncio.run(run(cfg, seconds))
+    result.update({
+        "image": f"{cfg.robot.hand_camera.width}x{cfg.robot.hand_camera.height} rgb8",
+        "target_rate_hz": cfg.robot.hand_camera.rate_hz,
+        "shared_memory": cfg.zenoh.shared_memory,
+        "machine": f"{platform.machine()} {os.cpu_count()} cores",
+        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+    })
+    print(json.dumps(result, indent=2))
+    if args.json:
+        write_json_atomic(args.json, result)
+    return 0

@@ -1,0 +1,118 @@
+"""The driver against the real simulator subprocess (pybullet, zenoh on a free loopback port).
+
+Small renders (320x240 hand, 160x120 head) keep it fast; the camera model is scaled with them.
+"""
+import asyncio
+import time
+
+import numpy as np
+import pytest
+
+from drivers import kinematics
+from drivers.sim import SimDriver
+from drivers.sim_services import SimServiceError, SimServices
+from drivers.zenoh_session import key, open_session
+from tests.test_drivers_zenoh import free_endpoint
+
+SMALL = ["robot.hand_camera.width=320", "robot.hand_camera.height=240", "robot.hand_camera.fx=102.75",
+         "robot.hand_camera.fy=102.75", "robot.hand_camera.cx=160.5", "robot.hand_camera.cy=120.5",
+         "robot.head_camera.width=160", "robot.head_camera.height=120", "robot.head_camera.f=137.5",
+         "robot.head_camera.rate_hz=5"]
+
+
+@pytest.fixture(scope="module")
+def sim():
+    from sim_driver.process import SimProcess
+    with SimProcess(scene="vosvs", seed=0, mode="lockstep", overrides=SMALL) as proc:
+        yield proc
+
+
+@pytest.fixture(scope="module")
+def services(sim):
+    with SimServices(sim.cfg, sim.endpoint) as s:
+        yield s
+
+
+async def test_frames_arrive_and_decode(sim):
+    async with SimDriver(sim.cfg, sim.endpoint, start_sim=False) as driver:
+        hand = await driver.latest_frame("hand")
+        assert hand.image.shape == (240, 320, 3) and hand.image.dtype == np.uint8
+        assert hand.image.std() > 5                                   # a rendered scene, not a blank
+        head = await driver.latest_frame("head", timeout=30)
+        assert head.image.shape == (120, 160, 3)
+        assert head.depth is not None and head.depth.shape == (120, 160) and head.depth.dtype == np.float32
+        assert np.nanmax(head.depth) > 0.3
+        js = driver.joint_state()
+        assert set(kinematics.REPORTED_JOINTS) <= set(js.position)
+        # camera pose: the FK of the joint state at the frame's stamp (robot at rest here)
+        np.testing.assert_allclose(hand.camera_pose, driver.camera_pose("hand"), atol=2e-3)
+
+
+def _project(cfg, camera_pose, point_world):
+    p = np.linalg.inv(camera_pose) @ np.append(point_world, 1.0)
+    cam = cfg.robot.hand_camera
+    return np.array([cam.fx * p[0] / p[2] + cam.cx, cam.fy * p[1] / p[2] + cam.cy]), p[2]
+
+
+async def test_camera_twist_plus_x_moves_floor_object_to_minus_x_in_image(sim, services):
+    cfg = sim.cfg
+    async with SimDriver(cfg, sim.endpoint, start_sim=False) as driver:
+        await driver.go_to_pose("find_floor")
+        before = await driver.latest_frame("hand", newer_than=driver.robot_time())
+        boxes0 = {b.id: b for b in services.boxes(before.stamp).boxes if b.kind == "object"}
+        poses = {o.id: o for o in services.object_poses().objects}
+        contacts = services.contacts()
+        floor = [i for i in boxes0 if "floor" in contacts.on.get(i, [])] or list(boxes0)
+        assert floor, "no object in view of the find pose"
+        obj = min(floor, key=lambda i: abs((boxes0[i].box[0] + boxes0[i].box[2]) / 2 - 160))
+        t0 = driver.robot_time()
+        while driver.robot_time() - t0 < 1.0:                        # +x (image right) at 5 cm/s for 1 s
+            await driver.move_camera(np.array([0.05, 0.0, 0.0, 0.0, 0.0, 0.0]))
+            await asyncio.sleep(0.05)
+        await driver.stop()
+        await driver._settle()
+        after = await driver.latest_frame("hand", newer_than=driver.robot_time())
+        moved = np.linalg.inv(before.camera_pose) @ after.camera_pose
+        assert moved[0, 3] > 0.02 and abs(moved[1, 3]) < 0.01 and abs(moved[2, 3]) < 0.01
+        box1 = {b.id: b for b in services.boxes(after.stamp).boxes}[obj]
+        u0 = (boxes0[obj].box[0] + boxes0[obj].box[2]) / 2
+        u1 = (box1.box[0] + box1.box[2]) / 2
+        centre = np.array(poses[obj].position)
+        pred0, _ = _project(cfg, before.camera_pose, centre)
+        pred1, _ = _project(cfg, after.camera_pose, centre)
+        du, du_pred = u1 - u0, pred1[0] - pred0[0]
+        assert du < -2, (u0, u1)                                       # the object moves toward -x
+        assert du_pred < 0 and abs(du - du_pred) < 0.3 * abs(du_pred) + 2, (du, du_pred)
+
+
+async def test_malformed_payload_is_counted_and_dropped(sim):
+    """The test publishes garbage on driver-subscribed keys from its own robot-side session (zenoh
+    peers do not forward between each other, so the driver connects to it as well as to the sim)."""
+    cfg = sim.cfg
+    side = free_endpoint()
+    session = open_session(cfg, "robot", side)
+    try:
+        async with SimDriver(cfg, sim.endpoint, start_sim=False, extra_endpoints=[side]) as driver:
+            pubs = [session.declare_publisher(key(cfg.robot, t))
+                    for t in (cfg.robot.topics.hand_image, cfg.robot.topics.odom)]
+            deadline = time.monotonic() + 5
+            while not all(p.matching_status.matching for p in pubs) and time.monotonic() < deadline:
+                await asyncio.sleep(0.05)
+            pubs[0].put(b"\x00\x01\x00\x00\x05\x00")
+            pubs[1].put(b"garbage")
+            deadline = time.monotonic() + 5
+            while sum(driver.stats.malformed.values()) < 2 and time.monotonic() < deadline:
+                await asyncio.sleep(0.05)
+            assert driver.stats.malformed["hand_image"] == 1 and driver.stats.malformed["odom"] == 1
+            last = (await driver.latest_frame()).stamp
+            assert (await driver.latest_frame(newer_than=last, timeout=10)).stamp > last   # keeps running
+    finally:
+        session.close()
+
+
+def test_sim_services_typed_and_clear_errors(sim, services):
+    status = services.status()
+    assert status.scene == "vosvs" and status.sim_time > 0
+    with pytest.raises(SimServiceError, match="sim/boxes"):
+        services.boxes(stamp=-123.0)
+    assert any(o.kind == "bin" for o in services.object_poses().objects)
