@@ -81,12 +81,13 @@ OBJECTS: tuple[ObjectSpec, ...] = (
     ObjectSpec("tumbler", "kitchen", "cylinder", (0.04, 0.11), 0.1, texture=_t("stripes", (0.6, 0.2, 0.7), WHITE, 12)),
     ObjectSpec("tray", "kitchen", "urdf", (0.3,), 0.3, path="tray/traybox.urdf", in_scenes=False),
     # shape-like
-    ObjectSpec("duck", "shape", "mesh", (0.10,), 0.1, path="duck.obj", collision_path="duck_vhacd.obj"),
+    # the duck's concave collision mesh lets the fingers push it into the floor: library only
+    ObjectSpec("duck", "shape", "urdf", (0.10,), 0.1, path="duck_vhacd.urdf", in_scenes=False),
     ObjectSpec("teddy", "shape", "urdf", (0.12,), 0.1, path="teddy_vhacd.urdf", rgba=(0.6, 0.4, 0.2, 1)),
     ObjectSpec("soccer_ball", "shape", "urdf", (0.10,), 0.1, path="soccerball.urdf"),
     ObjectSpec("toy_cube", "shape", "box", (0.06, 0.06, 0.06), 0.05, texture=_t("checker", BLUE, YELLOW, 16)),
     ObjectSpec("blob", "shape", "urdf", (0.09,), 0.1, path="random_urdfs/017/017.urdf", texture=_t("noise", (0.3, 0.3, 0.9), WHITE)),
-    ObjectSpec("knot", "shape", "urdf", (0.09,), 0.1, path="random_urdfs/103/103.urdf", texture=_t("stripes", ORANGE, BLACK, 8)),
+    ObjectSpec("rock", "shape", "urdf", (0.09,), 0.1, path="random_urdfs/250/250.urdf", texture=_t("stripes", ORANGE, BLACK, 8)),
 )
 
 SETS = ("tool", "food", "kitchen", "shape")

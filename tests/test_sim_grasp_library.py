@@ -1,0 +1,57 @@
+"""Every object the scenes use can be force-grasped and lifted by the simulated gripper (slow sweep)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pybullet as pb
+import pytest
+
+from app.config import load_config
+from drivers import kinematics as kin
+from sim_driver import objects as ob
+from sim_driver.world import SimWorld
+
+TINY = ["robot.hand_camera.width=64", "robot.hand_camera.height=48", "robot.hand_camera.fx=20.55",
+        "robot.hand_camera.fy=20.55", "robot.hand_camera.cx=32.0", "robot.hand_camera.cy=24.0"]
+
+
+def grasp_and_lift(w: SimWorld, s: ob.ObjectSpec, yaw: float) -> tuple[bool, float]:
+    """Object under the grasp frame, fingertips up to 6 cm below its top, 10 N grasp, lift 0.3 m."""
+    w.reset("empty", 0)
+    o = ob.spawn(s, w.cid, (0.0, 0.0))
+    w._objects[o.body] = o
+    q = kin.pose_joints("find_floor")
+    q["arm_lift_joint"] = 0.0
+    tip0 = kin.link_pose("hand_palm_link", q)[2, 3] - kin.FINGER_LENGTH
+    q["arm_lift_joint"] = max(0.008, 2 * o.half_extents[2] - 0.06) - tip0
+    g = kin.link_pose("hand_grasp_frame", q)[:3, 3]
+    rz = kin.axis_angle_matrix((0, 0, 1), yaw)
+    xy = g[:2] - (rz @ o.center_offset)[:2]
+    pb.resetBasePositionAndOrientation(o.body, [xy[0], xy[1], o.half_extents[2] - o.center_offset[2] + 0.001],
+                                       pb.getQuaternionFromEuler([0, 0, yaw]), physicsClientId=w.cid)
+    w.robot.set_joint_trajectory(w.sim_time, list(kin.ARM_JOINTS), [(3.0, [q[n] for n in kin.ARM_JOINTS])])
+    for _ in range(240 * 4):
+        w.step()
+    w.robot.grasp(10.0)
+    for _ in range(240):
+        w.step()
+    w.robot.set_joint_trajectory(w.sim_time, ["arm_lift_joint"], [(2.0, [q["arm_lift_joint"] + 0.3])])
+    for _ in range(240 * 3):
+        w.step()
+    c = w.contacts()
+    return c["held"] == o.body, c["opening_m"]
+
+
+@pytest.mark.slow
+def test_every_scene_object_can_be_grasped_in_some_orientation():
+    w = SimWorld(load_config(None, TINY), "empty", 0)
+    try:
+        results = {}
+        for s in ob.scene_objects() + [ob.cup_spec("red")]:
+            results[s.label] = [grasp_and_lift(w, s, yaw)[0] for yaw in (0.0, math.pi / 2)]
+        print({k: v for k, v in results.items()})
+        print("held", sum(sum(v) for v in results.values()), "of", 2 * len(results))
+        assert all(any(v) for v in results.values()), {k: v for k, v in results.items() if not any(v)}
+    finally:
+        w.close()
