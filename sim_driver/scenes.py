@@ -143,20 +143,27 @@ def build(name: str, seed: int, cid: int) -> Scene:
         n = int(rng.integers(4, 7))
         idx = rng.choice(len(pool), size=n + 3, replace=False)
         centre = (0.75 + float(rng.uniform(-0.05, 0.05)), float(rng.uniform(-0.15, 0.15)))
-        cluster: list[tuple[float, float, float]] = []
+        cluster: list[tuple[float, float, float, float]] = []       # AABB centre x, y and half extents
         for k in idx[:n]:
             obj = _spawn_at(pool[k], cid, rng, (50.0, 50.0), 0.0, 0.0, scene, "target")
-            r = max(float(obj.half_extents[0]), float(obj.half_extents[1]))
-            xy = centre
-            if cluster:
-                for _ in range(300):
-                    ax, ay, ar = cluster[int(rng.integers(len(cluster)))]
-                    ang = rng.uniform(0, 2 * math.pi)
-                    xy = (ax + (ar + r + 0.003) * math.cos(ang), ay + (ar + r + 0.003) * math.sin(ang))
-                    if _free(xy, r, cluster, margin=0.0):
-                        break
-            _place(obj, xy, 0.0, 0.0, cid)
-            cluster.append((xy[0], xy[1], r))
+            hx, hy = float(obj.half_extents[0]), float(obj.half_extents[1])
+            c = centre
+            for _ in range(300 if cluster else 0):
+                ax, ay, ahx, ahy = cluster[int(rng.integers(len(cluster)))]
+                side = int(rng.integers(4))                            # touch a neighbour face to face
+                along = float(rng.uniform(-0.5, 0.5))
+                if side < 2:
+                    sign = 1 if side == 0 else -1
+                    c = (ax + sign * (ahx + hx), ay + along * min(ahy, hy))
+                else:
+                    sign = 1 if side == 2 else -1
+                    c = (ax + along * min(ahx, hx), ay + sign * (ahy + hy))
+                if all(abs(c[0] - bx) >= hx + bhx - 1e-6 or abs(c[1] - by) >= hy + bhy - 1e-6
+                       for bx, by, bhx, bhy in cluster):
+                    break
+            _place(obj, (c[0] - obj.center_offset[0], c[1] - obj.center_offset[1]), 0.0, 0.0, cid)
+            cluster.append((c[0], c[1], hx, hy))
+        cluster = [(x, y, math.hypot(hx, hy)) for x, y, hx, hy in cluster]
         placed.extend((x, y, r + 0.05) for x, y, r in cluster)
         _scatter([pool[k] for k in idx[n:]], cid, rng, ((0.45, 1.15), (-0.9, 0.9)), placed, "distractor", scene)
         _spawn_at(ob.bin_spec(), cid, rng, (0.35, -0.85), 0.0, 0.0, scene, "placement")

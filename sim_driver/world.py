@@ -30,7 +30,7 @@ FRAME_HISTORY = 200
 class Frame:
     camera: str
     stamp: float
-    rgb: np.ndarray
+    rgb: np.ndarray | None          # None in the history (only the ground truth is kept)
     depth: np.ndarray | None
     boxes: list[cam.BoxRecord]
 
@@ -111,7 +111,7 @@ class SimWorld:
         bodies = {b: (o.label, o.kind, self._corners(b)) for b, o in self._objects.items()}
         frame = Frame(camera, self.sim_time, r.rgb, r.depth, cam.boxes_from_segmentation(r.segmentation, bodies, intr, pose))
         hist = self.history[camera]
-        hist[round(self.sim_time, 6)] = frame
+        hist[round(self.sim_time, 6)] = Frame(camera, frame.stamp, None, None, frame.boxes)   # GT only, no pixels
         while len(hist) > FRAME_HISTORY:
             hist.popitem(last=False)
         return frame
