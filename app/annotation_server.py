@@ -21,6 +21,7 @@ import io
 import json
 import logging
 import secrets
+import signal
 import tempfile
 import threading
 import time
@@ -505,8 +506,13 @@ def start_server(store: TfodStore, *, host: str = "127.0.0.1", port: int = 8765,
     return AnnotationServer(server, thread, url, monitor, trainer, owns)
 
 
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
 def main(args, cfg) -> int:
-    """`clickbot annotate --store DIR [--host H] [--port N]`: serve until Ctrl-C."""
+    """`clickbot annotate --store DIR [--host H] [--port N] [--no-train]`: serve until Ctrl-C or SIGTERM."""
+    signal.signal(signal.SIGTERM, _interrupt)
     host = args.host or cfg.annotation.host
     port = args.port if args.port is not None else cfg.annotation.port
     try:
@@ -516,7 +522,8 @@ def main(args, cfg) -> int:
         return 2
     store = TfodStore(args.store or cfg.tfod.store_dir, seconds_per_box=cfg.tfod.seconds_per_box,
                       allow_new_classes=cfg.annotation.allow_new_classes)
-    server = start_server(store, host=host, port=port, cfg=cfg)
+    server = start_server(store, host=host, port=port, cfg=None if args.no_train else cfg,
+                          token=cfg.annotation.token)
     print(f"annotation page: {server.url}\nlive monitor:    {server.url.split('?')[0]}monitor", flush=True)
     try:
         while server._thread.is_alive():

@@ -179,3 +179,29 @@ def test_real_server_thread_and_cli_refuses_exposed_host_without_token(store, tm
                         "--host", "0.0.0.0"], cwd=ROOT, capture_output=True, text=True, timeout=60,
                        env=dict(os.environ, PYTHONPATH=str(ROOT)))
     assert p.returncode == 2 and "token" in p.stdout + p.stderr
+
+
+def test_cli_server_in_its_own_process_sees_the_missions_store(tmp_path):
+    """`clickbot annotate` in one process, the mission's store writes in another (this one)."""
+    import socket
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    folder = tmp_path / "store"
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "annotate", "--store", str(folder), "--port", str(port),
+                             "--no-train"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                            env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith("annotation page: http://127.0.0.1:%d/" % port), line
+        mission = TfodStore(folder)
+        (i,) = mission.add_failure(np.full((48, 64, 3), 50, np.uint8), "depth", "box vanished", 7.0)
+        url = f"http://127.0.0.1:{port}/api/"
+        assert [p["id"] for p in httpx.get(url + "state", timeout=5).json()["pending"]] == [i]
+        r = httpx.post(url + f"annotate/{i}", json=_box(label="cup"), timeout=5)
+        assert r.status_code == 200 and r.json()["trainer"] is None
+        assert mission.image(i)["state"] == "annotated" and mission.boxes(i)[0].label == "cup"
+    finally:
+        proc.terminate()
+        assert proc.wait(10) == 0
+        proc.stdout.close()
