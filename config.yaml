@@ -62,6 +62,7 @@ sim:
   startup_timeout_s: 60.0
   state_rate_hz: 50.0       # joint_states + odom publish rate (sim time)
   head_camera: true         # render/publish the head RGB-D (off saves CPU)
+  odom_drift: 0.0           # std of odometry's scale error per reset, e.g. 0.01 for wheel-like drift (0 = exact)
 
 detector:
   confidence: 0.9           # paper: detections below 0.9 are ignored

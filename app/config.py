@@ -125,6 +125,7 @@ class Sim(_Section):
     startup_timeout_s: float = Field(60.0, gt=0)
     state_rate_hz: float = Field(50.0, gt=0)          # joint_states + odom publish rate (sim time)
     head_camera: bool = True                          # render/publish the head RGB-D (off saves CPU)
+    odom_drift: float = Field(0.0, ge=0, le=0.2)      # std of odometry's linear/angular scale error (0 = exact)
 
 
 class Detector(_Section):

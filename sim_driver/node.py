@@ -100,7 +100,7 @@ class SimNode:
         t = self.world.sim_time
         self._put("joint_states", wire.encode_joint_state(t, {n: st.positions[n] for n in kin.REPORTED_JOINTS},
                                                           st.velocities, st.efforts))
-        self._put("odom", wire.encode_odometry(t, kin.base_pose_matrix(*st.base), st.base_twist))
+        self._put("odom", wire.encode_odometry(t, kin.base_pose_matrix(*self.world.odometry()), st.base_twist))
 
     def publish_frame(self, camera: str) -> None:
         frame = self.world.render(camera)

@@ -78,6 +78,12 @@ class SimWorld:
             self.robot.apply(0.0, self.dt)
             pb.stepSimulation(physicsClientId=self.cid)
         self.steps = 0
+        # odometry: the true base pose, or (sim.odom_drift > 0) the base twist integrated with a
+        # per-reset scale error drawn from the seed, as wheel odometry drifts
+        rng = np.random.default_rng([seed, 7])
+        drift = self.cfg.sim.odom_drift
+        self.odom_scale = (1.0 + drift * rng.standard_normal(), 1.0 + drift * rng.standard_normal()) if drift else None
+        self.odom = np.array(self.robot.state().base, dtype=float)
         for h in self.history.values():
             h.clear()
 
@@ -86,6 +92,19 @@ class SimWorld:
         pb.stepSimulation(physicsClientId=self.cid)
         self.steps += 1
         self.sim_time = self.steps * self.dt
+        if self.odom_scale is not None:
+            tw = self.robot.state().base_twist
+            lin, ang = self.odom_scale
+            yaw = self.odom[2]
+            vx, vy = lin * tw[0], lin * tw[1]
+            self.odom += self.dt * np.array([math.cos(yaw) * vx - math.sin(yaw) * vy,
+                                             math.sin(yaw) * vx + math.cos(yaw) * vy, ang * tw[5]])
+
+    def odometry(self) -> tuple[float, float, float]:
+        """The base pose odometry reports (x, y, yaw in odom); the true pose when there is no drift."""
+        if self.odom_scale is None:
+            return self.robot.state().base
+        return tuple(float(v) for v in self.odom)
 
     # -- sensing ---------------------------------------------------------------------------
     def camera_pose(self, camera: str) -> np.ndarray:

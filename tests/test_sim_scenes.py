@@ -110,3 +110,21 @@ def test_lockstep_physics_is_deterministic_for_a_seed(world):
         runs.append((_layout(world), world.robot.state().base))
     assert runs[0] == runs[1]
     assert runs[0][1][0] > 0.05                      # the base did move
+
+
+def test_odometry_is_exact_by_default_and_drifts_when_configured():
+    for drift in (0.0, 0.05):
+        w = SimWorld(load_config(None, SMALL + [f"sim.odom_drift={drift}"]), "empty", 1)
+        try:
+            w.robot.set_base_velocity(0.3, 0.0, 0.5)
+            for _ in range(480):
+                w.step()
+            true, odom = np.array(w.robot.state().base), np.array(w.odometry())
+            assert np.linalg.norm(true[:2]) > 0.3
+            err = np.abs(odom - true)
+            if drift == 0.0:
+                assert err.max() == 0.0
+            else:
+                assert 1e-4 < err.max() < 0.2
+        finally:
+            w.close()
