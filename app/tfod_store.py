@@ -186,6 +186,16 @@ class TfodStore:
         self._cache_key: tuple | None = None
         with self._transaction() as data:
             self._ensure_classes(data, list(classes))
+        self._remove_stale_temp_files()
+
+    def _remove_stale_temp_files(self, older_than_s: float = 300.0) -> None:
+        """Temp files a killed writer left behind (never the one a live writer is filling now)."""
+        cutoff = time.time() - older_than_s
+        for folder in (self.root, self.image_dir):
+            for tmp in folder.glob(".*.tmp"):
+                with contextlib.suppress(OSError):
+                    if tmp.stat().st_mtime < cutoff:
+                        tmp.unlink()
 
     # -- locking and loading ---------------------------------------------------------------
 
@@ -533,6 +543,14 @@ class TfodStore:
             if a["category_id"] not in cats:
                 problems.append(f"annotation {a['id']}: category {a['category_id']} unknown")
         return problems
+
+    def orphans(self) -> list[str]:
+        """Image files store.json does not name: a writer died between the image and the JSON.
+
+        Harmless (the next image with that id overwrites it); listed for inspection.
+        """
+        named = {i["file_name"] for i in self._load()["images"]}
+        return sorted(p.name for p in self.image_dir.glob("*.png") if p.name not in named)
 
     # -- COCO exchange (Label Studio, CVAT) ------------------------------------------------
 
