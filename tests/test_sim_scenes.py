@@ -128,3 +128,18 @@ def test_odometry_is_exact_by_default_and_drifts_when_configured():
                 assert 1e-4 < err.max() < 0.2
         finally:
             w.close()
+
+
+def test_head_depth_is_metric_distance_along_the_optical_axis(world):
+    world.reset("empty", 0)
+    world.robot.set_joint_trajectory(world.sim_time, ["head_pan_joint", "head_tilt_joint"], [(0.5, [1.5, -0.8])])
+    for _ in range(240):
+        world.step()
+    frame = world.render("head")
+    pose = world.camera_pose("head")
+    intr = world.intrinsics["head"]
+    # a floor point seen at pixel (u, v): ray d = K^-1 [u, v, 1]; depth z = -h / (R d)_z with d_z = 1
+    for u, v in ((intr.cx, intr.cy), (100.0, 400.0), (500.0, 300.0)):
+        ray = np.array([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, 1.0])
+        z = -pose[2, 3] / (pose[:3, :3] @ ray)[2]
+        assert frame.depth[int(round(v)), int(round(u))] == pytest.approx(z, rel=0.01)
