@@ -44,7 +44,8 @@ robot:
     position_tolerance_m: 0.001
     angle_tolerance_rad: 0.005
     joint_tolerance: 0.01   # rad or m: go_to_pose / set_head reached
-    stall_s: 1.5            # a closed loop without progress for this long gives up
+    stall_s: 1.0            # a closed loop without 20 % progress for this long gives up
+    joint_limit_margin: 0.01  # rad or m: the QP keeps joints this far inside their limits
     held_min_opening_m: 0.004  # grasp: held when the fingers stayed at least this far apart
 
 zenoh:

@@ -79,7 +79,8 @@ class Control(_Section):
     position_tolerance_m: float = Field(0.001, gt=0)
     angle_tolerance_rad: float = Field(0.005, gt=0)
     joint_tolerance: float = Field(0.01, gt=0)      # rad or m, go_to_pose / set_head reached
-    stall_s: float = Field(1.5, gt=0)               # a closed loop with no progress this long gives up
+    stall_s: float = Field(1.0, gt=0)               # a closed loop without 20 % progress this long gives up
+    joint_limit_margin: float = Field(0.01, ge=0)   # rad or m: the QP keeps joints this far inside their limits
     held_min_opening_m: float = Field(0.004, ge=0)  # grasp: fingers stayed at least this far apart
 
 

@@ -5,7 +5,7 @@ a 6-DoF camera velocity has many joint solutions; the QP picks the one that best
 twist within the joints' position and velocity limits:
 
     min_qdot  ||J qdot - v||^2 + qdot^T D qdot
-    s.t.      max(-vmax, (q_min - q)/dt) <= qdot <= min(vmax, (q_max - q)/dt)
+    s.t.      max(-vmax, (q_min - q)/dt) <= qdot <= min(vmax, (q_max - q)/dt)   (0 always allowed)
 
 J is the hand-camera Jacobian in the camera frame, D a small diagonal damping, dt the control
 period (position limits become velocity bounds over one period). The problem is set up once
@@ -51,11 +51,14 @@ class WholeBodyQP:
     """Set up once for n joints; `solve(J, v, q)` per control tick."""
 
     def __init__(self, names: list[str], q_min: np.ndarray, q_max: np.ndarray, v_max: np.ndarray,
-                 damping: np.ndarray | float = 1e-3, dt: float = 0.05):
+                 damping: np.ndarray | float = 1e-3, dt: float = 0.05, margin: float = 0.0):
         self.names = list(names)
         n = len(self.names)
-        self.q_min = np.asarray(q_min, float).reshape(n)
-        self.q_max = np.asarray(q_max, float).reshape(n)
+        q_min = np.asarray(q_min, float).reshape(n)
+        q_max = np.asarray(q_max, float).reshape(n)
+        # keep `margin` (rad or m) inside each limit: the QP never drives a joint onto its stop
+        m = np.minimum(margin, (q_max - q_min) / 4)
+        self.q_min, self.q_max = q_min + m, q_max - m
         self.v_max = np.asarray(v_max, float).reshape(n)
         if np.any(self.q_min > self.q_max) or np.any(self.v_max <= 0):
             raise ValueError("joint limits need q_min <= q_max and v_max > 0")
@@ -81,9 +84,10 @@ class WholeBodyQP:
         q = np.asarray(q, float)
         lo = np.maximum(-self.v_max, (self.q_min - q) / self.dt)
         hi = np.minimum(self.v_max, (self.q_max - q) / self.dt)
-        # outside a limit already: allow only motion back inside (never an infeasible box)
-        lo = np.minimum(lo, np.maximum(hi, 0.0))
-        hi = np.maximum(hi, np.minimum(lo, 0.0))
+        # at or past a limit (measured positions sag a little below a servo's target): standing
+        # still is always allowed, motion only back inside; never an infeasible box, never a yank
+        lo = np.minimum(lo, 0.0)
+        hi = np.maximum(hi, 0.0)
         return np.clip(lo, -INF, INF), np.clip(hi, -INF, INF)
 
     def solve(self, jacobian: np.ndarray, twist: np.ndarray, q: np.ndarray) -> QpResult:

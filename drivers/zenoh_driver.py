@@ -448,7 +448,7 @@ class ZenohDriver(RobotDriver):
                 lo.append(a), hi.append(b), damp.append(self._ctl.damping)
             vmax.append(kinematics.velocity_limit(n))
         return WholeBodyQP(names, np.array(lo), np.array(hi), np.array(vmax), np.array(damp),
-                           dt=1.0 / self._ctl.rate_hz)
+                           dt=1.0 / self._ctl.rate_hz, margin=self._ctl.joint_limit_margin)
 
     def _control_tick(self, twist: np.ndarray) -> np.ndarray:
         """Solve the QP for `twist` at the current joint state and publish; returns qdot."""
@@ -563,7 +563,7 @@ class ZenohDriver(RobotDriver):
             if now < t0:
                 reason = "interrupted by a robot reset"
                 break
-            if score < best * 0.95:
+            if score < best * 0.8:         # progress: 20 % less error within stall_s
                 best, best_at = score, now
             elif now - best_at > self._ctl.stall_s:
                 reason = "stalled"
