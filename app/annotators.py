@@ -86,6 +86,8 @@ class OracleAnnotator(Annotator):
         min_visible = self.cfg.mission.oracle_min_visible
         out = []
         for b in truth:
+            if _field(b, "kind", "object") == "support":       # what objects stand on is no task object
+                continue
             label, box = _field(b, "label"), _field(b, "box")
             vis = float(_field(b, "visible_fraction", 1.0))
             if vis < min_visible or not task_labels(task, label, self.cfg.place):
@@ -96,18 +98,15 @@ class OracleAnnotator(Annotator):
             out.append((x1, y1, x2, y2, label))
         return out
 
-    def _any_object(self, truth: list) -> bool:
-        min_visible = self.cfg.mission.oracle_min_visible
-        return any(_field(b, "kind", "object") != "support" and float(_field(b, "visible_fraction", 1.0)) >= min_visible
-                   for b in truth)
-
     async def annotate(self, image_ids: list[int], failure) -> AnnotationResult:
         per_update = self.cfg.tfod.images_per_update
         annotated, negatives, boxes_drawn = [], [], 0
-        for image_id in image_ids:
-            entry = self.store.image(image_id)
-            truth = await self._truth(float(entry["stamp"]))
+        unanswered = 0
+        for k, image_id in enumerate(image_ids):
+            stamp = failure.images[k].stamp if k < len(failure.images) else self.store.image(image_id)["stamp"]
+            truth = await self._truth(float(stamp))
             if truth is None:
+                unanswered += 1
                 continue                                   # stamp too old for the sim's history: left pending
             boxes = self._task_boxes(truth, failure.task)
             if boxes and len(annotated) < per_update:
@@ -115,7 +114,7 @@ class OracleAnnotator(Annotator):
                                         self.cfg.tfod.seconds_per_box * len(boxes))
                 annotated.append(image_id)
                 boxes_drawn += len(boxes)
-            elif not self._any_object(truth) and self.cfg.tfod.add_negatives:   # nothing in view: true negative
+            elif not boxes and self.cfg.tfod.add_negatives:   # no task object in view: a true negative
                 await asyncio.to_thread(self.store.mark_negative, image_id, 0.0)
                 negatives.append(image_id)
         seconds = self.cfg.tfod.seconds_per_box * boxes_drawn
@@ -124,7 +123,8 @@ class OracleAnnotator(Annotator):
         log.info("oracle: %s failure -> %d annotated (%d boxes), %d negative, %d left pending",
                  failure.task, len(annotated), boxes_drawn, len(negatives),
                  len(image_ids) - len(annotated) - len(negatives))
-        return AnnotationResult(annotated=annotated, negatives=negatives, boxes=boxes_drawn, seconds=seconds)
+        return AnnotationResult(annotated=annotated, negatives=negatives, boxes=boxes_drawn, seconds=seconds,
+                                unanswered=unanswered)
 
 
 class HumanAnnotator(Annotator):

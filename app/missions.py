@@ -38,8 +38,11 @@ class MissionDetector:
     """
 
     def __init__(self, cfg, fit_overrides: dict | None = None):
+        import torch
+
         from models.detector import FewShotDetector
 
+        torch.set_num_threads(2)                  # shared 2-core machine; the simulator needs a share too
         self.cfg = cfg
         self._det = FewShotDetector(confidence=cfg.detector.confidence)
         self._version = 0
@@ -61,10 +64,14 @@ class MissionDetector:
         return list(self._det.classes)
 
     def fit(self, coco: dict, image_root: Path, checkpoint_dir: Path, progress, cancel) -> int:
-        from models.detector import FewShotDetector, fit_config_from
+        from models.detector import FewShotDetector, FitConfig, fit_config_from
 
         det = FewShotDetector(confidence=self.cfg.detector.confidence)
-        report = det.fit(coco, image_root, config=fit_config_from(self.cfg.detector, **self.fit_overrides),
+        if self.cfg.mission.fit_recipe == "fast":
+            recipe = FitConfig.fast(seed=self.cfg.detector.seed, **self.fit_overrides)
+        else:
+            recipe = fit_config_from(self.cfg.detector, **self.fit_overrides)
+        report = det.fit(coco, image_root, config=recipe,
                          progress=progress, cancel=cancel, show_progress=False)
         version = self._version + 1
         try:
@@ -166,6 +173,7 @@ def build_report(mission_log, store, scorer=None, scene_objects=None, wall_secon
         "store": str(store.root),
     }
     if runner is not None:
+        report["passes"] = getattr(runner.root, "passes", None)
         report["ticks"] = runner.ticks
         report["swaps"] = runner.swaps
         report["stopped"] = runner.stop_reason
@@ -199,7 +207,8 @@ async def run_mission(args, cfg, mission: str) -> int:
         trainer.submit("prior annotation")
         await trainer.wait_async()
     t_start = time.monotonic()
-    driver = make_driver(cfg)
+    driver = (make_driver(cfg, start_sim=True, mode=cfg.mission.sim_mode) if cfg.robot.kind == "sim"
+              else make_driver(cfg))
     sim = scorer = server = None
     report_path = getattr(args, "report", None)
     mission_log = init_blackboard()

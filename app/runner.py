@@ -40,6 +40,9 @@ class MissionRunner:
         self.ticks = 0
         self.swaps: list[dict] = []
         self.stop_reason: str | None = None
+        self.frame_gaps = 0
+        self.last_frame = 0.0
+        self.robot_gone_s = max(60.0, 12 * services.cfg.robot.frame_timeout_s)
         self._statuses: dict = {}
         self._stop = asyncio.Event()
         self.started = 0.0
@@ -111,7 +114,7 @@ class MissionRunner:
         self.tree.setup(services=self.services)
         if self.print_tree:
             print(py_trees.display.unicode_tree(self.root), flush=True)
-        self.started = time.monotonic()
+        self.started = self.last_frame = time.monotonic()
         driver = self.services.driver
         frames = driver.frames("hand").__aiter__()
         try:
@@ -126,10 +129,20 @@ class MissionRunner:
                 stopper.cancel()
                 if next_frame not in done:
                     next_frame.cancel()
-                    if not self._stop.is_set():
-                        raise TimeoutError(f"no hand-camera frame for {self.services.cfg.robot.frame_timeout_s} s")
-                    break
-                frame = next_frame.result()
+                    frames = driver.frames("hand").__aiter__()
+                    if self._stop.is_set():
+                        break
+                    # no frame (robot busy or CPU starved by a refit): tick anyway, the leaves have their
+                    # own frame timeouts; a robot gone for good ends the mission below
+                    self.frame_gaps += 1
+                    if time.monotonic() - self.last_frame > self.robot_gone_s:
+                        raise TimeoutError(f"no hand-camera frame for {self.robot_gone_s:g} s: is the robot running?")
+                    log.warning("no hand-camera frame for %.0f s; ticking without one",
+                                time.monotonic() - self.last_frame)
+                    frame = None
+                else:
+                    frame = next_frame.result()
+                    self.last_frame = time.monotonic()
                 self.apply_swap()
                 self.tree.tick()
                 self.ticks += 1

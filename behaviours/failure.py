@@ -57,5 +57,6 @@ class LearningOutcome:
     annotated: int = 0           # images annotated with boxes (positive examples)
     negatives: int = 0           # images added as true negatives
     boxes: int = 0               # clicks
+    unanswered: int = 0          # images the annotator could not judge
     refitted: bool = False
     detector_version: int | None = None

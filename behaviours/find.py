@@ -82,6 +82,8 @@ class Find(AsyncTask):
                     await _maybe(self.services.emit("found", target.label))
                 log.info("%s: %s at pose %d (score %.2f)", self.name, best.label, i, best.score)
                 return
+            log.info("%s: pose %d/%d: nothing of %s (%d detections)", self.name, i + 1, cfg.find.n_poses,
+                     labels or "(no classes yet)", len(dets))
             images.append(failure_image(frame))
         if self.sentry:
             raise TaskAborted(self.task_name, f"nothing in {len(images)} views (sentry mode)")

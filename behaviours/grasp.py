@@ -23,7 +23,10 @@ from behaviours.failure import TaskAborted, TaskFailure
 from behaviours.servo import servo_to
 from behaviours.target import box_centre, failure_image
 from drivers import kinematics
-from models import grasp as grasp_model
+try:                                   # models/grasp.py when it provides these, else the stand-in
+    from models.grasp import NotGraspable, plan_grasp
+except ImportError:
+    from behaviours.servo_models import NotGraspable, plan_grasp
 
 log = logging.getLogger(__name__)
 
@@ -92,9 +95,9 @@ class Grasp(AsyncTask):
             missing = 0
             box = min(dets, key=lambda det: float(np.abs(box_centre(det.box) - s_grip).sum())).box
             views.append((angle, tuple(float(v) for v in box)))
-        plan = grasp_model.plan_grasp(views, depth_m=d, fx=cam.fx, fy=cam.fy,
+        plan = plan_grasp(views, depth_m=d, fx=cam.fx, fy=cam.fy,
                                       max_opening_m=cfg.robot.gripper.max_opening_m)
-        if isinstance(plan, grasp_model.NotGraspable):
+        if isinstance(plan, NotGraspable):
             raise TaskAborted("grasp", f"not graspable: {plan.reason}")
         # 4. align the open gripper with the narrowest side, lower to the depth, close with force, lift
         await driver.move_camera_by(rotation_about_axis(plan.gripper_angle - angle, offset))

@@ -18,7 +18,10 @@ from behaviours import keys
 from behaviours.async_task import AsyncTask
 from behaviours.failure import TaskAborted, TaskFailure
 from behaviours.target import failure_image
-from models import servo as vs
+try:                                   # models/servo.py when it provides these, else the stand-in
+    from models.servo import FeatureTracker, control, feature_error
+except ImportError:
+    from behaviours.servo_models import FeatureTracker, control, feature_error
 
 log = logging.getLogger(__name__)
 
@@ -38,7 +41,7 @@ async def servo_to(leaf: AsyncTask, label: str, s_star, tolerance_px: float, tas
     if lplus is None:
         raise TaskAborted(task, "no learned L+ on the blackboard")
     s_star = np.asarray(s_star, dtype=float)
-    track = vs.FeatureTracker(label=label, s_init=s_star if start is None else np.asarray(start, float),
+    track = FeatureTracker(label=label, s_init=s_star if start is None else np.asarray(start, float),
                               discontinuity_px=cfg.servo.discontinuity_px,
                               max_missing=max_missing or cfg.servo.max_missing)
     driver = leaf.driver
@@ -56,11 +59,11 @@ async def servo_to(leaf: AsyncTask, label: str, s_star, tolerance_px: float, tas
             if extra_twist is not None and finished:
                 await driver.stop()
                 return obs.s
-        e = vs.feature_error(obs.s, s_star)
+        e = feature_error(obs.s, s_star)
         if extra_twist is None and float(np.linalg.norm(e)) < tolerance_px and obs.box is not None:
             await driver.stop()
             return obs.s
-        v = vs.control(lplus, e)
+        v = control(lplus, e)
         speed = float(np.linalg.norm(v[:3]))
         if speed > max_speed:
             v = v * (max_speed / speed)

@@ -37,6 +37,7 @@ class AnnotationResult:
     negatives: list            # store image ids added as true negatives
     boxes: int                 # boxes drawn (clicks)
     seconds: float             # annotation time booked (7 s per box for the oracle)
+    unanswered: int = 0        # images the annotator could not judge (left pending)
 
 
 class TfodLearner:
@@ -66,6 +67,7 @@ class TfodLearner:
         outcome.annotated = len(result.annotated)
         outcome.negatives = len(result.negatives)
         outcome.boxes = result.boxes
+        outcome.unanswered = result.unanswered
         if result.annotated or result.negatives:
             version, seconds = await self._refit()
             self.training_seconds += seconds
@@ -134,7 +136,7 @@ class TfodOnFailure(py_trees.decorators.Decorator):
             mission_log = self.bb.get(keys.LOG)
             mission_log.updates.append(outcome)
             mission_log.training_seconds = self.learner.training_seconds
-            if self.task == "find" and outcome.annotated == 0:
+            if self.task == "find" and outcome.annotated == 0 and outcome.unanswered == 0:
                 self.bb.set(keys.SCENE_CLEAR, True)
             return Status.FAILURE
         status = self.decorated.status
