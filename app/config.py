@@ -127,6 +127,7 @@ class Sim(_Section):
     state_rate_hz: float = Field(50.0, gt=0)          # joint_states + odom publish rate (sim time)
     head_camera: bool = True                          # render/publish the head RGB-D (off saves CPU)
     odom_drift: float = Field(0.0, ge=0, le=0.2)      # std of odometry's linear/angular scale error (0 = exact)
+    max_speed: float = Field(1.0, ge=0)               # lockstep: at most this many sim s per wall s (0 = no limit)
 
 
 class Detector(_Section):

@@ -78,6 +78,7 @@ class SimNode:
         self.pending_steps = 0
         self.step_queries: list = []
         self.running = True
+        self._pace = time.monotonic()
         self._reset_clock()
 
     # -- time ------------------------------------------------------------------------------
@@ -305,6 +306,7 @@ class SimNode:
                 "malformed_total": sum(sum(v.values()) for v in self.malformed.values()),
                 "safety_stops": self.safety_stops,
                 "render_ms": {c: round(float(np.mean(v)), 2) if v else 0.0 for c, v in w.render_ms.items()},
+                "frames_reused": dict(w.frames_reused),
                 "wall_per_sim": round((time.monotonic() - self.wall0) / sim_elapsed, 3)}
 
     # -- loop ------------------------------------------------------------------------------
@@ -337,6 +339,16 @@ class SimNode:
                     time.sleep(min(ahead, 0.005))
                     continue
             self.step_once()
+            if self.mode == "lockstep" and self.cfg.sim.max_speed > 0:
+                self._pace_lockstep()
+
+    def _pace_lockstep(self) -> None:
+        """Lockstep never runs faster than sim.max_speed x the wall clock (no credit for slow spells),
+        so an idle scene does not take a whole core from the rest of the machine."""
+        now = time.monotonic()
+        self._pace = max(self._pace, now - 0.05) + self.world.dt / self.cfg.sim.max_speed
+        if self._pace - now > 0.002:
+            time.sleep(self._pace - now)
 
     def close(self) -> None:
         for q in self.step_queries:

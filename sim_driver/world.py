@@ -24,6 +24,7 @@ from sim_driver.robot import SimRobot
 
 SETTLE_S = 0.5
 FRAME_HISTORY = 200
+REUSE_TOLERANCE = 2e-4     # m / rad / quaternion units: far below what a pixel shows at these ranges
 
 
 @dataclass
@@ -49,6 +50,8 @@ class SimWorld:
         }
         self.history: dict[str, OrderedDict[float, Frame]] = {"hand": OrderedDict(), "head": OrderedDict()}
         self.render_ms: dict[str, list[float]] = {"hand": [], "head": []}
+        self.frames_reused: dict[str, int] = {"hand": 0, "head": 0}
+        self._last_render: dict[str, tuple] = {}
         self.reset(scene, seed)
 
     def close(self) -> None:
@@ -86,6 +89,7 @@ class SimWorld:
         self.odom = np.array(self.robot.state().base, dtype=float)
         for h in self.history.values():
             h.clear()
+        self._last_render.clear()
 
     def step(self) -> None:
         self.robot.apply(self.sim_time, self.dt)
@@ -118,19 +122,38 @@ class SimWorld:
         local = o.center_offset + signs * o.half_extents
         return local @ r.T + np.asarray(pos)
 
+    def _state_signature(self) -> tuple:
+        """Everything a camera image depends on: joint positions and body poses."""
+        rb = self.robot.body
+        joints = pb.getJointStates(rb, range(pb.getNumJoints(rb, physicsClientId=self.cid)), physicsClientId=self.cid)
+        sig = [j[0] for j in joints]
+        for b in self._objects:
+            pos, orn = pb.getBasePositionAndOrientation(b, physicsClientId=self.cid)
+            sig.extend(pos + orn)
+        return np.array(sig)
+
     def render(self, camera: str) -> Frame:
+        """Render a camera now; a world unchanged since its last image reuses that image (same pixels)."""
         intr = self.intrinsics[camera]
-        pose = self.camera_pose(camera)
-        t0 = time.perf_counter()
-        r = cam.render(self.cid, intr, pose, self.lighting, want_depth=(camera == "head"))
-        ms = (time.perf_counter() - t0) * 1000
-        log = self.render_ms[camera]
-        log.append(ms)
-        del log[:-100]
-        bodies = {b: (o.label, o.kind, self._corners(b)) for b, o in self._objects.items()}
-        frame = Frame(camera, self.sim_time, r.rgb, r.depth, cam.boxes_from_segmentation(r.segmentation, bodies, intr, pose))
+        sig = self._state_signature()
+        last = self._last_render.get(camera)
+        if last is not None and np.max(np.abs(last[0] - sig)) < REUSE_TOLERANCE:
+            r, boxes = last[1], last[2]
+            self.frames_reused[camera] += 1
+        else:
+            pose = self.camera_pose(camera)
+            t0 = time.perf_counter()
+            r = cam.render(self.cid, intr, pose, self.lighting, want_depth=(camera == "head"))
+            ms = (time.perf_counter() - t0) * 1000
+            log = self.render_ms[camera]
+            log.append(ms)
+            del log[:-100]
+            bodies = {b: (o.label, o.kind, self._corners(b)) for b, o in self._objects.items()}
+            boxes = cam.boxes_from_segmentation(r.segmentation, bodies, intr, pose)
+            self._last_render[camera] = (sig, r, boxes)
+        frame = Frame(camera, self.sim_time, r.rgb, r.depth, boxes)
         hist = self.history[camera]
-        hist[round(self.sim_time, 6)] = Frame(camera, frame.stamp, None, None, frame.boxes)   # GT only, no pixels
+        hist[round(self.sim_time, 6)] = Frame(camera, frame.stamp, None, None, boxes)   # GT only, no pixels
         while len(hist) > FRAME_HISTORY:
             hist.popitem(last=False)
         return frame

@@ -143,3 +143,19 @@ def test_head_depth_is_metric_distance_along_the_optical_axis(world):
         ray = np.array([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, 1.0])
         z = -pose[2, 3] / (pose[:3, :3] @ ray)[2]
         assert frame.depth[int(round(v)), int(round(u))] == pytest.approx(z, rel=0.01)
+
+
+def test_unchanged_world_reuses_the_last_image_and_motion_renders_anew(world):
+    world.reset("vosvs", 0)
+    first = world.render("hand")
+    reused = world.frames_reused["hand"]
+    for _ in range(10):
+        world.step()
+    again = world.render("hand")                       # nothing moved: same pixels, new stamp
+    assert world.frames_reused["hand"] == reused + 1
+    assert again.stamp > first.stamp and np.array_equal(again.rgb, first.rgb)
+    world.robot.set_joint_velocities({"wrist_roll_joint": 0.5})
+    for _ in range(24):
+        world.step()
+    moved = world.render("hand")
+    assert world.frames_reused["hand"] == reused + 1 and not np.array_equal(moved.rgb, first.rgb)
