@@ -132,3 +132,5 @@ mission:
   lplus_file: runs/lplus.npy            # learned L+ (6x2), learned once and reused
   swap_file: runs/swap_place.json       # `clickbot swap place` also writes here; the runner watches it
   oracle_min_visible: 0.3   # the sim oracle boxes objects at least this visible
+  sim_mode: realtime        # the simulator a mission starts runs in real time, like the robot
+  fit_recipe: full          # detector recipe per TFOD update: full (detector section) | fast (CI-sized missions)

@@ -191,6 +191,8 @@ class Mission(_Section):
     lplus_file: str = "runs/lplus.npy"                 # learned L+ (6x2); learned once, reused by later missions
     swap_file: str = "runs/swap_place.json"            # `clickbot swap` writes here too; the runner watches it
     oracle_min_visible: float = Field(0.3, ge=0, le=1) # the sim oracle boxes objects at least this visible
+    sim_mode: Literal["lockstep", "realtime"] = "realtime"   # the simulator a mission starts runs like the robot
+    fit_recipe: Literal["full", "fast"] = "full"       # detector recipe per TFOD update; fast = CI-sized missions
 
 
 class Tfod(_Section):
