@@ -255,6 +255,9 @@ class SimNode:
             self._reply(query, self.handle(name, req))
         except (BadRequest, ValueError, KeyError, TypeError) as exc:
             self._reply_err(query, str(exc))
+        except Exception as exc:        # a service must never take the simulator down
+            log.exception("sim/%s failed", name)
+            self._reply_err(query, f"{type(exc).__name__}: {exc}")
 
     def _reset_clock_keep_due(self) -> None:
         self.wall0 = time.monotonic()
