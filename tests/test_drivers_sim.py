@@ -116,3 +116,23 @@ def test_sim_services_typed_and_clear_errors(sim, services):
     with pytest.raises(SimServiceError, match="sim/boxes"):
         services.boxes(stamp=-123.0)
     assert any(o.kind == "bin" for o in services.object_poses().objects)
+
+
+async def test_gripper_head_and_base_commands(sim, services):
+    async with SimDriver(sim.cfg, sim.endpoint, start_sim=False) as driver:
+        empty = await driver.grasp(10.0)                  # nothing between the fingers: they close
+        assert not empty.held and empty.opening_m < 0.004
+        assert services.contacts().held is None
+        await driver.open_gripper()
+        opening = kinematics.gripper_opening_m(driver.joint_state().position["hand_motor_joint"])
+        assert opening == pytest.approx(sim.cfg.robot.gripper.max_opening_m, abs=0.005)
+        await driver.set_head(0.3, -0.4)
+        q = driver.joint_state().position
+        assert q["head_pan_joint"] == pytest.approx(0.3, abs=0.011)
+        assert q["head_tilt_joint"] == pytest.approx(-0.4, abs=0.011)
+        before = driver.base_pose()
+        await driver.move_base_relative(0.1, 0.0, 0.0)
+        rel = np.linalg.inv(before) @ driver.base_pose()
+        assert rel[0, 3] == pytest.approx(0.1, abs=0.006) and abs(rel[1, 3]) < 0.006
+        truth = services.object_poses().base                 # odometry agrees with the simulator
+        np.testing.assert_allclose(driver.base_pose()[:2, 3], truth[:2], atol=0.01)
