@@ -1,0 +1,156 @@
+"""TFOD benchmark: fit the few-shot detector on k-shot sets, score it with pycocotools COCOeval.
+
+`clickbot bench tfod --data DIR --k 1 2 4 --trials N [--eval tfod_dev.json] [--json FILE]`.
+DIR holds tfod_{k}shot.json, the evaluation COCO file and images/. Each trial fits with its own
+seed; AP figures (percent) are averaged over trials. Prints JSON; --json also writes it (atomically).
+"""
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import statistics
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+STAT_NAMES = ("ap", "ap50", "ap75", "aps", "apm", "apl")
+# every scored detection counts toward AP: COCO AP integrates over all scores, so the mission's
+# 0.9 confidence cut is not applied here
+EVAL_THRESHOLD = 0.01
+
+
+class BenchError(RuntimeError):
+    """The benchmark's input files are missing or malformed."""
+
+
+def evaluate(detector, eval_coco: dict, image_root: Path, max_images: int | None = None) -> dict:
+    """COCO AP of `detector` on an evaluation COCO dict (class names matched by name), in percent,
+    plus per-class AP and the median inference time per frame."""
+    from pycocotools.coco import COCO
+    from pycocotools.cocoeval import COCOeval
+
+    from models.coco import read_rgb
+
+    name_to_id = {c["name"]: c["id"] for c in eval_coco["categories"]}
+    missing = [c for c in detector.classes if c not in name_to_id]
+    if missing:
+        raise BenchError(f"detector classes not in the evaluation set: {missing}")
+    images = eval_coco["images"][:max_images] if max_images else eval_coco["images"]
+    results, times = [], []
+    for img in images:
+        rgb = read_rgb(image_root / img["file_name"], img["width"], img["height"])
+        t = time.perf_counter()
+        dets = detector.predict(rgb, threshold=EVAL_THRESHOLD)
+        times.append(time.perf_counter() - t)
+        for d in dets:
+            x1, y1, x2, y2 = d.box
+            results.append({"image_id": img["id"], "category_id": name_to_id[d.label],
+                            "bbox": [x1, y1, x2 - x1, y2 - y1], "score": d.score})
+    gt = COCO()
+    gt.dataset = {**eval_coco, "images": images,
+                  "annotations": [a for a in eval_coco["annotations"]
+                                  if a["image_id"] in {i["id"] for i in images}]}
+    with contextlib.redirect_stdout(io.StringIO()):
+        gt.createIndex()
+        if not results:
+            stats = np.zeros(12)
+            per_class = {c["name"]: 0.0 for c in eval_coco["categories"]}
+        else:
+            dt = gt.loadRes(results)
+            ev = COCOeval(gt, dt, "bbox")
+            ev.evaluate()
+            ev.accumulate()
+            ev.summarize()
+            stats = np.maximum(ev.stats, 0.0)   # -1 (no such objects) reads as 0
+            prec = ev.eval["precision"][:, :, :, 0, 2]   # iou x recall x class, all areas, 100 dets
+            per_class = {}
+            for ci, cid in enumerate(ev.params.catIds):
+                p = prec[:, :, ci]
+                p = p[p > -1]
+                per_class[gt.cats[cid]["name"]] = float(100 * p.mean()) if p.size else 0.0
+    out = {n: float(100 * stats[i]) for i, n in enumerate(STAT_NAMES)}
+    out["per_class"] = per_class
+    out["infer_ms"] = 1000 * statistics.median(times) if times else 0.0
+    return out
+
+
+def _read_json(path: Path) -> dict:
+    if not path.is_file():
+        raise BenchError(f"{path}: file not found")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise BenchError(f"{path}: not valid JSON: {exc}") from None
+
+
+def run(data: Path, ks: list[int], trials: int, eval_name: str, fit_config=None, seed: int = 0,
+        max_eval_images: int | None = None, show_progress: bool = True, confidence: float = 0.9) -> dict:
+    """Fit on each k-shot set `trials` times (seeds seed, seed+1, ...) and average the scores."""
+    from models.detector import FewShotDetector, FitConfig
+
+    eval_path = data / eval_name
+    eval_coco = _read_json(eval_path)
+    shot_paths = {k: data / f"tfod_{k}shot.json" for k in ks}
+    for k, p in shot_paths.items():
+        if not p.is_file():
+            raise BenchError(f"{p}: few-shot training set for k={k} not found")
+    base = fit_config or FitConfig()
+    out = {"k": {}, "eval": str(eval_path)}
+    for k in ks:
+        per_trial = []
+        for t in range(trials):
+            det = FewShotDetector(confidence=confidence)
+            report = det.fit(shot_paths[k], image_root=data, config=replace(base, seed=seed + t),
+                             show_progress=show_progress)
+            scores = evaluate(det, eval_coco, data, max_eval_images)
+            scores["train_seconds"] = report.seconds
+            per_trial.append(scores)
+            print(f"tfod k={k} trial {t}: AP {scores['ap']:.1f} AP50 {scores['ap50']:.1f} "
+                  f"train {report.seconds:.1f} s infer {scores['infer_ms']:.1f} ms", file=sys.stderr)
+        agg = {n: statistics.fmean(s[n] for s in per_trial) for n in (*STAT_NAMES, "train_seconds")}
+        agg["per_class"] = {c: statistics.fmean(s["per_class"][c] for s in per_trial)
+                            for c in per_trial[0]["per_class"]}
+        agg["infer_ms"] = statistics.median(s["infer_ms"] for s in per_trial)
+        agg["trials"] = trials
+        out["k"][str(k)] = agg
+    return out
+
+
+def write_json_atomic(path: str | Path, obj) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(obj, f, indent=2)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def main(args, cfg) -> int:
+    import torch
+
+    from models.detector import fit_config_from
+
+    torch.set_num_threads(min(2, torch.get_num_threads()))
+    try:
+        result = run(Path(args.data), list(args.k), int(args.trials), args.eval,
+                     fit_config=fit_config_from(cfg.detector), seed=cfg.detector.seed,
+                     confidence=cfg.detector.confidence)
+    except BenchError as exc:
+        print(f"clickbot bench tfod: {exc}", file=sys.stderr)
+        return 2
+    text = json.dumps(result, indent=2)
+    print(text)
+    if args.json:
+        write_json_atomic(args.json, result)
+    return 0
