@@ -5,7 +5,7 @@ states (arm, head, hand_motor_joint), odometry. Subscribes: base Twist, arm/head
 JointTrajectory (velocity-only points stream velocities; points with positions are position
 trajectories), gripper JointTrajectory on `gripper_cmd` (hand_motor_joint opening target, rad)
 and std_msgs/Float64 on `gripper_grasp` (force grasp, N). Sim-only JSON queryables under
-`<ns>/sim/`: reset, step, boxes, object_poses, contacts, status, move_object. Message use and the
+`<ns>/sim/`: reset, step, boxes, object_poses, contacts, status, move_object, spawn. Message use and the
 JSON schemas are specified in sim_driver/README.md.
 
 Everything runs on one thread: zenoh delivers samples and queries into FIFO channels that the
@@ -31,7 +31,7 @@ from drivers.zenoh_session import key, open_session, publish_time_attachment, si
 
 log = logging.getLogger("sim_driver.node")
 
-SERVICES = ("reset", "step", "boxes", "object_poses", "contacts", "status", "move_object")
+SERVICES = ("reset", "step", "boxes", "object_poses", "contacts", "status", "move_object", "spawn")
 REALTIME_MAX_LAG_S = 0.05
 COMMANDS = ("base_cmd", "arm_cmd", "head_cmd", "gripper_cmd", "gripper_grasp")
 
@@ -278,6 +278,7 @@ class SimNode:
             self.step_queries.clear()
             self.paused, self.pending_steps = False, 0
             self._reset_clock()
+            self.publish_due()              # state and frames at t = 0 before the reply
             return {"ok": True, "scene": w.scene.name, "seed": w.scene.seed, "sim_time": w.sim_time,
                     "objects": w.object_records()}
         if name == "boxes":
@@ -297,6 +298,11 @@ class SimNode:
                 raise BadRequest("move_object needs id and position")
             w.move_object(int(req["id"]), list(req["position"]), req.get("yaw"))
             return {"ok": True}
+        if name == "spawn":
+            if "label" not in req or "position" not in req:
+                raise BadRequest("spawn needs label and position")
+            return {"ok": True, "object": w.spawn(str(req["label"]), list(req["position"]), float(req.get("yaw", 0.0)),
+                                                  str(req.get("role", "target")))}
         raise BadRequest(f"unknown service {name!r}")
 
     def status(self) -> dict:

@@ -19,7 +19,7 @@ import pybullet as pb
 import pybullet_data
 
 DATA = pybullet_data.getDataPath()
-Kind = Literal["object", "bin", "cup", "support"]
+Kind = Literal["object", "bin", "cup", "support", "person"]
 RGB = tuple[float, float, float]
 
 
@@ -115,6 +115,14 @@ def support_spec(height: float) -> ObjectSpec:
                       texture=_t("noise", (0.55, 0.5, 0.45), (0.7, 0.66, 0.6)), kind="support")
 
 
+PERSON_SIZE = (0.55, 0.42, 0.66)       # a person sitting on the floor, hands held out in front
+
+
+def person_spec() -> ObjectSpec:
+    """A seated person (static) holding out open hands: a placement target labelled `person`."""
+    return ObjectSpec("person", "person", "box", PERSON_SIZE, 0.0, kind="person")
+
+
 def spec(label: str) -> ObjectSpec:
     """The spec of an object, bin, cup or support by label; ValueError names the known labels."""
     for s in OBJECTS:
@@ -122,6 +130,8 @@ def spec(label: str) -> ObjectSpec:
             return s
     if label == "bin":
         return bin_spec()
+    if label == "person":
+        return person_spec()
     for prefix, make in (("bin_", bin_spec), ("cup_", cup_spec)):
         if label.startswith(prefix) and label[len(prefix):] in COLOURS:
             return make(label[len(prefix):])
@@ -252,6 +262,28 @@ def _bin_body(s: ObjectSpec, cid: int) -> int:
     return pb.createMultiBody(0.0, col, vis, physicsClientId=cid)
 
 
+def _person_body(cid: int) -> int:
+    """Compound of boxes and a sphere; x forward (the way the person faces), origin on the floor."""
+    skin, shirt, trousers = [0.85, 0.66, 0.52, 1], [0.2, 0.45, 0.7, 1], [0.25, 0.25, 0.3, 1]
+    parts = [  # (shape, half extents or radius, centre, colour)
+        (pb.GEOM_BOX, [0.2, 0.16, 0.06], [0.05, 0.0, 0.06], trousers),          # legs on the floor
+        (pb.GEOM_BOX, [0.08, 0.17, 0.2], [-0.17, 0.0, 0.32], shirt),            # torso
+        (pb.GEOM_SPHERE, 0.1, [-0.17, 0.0, 0.6], skin),                         # head
+        (pb.GEOM_BOX, [0.1, 0.04, 0.04], [-0.03, 0.12, 0.3], shirt),            # forearms
+        (pb.GEOM_BOX, [0.1, 0.04, 0.04], [-0.03, -0.12, 0.3], shirt),
+        (pb.GEOM_BOX, [0.08, 0.12, 0.015], [0.12, 0.0, 0.3], skin),             # open hands, palms up
+    ]
+    shapes = [p[0] for p in parts]
+    halves = [p[1] if p[0] == pb.GEOM_BOX else [0, 0, 0] for p in parts]
+    radii = [p[1] if p[0] == pb.GEOM_SPHERE else 0.0 for p in parts]
+    centres = [p[2] for p in parts]
+    col = pb.createCollisionShapeArray(shapes, radii=radii, halfExtents=halves, collisionFramePositions=centres,
+                                       physicsClientId=cid)
+    vis = pb.createVisualShapeArray(shapes, radii=radii, halfExtents=halves, visualFramePositions=centres,
+                                    rgbaColors=[p[3] for p in parts], physicsClientId=cid)
+    return pb.createMultiBody(0.0, col, vis, physicsClientId=cid)
+
+
 def _primitive_body(s: ObjectSpec, cid: int) -> int:
     if s.source == "box":
         half = [v / 2 for v in s.size]
@@ -276,6 +308,8 @@ def spawn(s: ObjectSpec, cid: int, xy: tuple[float, float], yaw: float = 0.0, z_
     """Create the object resting (its lowest point) on height `z_floor` at `xy` with `yaw`."""
     if s.kind == "bin":
         body = _bin_body(s, cid)
+    elif s.kind == "person":
+        body = _person_body(cid)
     elif s.source in ("urdf", "mesh"):
         scale = _model_scale(s, cid)
         body = (_load_urdf if s.source == "urdf" else _load_mesh)(s, scale, cid)
@@ -286,7 +320,7 @@ def spawn(s: ObjectSpec, cid: int, xy: tuple[float, float], yaw: float = 0.0, z_
     if s.texture is not None:
         tex = pb.loadTexture(texture_file(s.texture, texture_seed), physicsClientId=cid)
         pb.changeVisualShape(body, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1], physicsClientId=cid)
-    elif s.rgba is not None and s.kind != "bin":
+    elif s.rgba is not None and s.kind not in ("bin", "person"):
         pb.changeVisualShape(body, -1, rgbaColor=list(s.rgba), physicsClientId=cid)
     if s.mass > 0:
         pb.changeDynamics(body, -1, lateralFriction=1.0, spinningFriction=0.003, rollingFriction=0.0005,

@@ -9,6 +9,8 @@ sees the floor about x in [-0.4, 1.3] m, y in [-1.1, 1.2] m.
 - `clutter`: several objects touching each other, plus scattered distractors.
 - `cups`: scattered cups and colour-matched bins.
 - `empty`: only a bin.
+- `person`: three scattered objects, a bin and a person sitting on the floor holding out open hands
+  (placement target `person`, for the person placement variant).
 """
 from __future__ import annotations
 
@@ -20,7 +22,7 @@ import pybullet as pb
 
 from sim_driver import objects as ob
 
-SCENES = ("vosvs", "clutter", "cups", "empty")
+SCENES = ("vosvs", "clutter", "cups", "empty", "person")
 VOSVS_HEIGHTS = (0.0, 0.125, 0.25)
 
 
@@ -177,6 +179,15 @@ def build(name: str, seed: int, cid: int) -> Scene:
         n = int(rng.integers(6, 10))
         cups = [ob.cup_spec(colours[i % len(colours)]) for i in range(n)]
         _scatter(cups, cid, rng, ((0.5, 1.1), (-0.65, 0.65)), placed, "target", scene)
+    elif name == "person":
+        xy = (1.05 + float(rng.uniform(-0.05, 0.05)), 0.55 + float(rng.uniform(-0.1, 0.1)))
+        _spawn_at(ob.person_spec(), cid, rng, xy, float(np.pi + rng.uniform(-0.4, 0.4)), 0.0, scene, "placement")
+        placed.append((xy[0], xy[1], 0.4))
+        _spawn_at(ob.bin_spec(), cid, rng, (0.35, -0.85), 0.0, 0.0, scene, "placement")
+        placed.append((0.35, -0.85, 0.25))
+        pool = ob.scene_objects()
+        picks = [pool[i] for i in rng.choice(len(pool), size=3, replace=False)]
+        _scatter(picks, cid, rng, ((0.5, 0.95), (-0.5, 0.15)), placed, "target", scene)
     else:   # empty
         _spawn_at(ob.bin_spec(), cid, rng, (0.8, 0.0), 0.0, 0.0, scene, "placement")
     return scene

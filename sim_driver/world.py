@@ -233,6 +233,21 @@ class SimWorld:
                 "between_fingers": between, "left_finger": sorted(left), "right_finger": sorted(right),
                 "held": held, "on": on}
 
+    def spawn(self, label: str, position, yaw: float = 0.0, role: str = "target") -> dict:
+        """Add a library body (object, bin_<c>, cup_<c>, person) resting at position (x, y[, z_floor])."""
+        from sim_driver import objects as ob
+
+        s = ob.spec(label)
+        if len(position) not in (2, 3) or not all(math.isfinite(float(v)) for v in position):
+            raise ValueError("position must be [x, y] or [x, y, z_floor], finite")
+        z = float(position[2]) if len(position) == 3 else 0.0
+        obj = ob.spawn(s, self.cid, (float(position[0]), float(position[1])), yaw=float(yaw), z_floor=z,
+                       texture_seed=len(self.scene.objects))
+        self.scene.objects.append(obj)
+        self.scene.roles[obj.body] = role
+        self._objects[obj.body] = obj
+        return next(r for r in self.object_records() if r["id"] == obj.body)
+
     def move_object(self, body: int, position, yaw: float | None) -> None:
         if body not in self._objects:
             raise ValueError(f"unknown object id {body}; known: {sorted(self._objects)}")

@@ -213,6 +213,15 @@ def test_bad_service_requests_get_clear_errors(client):
         client.call("boxes", {"stamp": 12345.0})
     with pytest.raises(RuntimeError, match="n must be"):
         client.call("step", {"n": -1})
+    with pytest.raises(RuntimeError, match="unknown object"):
+        client.call("spawn", {"label": "unicorn", "position": [1.0, 0.0]})
+
+
+def test_spawned_person_is_a_body_with_ground_truth(client):
+    rec = client.call("spawn", {"label": "person", "position": [1.0, 0.4], "yaw": 3.1, "role": "placement"})["object"]
+    assert rec["kind"] == "person" and rec["role"] == "placement"
+    poses = {o["id"]: o for o in client.call("object_poses")["objects"]}
+    assert poses[rec["id"]]["label"] == "person" and poses[rec["id"]]["position"][:2] == pytest.approx([1.0, 0.4], abs=0.05)
 
 
 def test_start_failure_is_reported_not_hung():

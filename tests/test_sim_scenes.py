@@ -46,7 +46,7 @@ def _layout(world):
             for o in world.scene.objects]
 
 
-@pytest.mark.parametrize("scene", ["vosvs", "clutter", "cups", "empty"])
+@pytest.mark.parametrize("scene", ["vosvs", "clutter", "cups", "empty", "person"])
 def test_scenes_are_seeded_and_have_a_bin(world, scene):
     world.reset(scene, 3)
     first, light = _layout(world), world.scene.lighting
