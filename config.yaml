@@ -55,7 +55,7 @@ zenoh:
   shared_memory: true       # zenoh shared memory for large payloads between local processes
 
 sim:
-  scene: vosvs              # vosvs | clutter | cups | empty
+  scene: vosvs              # vosvs | clutter | cups | empty | person
   seed: 0
   mode: lockstep            # lockstep (deterministic, as fast as rendering allows) | realtime
   physics_hz: 240.0
