@@ -128,6 +128,7 @@ class Sim(_Section):
     head_camera: bool = True                          # render/publish the head RGB-D (off saves CPU)
     odom_drift: float = Field(0.0, ge=0, le=0.2)      # std of odometry's linear/angular scale error (0 = exact)
     max_speed: float = Field(1.0, ge=0)               # lockstep: at most this many sim s per wall s (0 = no limit)
+    render_scale: float = Field(1.0, gt=0, le=1)      # rasterise at this fraction of the camera size, upsample
 
 
 class Detector(_Section):

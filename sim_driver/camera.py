@@ -56,7 +56,26 @@ class Render:
     segmentation: np.ndarray        # HxW int32 body id, -1 background
 
 
-def render(cid: int, intr: Intrinsics, camera_pose: np.ndarray, lighting: dict, want_depth: bool) -> Render:
+def scaled(intr: Intrinsics, scale: float) -> Intrinsics:
+    """The same camera at `scale` x the resolution (pixel-centre convention kept)."""
+    w, h = max(1, round(intr.width * scale)), max(1, round(intr.height * scale))
+    sx, sy = w / intr.width, h / intr.height
+    return Intrinsics(w, h, intr.fx * sx, intr.fy * sy, (intr.cx + 0.5) * sx - 0.5, (intr.cy + 0.5) * sy - 0.5)
+
+
+def render(cid: int, intr: Intrinsics, camera_pose: np.ndarray, lighting: dict, want_depth: bool,
+           scale: float = 1.0) -> Render:
+    """Render at `intr`; with scale < 1 rasterise at that fraction of the size and upsample
+    (bilinear colour, nearest depth and segmentation): cheaper, softer images, same geometry."""
+    if scale < 1.0:
+        import cv2
+
+        low = render(cid, scaled(intr, scale), camera_pose, lighting, want_depth)
+        size = (intr.width, intr.height)
+        return Render(rgb=cv2.resize(low.rgb, size, interpolation=cv2.INTER_LINEAR),
+                      depth=None if low.depth is None else cv2.resize(low.depth, size, interpolation=cv2.INTER_NEAREST),
+                      segmentation=cv2.resize(low.segmentation.astype(np.float32), size,
+                                              interpolation=cv2.INTER_NEAREST).astype(np.int32))
     _, _, rgba, depth_buf, seg = pb.getCameraImage(
         intr.width, intr.height, viewMatrix=view_gl(camera_pose), projectionMatrix=intr.projection_gl(),
         renderer=pb.ER_TINY_RENDERER, physicsClientId=cid, **lighting)

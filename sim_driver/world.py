@@ -143,7 +143,8 @@ class SimWorld:
         else:
             pose = self.camera_pose(camera)
             t0 = time.perf_counter()
-            r = cam.render(self.cid, intr, pose, self.lighting, want_depth=(camera == "head"))
+            r = cam.render(self.cid, intr, pose, self.lighting, want_depth=(camera == "head"),
+                           scale=self.cfg.sim.render_scale)
             ms = (time.perf_counter() - t0) * 1000
             log = self.render_ms[camera]
             log.append(ms)

@@ -159,3 +159,19 @@ def test_unchanged_world_reuses_the_last_image_and_motion_renders_anew(world):
         world.step()
     moved = world.render("hand")
     assert world.frames_reused["hand"] == reused + 1 and not np.array_equal(moved.rgb, first.rgb)
+
+
+def test_half_scale_rendering_keeps_size_and_geometry():
+    full = SimWorld(load_config(None, SMALL), "vosvs", 1)
+    half = SimWorld(load_config(None, SMALL + ["sim.render_scale=0.5"]), "vosvs", 1)
+    try:
+        a, b = full.render("hand"), half.render("hand")
+        assert b.rgb.shape == a.rgb.shape
+        boxes_a = {x.label: np.array(x.box) for x in a.boxes if x.pixels > 100}
+        boxes_b = {x.label: np.array(x.box) for x in b.boxes}
+        assert len(boxes_a) >= 3
+        for label, box in boxes_a.items():
+            assert np.abs(boxes_b[label] - box).max() <= 3, label
+    finally:
+        full.close()
+        half.close()
