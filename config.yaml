@@ -65,7 +65,7 @@ sim:
   head_camera: true         # render/publish the head RGB-D (off saves CPU)
   odom_drift: 0.0           # std of odometry's scale error per reset, e.g. 0.01 for wheel-like drift (0 = exact)
   max_speed: 1.0            # lockstep never faster than this many sim s per wall s (0 = as fast as possible)
-  render_scale: 1.0         # 0.5 rasterises at half size and upsamples: ~4x cheaper frames, softer images
+  render_scale: 1.0         # 0.5 rasterises at half size and upsamples: ~2x cheaper frames, softer images
 
 detector:
   confidence: 0.9           # paper: detections below 0.9 are ignored
