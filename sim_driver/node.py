@@ -220,12 +220,18 @@ class SimNode:
                 self.serve(name, query)
 
     def _reply(self, query, data: dict) -> None:
-        query.reply(query.key_expr, json.dumps(data).encode())
-        query.drop()
+        try:
+            query.reply(query.key_expr, json.dumps(data).encode())
+            query.drop()
+        except Exception as exc:        # the asker may have given up (timeout): not our failure
+            log.info("could not reply to %s: %s", query.key_expr, exc)
 
     def _reply_err(self, query, reason: str) -> None:
-        query.reply_err(json.dumps({"error": reason}).encode())
-        query.drop()
+        try:
+            query.reply_err(json.dumps({"error": reason}).encode())
+            query.drop()
+        except Exception as exc:
+            log.info("could not send an error reply to %s: %s", query.key_expr, exc)
 
     def serve(self, name: str, query) -> None:
         try:
