@@ -26,6 +26,7 @@ from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
 
 import numpy as np
+import zenoh
 
 from app.config import Config
 from drivers import kinematics, wire
@@ -125,7 +126,9 @@ class ZenohDriver(RobotDriver):
                 t.joint_states: self._on_joint_state,
                 t.odom: self._on_odom}
         self._subs = [self._session.declare_subscriber(key(r, topic), cb) for topic, cb in subs.items()]
-        self._pubs = {name: self._session.declare_publisher(key(r, getattr(t, name)))
+        # commands: small, latency-critical: sent at once (express), ahead of bulk traffic
+        self._pubs = {name: self._session.declare_publisher(key(r, getattr(t, name)), express=True,
+                                                            priority=zenoh.Priority.INTERACTIVE_HIGH)
                       for name in ("base_cmd", "arm_cmd", "head_cmd", "gripper_cmd", "gripper_grasp")}
         self._qp = self._make_qp()
         try:
@@ -329,13 +332,22 @@ class ZenohDriver(RobotDriver):
 
     async def latest_frame(self, camera: Camera = "hand", newer_than: float | None = None,
                            timeout: float | None = None) -> Frame:
+        """The newest frame, optionally one stamped after `newer_than` (robot time). After a robot
+        clock reset (a simulator reset) a frame of the new clock also counts as newer when
+        `newer_than` lies more than a second ahead of it."""
+        return await self._wait_frame(camera, newer_than, None, timeout)
+
+    async def _wait_frame(self, camera: str, newer_than: float | None, after_seq: int | None,
+                          timeout: float | None) -> Frame:
         self._check_camera(camera)
         self._require_connected()
         timeout = self.cfg.robot.frame_timeout_s if timeout is None else timeout
         deadline = time.monotonic() + timeout
         while True:
             frame = self._latest[camera]
-            if frame is not None and (newer_than is None or frame.stamp > newer_than):
+            if frame is not None and (after_seq is None or frame.seq > after_seq) and (
+                    newer_than is None or frame.stamp > newer_than
+                    or (self._resets and newer_than > frame.stamp + 1.0)):
                 self._consumed_seq[camera] = max(self._consumed_seq[camera], frame.seq)
                 return frame
             remaining = deadline - time.monotonic()
@@ -351,10 +363,10 @@ class ZenohDriver(RobotDriver):
 
     async def frames(self, camera: Camera = "hand") -> AsyncIterator[Frame]:
         self._check_camera(camera)
-        last = -1.0
+        last = 0
         while True:
-            frame = await self.latest_frame(camera, newer_than=last)
-            last = frame.stamp
+            frame = await self._wait_frame(camera, None, last, None)
+            last = frame.seq
             yield frame
 
     def _require_connected(self) -> None:

@@ -136,3 +136,21 @@ async def test_gripper_head_and_base_commands(sim, services):
         assert rel[0, 3] == pytest.approx(0.1, abs=0.006) and abs(rel[1, 3]) < 0.006
         truth = services.object_poses().base                 # odometry agrees with the simulator
         np.testing.assert_allclose(driver.base_pose()[:2, 3], truth[:2], atol=0.01)
+
+
+async def test_frames_continue_across_a_sim_reset(sim, services):
+    async with SimDriver(sim.cfg, sim.endpoint, start_sim=False) as driver:
+        stream = driver.frames("hand")
+        first = await stream.__anext__()
+        await asyncio.sleep(0.5)
+        old = (await driver.latest_frame()).stamp
+        await asyncio.to_thread(services.reset, "vosvs", 0)          # the sim clock restarts at 0
+        after = await driver.latest_frame("hand", newer_than=old, timeout=30)
+        assert after.stamp < old                                        # a frame of the new clock
+        nxt = await stream.__anext__()
+        assert nxt.seq > first.seq
+        # the pose comes from joint states of the new clock, not from stale history
+        assert driver.robot_time() < old + 1.0
+        np.testing.assert_allclose(after.camera_pose[:3, 3],
+                                   kinematics.camera_pose(kinematics.pose_joints("find_floor"),
+                                                          np.eye(4))[:3, 3], atol=0.02)

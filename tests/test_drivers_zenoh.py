@@ -123,7 +123,9 @@ async def test_closed_loops_reach_their_targets(robot):
         for name, value in kinematics.pose_joints("find_floor").items():
             assert abs(q[name] - value) < 0.011, name
         made = await driver.move_camera_by(np.array([0.03, -0.02, 0.0, 0.0, 0.0, 0.1]), speed=0.05)
-        np.testing.assert_allclose(made, [0.03, -0.02, 0.0, 0.0, 0.0, 0.1], atol=2.5e-3)
+        ctl = driver.cfg.robot.control          # done within the loop's tolerances (plus settling)
+        np.testing.assert_allclose(made[:3], [0.03, -0.02, 0.0], atol=2.5 * ctl.position_tolerance_m)
+        np.testing.assert_allclose(made[3:], [0.0, 0.0, 0.1], atol=1.5 * ctl.angle_tolerance_rad)
         before = driver.base_pose()
         await driver.move_base_relative(0.1, -0.05, 0.2)
         rel = np.linalg.inv(before) @ driver.base_pose()
@@ -133,3 +135,12 @@ async def test_closed_loops_reach_their_targets(robot):
             await driver.go_to_pose("no_such_pose")
         with pytest.raises(ValueError, match="6 finite numbers"):
             await driver.move_camera(np.zeros(5))
+
+
+def test_factory_picks_the_driver_by_kind():
+    from drivers.factory import make_driver
+    from drivers.hsr import HSRDriver
+    from drivers.sim import SimDriver
+    hsr = make_driver(_cfg(**{"robot.kind": "hsr"}))
+    assert isinstance(hsr, HSRDriver) and hsr.velocity_points_with_positions
+    assert isinstance(make_driver(_cfg()), SimDriver)
