@@ -65,6 +65,9 @@ class SimDriver(ZenohDriver):
                                overrides=self.overrides)
         self._sim.start()
         self.endpoint = self._sim.endpoint
+        # the child's configuration (this one + overrides + its port) is the driver's from now on
+        self.cfg = self._sim.cfg
+        self._ctl = self.cfg.robot.control
         self.started_sim = True
         log.info("started the simulator (%s, seed %d, %s) on %s", self.scene, self.seed, self.mode, self.endpoint)
 
