@@ -296,8 +296,10 @@ class ZenohDriver(RobotDriver):
                     return
                 period = 1.0 / self.cfg.robot.head_camera.rate_hz
                 matched = depth is not None and abs(depth.msg.stamp - raw.msg.stamp) < 0.25 * period
-                if not matched and depth is not None and depth.msg.stamp < raw.msg.stamp - 1.0:
-                    depth = None        # no depth stream: colour alone
+                no_depth_stream = (depth is None and self.stats.received["head_rgb"] > 3) or (
+                    depth is not None and depth.msg.stamp < raw.msg.stamp - 1.0)
+                if not matched and no_depth_stream:
+                    depth = None        # no (live) depth stream: colour alone
                 elif not matched:
                     return              # wait for the depth image of this stamp
                 self._raw["head"] = None
