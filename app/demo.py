@@ -10,6 +10,7 @@ import asyncio
 import json
 import logging
 import os
+import sys
 import tempfile
 import time
 
@@ -108,8 +109,12 @@ async def run_demo(cfg: Config, out: str, seconds: float, period: float = 0.2) -
 
 def main(args, cfg: Config) -> int:
     if not args.seconds > 0:
-        print("demo: --seconds must be > 0")
+        print("demo: --seconds must be > 0", file=sys.stderr)
         return 2
-    summary = asyncio.run(run_demo(cfg, args.out, float(args.seconds)))
+    try:
+        summary = asyncio.run(run_demo(cfg, args.out, float(args.seconds)))
+    except (TimeoutError, ConnectionError, RuntimeError) as exc:   # no robot/sim, sim failed to start
+        print(f"demo: {exc}", file=sys.stderr)
+        return 1
     print(json.dumps({k: v for k, v in summary.items() if k != "frames"}, indent=2))
     return 0

@@ -160,7 +160,11 @@ def main(args, cfg: Config) -> int:
         return 2
     source = getattr(args, "source", "sim")
     run = bench_sim if source == "sim" else bench_synthetic
-    result = asyncio.run(run(cfg, seconds))
+    try:
+        result = asyncio.run(run(cfg, seconds))
+    except (TimeoutError, ConnectionError, RuntimeError) as exc:   # no robot/sim, sim failed to start
+        print(f"bench transport: {exc}", file=sys.stderr)
+        return 1
     result.update({
         "image": f"{cfg.robot.hand_camera.width}x{cfg.robot.hand_camera.height} rgb8",
         "target_rate_hz": cfg.robot.hand_camera.rate_hz,
