@@ -102,21 +102,26 @@ class OracleAnnotator(Annotator):
         per_update = self.cfg.tfod.images_per_update
         annotated, negatives, boxes_drawn = [], [], 0
         unanswered = 0
+        judged = []                                        # (image id, task boxes)
         for k, image_id in enumerate(image_ids):
             stamp = failure.images[k].stamp if k < len(failure.images) else self.store.image(image_id)["stamp"]
             truth = await self._truth(float(stamp))
             if truth is None:
-                unanswered += 1
-                continue                                   # stamp too old for the sim's history: left pending
-            boxes = self._task_boxes(truth, failure.task)
-            if boxes and len(annotated) < per_update:
-                await asyncio.to_thread(self.store.annotate, image_id, boxes,
-                                        self.cfg.tfod.seconds_per_box * len(boxes))
-                annotated.append(image_id)
-                boxes_drawn += len(boxes)
-            elif not boxes and self.cfg.tfod.add_negatives:   # no task object in view: a true negative
-                await asyncio.to_thread(self.store.mark_negative, image_id, 0.0)
-                negatives.append(image_id)
+                unanswered += 1                            # stamp too old for the sim's history: left pending
+                continue
+            judged.append((image_id, self._task_boxes(truth, failure.task)))
+        # the person annotates the most informative images (most task objects, then most area) ...
+        ranked = sorted((j for j in judged if j[1]), key=lambda j: (-len(j[1]), -_area(j[1])))
+        for image_id, boxes in ranked[:per_update]:
+            await asyncio.to_thread(self.store.annotate, image_id, boxes, self.cfg.tfod.seconds_per_box * len(boxes))
+            annotated.append(image_id)
+            boxes_drawn += len(boxes)
+        # ... and adds the views without any task object as true negatives
+        if self.cfg.tfod.add_negatives:
+            for image_id, boxes in judged:
+                if not boxes:
+                    await asyncio.to_thread(self.store.mark_negative, image_id, 0.0)
+                    negatives.append(image_id)
         seconds = self.cfg.tfod.seconds_per_box * boxes_drawn
         self.clicks += boxes_drawn
         self.seconds += seconds
@@ -155,6 +160,10 @@ class HumanAnnotator(Annotator):
             if deadline is not None and loop.time() > deadline:
                 raise asyncio.TimeoutError(f"no annotation of images {ids} within {self.timeout_s} s")
             await asyncio.sleep(self.poll_s)
+
+
+def _area(boxes) -> float:
+    return float(sum((b[2] - b[0]) * (b[3] - b[1]) for b in boxes))
 
 
 def _field(obj, name, default=None):

@@ -221,7 +221,11 @@ async def run_mission(args, cfg, mission: str) -> int:
             from app.bench.mission_score import MissionScorer
             sim = SimServices(cfg, endpoint=getattr(driver, "endpoint", None))
             scorer = MissionScorer(sim, cfg)
-            scene_objects = [o.label for o in sim.object_poses().objects if o.kind in ("object", "cup")]
+            if cfg.mission.sim_keep_targets:
+                from app.bench.mission_score import prune_scene
+                scene_objects = prune_scene(sim, cfg.mission.sim_keep_targets)
+            else:
+                scene_objects = [o.label for o in sim.object_poses().objects if o.kind in ("object", "cup")]
         if args.annotator == "oracle":
             if sim is None:
                 raise SystemExit("--annotator oracle needs the simulator (robot.kind: sim)")
@@ -234,7 +238,14 @@ async def run_mission(args, cfg, mission: str) -> int:
             print(f"annotation page: {server.url}", flush=True)
             annotator = HumanAnnotator(store)
 
-        perception = Perception(detector)
+        if cfg.mission.detector == "oracle":
+            if sim is None:
+                raise SystemExit("mission.detector: oracle needs the simulator")
+            from app.bench.mission_score import OracleBoxesDetector
+            log.warning("ABLATION: detections are the simulator's ground-truth boxes (mission.detector=oracle)")
+            perception = Perception(OracleBoxesDetector(sim, cfg, cfg.mission.oracle_min_visible))
+        else:
+            perception = Perception(detector)
         original_detect = perception.detect
 
         async def detect_and_remember(frame, labels=None):
@@ -284,7 +295,8 @@ async def run_mission(args, cfg, mission: str) -> int:
         if report_path:
             report = build_report(mission_log, store, scorer, scene_objects, time.monotonic() - t_start, runner,
                                   extra={"mission": mission, "scene": cfg.sim.scene, "seed": cfg.sim.seed,
-                                         "annotator": args.annotator, "detector_fits": detector.fits})
+                                         "annotator": args.annotator, "detector": cfg.mission.detector,
+                                         "detector_fits": detector.fits})
             write_json_atomic(report_path, report)
             print(json.dumps({k: report[k] for k in ("examples", "clicks", "annotation_seconds", "robot_seconds",
                                                        "training_seconds", "wall_seconds")}), flush=True)

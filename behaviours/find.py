@@ -46,11 +46,16 @@ class Find(AsyncTask):
         return [c for c in classes if not is_placement_label(c, cfg.place) and c not in skip]
 
     async def move_to_sweep_pose(self, i: int) -> None:
+        """Pose i: the find arm pose with the base turned i steps from the mission's first heading
+        (odometry), so every sweep looks in the same n directions."""
         cfg = self.cfg.find
         if i == 0:
             await self.driver.go_to_pose(cfg.pose)
-        else:
-            await self.driver.move_base_relative(0.0, 0.0, cfg.yaw_step_rad)
+        yaw = base_yaw(self.driver.base_pose())
+        home = self.services.extra.setdefault("home_yaw", yaw)
+        turn = wrap_angle(home + i * cfg.yaw_step_rad - yaw)
+        if abs(turn) > 0.01:
+            await self.driver.move_base_relative(0.0, 0.0, turn)
 
     async def run(self) -> None:
         cfg = self.cfg
@@ -89,6 +94,15 @@ class Find(AsyncTask):
             raise TaskAborted(self.task_name, f"nothing in {len(images)} views (sentry mode)")
         raise TaskFailure(self.task_name, f"no detection in all {len(images)} find images", images,
                           labels=tuple(self.wanted_labels()))
+
+
+def base_yaw(pose) -> float:
+    pose = np.asarray(pose, dtype=float)
+    return float(np.arctan2(pose[1, 0], pose[0, 0]))
+
+
+def wrap_angle(a: float) -> float:
+    return float((a + np.pi) % (2 * np.pi) - np.pi)
 
 
 async def _maybe(value) -> None:

@@ -19,6 +19,7 @@ import py_trees
 from py_trees.common import Access, Status
 
 from behaviours import keys
+from behaviours.failure import TaskAborted
 
 log = logging.getLogger(__name__)
 
@@ -75,7 +76,8 @@ class MissionLoop(py_trees.decorators.Decorator):
         if label is not None:
             rec = mission_log.obj(label)
             learned = self._learned_last_pass()
-            n = self._failures_in_row.get(label, 0) + (0 if learned else 1)
+            counts = not learned and self._task_failed_last_pass()
+            n = self._failures_in_row.get(label, 0) + (1 if counts else 0)
             self._failures_in_row[label] = n
             if n >= self.max_attempts or rec.attempts >= self.max_passes_per_object:
                 log.warning("%s: %s failed %d passes without learning (%d attempts); skipping it",
@@ -86,6 +88,14 @@ class MissionLoop(py_trees.decorators.Decorator):
             self._wait_until = time.monotonic() + self.sentry_period_s
         self.bb.set(keys.TARGET, None)
         return Status.RUNNING
+
+    def _task_failed_last_pass(self) -> bool:
+        """The pass failed because a task could not be done (TaskAborted), not because the robot or
+        its transport hiccuped (a timeout is retried without counting against the object)."""
+        for node in self.decorated.iterate():
+            if isinstance(getattr(node, "error", None), TaskAborted) and node.status == Status.FAILURE:
+                return True
+        return False
 
     def _learned_last_pass(self) -> bool:
         """A pass that ended in a TFOD update is progress, not a failed attempt."""

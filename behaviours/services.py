@@ -42,7 +42,11 @@ class Perception:
         """Detections in `frame` above the configured confidence, optionally only of `labels`."""
         async with self._lock:           # one inference at a time: 2 cores
             t0 = time.perf_counter()
-            dets = await asyncio.to_thread(self.detector.predict, frame.image)
+            predict_frame = getattr(self.detector, "predict_frame", None)   # detectors that need the stamp
+            if predict_frame is not None:
+                dets = await asyncio.to_thread(predict_frame, frame)
+            else:
+                dets = await asyncio.to_thread(self.detector.predict, frame.image)
             self.seconds += time.perf_counter() - t0
             self.calls += 1
         self.latest = (frame, list(dets))

@@ -84,3 +84,45 @@ class MissionScorer:
         rate = {s: (sum(1 for r in self.scores.values() if r.get(s)) / n if n else None)
                 for s in ("found", "servoed", "depth", "grasped", "placed")}
         return {"objects": self.scores, "rates": rate, "errors": self.errors}
+
+
+def prune_scene(sim_services, keep: int) -> list[str]:
+    """CI-sized scenes: move all but the first `keep` task objects far out of the robot's reach.
+
+    Returns the labels of the objects left in the scene. Scene setup only; the mission never calls it.
+    """
+    objects = [o for o in sim_services.object_poses().objects if o.kind in ("object", "cup")]
+    for i, o in enumerate(objects[keep:]):
+        sim_services.move_object(o.id, [20.0 + 2.0 * i, 20.0, 0.2])
+    return [o.label for o in objects[:keep]]
+
+
+class OracleBoxesDetector:
+    """Ablation for benchmarks: the simulator's ground-truth boxes of a frame as detections.
+
+    It isolates the manipulation tasks (Servo, Depth, Grasp, Place) from detector quality. Only
+    benchmark runs use it (mission.detector: oracle); the mission sees it as any DetectorSource.
+    """
+
+    def __init__(self, sim_services, cfg, min_visible: float = 0.3):
+        from models.detector import Detection
+
+        self._Detection = Detection
+        self.sim = sim_services
+        self.cfg = cfg
+        self.min_visible = min_visible
+        self.version = 1
+        self.classes: list[str] = sorted({o.label for o in sim_services.object_poses().objects
+                                          if o.kind != "support"})
+
+    def predict(self, image):
+        raise RuntimeError("OracleBoxesDetector needs the frame's stamp: use predict_frame")
+
+    def predict_frame(self, frame) -> list:
+        try:
+            fb = self.sim.boxes(float(frame.stamp), "hand")
+        except Exception:
+            return []
+        return [self._Detection(tuple(float(v) for v in b.box), b.label, 1.0) for b in fb.boxes
+                if b.kind != "support" and b.visible_fraction >= self.min_visible]
+
