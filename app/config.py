@@ -194,6 +194,8 @@ class Mission(_Section):
     oracle_min_visible: float = Field(0.3, ge=0, le=1) # the sim oracle boxes objects at least this visible
     sim_mode: Literal["lockstep", "realtime"] = "realtime"   # the simulator a mission starts runs like the robot
     fit_recipe: Literal["full", "fast"] = "full"       # detector recipe per TFOD update; fast = CI-sized missions
+    sim_keep_targets: int = Field(0, ge=0)             # sim only: keep this many task objects (0 = all), for CI
+    detector: Literal["learned", "oracle"] = "learned"  # oracle: sim ground-truth boxes (benchmark ablation only)
 
 
 class Tfod(_Section):
