@@ -13,6 +13,8 @@ that both publishers put on every sample (`drivers.zenoh_session.publish_time_at
 `latency_ms` is publish -> decoded in the zenoh callback; `delivered_latency_ms` is publish ->
 Frame ready on the asyncio side (what `frames()` consumers see). `dropped` counts frames the
 publisher sent that never arrived (sim: its published counter; synthetic: gaps in the stamps).
+`wakeup_late_ms` (how late a 10 ms sleep in this process wakes) and `load_average_1min` give the
+machine's scheduling delay during the run, which bounds the tail on a shared 2-core box.
 """
 from __future__ import annotations
 
@@ -26,6 +28,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 
 import numpy as np
@@ -64,6 +67,30 @@ def write_json_atomic(path: str, data: dict) -> None:
         raise
 
 
+class _WakeupProbe:
+    """How late a sleeping thread of this process wakes up (10 ms sleeps): the machine's own
+    scheduling delay, to read the latency tail against (a loaded 2-core box adds milliseconds)."""
+
+    def __init__(self):
+        self.late_ms: list[float] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            t = time.perf_counter()
+            time.sleep(0.01)
+            self.late_ms.append((time.perf_counter() - t - 0.01) * 1e3)
+
+    def __enter__(self) -> "_WakeupProbe":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
 async def _measure(driver: ZenohDriver, seconds: float, warmup_s: float = 1.0,
                    published_count=None) -> dict:
     """Consume frames for warmup + `seconds`; counts and latencies of the measured window only."""
@@ -84,7 +111,8 @@ async def _measure(driver: ZenohDriver, seconds: float, warmup_s: float = 1.0,
         malformed0 = sum(stats.malformed.values())
         published0 = published_count() if published_count else None
         consumed0, t0 = consumed, time.monotonic()
-        await asyncio.sleep(seconds)
+        with _WakeupProbe() as probe:
+            await asyncio.sleep(seconds)
         elapsed = time.monotonic() - t0
         published1 = published_count() if published_count else None
         received = stats.received["hand_image"] - received0
@@ -99,6 +127,8 @@ async def _measure(driver: ZenohDriver, seconds: float, warmup_s: float = 1.0,
             "stamp_gaps": int(gaps),
             "consumed_frames": consumed - consumed0,
             "seconds": round(elapsed, 3),
+            "wakeup_late_ms": _percentiles(probe.late_ms),
+            "load_average_1min": round(os.getloadavg()[0], 2),
         }
         if published_count:
             result["published"] = int(published1 - published0)
