@@ -3,6 +3,7 @@
 The interim main job: it exercises the whole driver path (zenoh frames with FK camera poses,
 named pose, whole-body camera twist through the QP, closed-loop base motion) and leaves PNGs
 (written atomically) plus `frames.json` (file, stamp, phase, camera pose per frame) in --out.
+The motion sequence always runs to its end; --seconds is the least wall time the demo records.
 """
 from __future__ import annotations
 
