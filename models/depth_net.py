@@ -41,8 +41,9 @@ def box_ls_batch(boxes: np.ndarray, dz: np.ndarray) -> tuple[np.ndarray, np.ndar
     a[:, 1::2, 0], a[:, 1::2, 2] = boxes[..., 3], 1.0
     b = np.empty((n_seq, 2 * n))
     b[:, 0::2], b[:, 1::2] = boxes[..., 2] * dz, boxes[..., 3] * dz
-    ata = a.transpose(0, 2, 1) @ a + 1e-12 * np.eye(3)
-    x = np.linalg.solve(ata, (a.transpose(0, 2, 1) @ b[..., None]))[..., 0]
+    q, r = np.linalg.qr(a)                                   # stacked QR: accurate, no normal equations
+    with np.errstate(all="ignore"):
+        x = np.linalg.solve(r + 1e-300 * np.eye(3), (q.transpose(0, 2, 1) @ b[..., None]))[..., 0]
     res = np.linalg.norm((a @ x[..., None])[..., 0] - b, axis=1) / (np.linalg.norm(b, axis=1) + 1e-12)
     return x[:, 0], res
 
@@ -149,7 +150,7 @@ def _save_atomic(state: dict, path: Path, meta: dict) -> None:
 
 
 def train(out: Path, steps: int, seed: int, batch: int = 1024, width: int = 384, lr: float = 2e-3,
-          pool: int = 400_000) -> dict:
+          pool: int = 400_000, checkpoint_every: int = 0) -> dict:
     """Train on freshly generated ODMD-recipe data (all perturbations mixed); save safetensors."""
     torch.manual_seed(seed)
     torch.set_num_threads(2)
@@ -179,6 +180,9 @@ def train(out: Path, steps: int, seed: int, batch: int = 1024, width: int = 384,
         sched.step()
         if step % 500 == 0:
             print(f"step {step} loss {loss.item() * 100:.2f} % ({time.time() - t0:.0f} s)", flush=True)
+        if checkpoint_every and step and step % checkpoint_every == 0:
+            _save_atomic(net.state_dict(), out.with_name(out.stem + f".step{step}.safetensors"),
+                         {"step": step, "seed": seed, "width": width})
     meta = {"steps": steps, "seed": seed, "batch": batch, "width": width, "lr": lr, "pool": pool,
             "train_seconds": round(time.time() - t0, 1)}
     _save_atomic(net.state_dict(), out, meta)
@@ -192,8 +196,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--width", type=int, default=384)
     p.add_argument("--pool", type=int, default=400_000)
+    p.add_argument("--batch", type=int, default=1024)
+    p.add_argument("--lr", type=float, default=2e-3)
+    p.add_argument("--checkpoint-every", type=int, default=0, help="also save every N steps (step-suffixed files)")
     a = p.parse_args(argv)
-    print(json.dumps(train(a.out, a.steps, a.seed, width=a.width, pool=a.pool)))
+    print(json.dumps(train(a.out, a.steps, a.seed, batch=a.batch, width=a.width, lr=a.lr, pool=a.pool,
+                           checkpoint_every=a.checkpoint_every)))
     return 0
 
 

@@ -1,0 +1,295 @@
+"""`clickbot bench vs-learning`: learn visual servo control from detection in the simulator.
+
+The paper's experiment (its VS-learning table and figure): a floor object under the hand camera,
+detected by the project's few-shot detector fitted from ONE box (the "click", read from the
+simulator's ground truth as the oracle annotator would draw it), then for each L+ update
+formulation (models/vs_learning.FORMULATIONS) and trial: the 8-motion cycle of {-5, 0, 5} cm in x
+and y, each motion's displacement measured by the driver (kinematics + odometry, so the real,
+imprecise motion is what Δx is), one update per motion until ||ΔL+||_1 < 1e-6. Afterwards the
+object is moved and the learned ClickBot controller must servo it back to s* within 5 px.
+
+--oracle-boxes replaces the detector by the simulator's ground-truth box of the object passed
+through the detector-noise model `ORACLE_NOISE` (each box edge + N(0, sigma_px), a detection
+missed with probability miss_rate), stated in the JSON.
+
+Only this scorer touches ground truth (drivers.sim_services): to stage the scene, to draw the
+one click, and for --oracle-boxes; the learner sees detections and driver measurements only.
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from app.bench.odmd import write_json_atomic
+from models.servo import FeatureTracker, control, feature_error
+from models.vs_learning import ENTRY_NAMES, FORMULATIONS, ServoLearner, LearningLost
+
+log = logging.getLogger(__name__)
+
+ORACLE_NOISE = {"model": "ground-truth box, each edge + N(0, sigma_px); missed with probability miss_rate",
+                "sigma_px": 0.5, "miss_rate": 0.02}
+START_POSE = "grasp_view"          # hand camera straight down (drivers.kinematics)
+CAMERA_HEIGHT_M = 0.25             # camera height above the floor while learning
+SERVO_OFFSETS_M = 0.04             # how far the object is pushed before the servo check
+SERVO_MAX_STEPS = 150
+
+
+@dataclass(frozen=True)
+class BenchDetection:
+    box: tuple[float, float, float, float]
+    label: str
+    score: float
+
+
+class Stage:
+    """The staged experiment in the simulator: one object on the floor under the hand camera."""
+
+    def __init__(self, cfg, driver, services, seed: int) -> None:
+        self.cfg, self.driver, self.services, self.seed = cfg, driver, services, seed
+        self.rng = np.random.default_rng(seed)
+        self.target = None
+        self.home_xy = None
+
+    async def setup(self) -> None:
+        res = await asyncio.to_thread(self.services.reset, "vosvs", self.seed)
+        floor = [o for o in res.objects if o.kind == "object" and o.position[2] < 0.08]
+        if not floor:
+            raise RuntimeError("vosvs scene has no object on the floor to learn on")
+        self.target = floor[0]
+        for i, o in enumerate(res.objects):              # clear everything else out of view
+            if o.id != self.target.id:
+                await asyncio.to_thread(self.services.move_object, o.id, (20.0 + 2 * i, 20.0, o.position[2]))
+        await self.home()
+        pose = self.driver.camera_pose("hand")
+        self.home_xy = pose[:2, 3].copy()
+        await self.place_object(self.home_xy)
+
+    async def home(self) -> None:
+        """Camera straight down at CAMERA_HEIGHT_M above the floor."""
+        await self.driver.go_to_pose(START_POSE)
+        pose = self.driver.camera_pose("hand")
+        await self.driver.move_camera_by(np.array([0, 0, pose[2, 3] - CAMERA_HEIGHT_M, 0, 0, 0]), speed=0.1)
+
+    async def place_object(self, xy, yaw: float | None = None) -> None:
+        z = self.target.position[2]
+        await asyncio.to_thread(self.services.move_object, self.target.id, (float(xy[0]), float(xy[1]), z),
+                                float(self.rng.uniform(-np.pi, np.pi)) if yaw is None else yaw)
+        await asyncio.sleep(0.3)
+
+    async def frame(self):
+        return await self.driver.latest_frame("hand", newer_than=self.driver.joint_state().stamp,
+                                              timeout=self.cfg.robot.frame_timeout_s)
+
+    async def truth_box(self, frame):
+        fb = await asyncio.to_thread(self.services.boxes, frame.stamp, "hand")
+        for b in fb.boxes:
+            if b.id == self.target.id:
+                return b.box
+        return None
+
+
+async def fit_detector_from_one_click(stage: Stage, fast: bool):
+    """The project's detector fitted on one frame with one box (the click)."""
+    from PIL import Image
+
+    from models.detector import FewShotDetector, FitConfig, fit_config_from
+
+    frame = await stage.frame()
+    box = await stage.truth_box(frame)
+    if box is None:
+        raise RuntimeError("the object is not in the hand camera's view; cannot draw the click")
+    x1, y1, x2, y2 = box
+    folder = Path(tempfile.mkdtemp(prefix="clickbot-vs-"))
+    Image.fromarray(frame.image).save(folder / "click.png")
+    h, w = frame.image.shape[:2]
+    coco = {"images": [{"id": 1, "file_name": "click.png", "width": w, "height": h}],
+            "annotations": [{"id": 1, "image_id": 1, "category_id": 1, "bbox": [x1, y1, x2 - x1, y2 - y1],
+                             "area": (x2 - x1) * (y2 - y1), "iscrowd": 0}],
+            "categories": [{"id": 1, "name": stage.target.label}]}
+    det = FewShotDetector(confidence=stage.cfg.detector.confidence)
+    config = FitConfig.fast(seed=stage.cfg.detector.seed) if fast else fit_config_from(stage.cfg.detector)
+    t0 = time.perf_counter()
+    await asyncio.to_thread(det.fit, coco, folder, config=config, show_progress=False)
+    return det, time.perf_counter() - t0
+
+
+def make_observer(stage: Stage, detector, rng: np.random.Generator, stats: dict):
+    """observe() -> detections of a fresh frame: the detector's, or noisy ground truth (oracle)."""
+    label = stage.target.label
+
+    async def observe():
+        frame = await stage.frame()
+        stage.last_frame = frame
+        if detector is None:
+            box = await stage.truth_box(frame)
+            if box is None or rng.random() < ORACLE_NOISE["miss_rate"]:
+                return []
+            noisy = np.asarray(box, float) + rng.normal(0, ORACLE_NOISE["sigma_px"], 4)
+            return [BenchDetection(tuple(noisy), label, 1.0)]
+        t0 = time.perf_counter()
+        dets = await asyncio.to_thread(detector.predict, frame.image)
+        stats.setdefault("detect_ms", []).append((time.perf_counter() - t0) * 1000)
+        truth = await stage.truth_box(frame)
+        mine = [d for d in dets if d.label == label]
+        if truth is not None and mine:
+            c_true = np.array([(truth[0] + truth[2]) / 2, (truth[1] + truth[3]) / 2])
+            err = min(float(np.linalg.norm(np.array(d.center) - c_true)) for d in mine)
+            stats.setdefault("centre_error_px", []).append(err)
+        return dets
+
+    return observe
+
+
+async def servo_check(stage: Stage, observe, lplus: np.ndarray, tolerance_px: float) -> dict:
+    """Push the object, then servo it back to s* with v = -L+ e; success when ||e|| < tolerance."""
+    cfg = stage.cfg
+    s_star = np.asarray(cfg.servo.s_star, float)
+    ang = stage.rng.uniform(0, 2 * np.pi)
+    await stage.place_object(stage.home_xy + SERVO_OFFSETS_M * np.array([np.cos(ang), np.sin(ang)]))
+    tracker = FeatureTracker.from_config(cfg, stage.target.label)
+    e = np.array([np.inf, np.inf])
+    for step in range(SERVO_MAX_STEPS):
+        obs = tracker.update(await observe())
+        if obs.failure:
+            await stage.driver.stop()
+            return {"success": False, "steps": step, "final_error_px": None, "failure": obs.failure}
+        e = feature_error(obs.s, s_star)
+        if obs.detection is not None and np.linalg.norm(e) < tolerance_px:
+            await stage.driver.stop()
+            return {"success": True, "steps": step, "final_error_px": round(float(np.linalg.norm(e)), 2)}
+        v = control(lplus, e)
+        speed = np.linalg.norm(v[:3])
+        if speed > 0.05:
+            v *= 0.05 / speed
+        await stage.driver.move_camera(v)
+    await stage.driver.stop()
+    return {"success": False, "steps": SERVO_MAX_STEPS, "final_error_px": round(float(np.linalg.norm(e)), 2)}
+
+
+def summarise(records: list) -> dict:
+    updates = [r.updates for r in records]
+    finals = np.array([r.lplus for r in records])
+    return {"updates_mean": round(float(np.mean(updates)), 2), "updates_min": int(min(updates)),
+            "updates_max": int(max(updates)), "updates": updates,
+            "converged": int(sum(r.converged for r in records)),
+            "entry_range": {name: [float(finals[:, i, j].min()), float(finals[:, i, j].max())]
+                            for name, (i, j) in ENTRY_NAMES.items()},
+            "seconds": round(float(np.mean([r.seconds for r in records])), 2)}
+
+
+def plot_entries(path: str, results: dict[str, list]) -> None:
+    """The paper's figure: learned L+ entries per update, one panel per formulation."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(results), figsize=(4.2 * len(results), 3.4), sharey=True, squeeze=False)
+    for ax, (name, records) in zip(axes[0], results.items()):
+        for k, r in enumerate(records):
+            h = np.array(r.history)
+            ax.plot(h[:, 0, 0], color="tab:red", alpha=0.6, label="dx/ds_x" if k == 0 else None)
+            ax.plot(h[:, 1, 1], color="tab:blue", alpha=0.6, label="dy/ds_y" if k == 0 else None)
+            ax.plot(h[:, 0, 1], color="0.5", lw=0.8, alpha=0.5, label="cross terms" if k == 0 else None)
+            ax.plot(h[:, 1, 0], color="0.5", lw=0.8, alpha=0.5)
+        ax.set_title(name)
+        ax.set_xlabel("number of updates")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("parameter value")
+    axes[0][0].legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    tmp = Path(path).with_suffix(".tmp.png")
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+async def run(args, cfg) -> dict:
+    from drivers.factory import make_driver
+    from drivers.sim_services import SimServices
+
+    trials = int(args.trials)
+    if trials < 1:
+        raise ValueError("--trials must be >= 1")
+    formulations = list(getattr(args, "formulations", None) or FORMULATIONS)
+    seed = cfg.sim.seed
+    rng = np.random.default_rng(seed)
+    t_start = time.perf_counter()
+    driver = make_driver(cfg, start_sim=True, scene="vosvs", seed=seed, overrides=["sim.head_camera=false"])
+    async with driver:
+        services = SimServices(cfg, driver.endpoint)
+        try:
+            stage = Stage(cfg, driver, services, seed)
+            await stage.setup()
+            log.info("staged %s on the floor under the hand camera at %s", stage.target.label,
+                     np.round(stage.home_xy, 3).tolist())
+            detector, fit_s, stats = None, 0.0, {}
+            if not args.oracle_boxes:
+                detector, fit_s = await fit_detector_from_one_click(stage, fast=not getattr(args, "full_fit", False))
+                log.info("detector fitted from one click in %.0f s", fit_s)
+            observe = make_observer(stage, detector, rng, stats)
+            results: dict[str, list] = {}
+            lost: dict[str, int] = {}
+            for name in formulations:
+                results[name], lost[name] = [], 0
+                for t in range(trials):
+                    await stage.home()
+                    await stage.place_object(stage.home_xy + rng.uniform(-0.01, 0.01, 2))
+                    learner = ServoLearner.from_config(cfg, name)
+                    try:
+                        await learner.learn(driver, observe, stage.target.label, s_star=cfg.servo.s_star)
+                    except LearningLost as exc:
+                        lost[name] += 1
+                        log.warning("%s trial %d: lost the object: %s", name, t, exc)
+                        continue
+                    results[name].append(learner.record)
+                    log.info("%s trial %d: %d updates, L+ diag %s", name, t, learner.updates,
+                             np.round(np.diag(learner.lplus[:2]), 6).tolist())
+            servo = []
+            clickbot = results.get("clickbot") or next((r for r in results.values() if r), [])
+            if clickbot:
+                lplus = np.median(np.array([r.lplus for r in clickbot]), axis=0)
+                for t in range(trials):
+                    await stage.home()
+                    servo.append(await servo_check(stage, observe, lplus, cfg.servo.tolerance_grasp_px))
+                    log.info("servo check %d: %s", t, servo[-1])
+        finally:
+            services.close()
+    out = {"benchmark": "vs-learning", "boxes": "oracle" if args.oracle_boxes else "detector",
+           "trials": trials, "object": stage.target.label, "camera_height_m": CAMERA_HEIGHT_M,
+           "formulations": {n: summarise(r) for n, r in results.items() if r},
+           "lost_trials": lost,
+           "servo_success_rate": round(sum(s["success"] for s in servo) / len(servo), 3) if servo else None,
+           "servo_trials": servo, "wall_seconds": round(time.perf_counter() - t_start, 1)}
+    if args.oracle_boxes:
+        out["oracle_noise"] = ORACLE_NOISE
+    else:
+        out["detector"] = {"fit_seconds": round(fit_s, 1), "clicks": 1,
+                           "detect_ms_median": round(float(np.median(stats.get("detect_ms", [np.nan]))), 1),
+                           "centre_error_px_vs_truth": {
+                               "mean": round(float(np.mean(stats.get("centre_error_px", [np.nan]))), 2),
+                               "p90": round(float(np.percentile(stats.get("centre_error_px", [np.nan]), 90)), 2)}}
+    if getattr(args, "plot", None) and results:
+        plot_entries(args.plot, {n: r for n, r in results.items() if r})
+        out["plot"] = args.plot
+    return out
+
+
+def main(args, cfg) -> int:
+    try:
+        out = asyncio.run(run(args, cfg))
+    except (RuntimeError, ValueError, TimeoutError) as exc:
+        print(f"clickbot bench vs-learning: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(out, indent=2))
+    if args.json:
+        write_json_atomic(args.json, out)
+    return 0
