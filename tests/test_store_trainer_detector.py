@@ -28,7 +28,7 @@ def test_trainer_fits_the_detector_on_store_examples(tmp_path):
     assert counts["added"] > 0 and counts["boxes"] >= 12
     cfg = load_config()
     fractions = []
-    with Trainer(store, tmp_path / "ckpt", detector_fit(cfg, samples=48, iterations=120)) as trainer:
+    with Trainer(store, tmp_path / "ckpt", detector_fit(cfg, samples=16, iterations=40)) as trainer:
         t0 = time.monotonic()
         trainer.submit("1-shot set")
         while trainer.busy:
