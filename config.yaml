@@ -70,8 +70,10 @@ sim:
 detector:
   confidence: 0.9           # paper: detections below 0.9 are ignored
   checkpoint_dir: runs/checkpoints
-  iterations: 1000          # paper: 1,000 fine-tuning iterations per update (GPU); the CPU recipe may use fewer
+  iterations: 1000          # paper: 1,000 fine-tuning iterations per update; here box-classifier steps on cached RoI features
   seed: 0
+  samples: 160              # augmented training images per update (frozen backbone runs once on each; models/detector.py)
+  rpn_iterations: 300       # proposal-net steps per update on the cached feature maps
 
 find:
   n_poses: 8                # n kinematic poses, one image each
@@ -92,6 +94,7 @@ vs_learning:
   convergence: 1.0e-6       # ||L+_{t+1} - L+_t||_1 below this ends learning
   step_m: 0.05              # the 8 motions of {-5, 0, 5} cm in x and y
   max_updates: 200
+  speed_m_s: 0.05           # camera speed of each learning motion (paper: 13 motions in 13.3 s)
 
 depth:
   stop_m: 0.2               # done when the estimate is within this
@@ -99,6 +102,7 @@ depth:
   speed_m_s: 0.05
   max_missing: 3            # failure F: the detection is gone this many frames in a row
   max_travel_m: 1.0         # give up (no example) after advancing this far
+  min_estimates: 3          # done only with estimates from this many 0.05 m steps of motion
 
 grasp:
   above_m: 0.16             # camera this far above the estimated depth before grasp planning

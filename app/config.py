@@ -134,8 +134,10 @@ class Sim(_Section):
 class Detector(_Section):
     confidence: float = Field(0.9, ge=0, le=1)
     checkpoint_dir: str = "runs/checkpoints"
-    iterations: int = Field(1000, gt=0)
+    iterations: int = Field(1000, gt=0)      # paper: 1,000 per update; here: box-classifier steps on cached RoI features
     seed: int = 0
+    samples: int = Field(160, gt=0)          # augmented training images per update (one frozen-backbone pass each)
+    rpn_iterations: int = Field(300, gt=0)   # proposal-net steps per update on the cached feature maps
 
 
 class Find(_Section):
@@ -159,6 +161,7 @@ class VsLearning(_Section):
     convergence: float = Field(1e-6, gt=0)
     step_m: float = Field(0.05, gt=0)
     max_updates: int = Field(200, ge=1)
+    speed_m_s: float = Field(0.05, gt=0)               # camera speed of each learning motion
 
 
 class Depth(_Section):
@@ -167,6 +170,7 @@ class Depth(_Section):
     speed_m_s: float = Field(0.05, gt=0)
     max_missing: int = Field(3, ge=1)                  # failure F: the detection is gone this many frames in a row
     max_travel_m: float = Field(1.0, gt=0)             # give up (no example) after advancing this far
+    min_estimates: int = Field(3, ge=1)                # done only with estimates from this many 0.05 m steps
 
 
 class Grasp(_Section):

@@ -57,7 +57,8 @@ class Depth(AsyncTask):
             travelled = float(np.linalg.norm(pose[:3, 3] - start["pose"][:3, 3]))
             if travelled > cfg.depth.max_travel_m:
                 raise TaskAborted("depth", f"advanced {travelled:.2f} m without reaching {cfg.depth.stop_m} m")
-            return estimator.done
+            # done when within stop_m, once enough motion backs the estimate (one tiny motion can't)
+            return estimator.done and len(estimator.aggregated_points()) >= cfg.depth.min_estimates
 
         await servo_to(self, target.label, cfg.servo.s_star, cfg.servo.tolerance_depth_px, "depth",
                        start=target.centre, extra_twist=[0.0, 0.0, cfg.depth.speed_m_s, 0.0, 0.0, 0.0],

@@ -1,0 +1,62 @@
+"""`clickbot run tidy-up` end to end on the real simulator with the sim oracle annotator.
+
+Default suite (CI-sized, about 3-4 min here): one vosvs object, the fast detector recipe, a
+wall-time cap. From zero annotation the mission's first Find must fail, get annotated by the
+oracle (one image, 7 s per box), re-fit the detector and go on; the report must carry the paper's
+table columns and the store must verify. (Whether the object gets placed within the cap depends on
+the detector learning it from a few boxes — the slow test below and the README give the full runs.)
+
+Slow: the full pick-and-place of one object with the oracle-boxes ablation (sim ground-truth boxes
+as detections) must be scored by the simulator as found, servoed, depth, grasped and placed.
+"""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from app.tfod_store import TfodStore
+
+ROOT = Path(__file__).resolve().parent.parent
+COLUMNS = ("objects", "examples", "clicks", "annotation_seconds", "robot_seconds", "training_seconds",
+           "wall_seconds")
+
+
+def run_tidy_up(tmp_path, *overrides, max_seconds=200, timeout=400):
+    report = tmp_path / "report.json"
+    store = tmp_path / "store"
+    sets = ["mission.sim_keep_targets=1", "mission.fit_recipe=fast", "vs_learning.max_updates=8",
+            "robot.frame_timeout_s=15", f"mission.lplus_file={tmp_path / 'lplus.npy'}",
+            f"mission.swap_file={tmp_path / 'swap.json'}", *overrides]
+    cmd = [sys.executable, "-m", "app.cli", *sum((["--set", s] for s in sets), []), "run", "tidy-up",
+           "--scene", "vosvs", "--seed", "0", "--store", str(store), "--report", str(report),
+           "--max-seconds", str(max_seconds)]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    return json.loads(report.read_text()), TfodStore(store), proc
+
+
+def test_tidy_up_learns_from_zero_annotation_with_the_oracle(tmp_path):
+    data, store, proc = run_tidy_up(tmp_path, "find.n_poses=4")
+    for column in COLUMNS:
+        assert column in data, column
+    assert len(data["objects"]) == 1 and set(data["objects"][0]) >= {"name", "found", "servoed", "depth",
+                                                                        "grasped", "placed"}
+    first = data["updates"][0]
+    assert first["task"] == "find" and first["annotated"] == 1 and first["refitted"]   # learned from zero
+    assert data["examples"]["find"] >= 1 and data["clicks"] >= 1
+    assert data["annotation_seconds"] == pytest.approx(7.0 * data["clicks"])
+    assert data["training_seconds"] > 0 and data["detector_fits"]
+    assert store.verify() == []
+    assert "TidyUp" in proc.stdout and "PlaceRetry[bin]" in proc.stdout      # the tree printed at start
+
+
+@pytest.mark.slow
+def test_pick_and_place_one_object_with_oracle_boxes(tmp_path):
+    data, store, _ = run_tidy_up(tmp_path, "mission.detector=oracle", max_seconds=500, timeout=700)
+    scored = data["scored"]["objects"]
+    assert len(scored) == 1
+    (label, score), = scored.items()
+    assert all(score[s] for s in ("found", "servoed", "depth", "grasped", "placed")), score
+    assert data["objects"][0]["placed"]
