@@ -23,10 +23,7 @@ from behaviours.failure import TaskAborted, TaskFailure
 from behaviours.servo import servo_to
 from behaviours.target import box_centre, failure_image
 from drivers import kinematics
-try:                                   # models/grasp.py when it provides these, else the stand-in
-    from models.grasp import NotGraspable, plan_grasp
-except ImportError:
-    from behaviours.servo_models import NotGraspable, plan_grasp
+from models.grasp import NotGraspable, plan_grasp
 
 log = logging.getLogger(__name__)
 

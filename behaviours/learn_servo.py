@@ -63,10 +63,7 @@ class LearnServo(AsyncTask):
         target = self.bb.get(keys.TARGET)
         if target is None:
             raise TaskAborted("servo", "no target to learn servo control on")
-        try:                           # models/vs_learning.py when it provides these, else the stand-in
-            from models.vs_learning import LearningLost, ServoLearner
-        except ImportError:
-            from behaviours.servo_models import LearningLost, ServoLearner
+        from models.vs_learning import LearningLost, ServoLearner
         learner = ServoLearner.from_config(self.cfg)
         label = target.label
         last = {}

@@ -18,10 +18,7 @@ from behaviours import keys
 from behaviours.async_task import AsyncTask
 from behaviours.failure import TaskAborted, TaskFailure
 from behaviours.target import failure_image
-try:                                   # models/servo.py when it provides these, else the stand-in
-    from models.servo import FeatureTracker, control, feature_error
-except ImportError:
-    from behaviours.servo_models import FeatureTracker, control, feature_error
+from models.servo import FeatureTracker, control, feature_error
 
 log = logging.getLogger(__name__)
 
