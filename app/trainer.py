@@ -196,6 +196,8 @@ class Trainer:
                     return
                 self._requested = False
                 self._progress["queued"] = False     # taken; a submit from now on queues the next fit
+                self._progress["state"] = "running"  # in the same critical section: wait() never sees a gap
+                self._progress["fraction"] = 0.0
                 job = self._progress["job"] + 1
             self._fit_once(job)
 
