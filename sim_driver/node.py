@@ -61,7 +61,10 @@ class SimNode:
         self.robot_cfg = cfg.robot
         self.mode = mode
         self.world = SimWorld(cfg, scene, seed)
-        self.session = open_session(cfg, "robot")
+        # the simulator is the robot side and must listen: a client-mode setting is for drivers only
+        zcfg = cfg if cfg.zenoh.mode != "client" else cfg.model_copy(
+            update={"zenoh": cfg.zenoh.model_copy(update={"mode": "peer"})})
+        self.session = open_session(zcfg, "robot")
         t = cfg.robot.topics
         self.keys = {name: key(self.robot_cfg, getattr(t, name)) for name in
                      ("hand_image", "head_rgb", "head_depth", "joint_states", "odom") + COMMANDS}
