@@ -144,3 +144,42 @@ def test_factory_picks_the_driver_by_kind():
     hsr = make_driver(_cfg(**{"robot.kind": "hsr"}))
     assert isinstance(hsr, HSRDriver) and hsr.velocity_points_with_positions
     assert isinstance(make_driver(_cfg()), SimDriver)
+
+
+@pytest.mark.parametrize("driver_kind", ["sim", "hsr"])
+async def test_commands_on_the_wire(driver_kind):
+    """What the driver publishes decodes as the ROS messages the robot expects: a base Twist and a
+    velocity JointTrajectory point (the HSR's trajectory controller also gets positions)."""
+    from drivers.hsr import HSRDriver
+    cfg = _cfg()
+    endpoint = free_endpoint()
+    robot = SyntheticRobot(cfg, endpoint, rate_hz=25, width=160, height=120)
+    seen = {"base": [], "arm": []}
+    robot.session.declare_subscriber(key(cfg.robot, cfg.robot.topics.base_cmd),
+                                     lambda s: seen["base"].append(wire.decode_twist(s.payload.to_bytes())))
+    robot.session.declare_subscriber(key(cfg.robot, cfg.robot.topics.arm_cmd),
+                                     lambda s: seen["arm"].append(wire.decode_joint_trajectory(s.payload.to_bytes())))
+    stop = threading.Event()
+    thread = threading.Thread(target=robot.run, args=(30.0, stop), daemon=True)
+    thread.start()
+    try:
+        cls = HSRDriver if driver_kind == "hsr" else ZenohDriver
+        async with cls(cfg, endpoint) as driver:
+            await driver.go_to_pose("find_floor")
+            seen["base"].clear(), seen["arm"].clear()
+            await driver.move_camera(np.array([0.02, 0.0, 0.0, 0.0, 0.0, 0.0]))
+            await asyncio.sleep(0.3)
+            await driver.stop()
+            await asyncio.sleep(0.2)
+        assert seen["base"] and seen["arm"]
+        traj = seen["arm"][0]
+        assert traj.joint_names == list(kinematics.ARM_JOINTS) and len(traj.points) == 1
+        point = traj.points[0]
+        assert len(point.velocities) == 5 and np.abs(point.velocities).max() > 0
+        assert len(point.positions) == (5 if driver_kind == "hsr" else 0)
+        assert np.allclose(seen["arm"][-1].points[0].velocities, 0.0)       # stop: zero velocities
+        assert np.allclose(seen["base"][-1], 0.0)
+    finally:
+        stop.set()
+        thread.join(5)
+        robot.close()
