@@ -111,6 +111,7 @@ grasp:
   rotate_steps: 6           # views while rotating through rotate_rad
   max_missing: 3            # failure F: the detection is gone this many frames in a row
   held_min_opening_m: 0.005 # after the lift, fingers further apart than this = held
+  tip_below_top_m: 0.015    # lowered to the estimated depth: fingertips pass it by this much
 
 tfod:
   store_dir: runs/tfod

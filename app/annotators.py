@@ -128,8 +128,9 @@ class OracleAnnotator(Annotator):
         log.info("oracle: %s failure -> %d annotated (%d boxes), %d negative, %d left pending",
                  failure.task, len(annotated), boxes_drawn, len(negatives),
                  len(image_ids) - len(annotated) - len(negatives))
+        labels = [b[4] for image_id, boxes in ranked[:per_update] for b in boxes]
         return AnnotationResult(annotated=annotated, negatives=negatives, boxes=boxes_drawn, seconds=seconds,
-                                unanswered=unanswered)
+                                unanswered=unanswered, labels=labels)
 
 
 class HumanAnnotator(Annotator):
@@ -154,9 +155,10 @@ class HumanAnnotator(Annotator):
                 done = all(e["state"] != "pending" for e in entries)
                 if annotated or done:
                     negatives = [e["id"] for e in entries if e["state"] == "negative"]
-                    boxes = sum(len(self.store.boxes(i)) for i in annotated)
+                    drawn = [b for i in annotated for b in self.store.boxes(i)]
                     seconds = sum(float(e.get("seconds") or 0.0) for e in entries if e["state"] != "pending")
-                    return AnnotationResult(annotated=annotated, negatives=negatives, boxes=boxes, seconds=seconds)
+                    return AnnotationResult(annotated=annotated, negatives=negatives, boxes=len(drawn),
+                                            seconds=seconds, labels=[b.label for b in drawn])
             if deadline is not None and loop.time() > deadline:
                 raise asyncio.TimeoutError(f"no annotation of images {ids} within {self.timeout_s} s")
             await asyncio.sleep(self.poll_s)

@@ -99,13 +99,17 @@ def store_saver(store):
 
 
 def _mission_config(args, cfg):
-    overrides = list(getattr(args, "set", []) or [])
+    """cfg with --scene / --seed applied (the simulator the mission starts)."""
+    update = {}
     if getattr(args, "scene", None):
-        overrides.append(f"sim.scene={args.scene}")
+        update["scene"] = args.scene
     if getattr(args, "seed", None) is not None:
-        overrides.append(f"sim.seed={args.seed}")
-    if len(overrides) != len(getattr(args, "set", []) or []):
-        cfg = load_config(getattr(args, "config", None), overrides)
+        update["seed"] = int(args.seed)
+    if update:
+        from sim_driver.scenes import SCENES
+        if update.get("scene", cfg.sim.scene) not in SCENES:
+            raise SystemExit(f"--scene {update['scene']!r}: unknown scene; known: {', '.join(SCENES)}")
+        cfg = cfg.model_copy(update={"sim": cfg.sim.model_copy(update=update)})
     return cfg
 
 

@@ -58,5 +58,7 @@ class LearningOutcome:
     negatives: int = 0           # images added as true negatives
     boxes: int = 0               # clicks
     unanswered: int = 0          # images the annotator could not judge
+    labels: list = field(default_factory=list)   # labels of the boxes drawn
+    nothing_new: bool = False    # a Find failure whose boxes are all of tidied / given-up objects
     refitted: bool = False
     detector_version: int | None = None

@@ -3,7 +3,8 @@
 The camera moves 0.16 m above the estimated depth, servos the object under the gripper (5 px),
 rotates about the gripper's approach axis through pi/2 collecting boxes, and models/grasp.py picks
 the angle with the narrowest box side (an antipodal grasp at the box centre). The open gripper is
-turned to it, lowered to the estimated depth, closed with force, lifted; the grasp succeeded if the
+turned to it, lowered to the estimated depth (fingertips grasp.tip_below_top_m past it), closed
+with force, lifted; the grasp succeeded if the
 fingers stay apart. Failure F: the detection disappears -> the last image is saved. A grasp that
 closes on nothing is no detection failure (TaskAborted: retry from Find, no example).
 
@@ -34,6 +35,14 @@ def grasp_offset_in_camera() -> np.ndarray:
     cam = kinematics.link_pose("hand_camera_frame", q, np.eye(4))
     grip = kinematics.link_pose("hand_grasp_frame", q, np.eye(4))
     return (np.linalg.inv(cam) @ grip)[:3, 3]
+
+
+def fingertip_depth_in_camera() -> float:
+    """How far the fingertips reach beyond the camera along the approach (optical) axis."""
+    q = kinematics.pose_joints("find_floor")
+    cam = kinematics.link_pose("hand_camera_frame", q, np.eye(4))
+    palm = kinematics.link_pose("hand_palm_link", q, np.eye(4))
+    return float((np.linalg.inv(cam) @ palm)[2, 3] + kinematics.FINGER_LENGTH)
 
 
 def gripper_pixel(offset: np.ndarray, depth_m: float, cam) -> np.ndarray:
@@ -98,7 +107,9 @@ class Grasp(AsyncTask):
             raise TaskAborted("grasp", f"not graspable: {plan.reason}")
         # 4. align the open gripper with the narrowest side, lower to the depth, close with force, lift
         await driver.move_camera_by(rotation_about_axis(plan.gripper_angle - angle, offset))
-        await driver.move_camera_by(np.array([0, 0, d - offset[2], 0, 0, 0]))
+        # lowered to the estimated depth: the fingertips go grasp.tip_below_top_m past the box plane
+        lower = d + cfg.grasp.tip_below_top_m - fingertip_depth_in_camera()
+        await driver.move_camera_by(np.array([0, 0, lower, 0, 0, 0]))
         result = await driver.grasp(cfg.robot.gripper.grasp_force_n)
         await self._emit("closed", label)
         await driver.move_camera_by(np.array([0, 0, -cfg.grasp.lift_m, 0, 0, 0]))

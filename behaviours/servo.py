@@ -61,6 +61,9 @@ async def servo_to(leaf: AsyncTask, label: str, s_star, tolerance_px: float, tas
             await driver.stop()
             return obs.s
         v = control(lplus, e)
+        if _step % 50 == 49:
+            log.info("%s: %s step %d: e = %s px, box %s, v = %s", leaf.name, label, _step + 1,
+                     np.round(e, 1).tolist(), obs.box and [round(b) for b in obs.box], np.round(v[:3], 3).tolist())
         speed = float(np.linalg.norm(v[:3]))
         if speed > max_speed:
             v = v * (max_speed / speed)

@@ -8,8 +8,9 @@ so the mission loop retries from Find. While this runs the decorator stays RUNNI
 its child; annotation and training are awaited as asyncio tasks, so the event loop keeps going.
 
 A child that fails without F (`TaskAborted`, a robot error) fails straight through: no example.
-If a Find failure's images hold no task object at all (every image annotated as a true negative),
-the decorator sets `scene_clear`: the robot has looked everywhere and nothing is left to tidy.
+If a Find failure's images hold no task object that is not already tidied or given up (every
+image a true negative, or boxes only of those), the decorator sets `scene_clear`: the robot has
+looked everywhere and nothing is left to tidy.
 """
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ import asyncio
 import logging
 import time
 from collections.abc import Awaitable, Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import py_trees
 from py_trees.common import Access, Status
@@ -38,6 +39,7 @@ class AnnotationResult:
     boxes: int                 # boxes drawn (clicks)
     seconds: float             # annotation time booked (7 s per box for the oracle)
     unanswered: int = 0        # images the annotator could not judge (left pending)
+    labels: list = field(default_factory=list)   # labels of the boxes drawn
 
 
 class TfodLearner:
@@ -59,7 +61,9 @@ class TfodLearner:
         self.updates: list[LearningOutcome] = []
         self.training_seconds = 0.0
 
-    async def learn(self, failure: TaskFailure) -> LearningOutcome:
+    async def learn(self, failure: TaskFailure, done_labels=()) -> LearningOutcome:
+        """done_labels: objects already tidied or given up; a Find failure whose boxes are all of
+        those brings nothing new (the mission is over), so D is not re-fitted for it."""
         outcome = LearningOutcome(task=failure.task, reason=failure.reason)
         ids = await asyncio.to_thread(self._save, failure, self._robot_pose(), self._detector_version())
         outcome.image_ids = list(ids)
@@ -68,7 +72,9 @@ class TfodLearner:
         outcome.negatives = len(result.negatives)
         outcome.boxes = result.boxes
         outcome.unanswered = result.unanswered
-        if result.annotated or result.negatives:
+        outcome.labels = sorted(set(result.labels))
+        outcome.nothing_new = failure.task == "find" and not (set(result.labels) - set(done_labels))
+        if (result.annotated or result.negatives) and not outcome.nothing_new:
             version, seconds = await self._refit()
             self.training_seconds += seconds
             outcome.refitted = True
@@ -99,6 +105,7 @@ class TfodOnFailure(py_trees.decorators.Decorator):
         self.bb = self.attach_blackboard_client(name=self.name, namespace=keys.NAMESPACE)
         self.bb.register_key(key=keys.SCENE_CLEAR, access=Access.WRITE)
         self.bb.register_key(key=keys.LOG, access=Access.WRITE)
+        self.bb.register_key(key=keys.SKIP_LABELS, access=Access.READ)
         self.learner: TfodLearner | None = None
         self._learning: asyncio.Task | None = None
         self.last_outcome: LearningOutcome | None = None
@@ -136,7 +143,7 @@ class TfodOnFailure(py_trees.decorators.Decorator):
             mission_log = self.bb.get(keys.LOG)
             mission_log.updates.append(outcome)
             mission_log.training_seconds = self.learner.training_seconds
-            if self.task == "find" and outcome.annotated == 0 and outcome.unanswered == 0:
+            if self.task == "find" and outcome.nothing_new and outcome.unanswered == 0:
                 self.bb.set(keys.SCENE_CLEAR, True)
             return Status.FAILURE
         status = self.decorated.status
@@ -148,7 +155,8 @@ class TfodOnFailure(py_trees.decorators.Decorator):
         if failure.task != self.task:
             log.warning("%s: child failed as task %r; booked under %r", self.name, failure.task, self.task)
         self._learn_started = time.monotonic()
-        self._learning = asyncio.get_running_loop().create_task(self.learner.learn(failure), name=self.name)
+        done = tuple(self.bb.get(keys.SKIP_LABELS) or ())
+        self._learning = asyncio.get_running_loop().create_task(self.learner.learn(failure, done), name=self.name)
         return Status.RUNNING
 
     def terminate(self, new_status: Status) -> None:
