@@ -43,37 +43,57 @@ class SimProcess:
     def __init__(self, scene: str = "empty", seed: int = 0, mode: str = "lockstep", namespace: str | None = None,
                  overrides: list[str] | None = None, config: str | None = None, port: int | None = None,
                  timeout_s: float | None = None, log_level: str = "WARNING"):
-        self.port = port or free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
-        self.overrides = list(overrides or []) + [f"zenoh.endpoint={self.endpoint}"]
+        self._auto_port = port is None
+        self._base_overrides = list(overrides or [])
         if namespace is not None:
-            self.overrides.append(f"robot.namespace={namespace}")
+            self._base_overrides.append(f"robot.namespace={namespace}")
         self.config_path = config
-        self.cfg: Config = load_config(config, self.overrides)
+        self._run_args = ["sim", "--scene", scene, "--seed", str(seed), "--mode", mode]
+        self._log_level = log_level
+        self._configure(port or free_port())
         self.timeout_s = timeout_s if timeout_s is not None else self.cfg.sim.startup_timeout_s
-        self.argv = [sys.executable, "-m", "app.cli", "--log-level", log_level]
-        if config:
-            self.argv += ["--config", str(config)]
-        for o in self.overrides:
-            self.argv += ["--set", o]
-        self.argv += ["sim", "--scene", scene, "--seed", str(seed), "--mode", mode]
         self.proc: subprocess.Popen | None = None
         self.ready_info: dict = {}
         self.output: deque[str] = deque(maxlen=200)
         self._lines: queue.Queue[str | None] = queue.Queue()
 
-    def _pump(self, stream) -> None:
+    def _configure(self, port: int) -> None:
+        self.port = port
+        self.endpoint = f"tcp/127.0.0.1:{port}"
+        self.overrides = self._base_overrides + [f"zenoh.endpoint={self.endpoint}"]
+        self.cfg: Config = load_config(self.config_path, self.overrides)
+        self.argv = [sys.executable, "-m", "app.cli", "--log-level", self._log_level]
+        if self.config_path:
+            self.argv += ["--config", str(self.config_path)]
+        for o in self.overrides:
+            self.argv += ["--set", o]
+        self.argv += self._run_args
+
+    def _pump(self, stream, lines: queue.Queue) -> None:
         for line in iter(stream.readline, ""):
             self.output.append(line.rstrip("\n"))
-            self._lines.put(line)
-        self._lines.put(None)
+            lines.put(line)
+        lines.put(None)
 
     def start(self) -> "SimProcess":
+        """Start and wait for ready; a free port taken meanwhile by someone else is retried."""
+        for attempt in range(3 if self._auto_port else 1):
+            try:
+                return self._start_once()
+            except SimStartError as exc:
+                if not (self._auto_port and "Address already in use" in str(exc)) or attempt == 2:
+                    raise
+                self._configure(free_port())
+        raise AssertionError("unreachable")
+
+    def _start_once(self) -> "SimProcess":
+        self.output.clear()
+        self._lines = queue.Queue()
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         env.setdefault("OMP_NUM_THREADS", "1")
         self.proc = subprocess.Popen(self.argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                      text=True, env=env)
-        threading.Thread(target=self._pump, args=(self.proc.stdout,), daemon=True).start()
+        threading.Thread(target=self._pump, args=(self.proc.stdout, self._lines), daemon=True).start()
         deadline = time.monotonic() + self.timeout_s
         while True:
             left = deadline - time.monotonic()

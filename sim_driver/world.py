@@ -137,7 +137,7 @@ class SimWorld:
         intr = self.intrinsics[camera]
         sig = self._state_signature()
         last = self._last_render.get(camera)
-        if last is not None and np.max(np.abs(last[0] - sig)) < REUSE_TOLERANCE:
+        if last is not None and last[0].shape == sig.shape and np.max(np.abs(last[0] - sig)) < REUSE_TOLERANCE:
             r, boxes = last[1], last[2]
             self.frames_reused[camera] += 1
         else:
@@ -247,6 +247,7 @@ class SimWorld:
         self.scene.objects.append(obj)
         self.scene.roles[obj.body] = role
         self._objects[obj.body] = obj
+        self._last_render.clear()
         return next(r for r in self.object_records() if r["id"] == obj.body)
 
     def move_object(self, body: int, position, yaw: float | None) -> None:

@@ -222,6 +222,11 @@ def test_spawned_person_is_a_body_with_ground_truth(client):
     assert rec["kind"] == "person" and rec["role"] == "placement"
     poses = {o["id"]: o for o in client.call("object_poses")["objects"]}
     assert poses[rec["id"]]["label"] == "person" and poses[rec["id"]]["position"][:2] == pytest.approx([1.0, 0.4], abs=0.05)
+    # the world goes on with the new body: frames keep coming (and see it)
+    t_spawn = client.call("status")["sim_time"]
+    frame = client.wait_for(client.robot.topics.hand_image, lambda m: m.stamp > t_spawn + 0.1)
+    boxes = client.call("boxes", {"stamp": frame.stamp})
+    assert rec["id"] in {b["id"] for b in boxes["boxes"]}
 
 
 def test_start_failure_is_reported_not_hung():
@@ -240,3 +245,13 @@ def test_realtime_mode_follows_the_wall_clock():
             assert (t1 - t0) / (w1 - w0) == pytest.approx(1.0, rel=0.2)
         finally:
             c.close()
+
+
+def test_a_taken_port_is_reported_clearly():
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        with pytest.raises(SimStartError, match="Address already in use"):
+            SimProcess(scene="empty", port=s.getsockname()[1], timeout_s=30).start()
