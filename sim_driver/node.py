@@ -182,6 +182,8 @@ class SimNode:
             for p in msg.points:
                 _finite(list(p.positions) + list(p.velocities) + [p.time_from_start], "trajectory point")
             if all(len(p.positions) == 0 for p in msg.points):
+                if len(msg.points[0].velocities) == 0:
+                    raise BadCommand("empty", "trajectory point with neither positions nor velocities")
                 robot.set_joint_velocities(dict(zip(msg.joint_names, map(float, msg.points[0].velocities))))
                 self.last_cmd[name] = t
             else:
