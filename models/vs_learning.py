@@ -17,10 +17,14 @@ a driver whose twists are in the link frame.
 
 `ServoLearner` runs the paper's procedure: the 8 non-zero motions of {-5, 0, 5} cm in x and y,
 repeated (their sum is zero, so each cycle returns to the start pose), one update per motion,
-until ||L+_{t+1} - L+_t||_1 < 1e-6.
+until ||L+_{t+1} - L+_t||_1 < 1e-6. The Servo task's 150 px jump test is off while learning: a
+commanded 5 cm diagonal step already moves the box by more than 150 px (L1) at the paper's scale
+(about 83 px per axis); a lost detection (20 frames) still ends learning with LearningLost.
 """
 from __future__ import annotations
 
+import logging
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any, Awaitable, Callable, Iterable
@@ -28,6 +32,8 @@ from typing import Any, Awaitable, Callable, Iterable
 import numpy as np
 
 from models.servo import FeatureTracker, feature_error
+
+log = logging.getLogger(__name__)
 
 H_OPTICAL = np.array([[1, 0, 0, 0, 0, 0], [0, 1, 0, 0, 0, 0]], dtype=float).T
 H_PAPER = np.array([[0, 1, 0, 0, 0, 0], [1, 0, 0, 0, 0, 0]], dtype=float).T
@@ -140,7 +146,7 @@ class ServoLearner:
 
     def __init__(self, formulation: str = "clickbot", alpha: float = 0.5, convergence: float = 1e-6,
                  step_m: float = 0.05, max_updates: int = 200, h: np.ndarray = H_OPTICAL,
-                 discontinuity_px: float = 150.0, max_missing: int = 20, speed: float = 0.05) -> None:
+                 discontinuity_px: float = math.inf, max_missing: int = 20, speed: float = 0.05) -> None:
         if formulation not in FORMULATIONS:
             raise ValueError(f"formulation: one of {sorted(FORMULATIONS)}, got {formulation!r}")
         self.formulation = FORMULATIONS[formulation]
@@ -154,7 +160,7 @@ class ServoLearner:
     def from_config(cls, cfg, formulation: str = "clickbot") -> "ServoLearner":
         v = cfg.vs_learning
         return cls(formulation, v.alpha, v.convergence, v.step_m, v.max_updates,
-                   discontinuity_px=cfg.servo.discontinuity_px, max_missing=cfg.servo.max_missing)
+                   max_missing=cfg.servo.max_missing, speed=getattr(v, "speed_m_s", 0.05))
 
     @property
     def updates(self) -> int:
@@ -176,6 +182,8 @@ class ServoLearner:
         self.record.displacements.append(np.asarray(dx, dtype=float).copy())
         self.record.error_changes.append(np.asarray(de, dtype=float).copy())
         self.record.converged = change < self.convergence
+        log.debug("%s update %d: change %.3g, L+ diag %s", self.formulation.name, self.updates, change,
+                  np.diag(new[:2]).tolist())
         return self.record.converged
 
     async def _features(self, tracker: FeatureTracker, observe: Observe) -> np.ndarray:

@@ -34,12 +34,23 @@ from models.vs_learning import ENTRY_NAMES, FORMULATIONS, ServoLearner, Learning
 
 log = logging.getLogger(__name__)
 
-ORACLE_NOISE = {"model": "ground-truth box, each edge + N(0, sigma_px); missed with probability miss_rate",
-                "sigma_px": 0.5, "miss_rate": 0.02}
+ORACLE_NOISE = {"model": "tight ground-truth box (integer pixel edges, so +-0.5 px quantisation), each edge "
+                         "+ N(0, sigma_px); a detection missed with probability miss_rate",
+                "sigma_px": 0.1, "miss_rate": 0.02}
 START_POSE = "grasp_view"          # hand camera straight down (drivers.kinematics)
-CAMERA_HEIGHT_M = 0.25             # camera height above the floor while learning
+ABOVE_OBJECT_M = 0.12              # camera this far above the object's top while learning (the paper's
+                                   # learned 6e-4 m/px at f = 205.5 px means about 0.12 m)
 SERVO_OFFSETS_M = 0.04             # how far the object is pushed before the servo check
 SERVO_MAX_STEPS = 150
+FRAME_HZ = 5.0                     # hand-camera rate in the bench: one frame per motion is all learning
+                                   # needs, and 640x480 rendering is the simulator's main cost here
+
+
+def bench_config(cfg):
+    """cfg with the hand camera at FRAME_HZ and a frame timeout that tolerates a loaded machine."""
+    cam = cfg.robot.hand_camera.model_copy(update={"rate_hz": FRAME_HZ})
+    robot = cfg.robot.model_copy(update={"hand_camera": cam, "frame_timeout_s": max(cfg.robot.frame_timeout_s, 60.0)})
+    return cfg.model_copy(update={"robot": robot})
 
 
 @dataclass(frozen=True)
@@ -72,11 +83,15 @@ class Stage:
         self.home_xy = pose[:2, 3].copy()
         await self.place_object(self.home_xy)
 
+    @property
+    def camera_height_m(self) -> float:
+        return self.target.position[2] + self.target.size[2] / 2 + ABOVE_OBJECT_M
+
     async def home(self) -> None:
-        """Camera straight down at CAMERA_HEIGHT_M above the floor."""
+        """Camera straight down, ABOVE_OBJECT_M above the object's top."""
         await self.driver.go_to_pose(START_POSE)
         pose = self.driver.camera_pose("hand")
-        await self.driver.move_camera_by(np.array([0, 0, pose[2, 3] - CAMERA_HEIGHT_M, 0, 0, 0]), speed=0.1)
+        await self.driver.move_camera_by(np.array([0, 0, pose[2, 3] - self.camera_height_m, 0, 0, 0]), speed=0.1)
 
     async def place_object(self, xy, yaw: float | None = None) -> None:
         z = self.target.position[2]
@@ -216,6 +231,7 @@ async def run(args, cfg) -> dict:
     from drivers.factory import make_driver
     from drivers.sim_services import SimServices
 
+    cfg = bench_config(cfg)
     trials = int(args.trials)
     if trials < 1:
         raise ValueError("--trials must be >= 1")
@@ -238,14 +254,48 @@ async def run(args, cfg) -> dict:
             observe = make_observer(stage, detector, rng, stats)
             results: dict[str, list] = {}
             lost: dict[str, int] = {}
+            robot_s: dict[str, list] = {}
+            servo: list[dict] = []
+
+            def report(partial: bool) -> dict:
+                out = {"benchmark": "vs-learning", "boxes": "oracle" if args.oracle_boxes else "detector",
+                       "trials": trials, "object": stage.target.label,
+                       "camera_height_m": round(stage.camera_height_m, 3),
+                       "image_size": [cfg.robot.hand_camera.width, cfg.robot.hand_camera.height],
+                       "frame_hz": FRAME_HZ, "motion_speed_m_s": cfg.vs_learning.speed_m_s,
+                       "convergence": cfg.vs_learning.convergence, "max_updates": cfg.vs_learning.max_updates,
+                       "formulations": {n: {**summarise(r), "robot_seconds": round(float(np.mean(robot_s[n])), 2)}
+                                        for n, r in results.items() if r},
+                       "lost_trials": lost,
+                       "servo_success_rate": (round(sum(c["success"] for c in servo) / len(servo), 3)
+                                              if servo else None),
+                       "servo_trials": servo, "wall_seconds": round(time.perf_counter() - t_start, 1)}
+                if partial:
+                    out["partial"] = True
+                if args.oracle_boxes:
+                    out["oracle_noise"] = ORACLE_NOISE
+                else:
+                    ce = stats.get("centre_error_px") or [float("nan")]
+                    out["detector"] = {"fit_seconds": round(fit_s, 1), "clicks": 1,
+                                       "detect_ms_median": round(float(np.median(stats.get("detect_ms") or [np.nan])), 1),
+                                       "centre_error_px_vs_truth": {"mean": round(float(np.mean(ce)), 2),
+                                                                    "p90": round(float(np.percentile(ce, 90)), 2)}}
+                return out
+
+            def checkpoint() -> None:
+                if args.json:
+                    write_json_atomic(args.json, report(partial=True))
+
             for name in formulations:
                 results[name], lost[name] = [], 0
                 for t in range(trials):
                     await stage.home()
                     await stage.place_object(stage.home_xy + rng.uniform(-0.01, 0.01, 2))
                     learner = ServoLearner.from_config(cfg, name)
+                    t_robot = driver.joint_state().stamp
                     try:
                         await learner.learn(driver, observe, stage.target.label, s_star=cfg.servo.s_star)
+                        robot_s.setdefault(name, []).append(driver.joint_state().stamp - t_robot)
                     except LearningLost as exc:
                         lost[name] += 1
                         log.warning("%s trial %d: lost the object: %s", name, t, exc)
@@ -253,30 +303,18 @@ async def run(args, cfg) -> dict:
                     results[name].append(learner.record)
                     log.info("%s trial %d: %d updates, L+ diag %s", name, t, learner.updates,
                              np.round(np.diag(learner.lplus[:2]), 6).tolist())
-            servo = []
-            clickbot = results.get("clickbot") or next((r for r in results.values() if r), [])
-            if clickbot:
-                lplus = np.median(np.array([r.lplus for r in clickbot]), axis=0)
-                for t in range(trials):
-                    await stage.home()
-                    servo.append(await servo_check(stage, observe, lplus, cfg.servo.tolerance_grasp_px))
-                    log.info("servo check %d: %s", t, servo[-1])
+                    checkpoint()
+                if name == formulations[0] and results[name]:
+                    # the learned controller (median over trials) must servo a pushed object back
+                    lplus = np.median(np.array([r.lplus for r in results[name]]), axis=0)
+                    for t in range(trials):
+                        await stage.home()
+                        servo.append(await servo_check(stage, observe, lplus, cfg.servo.tolerance_grasp_px))
+                        log.info("servo check %d: %s", t, servo[-1])
+                        checkpoint()
+            out = report(partial=False)
         finally:
             services.close()
-    out = {"benchmark": "vs-learning", "boxes": "oracle" if args.oracle_boxes else "detector",
-           "trials": trials, "object": stage.target.label, "camera_height_m": CAMERA_HEIGHT_M,
-           "formulations": {n: summarise(r) for n, r in results.items() if r},
-           "lost_trials": lost,
-           "servo_success_rate": round(sum(s["success"] for s in servo) / len(servo), 3) if servo else None,
-           "servo_trials": servo, "wall_seconds": round(time.perf_counter() - t_start, 1)}
-    if args.oracle_boxes:
-        out["oracle_noise"] = ORACLE_NOISE
-    else:
-        out["detector"] = {"fit_seconds": round(fit_s, 1), "clicks": 1,
-                           "detect_ms_median": round(float(np.median(stats.get("detect_ms", [np.nan]))), 1),
-                           "centre_error_px_vs_truth": {
-                               "mean": round(float(np.mean(stats.get("centre_error_px", [np.nan]))), 2),
-                               "p90": round(float(np.percentile(stats.get("centre_error_px", [np.nan]), 90)), 2)}}
     if getattr(args, "plot", None) and results:
         plot_entries(args.plot, {n: r for n, r in results.items() if r})
         out["plot"] = args.plot

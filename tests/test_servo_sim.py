@@ -1,0 +1,55 @@
+"""In the simulator (a real `clickbot sim` process on loopback): learn L+ with the paper's update from
+the 8-motion cycle (half of it by default, all of it in the slow variant), then the learned controller servos a pushed object back to s* within 5 px.
+
+Boxes are the simulator's ground truth through the bench's detector-noise model (the scorer's door
+to ground truth, drivers.sim_services); the learner and the servo loop see only detections and
+the driver's measured motion. 320x240 camera and 4 motions keep the default variant near a minute.
+"""
+import asyncio
+
+import numpy as np
+import pytest
+
+from app.bench import vs_learning as bench
+from app.config import load_config
+from models.vs_learning import ServoLearner
+
+SMALL = ["robot.hand_camera.width=320", "robot.hand_camera.height=240", "robot.hand_camera.fx=102.75",
+         "robot.hand_camera.fy=102.75", "robot.hand_camera.cx=160.0", "robot.hand_camera.cy=120.0",
+         "servo.s_star=[160.0,120.0]", "vs_learning.speed_m_s=0.15"]
+
+
+@pytest.mark.parametrize("updates, checks", [
+    pytest.param(4, 1, id="half-cycle"),                                  # default: about a minute
+    pytest.param(8, 2, id="full-cycle", marks=pytest.mark.slow),
+])
+def test_learned_controller_servos_object_to_target_in_sim(updates, checks):
+    from drivers.factory import make_driver
+    from drivers.sim_services import SimServices
+
+    cfg = bench.bench_config(load_config(None, SMALL + [f"vs_learning.max_updates={updates}"]))
+
+    async def scenario():
+        driver = make_driver(cfg, start_sim=True, scene="vosvs", seed=0, overrides=["sim.head_camera=false"])
+        async with driver:
+            services = SimServices(cfg, driver.endpoint)
+            try:
+                stage = bench.Stage(cfg, driver, services, seed=0)
+                await stage.setup()
+                observe = bench.make_observer(stage, None, np.random.default_rng(0), {})
+                learner = ServoLearner.from_config(cfg, "clickbot")
+                lplus = await learner.learn(driver, observe, stage.target.label, s_star=cfg.servo.s_star)
+                results = [await bench.servo_check(stage, observe, lplus, cfg.servo.tolerance_grasp_px)
+                           for _ in range(checks)]
+                return learner, lplus, results
+            finally:
+                services.close()
+
+    learner, lplus, results = asyncio.run(scenario())
+    assert learner.updates == updates
+    # optical frame, camera looking down: moving +x moves the image -x, so both diagonal entries are
+    # negative, about -Z/f (Z ~ 0.12 m above the object, f = 102.75 px); H keeps the cross terms at 0
+    assert -3e-3 < lplus[0, 0] < -4e-4 and -3e-3 < lplus[1, 1] < -4e-4, lplus
+    assert lplus[0, 1] == 0 and lplus[1, 0] == 0 and not np.any(lplus[2:])
+    assert len(results) == checks and all(c["success"] for c in results), results
+    assert all(c["final_error_px"] < 5 for c in results)
