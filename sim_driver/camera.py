@@ -120,9 +120,10 @@ def in_image_fraction(intr: Intrinsics, camera_pose: np.ndarray, corners_world: 
     return float(min(1.0, ix * iy / area))
 
 
-def boxes_from_segmentation(seg: np.ndarray, bodies: dict[int, tuple[str, str, np.ndarray]],
-                            intr: Intrinsics, camera_pose: np.ndarray) -> list[BoxRecord]:
-    """Tight boxes of each known body's visible pixels; `bodies`: id -> (label, kind, 8x3 corners)."""
+def boxes_from_segmentation(seg: np.ndarray, bodies: dict[int, tuple[str, str]],
+                            visible_fraction) -> list[BoxRecord]:
+    """Tight boxes of each known body's visible pixels; `bodies`: id -> (label, kind);
+    `visible_fraction(id)` is asked only for the bodies that are in the image."""
     labels = np.where(seg >= 0, seg + 1, 0)
     top = int(labels.max()) if labels.size else 0
     if top == 0:
@@ -130,12 +131,38 @@ def boxes_from_segmentation(seg: np.ndarray, bodies: dict[int, tuple[str, str, n
     counts = np.bincount(labels.reshape(-1), minlength=top + 1)
     slices = ndimage.find_objects(labels)
     out = []
-    for body, (label, kind, corners) in bodies.items():
+    for body, (label, kind) in bodies.items():
         idx = body + 1
         if idx > top or counts[idx] == 0 or slices[idx - 1] is None:
             continue
         sy, sx = slices[idx - 1]
         out.append(BoxRecord(id=body, label=label, kind=kind, box=(sx.start, sy.start, sx.stop, sy.stop),
-                             pixels=int(counts[idx]),
-                             visible_fraction=in_image_fraction(intr, camera_pose, corners)))
+                             pixels=int(counts[idx]), visible_fraction=float(visible_fraction(body))))
     return out
+
+
+def visible_surface_fraction(cid: int, body: int, surface_w: np.ndarray, normals_w: np.ndarray,
+                             intr: Intrinsics, camera_pose: np.ndarray) -> float:
+    """Share of the body's camera-facing surface that is inside the image and not hidden by another
+    body (a ray from the camera to each surface sample), each sample weighted by the solid angle
+    it covers (cos(view angle) / distance^2), so it tracks the share of the object's pixels. 1.0 =
+    all of it in view."""
+    c = camera_pose[:3, 3]
+    to_cam = c - surface_w
+    dist = np.linalg.norm(to_cam, axis=1)
+    weight = np.einsum("ij,ij->i", normals_w, to_cam) / np.maximum(dist, 1e-6) ** 3
+    front = weight > 0
+    total = float(weight[front].sum())
+    if total <= 0:
+        return 0.0
+    pts, nrm, weight = surface_w[front], normals_w[front], weight[front]
+    cam = (np.linalg.inv(camera_pose) @ np.c_[pts, np.ones(len(pts))].T).T[:, :3]
+    ok = cam[:, 2] > NEAR_M
+    uv = intr.project(np.where(ok[:, None], cam, 1.0))
+    ok &= (uv[:, 0] >= -0.5) & (uv[:, 0] < intr.width - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] < intr.height - 0.5)
+    if not ok.any():
+        return 0.0
+    ends = pts[ok] + 0.002 * nrm[ok]           # just outside the surface: an unblocked ray hits nothing
+    hits = pb.rayTestBatch([c.tolist()] * len(ends), ends.tolist(), physicsClientId=cid)
+    seen = np.array([h[0] in (-1, body) for h in hits])   # the body hiding itself is not "hidden"
+    return float(min(1.0, weight[ok][seen].sum() / total))

@@ -11,7 +11,7 @@ import hashlib
 import math
 import os
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -208,6 +208,8 @@ class SimObject:
     set: str
     half_extents: np.ndarray     # local AABB half extents (m), at identity orientation
     center_offset: np.ndarray    # local AABB centre relative to the body origin
+    surface: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))   # local surface samples (m)
+    normals: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))   # their outward normals
 
     @property
     def size(self) -> list[float]:
@@ -330,7 +332,37 @@ def spawn(s: ObjectSpec, cid: int, xy: tuple[float, float], yaw: float = 0.0, z_
     pb.resetBasePositionAndOrientation(body, [0, 0, 0], [0, 0, 0, 1], physicsClientId=cid)
     lo, hi = _body_aabb(body, cid)
     half, centre = (hi - lo) / 2, (hi + lo) / 2
+    surface, normals = surface_samples(body, cid, centre, float(np.linalg.norm(half)))
     orn = pb.getQuaternionFromEuler([0, 0, yaw])
     pos = [xy[0], xy[1], z_floor - lo[2] + 0.001]
     pb.resetBasePositionAndOrientation(body, pos, orn, physicsClientId=cid)
-    return SimObject(body=body, label=s.label, kind=s.kind, set=s.set, half_extents=half, center_offset=centre)
+    return SimObject(body=body, label=s.label, kind=s.kind, set=s.set, half_extents=half, center_offset=centre,
+                     surface=surface, normals=normals)
+
+
+SURFACE_SAMPLES = 96
+_ISOLATED = np.array([0.0, 0.0, 60.0])      # far above everything: rays there meet only this body
+
+
+def _fibonacci_sphere(n: int) -> np.ndarray:
+    i = np.arange(n) + 0.5
+    phi = np.arccos(1 - 2 * i / n)
+    theta = np.pi * (1 + 5 ** 0.5) * i
+    return np.c_[np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)]
+
+
+def surface_samples(body: int, cid: int, centre: np.ndarray, radius: float,
+                    n: int = SURFACE_SAMPLES) -> tuple[np.ndarray, np.ndarray]:
+    """Points (and normals) on the body's collision surface in its local frame, found by casting
+    rays at it from all around while it is alone; used to measure how much of it a camera sees."""
+    pb.resetBasePositionAndOrientation(body, _ISOLATED.tolist(), [0, 0, 0, 1], physicsClientId=cid)
+    dirs = _fibonacci_sphere(n)
+    target = _ISOLATED + centre
+    starts = target + dirs * (radius + 0.05)
+    hits = pb.rayTestBatch(starts.tolist(), [target.tolist()] * n, physicsClientId=cid)
+    pts, nrm = [], []
+    for h in hits:
+        if h[0] == body:
+            pts.append(np.array(h[3]) - _ISOLATED)
+            nrm.append(h[4])
+    return np.array(pts).reshape(-1, 3), np.array(nrm).reshape(-1, 3)

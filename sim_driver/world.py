@@ -132,6 +132,15 @@ class SimWorld:
             sig.extend(pos + orn)
         return np.array(sig)
 
+    def _visible_fraction(self, body: int, intr: cam.Intrinsics, pose: np.ndarray) -> float:
+        o = self._objects[body]
+        if len(o.surface) == 0:
+            return cam.in_image_fraction(intr, pose, self._corners(body))
+        pos, orn = pb.getBasePositionAndOrientation(body, physicsClientId=self.cid)
+        r = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        return cam.visible_surface_fraction(self.cid, body, o.surface @ r.T + np.asarray(pos), o.normals @ r.T,
+                                            intr, pose)
+
     def render(self, camera: str) -> Frame:
         """Render a camera now; a world unchanged since its last image reuses that image (same pixels)."""
         intr = self.intrinsics[camera]
@@ -149,8 +158,9 @@ class SimWorld:
             log = self.render_ms[camera]
             log.append(ms)
             del log[:-100]
-            bodies = {b: (o.label, o.kind, self._corners(b)) for b, o in self._objects.items()}
-            boxes = cam.boxes_from_segmentation(r.segmentation, bodies, intr, pose)
+            bodies = {b: (o.label, o.kind) for b, o in self._objects.items()}
+            boxes = cam.boxes_from_segmentation(r.segmentation, bodies,
+                                                lambda b: self._visible_fraction(b, intr, pose))
             self._last_render[camera] = (sig, r, boxes)
         frame = Frame(camera, self.sim_time, r.rgb, r.depth, boxes)
         hist = self.history[camera]

@@ -175,3 +175,28 @@ def test_half_scale_rendering_keeps_size_and_geometry():
     finally:
         full.close()
         half.close()
+
+
+def test_visible_fraction_drops_with_occlusion(world):
+    world.reset("empty", 0)
+    q = kin.pose_joints("find_floor")
+    below = kin.camera_pose(q, np.eye(4))[:3, 3]                  # the floor point under the camera
+    can = world.spawn("soup_can", [below[0] + 0.1, below[1]])
+    frame = world.render("hand")
+    alone = next(b for b in frame.boxes if b.id == can["id"])
+    assert alone.visible_fraction > 0.9
+    # a plate floating between camera and can, its edge on the line of sight to the can's axis,
+    # hides about half of what the camera saw of it
+    cam_pos = world.camera_pose("hand")[:3, 3]
+    can_pos = np.array(can["position"])
+    z_plate = 0.3
+    edge_x = cam_pos[0] + (can_pos[0] - cam_pos[0]) * (cam_pos[2] - z_plate) / (cam_pos[2] - can_pos[2])
+    half = [0.05, 0.1, 0.005]
+    plate = pb.createMultiBody(0, pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=world.cid),
+                               pb.createVisualShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=world.cid),
+                               basePosition=[edge_x + half[0], below[1], z_plate], physicsClientId=world.cid)
+    pb.performCollisionDetection(physicsClientId=world.cid)
+    world._last_render.clear()
+    covered = next(b for b in world.render("hand").boxes if b.id == can["id"])
+    assert 0.2 < covered.visible_fraction < 0.8 and covered.pixels < alone.pixels
+    pb.removeBody(plate, physicsClientId=world.cid)
