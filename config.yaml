@@ -70,9 +70,9 @@ sim:
 detector:
   confidence: 0.9           # paper: detections below 0.9 are ignored
   checkpoint_dir: runs/checkpoints
-  iterations: 1000          # paper: 1,000 fine-tuning iterations per update; here box-classifier steps on cached RoI features
+  iterations: 600           # box-classifier steps per update on cached RoI features (paper: 1,000 full-model GPU iterations)
   seed: 0
-  samples: 160              # augmented training images per update (frozen backbone runs once on each; models/detector.py)
+  samples: 128              # augmented training images per update (frozen backbone runs once on each; models/detector.py)
   rpn_iterations: 300       # proposal-net steps per update on the cached feature maps
 
 find:

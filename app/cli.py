@@ -88,6 +88,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trials", type=int, default=1)
     p.add_argument("--eval", default="tfod_benchmark.json", help="evaluation COCO file inside --data")
     p.add_argument("--json", default=None)
+    p.add_argument("--threads", type=int, default=1, choices=[1, 2],
+                   help="torch CPU threads (1: on a shared, loaded 2-core box 2 threads run ~10x slower)")
     p.set_defaults(handler="bench tfod")
 
     p = bench.add_parser("vs-learning", help="learn visual servo control from detection (paper's table)")

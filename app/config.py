@@ -134,9 +134,9 @@ class Sim(_Section):
 class Detector(_Section):
     confidence: float = Field(0.9, ge=0, le=1)
     checkpoint_dir: str = "runs/checkpoints"
-    iterations: int = Field(1000, gt=0)      # paper: 1,000 per update; here: box-classifier steps on cached RoI features
+    iterations: int = Field(600, gt=0)       # box-classifier steps on cached RoI features (paper: 1,000 full-model)
     seed: int = 0
-    samples: int = Field(160, gt=0)          # augmented training images per update (one frozen-backbone pass each)
+    samples: int = Field(128, gt=0)          # augmented training images per update (one frozen-backbone pass each)
     rpn_iterations: int = Field(300, gt=0)   # proposal-net steps per update on the cached feature maps
 
 

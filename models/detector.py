@@ -46,7 +46,7 @@ class Detection:
 class FitConfig:
     """Recipe of one fine-tuning update (chosen by measurement on tfod_dev.json, see README)."""
 
-    samples: int = 160                     # augmented training images (one backbone pass each)
+    samples: int = 128                     # augmented training images (one backbone pass each)
     rpn_iterations: int = 300              # proposal-net steps over the cached maps
     iterations: int = 600                  # box-classifier steps over the cached RoI features
     rpn_batch: int = 4
@@ -71,7 +71,8 @@ class FitConfig:
     @classmethod
     def fast(cls, **kw) -> "FitConfig":
         """Cheap recipe for tests and CI-sized missions: learns one object from 1-3 images in ~30 s."""
-        return cls(**{"samples": 32, "rpn_iterations": 80, "iterations": 200, **kw})
+        return cls(**{"samples": 32, "rpn_iterations": 120, "iterations": 300, "roi_batch": 256, "cls_lr": 0.05,
+                      **kw})
 
 
 class FitCancelled(RuntimeError):
@@ -354,7 +355,7 @@ def _shared_backbone() -> FrozenBackbone:
 def fit_config_from(cfg_detector, **overrides) -> FitConfig:
     """FitConfig from the `detector` section of config.yaml (fields that exist there)."""
     kw = {}
-    for name in ("samples", "iterations", "seed"):
+    for name in ("samples", "rpn_iterations", "iterations", "seed"):
         if hasattr(cfg_detector, name):
             kw[name] = getattr(cfg_detector, name)
     return replace(FitConfig(**kw), **overrides)

@@ -36,7 +36,7 @@ BOX_CODER_WEIGHTS = (10.0, 10.0, 5.0, 5.0)
 class HeadConfig:
     """Architecture of the trainable part; stored in every checkpoint so it reloads identically."""
 
-    input_long: int = 384                  # long image side fed to the network (640x480 -> 384x288)
+    input_long: int = 320                  # long image side fed to the network (640x480 -> 320x240)
     neck_channels: int = 64
     anchor_sizes: tuple[int, ...] = (16, 32, 64, 128, 256)   # at network input scale, on the stride-16 map
     aspect_ratios: tuple[float, ...] = (0.5, 1.0, 2.0)

@@ -2,7 +2,9 @@
 
 `clickbot bench tfod --data DIR --k 1 2 4 --trials N [--eval tfod_dev.json] [--json FILE]`.
 DIR holds tfod_{k}shot.json, the evaluation COCO file and images/. Each trial fits with its own
-seed; AP figures (percent) are averaged over trials. Prints JSON; --json also writes it (atomically).
+seed; AP figures (percent) are averaged over trials; train_seconds is wall time per fit (and
+train_cpu_seconds its process CPU time, less sensitive to a loaded machine), infer_ms the median
+wall time per 640x480 frame. Prints JSON; --json also writes it (atomically).
 """
 from __future__ import annotations
 
@@ -14,7 +16,7 @@ import statistics
 import sys
 import tempfile
 import time
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -92,6 +94,8 @@ def _read_json(path: Path) -> dict:
 def run(data: Path, ks: list[int], trials: int, eval_name: str, fit_config=None, seed: int = 0,
         max_eval_images: int | None = None, show_progress: bool = True, confidence: float = 0.9) -> dict:
     """Fit on each k-shot set `trials` times (seeds seed, seed+1, ...) and average the scores."""
+    import torch
+
     from models.detector import FewShotDetector, FitConfig
 
     eval_path = data / eval_name
@@ -101,24 +105,31 @@ def run(data: Path, ks: list[int], trials: int, eval_name: str, fit_config=None,
         if not p.is_file():
             raise BenchError(f"{p}: few-shot training set for k={k} not found")
     base = fit_config or FitConfig()
-    out = {"k": {}, "eval": str(eval_path)}
+    out = {"k": {}, "eval": str(eval_path), "threads": torch.get_num_threads(),
+           "load_avg_start": round(os.getloadavg()[0], 2)}
     for k in ks:
         per_trial = []
         for t in range(trials):
             det = FewShotDetector(confidence=confidence)
+            cpu = time.process_time()
             report = det.fit(shot_paths[k], image_root=data, config=replace(base, seed=seed + t),
                              show_progress=show_progress)
+            cpu = time.process_time() - cpu
             scores = evaluate(det, eval_coco, data, max_eval_images)
             scores["train_seconds"] = report.seconds
+            scores["train_cpu_seconds"] = cpu
             per_trial.append(scores)
             print(f"tfod k={k} trial {t}: AP {scores['ap']:.1f} AP50 {scores['ap50']:.1f} "
                   f"train {report.seconds:.1f} s infer {scores['infer_ms']:.1f} ms", file=sys.stderr)
-        agg = {n: statistics.fmean(s[n] for s in per_trial) for n in (*STAT_NAMES, "train_seconds")}
+        agg = {n: statistics.fmean(s[n] for s in per_trial)
+               for n in (*STAT_NAMES, "train_seconds", "train_cpu_seconds")}
         agg["per_class"] = {c: statistics.fmean(s["per_class"][c] for s in per_trial)
                             for c in per_trial[0]["per_class"]}
         agg["infer_ms"] = statistics.median(s["infer_ms"] for s in per_trial)
         agg["trials"] = trials
         out["k"][str(k)] = agg
+    out["load_avg_end"] = round(os.getloadavg()[0], 2)
+    out["fit_config"] = asdict(base)
     return out
 
 
@@ -141,7 +152,7 @@ def main(args, cfg) -> int:
 
     from models.detector import fit_config_from
 
-    torch.set_num_threads(min(2, torch.get_num_threads()))
+    torch.set_num_threads(int(getattr(args, "threads", 1) or 1))
     try:
         result = run(Path(args.data), list(args.k), int(args.trials), args.eval,
                      fit_config=fit_config_from(cfg.detector), seed=cfg.detector.seed,

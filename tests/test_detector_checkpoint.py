@@ -1,0 +1,99 @@
+"""Checkpoints round-trip exactly, grow in version, refuse corrupt or wrong-class files, and a
+DetectorHandle swaps to a newer version while the mission runs."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from models.checkpoint import CheckpointError, DetectorHandle, list_checkpoints, load_checkpoint
+from models.coco import read_rgb
+from models.detector import FewShotDetector, FitConfig
+
+TFOD = Path(__file__).resolve().parents[2] / "shared" / "data" / "tfod"
+pytestmark = pytest.mark.skipif(not TFOD.is_dir(), reason="TFOD reference data not present")
+IMAGE = TFOD / "images/fewshot/powerdrillmp/00001.png"
+TINY = FitConfig(samples=6, rpn_iterations=10, iterations=20)
+
+
+def examples(names=("power drill",)) -> dict:
+    cats = [{"id": i + 1, "name": n} for i, n in enumerate(names)]
+    return {"images": [{"id": 5, "file_name": "images/fewshot/powerdrillmp/00000.png", "width": 640, "height": 480}],
+            "annotations": [{"id": 1, "image_id": 5, "category_id": 1, "bbox": [308.0, 23.2, 124.8, 98.0]}],
+            "categories": cats}
+
+
+@pytest.fixture(scope="module")
+def trained():
+    torch.set_num_threads(1)
+    det = FewShotDetector()
+    det.fit(examples(), TFOD, config=TINY, show_progress=False)
+    return det
+
+
+def _same(a, b, image):
+    pa, pb = a.predict(image, threshold=0.0), b.predict(image, threshold=0.0)
+    assert len(pa) == len(pb) and pa
+    for x, y in zip(pa, pb):
+        assert x.label == y.label
+        np.testing.assert_allclose(x.box, y.box, atol=1e-4)
+        assert abs(x.score - y.score) < 1e-5
+
+
+def test_round_trip_same_predictions_and_provenance(trained, tmp_path):
+    path = trained.save(tmp_path)
+    assert path.name == "detector-v000001.safetensors"
+    loaded = FewShotDetector.load(path, expected_classes=["power drill"])
+    assert loaded.classes == ("power drill",)
+    assert loaded.examples_digest == trained.examples_digest and loaded.image_ids == [5]
+    _same(trained, loaded, read_rgb(IMAGE))
+    assert not [p for p in tmp_path.iterdir() if p.suffix == ".tmp"]   # no temp file left behind
+
+
+def test_versions_grow(trained, tmp_path):
+    paths = [trained.save(tmp_path) for _ in range(3)]
+    assert [v for v, _ in list_checkpoints(tmp_path)] == [1, 2, 3]
+    assert paths[-1].name == "detector-v000003.safetensors"
+
+
+def test_wrong_classes_refused(trained, tmp_path):
+    path = trained.save(tmp_path)
+    with pytest.raises(CheckpointError, match=r"checkpoint is for classes \['power drill'\], expected \['mug'\]"):
+        load_checkpoint(path, expected_classes=["mug"])
+
+
+@pytest.mark.parametrize("damage", ["flip_data", "truncate", "garbage"])
+def test_corrupt_refused(trained, tmp_path, damage):
+    path = trained.save(tmp_path)
+    raw = bytearray(path.read_bytes())
+    if damage == "flip_data":
+        raw[-100] ^= 0xFF
+    elif damage == "truncate":
+        raw = raw[: len(raw) // 2]
+    else:
+        raw = bytearray(b"not a checkpoint at all" * 10)
+    path.write_bytes(bytes(raw))
+    with pytest.raises(CheckpointError, match="corrupt"):
+        load_checkpoint(path)
+
+
+def test_handle_hot_reloads_newer_and_skips_corrupt(trained, tmp_path):
+    handle = DetectorHandle(tmp_path / "ckpt")
+    image = read_rgb(IMAGE)
+    assert handle.detector.predict(image) == [] and handle.version == 0    # nothing trained yet
+    trained.save(tmp_path / "ckpt")
+    assert handle.detector.classes == ("power drill",) and handle.version == 1
+    first = handle.detector
+    assert handle.detector is first                                        # no change: no reload
+    bad = trained.save(tmp_path / "ckpt")
+    bad.write_bytes(b"\0" * 64)
+    assert handle.detector is first and handle.version == 1                # corrupt v2 refused, v1 kept
+    two = FewShotDetector()
+    two.fit(examples(("power drill", "mug")), TFOD, config=TINY, show_progress=False)
+    two.save(tmp_path / "ckpt")
+    assert handle.detector.classes == ("power drill", "mug") and handle.version == 3
+
+
+def test_untrained_detector_cannot_be_saved(tmp_path):
+    with pytest.raises(CheckpointError, match="no trained classes"):
+        FewShotDetector().save(tmp_path)
