@@ -88,6 +88,7 @@ servo:
   tolerance_grasp_px: 5.0   # ||e|| below this before Grasp
   s_star: [320.5, 240.5]    # desired box centre (px)
   max_steps: 400
+  stall_steps: 60           # give up (no example) when ||e|| has not shrunk by 10 % for this many steps
 
 vs_learning:
   alpha: 0.5

@@ -154,6 +154,7 @@ class Servo(_Section):
     tolerance_grasp_px: float = Field(5.0, gt=0)
     s_star: tuple[float, float] = (320.5, 240.5)
     max_steps: int = Field(400, ge=1)
+    stall_steps: int = Field(60, ge=1)                 # give up (no example) when ||e|| stops shrinking this long
 
 
 class VsLearning(_Section):

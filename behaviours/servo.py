@@ -43,6 +43,7 @@ async def servo_to(leaf: AsyncTask, label: str, s_star, tolerance_px: float, tas
                               max_missing=max_missing or cfg.servo.max_missing)
     driver = leaf.driver
     stamp = None
+    best, best_step = np.inf, 0
     for _step in range(cfg.servo.max_steps):
         frame = await driver.latest_frame("hand", newer_than=stamp, timeout=cfg.robot.frame_timeout_s)
         stamp = frame.stamp
@@ -60,6 +61,13 @@ async def servo_to(leaf: AsyncTask, label: str, s_star, tolerance_px: float, tas
         if extra_twist is None and float(np.linalg.norm(e)) < tolerance_px and obs.box is not None:
             await driver.stop()
             return obs.s
+        norm = float(np.linalg.norm(e))
+        if norm < 0.9 * best:
+            best, best_step = norm, _step
+        elif extra_twist is None and _step - best_step > cfg.servo.stall_steps:
+            await driver.stop()
+            raise TaskAborted(task, f"{label}: no progress for {cfg.servo.stall_steps} steps at "
+                                    f"||e|| = {norm:.0f} px (the camera cannot get there)")
         v = control(lplus, e)
         if _step % 50 == 49:
             log.info("%s: %s step %d: e = %s px, box %s, v = %s", leaf.name, label, _step + 1,
