@@ -259,6 +259,8 @@ async def run_mission(args, cfg, mission: str) -> int:
 
         async def refit() -> tuple[int, float]:
             t0 = time.monotonic()
+            if cfg.mission.detector == "oracle":       # ablation: the learned detector is not used, don't fit it
+                return perception.version, 0.0
             if not trainer.busy:
                 trainer.submit("TFOD update")
             progress = await trainer.wait_async()
