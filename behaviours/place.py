@@ -6,7 +6,8 @@ Variants (hot-swappable at run time, app/hot_swap.py):
   so the two differ only in name and labels logged); `bin-by-colour`: the bin whose colour word
   matches the held object's label (cup_red -> bin_red); `person`: the `person` label.
 The placement Find's failure criterion is TFOD's Place example (bins are learned like objects).
-After the target is found the robot servos it under the gripper and opens the gripper.
+After the target is found the robot servos it under the gripper (done at place.tolerance_px, or as
+soon as the gripper is over the inner half of the target's box) and opens the gripper.
 """
 from __future__ import annotations
 
@@ -28,7 +29,7 @@ log = logging.getLogger(__name__)
 
 
 class GoToPlacement(AsyncTask):
-    """Servo the placement target under the gripper (place.tolerance_px)."""
+    """Servo the placement target under the gripper (place.tolerance_px, or the gripper over its inner half)."""
 
     task_name = "place"
     swap_guard = True
@@ -41,7 +42,13 @@ class GoToPlacement(AsyncTask):
         cfg = self.cfg
         depth_guess = max(0.3, float(np.asarray(placement.camera_pose)[2, 3]) - 0.1)  # bin rim below the camera
         s_drop = gripper_pixel(grasp_offset_in_camera(), depth_guess, cfg.robot.hand_camera)
-        await servo_to(self, placement.label, s_drop, cfg.place.tolerance_px, "place", start=placement.centre)
+        def over_target(box) -> bool:        # the gripper above the inner half of the target's box
+            x1, y1, x2, y2 = box
+            mx, my = (x2 - x1) / 4.0, (y2 - y1) / 4.0
+            return x1 + mx <= s_drop[0] <= x2 - mx and y1 + my <= s_drop[1] <= y2 - my
+
+        await servo_to(self, placement.label, s_drop, cfg.place.tolerance_px, "place", start=placement.centre,
+                       done_when=over_target)
 
 
 class Release(AsyncTask):

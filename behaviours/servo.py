@@ -25,12 +25,13 @@ log = logging.getLogger(__name__)
 
 async def servo_to(leaf: AsyncTask, label: str, s_star, tolerance_px: float, task: str,
                    start: np.ndarray | None = None, max_speed: float = 0.08, extra_twist=None,
-                   on_detection=None, max_missing: int | None = None) -> np.ndarray:
+                   on_detection=None, max_missing: int | None = None, done_when=None) -> np.ndarray:
     """Servo `label` to pixel `s_star` until ||e|| < tolerance; returns the final s.
 
     extra_twist: a constant twist added to -L+ e (Depth advances along the optical axis with it);
     with it the loop ends only when `on_detection(frame, box)` returns True.
     on_detection(frame, box or None) is called every step (Depth feeds its estimator with it).
+    done_when(box) -> bool ends the loop early (Place: the gripper is well inside the bin's box).
     Raises TaskFailure (F) with the last image, or TaskAborted when max_steps pass.
     """
     cfg = leaf.cfg
@@ -58,6 +59,9 @@ async def servo_to(leaf: AsyncTask, label: str, s_star, tolerance_px: float, tas
                 await driver.stop()
                 return obs.s
         e = feature_error(obs.s, s_star)
+        if done_when is not None and obs.box is not None and done_when(obs.box):
+            await driver.stop()
+            return obs.s
         if extra_twist is None and float(np.linalg.norm(e)) < tolerance_px and obs.box is not None:
             await driver.stop()
             return obs.s
