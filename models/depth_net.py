@@ -8,8 +8,13 @@ generated with the ODMD recipe (models/depth_synth.py), never on the ODMD files.
 `HybridDepth` is the estimator this project uses: when the observations fit the pinhole model
 (Box_LS relative residual below 1e-6) Box_LS is exact and is returned; otherwise the network.
 
-Train (reproducible, about 10 min on 2 CPU cores):
-    python -m models.depth_net --out models/weights/odmd_depth_net.safetensors --steps 6000 --seed 0
+The shipped weights (models/weights/odmd_depth_net.safetensors, 1 MB) come from two commands,
+run on the 2-core box (about 8 + 35 min with the machine shared):
+    python -m models.depth_net --out /tmp/dn1.safetensors --steps 1500 --pool 200000 --seed 0
+    python -m models.depth_net --out /tmp/dn4.safetensors --init /tmp/dn1.safetensors --steps 3000 \
+        --lr 1e-3 --pool 200000 --seed 1 --checkpoint-every 500
+and are its step-2000 checkpoint (/tmp/dn4.step2000.safetensors), picked on the ODMD validation
+sets among the 500-step checkpoints (the run was stopped there for time).
 """
 from __future__ import annotations
 
@@ -82,7 +87,11 @@ def resample_to_n(boxes: np.ndarray, movement: np.ndarray, n: int = N_OBS) -> tu
 
 
 class LearnedDepth:
-    """The trained DepthNet as a depth method: (boxes (n,4), movement (n,3)) -> DepthResult."""
+    """The trained DepthNet as a depth method: (boxes (n,4), movement (n,3)) -> DepthResult.
+
+    Boxes are ODMD-normalised [xc, yc, w, h] (pixels / (640, 480)) of the HSR hand camera
+    (fx = fy = 205.5 px), the geometry it was trained on; movement as in models/depth.py (+z
+    toward the object, last row zero)."""
 
     name = "depth_net"
 
@@ -98,9 +107,20 @@ class LearnedDepth:
         self.net.eval()
 
     def predict(self, boxes: np.ndarray, movement: np.ndarray) -> np.ndarray:
-        """Depths (N,) for (N,10,4) boxes (missing filled) and (N,10,3) movements."""
+        """Depths (N,) for (N,10,4) boxes (missing filled) and (N,10,3) movements: the mean over
+        the four mirror images (x and/or y flipped in the image and in the motion), which the
+        pinhole geometry leaves unchanged; averaging them reduces the network's variance."""
+        preds = []
         with torch.no_grad():
-            return self.net(torch.from_numpy(features(boxes, movement))).numpy().astype(float)
+            for flip_x in (False, True):
+                for flip_y in (False, True):
+                    b, m = boxes.copy(), movement.copy()
+                    if flip_x:
+                        b[..., 0], m[..., 0] = 1.0 - b[..., 0], -m[..., 0]
+                    if flip_y:
+                        b[..., 1], m[..., 1] = 1.0 - b[..., 1], -m[..., 1]
+                    preds.append(self.net(torch.from_numpy(features(b, m))).numpy().astype(float))
+        return np.mean(preds, axis=0)
 
     def __call__(self, boxes, movement) -> DepthResult:
         boxes, movement = as_box_array(boxes), np.asarray(movement, dtype=float)
@@ -150,7 +170,7 @@ def _save_atomic(state: dict, path: Path, meta: dict) -> None:
 
 
 def train(out: Path, steps: int, seed: int, batch: int = 1024, width: int = 384, lr: float = 2e-3,
-          pool: int = 400_000, checkpoint_every: int = 0) -> dict:
+          pool: int = 400_000, checkpoint_every: int = 0, init: Path | None = None) -> dict:
     """Train on freshly generated ODMD-recipe data (all perturbations mixed); save safetensors."""
     torch.manual_seed(seed)
     torch.set_num_threads(2)
@@ -161,6 +181,9 @@ def train(out: Path, steps: int, seed: int, batch: int = 1024, width: int = 384,
     z = torch.from_numpy(data.depth.astype(np.float32))
     net.mean.copy_(x.mean(0))
     net.std.copy_(x.std(0) + 1e-6)
+    if init is not None:                       # continue from earlier weights (same width)
+        from safetensors.torch import load_file
+        net.load_state_dict(load_file(str(init)))
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-5)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps, pct_start=0.1)
     t0 = time.time()
@@ -184,6 +207,7 @@ def train(out: Path, steps: int, seed: int, batch: int = 1024, width: int = 384,
             _save_atomic(net.state_dict(), out.with_name(out.stem + f".step{step}.safetensors"),
                          {"step": step, "seed": seed, "width": width})
     meta = {"steps": steps, "seed": seed, "batch": batch, "width": width, "lr": lr, "pool": pool,
+            "init": str(init) if init else "",
             "train_seconds": round(time.time() - t0, 1)}
     _save_atomic(net.state_dict(), out, meta)
     return meta
@@ -199,9 +223,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--batch", type=int, default=1024)
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument("--checkpoint-every", type=int, default=0, help="also save every N steps (step-suffixed files)")
+    p.add_argument("--init", type=Path, default=None, help="start from these weights (same --width)")
     a = p.parse_args(argv)
     print(json.dumps(train(a.out, a.steps, a.seed, batch=a.batch, width=a.width, lr=a.lr, pool=a.pool,
-                           checkpoint_every=a.checkpoint_every)))
+                           checkpoint_every=a.checkpoint_every, init=a.init)))
     return 0
 
 

@@ -68,6 +68,7 @@ class Stage:
         self.rng = np.random.default_rng(seed)
         self.target = None
         self.home_xy = None
+        self.home_pose = None
 
     async def setup(self) -> None:
         res = await asyncio.to_thread(self.services.reset, "vosvs", self.seed)
@@ -88,10 +89,18 @@ class Stage:
         return self.target.position[2] + self.target.size[2] / 2 + ABOVE_OBJECT_M
 
     async def home(self) -> None:
-        """Camera straight down, ABOVE_OBJECT_M above the object's top."""
-        await self.driver.go_to_pose(START_POSE)
-        pose = self.driver.camera_pose("hand")
-        await self.driver.move_camera_by(np.array([0, 0, pose[2, 3] - self.camera_height_m, 0, 0, 0]), speed=0.1)
+        """Camera straight down, ABOVE_OBJECT_M above the object's top (the first time from the
+        named pose; then straight back to that camera pose, which is quicker and stays near it)."""
+        from drivers.se3 import relative
+        if self.home_pose is None:
+            await self.driver.go_to_pose(START_POSE, timeout=120.0)
+            pose = self.driver.camera_pose("hand")
+            await self.driver.move_camera_by(np.array([0, 0, pose[2, 3] - self.camera_height_m, 0, 0, 0]),
+                                             speed=0.1, timeout=120.0)
+            self.home_pose = self.driver.camera_pose("hand")
+            return
+        back = relative(self.driver.camera_pose("hand"), self.home_pose)
+        await self.driver.move_camera_by(back, speed=0.1, timeout=120.0)
 
     async def place_object(self, xy, yaw: float | None = None) -> None:
         z = self.target.position[2]
@@ -304,7 +313,7 @@ async def run(args, cfg) -> dict:
                     log.info("%s trial %d: %d updates, L+ diag %s", name, t, learner.updates,
                              np.round(np.diag(learner.lplus[:2]), 6).tolist())
                     checkpoint()
-                if name == formulations[0] and results[name]:
+                if name == "clickbot" and results[name]:
                     # the learned controller (median over trials) must servo a pushed object back
                     lplus = np.median(np.array([r.lplus for r in results[name]]), axis=0)
                     for t in range(trials):
