@@ -106,7 +106,7 @@ class Stage:
         z = self.target.position[2]
         await asyncio.to_thread(self.services.move_object, self.target.id, (float(xy[0]), float(xy[1]), z),
                                 float(self.rng.uniform(-np.pi, np.pi)) if yaw is None else yaw)
-        await asyncio.sleep(0.3)
+        await self.frame()                       # the first frame rendered after the move
 
     async def frame(self):
         return await self.driver.latest_frame("hand", newer_than=self.driver.joint_state().stamp,
@@ -126,8 +126,11 @@ async def fit_detector_from_one_click(stage: Stage, fast: bool):
 
     from models.detector import FewShotDetector, FitConfig, fit_config_from
 
-    frame = await stage.frame()
-    box = await stage.truth_box(frame)
+    for _ in range(10):
+        frame = await stage.frame()
+        box = await stage.truth_box(frame)
+        if box is not None:
+            break
     if box is None:
         raise RuntimeError("the object is not in the hand camera's view; cannot draw the click")
     x1, y1, x2, y2 = box
@@ -324,7 +327,7 @@ async def run(args, cfg) -> dict:
             out = report(partial=False)
         finally:
             services.close()
-    if getattr(args, "plot", None) and results:
+    if getattr(args, "plot", None) and any(results.values()):
         plot_entries(args.plot, {n: r for n, r in results.items() if r})
         out["plot"] = args.plot
     return out
