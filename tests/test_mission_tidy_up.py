@@ -58,5 +58,6 @@ def test_pick_and_place_one_object_with_oracle_boxes(tmp_path):
     scored = data["scored"]["objects"]
     assert len(scored) == 1
     (label, score), = scored.items()
-    assert all(score[s] for s in ("found", "servoed", "depth", "grasped", "placed")), score
-    assert data["objects"][0]["placed"]
+    summary = {k: data[k] for k in ("objects", "updates", "stopped", "robot_seconds", "wall_seconds")}
+    assert all(score[s] for s in ("found", "servoed", "depth", "grasped", "placed")), (score, summary)
+    assert data["objects"][0]["placed"], summary
