@@ -23,7 +23,6 @@ from pathlib import Path
 
 import numpy as np
 
-from app.config import load_config
 
 log = logging.getLogger(__name__)
 

@@ -13,7 +13,6 @@ Where the gripper is relative to the camera comes from the robot description (dr
 from __future__ import annotations
 
 import logging
-import math
 
 import numpy as np
 from scipy.spatial.transform import Rotation

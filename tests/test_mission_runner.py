@@ -15,7 +15,6 @@ from pathlib import Path
 import numpy as np
 import py_trees
 import pytest
-from py_trees.common import Status
 
 from app.config import load_config
 from app.runner import MissionRunner
