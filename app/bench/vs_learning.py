@@ -69,6 +69,7 @@ class Stage:
         self.target = None
         self.home_xy = None
         self.home_pose = None
+        self.yaw = None
 
     async def setup(self) -> None:
         res = await asyncio.to_thread(self.services.reset, "vosvs", self.seed)
@@ -103,9 +104,14 @@ class Stage:
         await self.driver.move_camera_by(back, speed=0.1, timeout=120.0)
 
     async def place_object(self, xy, yaw: float | None = None) -> None:
+        """Teleport the object to xy on the floor; its yaw stays that of the staging (the one click
+        shows one view of it; the paper's racquetball looks the same from every yaw)."""
         z = self.target.position[2]
-        await asyncio.to_thread(self.services.move_object, self.target.id, (float(xy[0]), float(xy[1]), z),
-                                float(self.rng.uniform(-np.pi, np.pi)) if yaw is None else yaw)
+        if yaw is None:
+            if self.yaw is None:
+                self.yaw = float(self.rng.uniform(-np.pi, np.pi))
+            yaw = self.yaw
+        await asyncio.to_thread(self.services.move_object, self.target.id, (float(xy[0]), float(xy[1]), z), yaw)
         await self.frame()                       # the first frame rendered after the move
 
     async def frame(self):
