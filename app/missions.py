@@ -15,14 +15,13 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-import os
-import tempfile
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
+from app.atomic_file import write_json_atomic
 
 log = logging.getLogger(__name__)
 
@@ -41,7 +40,7 @@ class MissionDetector:
 
         from models.detector import FewShotDetector
 
-        torch.set_num_threads(2)                  # shared 2-core machine; the simulator needs a share too
+        torch.set_num_threads(1)                  # 2 cores: the simulator renders on the other (2 threads oversubscribe and collapse)
         self.cfg = cfg
         self._det = FewShotDetector(confidence=cfg.detector.confidence)
         self._version = 0
@@ -117,29 +116,6 @@ def _store_dir(args, cfg, mission: str) -> Path:
         return Path(args.store)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     return Path(cfg.tfod.store_dir) / f"{mission}-{cfg.sim.scene}-{cfg.sim.seed}-{stamp}"
-
-
-def write_json_atomic(path: str | os.PathLike, obj) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=2, default=_json_default)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def _json_default(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    return str(o)
 
 
 def build_report(mission_log, store, scorer=None, scene_objects=None, wall_seconds=0.0, runner=None,
@@ -220,8 +196,8 @@ async def run_mission(args, cfg, mission: str) -> int:
     try:
         await driver.connect()
         if cfg.robot.kind == "sim":
-            from drivers.sim_services import SimServices
             from app.bench.mission_score import MissionScorer
+            from drivers.sim_services import SimServices
             sim = SimServices(cfg, endpoint=getattr(driver, "endpoint", None))
             scorer = MissionScorer(sim, cfg)
             if cfg.mission.sim_keep_targets:
