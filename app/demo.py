@@ -12,12 +12,12 @@ import json
 import logging
 import os
 import sys
-import tempfile
 import time
 
 import cv2
 import numpy as np
 
+from app.atomic_file import write_bytes_atomic
 from app.config import Config
 from drivers.factory import make_driver
 from drivers.interface import Frame, RobotDriver
@@ -25,23 +25,11 @@ from drivers.interface import Frame, RobotDriver
 log = logging.getLogger(__name__)
 
 
-def _write_atomic(path: str, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(path), prefix=".tmp-", suffix=os.path.splitext(path)[1])
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def save_frame_png(frame: Frame, path: str) -> None:
     ok, png = cv2.imencode(".png", cv2.cvtColor(frame.image, cv2.COLOR_RGB2BGR))
     if not ok:
         raise RuntimeError(f"PNG encoding failed for {path}")
-    _write_atomic(path, png.tobytes())
+    write_bytes_atomic(path, png.tobytes())
 
 
 class _Recorder:
@@ -104,7 +92,7 @@ async def run_demo(cfg: Config, out: str, seconds: float, period: float = 0.2) -
         stats = robot.stats.as_dict() if hasattr(robot, "stats") else {}
     summary = {"frames_saved": len(rec.index), "out": out, "steps": [{"step": s, "t": round(t, 2)} for s, t in steps],
                "camera_moved_since_twist_m": moved, "driver_stats": stats, "frames": rec.index}
-    _write_atomic(os.path.join(out, "frames.json"), json.dumps(summary, indent=2).encode())
+    write_bytes_atomic(os.path.join(out, "frames.json"), json.dumps(summary, indent=2).encode())
     return summary
 
 

@@ -12,13 +12,13 @@ import json
 import logging
 import os
 import sys
-import tempfile
 import threading
 import time
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
+from app.atomic_file import write_text_atomic
 from behaviours.placement_labels import VARIANTS
 
 log = logging.getLogger(__name__)
@@ -62,17 +62,7 @@ def swap_key(cfg) -> str:
 
 def write_swap_file(path: str | os.PathLike, command: SwapCommand) -> None:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(command.to_json())
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_text_atomic(path, command.to_json())
 
 
 class SwapListener:

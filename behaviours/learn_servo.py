@@ -7,13 +7,13 @@ A detection lost while learning is the Servo task's failure (the last image is s
 """
 from __future__ import annotations
 
+import io
 import logging
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from app.atomic_file import write_bytes_atomic
 from behaviours import keys
 from behaviours.async_task import AsyncTask
 from behaviours.failure import TaskAborted, TaskFailure
@@ -33,17 +33,9 @@ def load_lplus(path: Path) -> np.ndarray | None:
 
 
 def save_lplus(path: Path, lplus: np.ndarray) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".npy")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.save(f, np.asarray(lplus, dtype=float))
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    buf = io.BytesIO()
+    np.save(buf, np.asarray(lplus, dtype=float))
+    write_bytes_atomic(path, buf.getvalue())
 
 
 class LearnServo(AsyncTask):

@@ -29,12 +29,13 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from dataclasses import dataclass
 from typing import Literal
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
+
+from app.atomic_file import write_text_atomic
 
 CameraName = Literal["hand", "head"]
 
@@ -470,16 +471,4 @@ def urdf(virtual_base: bool = True) -> str:
 
 def write_urdf(path: str | os.PathLike, virtual_base: bool = True) -> str:
     """Write `urdf()` atomically to `path`; returns the path."""
-    path = os.fspath(path)
-    directory = os.path.dirname(os.path.abspath(path))
-    os.makedirs(directory, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=".urdf-", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(urdf(virtual_base))
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return os.fspath(write_text_atomic(path, urdf(virtual_base)))

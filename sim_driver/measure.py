@@ -10,12 +10,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import tempfile
 import threading
 import time
 
 import numpy as np
 
+from app.atomic_file import write_text_atomic
 from drivers import wire
 from drivers.zenoh_session import key, open_session, publish_time_of, sim_key
 from sim_driver.process import SimProcess
@@ -85,12 +85,7 @@ def main(argv=None) -> int:
     text = json.dumps(result, indent=2)
     print(text)
     if args.json:
-        d = os.path.dirname(os.path.abspath(args.json))
-        os.makedirs(d, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=d, suffix=".tmp")
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text + "\n")
-        os.replace(tmp, args.json)
+        write_text_atomic(args.json, text + "\n")
     return 0
 
 

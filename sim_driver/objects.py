@@ -8,6 +8,7 @@ size. Four sets of task objects (tool-, food-, kitchen-, shape-like), plus colou
 from __future__ import annotations
 
 import hashlib
+import io
 import math
 import os
 import tempfile
@@ -17,6 +18,8 @@ from typing import Literal
 import numpy as np
 import pybullet as pb
 import pybullet_data
+
+from app.atomic_file import write_bytes_atomic
 
 DATA = pybullet_data.getDataPath()
 Kind = Literal["object", "bin", "cup", "support", "person"]
@@ -186,11 +189,9 @@ def texture_file(tex: Texture, seed: int = 0) -> str:
     digest = hashlib.sha1(repr((tex, seed)).encode()).hexdigest()[:16]
     path = os.path.join(_TEXTURE_DIR, f"{digest}.png")
     if not os.path.exists(path):
-        os.makedirs(_TEXTURE_DIR, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=_TEXTURE_DIR, suffix=".png.tmp")
-        os.close(fd)
-        Image.fromarray(texture_image(tex, seed=seed)).save(tmp, format="PNG")
-        os.replace(tmp, path)
+        buf = io.BytesIO()
+        Image.fromarray(texture_image(tex, seed=seed)).save(buf, format="PNG")
+        write_bytes_atomic(path, buf.getvalue())
     return path
 
 

@@ -11,14 +11,13 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+from app.atomic_file import write_json_atomic
 from models.depth import box_ls_solve, fill_missing_boxes
 
 log = logging.getLogger(__name__)
@@ -56,16 +55,6 @@ def evaluate_set(path: Path, best) -> dict:
     return {"n": int(len(depth)), "box_ls": round(percent_error(z_ls, depth), 2),
             "best": round(percent_error(z_best, depth), 2), "best_method": best.name,
             "box_ls_nonpositive": int(np.sum(z_ls <= 0)), "best_ms_per_example": round(ms, 4)}
-
-
-def write_json_atomic(path: str | Path, obj: dict) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(obj, f, indent=2)
-        f.write("\n")
-    os.replace(tmp, path)
 
 
 def main(args, cfg) -> int:

@@ -14,12 +14,13 @@ import json
 import os
 import statistics
 import sys
-import tempfile
 import time
 from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
+
+from app.atomic_file import write_json_atomic
 
 STAT_NAMES = ("ap", "ap50", "ap75", "aps", "apm", "apl")
 # every scored detection counts toward AP: COCO AP integrates over all scores, so the mission's
@@ -131,20 +132,6 @@ def run(data: Path, ks: list[int], trials: int, eval_name: str, fit_config=None,
     out["load_avg_end"] = round(os.getloadavg()[0], 2)
     out["fit_config"] = asdict(base)
     return out
-
-
-def write_json_atomic(path: str | Path, obj) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=2)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
 
 
 def main(args, cfg) -> int:

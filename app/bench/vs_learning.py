@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.bench.odmd import write_json_atomic
+from app.atomic_file import write_json_atomic
 from models.servo import FeatureTracker, control, feature_error
 from models.vs_learning import ENTRY_NAMES, FORMULATIONS, ServoLearner, LearningLost
 
