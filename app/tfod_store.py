@@ -32,7 +32,6 @@ import fcntl
 import json
 import os
 import shutil
-import tempfile
 import threading
 import time
 from collections.abc import Iterable, Iterator, Sequence
@@ -42,6 +41,8 @@ from typing import Any, NamedTuple
 
 import cv2
 import numpy as np
+
+from app.atomic_file import write_bytes_atomic
 
 TASKS = ("find", "servo", "depth", "grasp", "place")
 STATES = ("pending", "annotated", "negative")
@@ -106,20 +107,10 @@ def _fsync_dir(path: Path) -> None:
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write `data` to `path` so that a crash leaves the old file or the new one, never a part."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-    _fsync_dir(path.parent)
+    """Write `data` to `path` so that a crash leaves the old file or the new one, never a part;
+    the folder is fsynced too, so the rename itself survives a power cut."""
+    write_bytes_atomic(path, data)
+    _fsync_dir(Path(path).parent)
 
 
 def atomic_write_json(path: Path, obj: Any) -> None:
