@@ -5,14 +5,12 @@ malformed payloads are dropped and counted while the driver keeps running, a mis
 clear error and not a hang, and the closed loops reach their targets on measured state.
 """
 import asyncio
-import socket
-import subprocess
-import sys
 import threading
 import time
 
 import numpy as np
 import pytest
+from test_mission_support import free_endpoint, synthetic_robot
 
 from app.config import load_config
 from drivers import kinematics, wire
@@ -21,24 +19,10 @@ from drivers.zenoh_driver import RobotNotResponding, ZenohDriver
 from drivers.zenoh_session import key
 
 
-def free_endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
-
-
 @pytest.fixture(scope="module")
 def robot():
-    endpoint = free_endpoint()
-    proc = subprocess.Popen([sys.executable, "-m", "drivers.synthetic_robot", "--endpoint", endpoint,
-                             "--rate", "25", "--width", "160", "--height", "120", "--seconds", "120"],
-                            stdout=subprocess.PIPE, text=True)
-    try:
-        assert proc.stdout.readline().strip() == "ready"
+    with synthetic_robot(seconds=120, rate=25) as endpoint:
         yield endpoint
-    finally:
-        proc.terminate()
-        proc.wait(10)
 
 
 def _cfg(**over):
