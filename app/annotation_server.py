@@ -176,6 +176,27 @@ class NegativeIn(BaseModel):
     seconds: float = Field(0.0, ge=0, le=24 * 3600)
 
 
+def failure_groups(images: list[dict]) -> dict[int, list[int]]:
+    """image id -> ids of all images saved by the same task failure (one `add_failure` call).
+
+    A failure's images are stored together: consecutive ids with the same task, reason, failure
+    stamp and detector version. The page shows "image k of n" and the retrain waits for the whole
+    failure, so a person judging a Find failure's n views one by one starts one refit, not n.
+    """
+    groups: dict[int, list[int]] = {}
+    run: list[int] = []
+    key = prev_id = None
+    for image in sorted(images, key=lambda i: i["id"]):
+        k = (image.get("task"), image.get("reason"), image.get("stamp"), image.get("detector_version"),
+             image.get("camera"))
+        if run and (k != key or image["id"] != prev_id + 1):
+            run = []
+        run.append(image["id"])
+        groups[image["id"]] = run
+        key, prev_id = k, image["id"]
+    return groups
+
+
 def _host_name(header: str) -> str:
     """'127.0.0.1:8765' -> '127.0.0.1', '[::1]:8765' -> '::1', 'localhost' -> 'localhost'."""
     if header.startswith("["):
@@ -301,13 +322,35 @@ def create_app(store: TfodStore, trainer: Trainer | None = None, monitor: Monito
     def trainer_progress() -> dict:
         return trainer.progress() if trainer is not None else read_progress(store.root)
 
-    def retrain(reason: str) -> dict | None:
+    def retrain(reason: str, image_id: int | None = None) -> dict | None:
+        """Refit on E, unless E has no box yet or other images of the same failure are still pending
+        (the refit then starts when the person has judged the last of them)."""
         if trainer is None:
             return None
+        if image_id is not None:
+            images = store.images()
+            states = {i["id"]: i["state"] for i in images}
+            waiting = [i for i in failure_groups(images).get(image_id, []) if states[i] == "pending"]
+            if waiting:
+                return {**trainer.progress(), "waiting_for": waiting}
         coco, _ = store.examples()
         if not coco["annotations"]:
             return trainer.progress()
         return trainer.submit(reason)
+
+    def pending_with_failure() -> list[dict]:
+        images = store.images()
+        groups = failure_groups(images)
+        states = {i["id"]: i["state"] for i in images}
+        out = []
+        for image in images:
+            if image["state"] != "pending":
+                continue
+            group = groups[image["id"]]
+            image["failure"] = {"first": group[0], "index": group.index(image["id"]) + 1, "count": len(group),
+                                "pending": sum(1 for i in group if states[i] == "pending")}
+            out.append(image)
+        return out
 
     def page(name: str) -> FileResponse:
         return FileResponse(WEB_DIR / name, media_type="text/html")
@@ -322,7 +365,7 @@ def create_app(store: TfodStore, trainer: Trainer | None = None, monitor: Monito
 
     @app.get("/api/state")
     def state():
-        return {"pending": store.pending(), "classes": store.classes, "counters": store.counters(),
+        return {"pending": pending_with_failure(), "classes": store.classes, "counters": store.counters(),
                 "allow_new_classes": store.allow_new_classes, "seconds_per_box": store.seconds_per_box,
                 "trainer": trainer_progress(), "version": store.version, "refused": dict(refused)}
 
@@ -339,12 +382,12 @@ def create_app(store: TfodStore, trainer: Trainer | None = None, monitor: Monito
     @app.post("/api/annotate/{image_id}")
     def annotate(image_id: int, body: AnnotationIn):
         entry = store.annotate(image_id, [b.model_dump() for b in body.boxes], seconds=body.seconds)
-        return {"image": entry, "trainer": retrain(f"image {image_id} annotated"), "counters": store.counters()}
+        return {"image": entry, "trainer": retrain(f"image {image_id} annotated", image_id), "counters": store.counters()}
 
     @app.post("/api/negative/{image_id}")
     def negative(image_id: int, body: NegativeIn | None = None):
         entry = store.mark_negative(image_id, seconds=(body.seconds if body else 0.0))
-        return {"image": entry, "trainer": retrain(f"image {image_id} negative"), "counters": store.counters()}
+        return {"image": entry, "trainer": retrain(f"image {image_id} negative", image_id), "counters": store.counters()}
 
     @app.get("/api/trainer")
     async def trainer_state():

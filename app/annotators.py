@@ -134,31 +134,47 @@ class OracleAnnotator(Annotator):
 
 
 class HumanAnnotator(Annotator):
-    """Waits on the store until a person annotated one of the images or handled all of them."""
+    """Waits on the store until a person has judged the failure's images on the annotation page.
 
-    def __init__(self, store, poll_s: float = 0.5, timeout_s: float | None = None):
+    Returns as soon as every image of the failure is annotated or marked negative. A person who
+    boxes the one view with the object and leaves the other views pending is not waited on for
+    ever: once at least one image is annotated and none of the failure's images changed for
+    `settle_s`, the update goes on with what is there. (Returning on the first annotated image
+    made the mission refit while the person was still marking the other views negative, and each
+    of those started another refit.)
+    """
+
+    def __init__(self, store, poll_s: float = 0.5, timeout_s: float | None = None, settle_s: float = 20.0):
         self.store = store
         self.poll_s = poll_s
         self.timeout_s = timeout_s
+        self.settle_s = settle_s
 
     async def annotate(self, image_ids: list[int], failure) -> AnnotationResult:
         ids = [int(i) for i in image_ids]
         log.info("waiting for annotation of %s failure images %s on the annotation page", failure.task, ids)
         loop = asyncio.get_running_loop()
         deadline = None if self.timeout_s is None else loop.time() + self.timeout_s
-        version = -1
+        version, seen, changed_at = -1, None, loop.time()
         while True:
             if self.store.version != version:
                 version = self.store.version
                 entries = [self.store.image(i) for i in ids]
+                states = [e["state"] for e in entries]
+                if states != seen:
+                    seen, changed_at = states, loop.time()
                 annotated = [e["id"] for e in entries if e["state"] == "annotated"]
-                done = all(e["state"] != "pending" for e in entries)
-                if annotated or done:
-                    negatives = [e["id"] for e in entries if e["state"] == "negative"]
-                    drawn = [b for i in annotated for b in self.store.boxes(i)]
-                    seconds = sum(float(e.get("seconds") or 0.0) for e in entries if e["state"] != "pending")
-                    return AnnotationResult(annotated=annotated, negatives=negatives, boxes=len(drawn),
-                                            seconds=seconds, labels=[b.label for b in drawn])
+                done = all(s != "pending" for s in states)
+            settled = annotated and loop.time() - changed_at >= self.settle_s
+            if done or settled:
+                if not done:
+                    log.info("images %s of the %s failure left pending (no change for %.0f s)",
+                             [e["id"] for e in entries if e["state"] == "pending"], failure.task, self.settle_s)
+                negatives = [e["id"] for e in entries if e["state"] == "negative"]
+                drawn = [b for i in annotated for b in self.store.boxes(i)]
+                seconds = sum(float(e.get("seconds") or 0.0) for e in entries if e["state"] != "pending")
+                return AnnotationResult(annotated=annotated, negatives=negatives, boxes=len(drawn),
+                                        seconds=seconds, labels=[b.label for b in drawn])
             if deadline is not None and loop.time() > deadline:
                 raise asyncio.TimeoutError(f"no annotation of images {ids} within {self.timeout_s} s")
             await asyncio.sleep(self.poll_s)

@@ -94,8 +94,10 @@ def browser_page(tmp_path):
 def test_draw_submit_negative_and_monitor_in_chromium(tmp_path, browser_page):
     page = browser_page
     store = TfodStore(tmp_path / "store")
-    ids = store.add_failure(_failure_images(), "find", "no detection in 8 poses", 31.2,
-                            robot_pose=np.eye(4), detector_version=0)
+    # two failures of one image each: the refit starts when a failure's last image is judged
+    ids = [store.add_failure([image], "find", "no detection in 8 poses", 31.2 + k,
+                             robot_pose=np.eye(4), detector_version=0)[0]
+           for k, image in enumerate(_failure_images())]
     fit = SlowFit()
     trainer = Trainer(store, tmp_path / "ckpt", fit)
     server = start_server(store, port=0, trainer=trainer)

@@ -35,11 +35,18 @@ function renderQueue() {
   list.replaceChildren(...view.queue.map((item) => {
     const li = el("li", { "data-id": item.id });
     if (view.current && item.id === view.current.id) li.classList.add("current");
-    li.append(el("b", {}, "#" + item.id + " " + item.task), el("br"), el("span", { class: "reason" }, item.reason));
+    li.append(el("b", {}, "#" + item.id + " " + item.task), document.createTextNode(failureOf(item)), el("br"),
+              el("span", { class: "reason" }, item.reason));
     li.addEventListener("click", () => loadImage(item));
     return li;
   }));
   $("pending-count").textContent = String(view.queue.length);
+}
+
+function failureOf(item) {
+  // " (2/4)": the image's place among the images its task failure saved
+  const f = item.failure;
+  return f && f.count > 1 ? " (" + f.index + "/" + f.count + ")" : "";
 }
 
 function knownClasses() {
@@ -59,20 +66,6 @@ function renderClasses() {
   }));
 }
 
-function renderTrainer(t) {
-  if (!t) return;
-  $("progress-state").textContent = t.state === "running" ? "running" + (t.queued ? " (+ refit queued)" : "")
-                                                             : (t.queued ? "starting" : t.state);
-  $("progress").value = t.fraction || 0;
-  const bits = [];
-  if (t.state === "running") bits.push(Math.round(100 * (t.fraction || 0)) + " %");
-  if (t.examples) bits.push(t.examples + " images, " + t.boxes + " boxes");
-  if (t.checkpoint_version !== null && t.checkpoint_version !== undefined) bits.push("checkpoint v" + t.checkpoint_version);
-  if (t.seconds) bits.push(t.seconds.toFixed(1) + " s");
-  if (t.error && t.state !== "done") bits.push(t.error);
-  $("progress-detail").textContent = bits.join(" | ");
-}
-
 async function refresh() {
   try {
     const s = await api("api/state");
@@ -84,7 +77,12 @@ async function refresh() {
     renderTrainer(s.trainer);
     renderCounters($("counters"), s.counters, { pending: s.pending.length });
     if (!view.current && view.queue.length) await loadImage(view.queue[0]);
-    if (!view.current) { $("image-info").textContent = "No pending image."; draw(); }
+    if (!view.current) {
+      const info = $("image-info");
+      info.textContent = "No pending image: a running mission asks here when a task fails.";
+      delete info.dataset.imageId;
+      draw();
+    }
   } catch (e) {
     setError("cannot reach the server: " + e.message);
   }
@@ -100,9 +98,11 @@ async function loadImage(item) {
   canvas.height = Math.round(img.height * view.scale);
   view.shownAt = view.lastDoneAt = now();
   const info = $("image-info");
+  const f = item.failure;
+  const part = f && f.count > 1 ? ", image " + f.index + " of " + f.count + " of this failure" : "";
   info.replaceChildren(el("b", {}, "Image #" + item.id), document.createTextNode(
     " - task " + item.task + ": " + item.reason + " (detector v" + (item.detector_version ?? "none") + ", " +
-    item.width + "x" + item.height + ")"));
+    item.width + "x" + item.height + part + ")"));
   info.dataset.imageId = item.id;
   setError(""); renderQueue(); draw(); canvas.focus();
 }
@@ -151,9 +151,11 @@ function updateBoxCount() {
 function corners(b) { return [[b.x1, b.y1], [b.x2, b.y1], [b.x1, b.y2], [b.x2, b.y2]]; }
 
 function toImage(ev) {
+  // the image fills the canvas's content box: leave out its border (clientLeft/Top), or every box
+  // drifts toward the top-left, by up to ~2 px at the far edge of a 1 px-bordered 800 px canvas
   const r = canvas.getBoundingClientRect();
-  const x = (ev.clientX - r.left) * (canvas.width / r.width) / view.scale;
-  const y = (ev.clientY - r.top) * (canvas.height / r.height) / view.scale;
+  const x = (ev.clientX - r.left - canvas.clientLeft) * (canvas.width / canvas.clientWidth) / view.scale;
+  const y = (ev.clientY - r.top - canvas.clientTop) * (canvas.height / canvas.clientHeight) / view.scale;
   return [Math.min(Math.max(x, 0), view.img.width), Math.min(Math.max(y, 0), view.img.height)];
 }
 
@@ -280,13 +282,24 @@ async function submit() {
   view.busy = true;
   try {
     const r = await api("api/annotate/" + view.current.id, { method: "POST", json: body });
-    setMessage("Saved " + body.boxes.length + " box(es) on image #" + r.image.id + "; retrain " +
-               (r.trainer ? r.trainer.state : "not configured"));
+    setMessage("Saved " + body.boxes.length + " box(es) on image #" + r.image.id + "; " + retrainNote(r.trainer));
     renderTrainer(r.trainer);
     await nextImage();
   } catch (e) {
     setError("not saved: " + e.message);
   } finally { view.busy = false; }
+}
+
+function retrainNote(t) {
+  // the POST answers with the trainer right after the request: a submit shows as queued, not idle
+  if (!t) return "no retrain on this server";
+  if (t.waiting_for && t.waiting_for.length) {
+    return "retrain starts once the failure's other " + (t.waiting_for.length === 1 ? "image (#" : "images (#") +
+           t.waiting_for.join(", #") + ") " + (t.waiting_for.length === 1 ? "is" : "are") + " done";
+  }
+  if (t.queued) return t.state === "running" ? "refit queued after the running one" : "retrain started";
+  if (t.state === "running") return "retrain running";
+  return "no retrain (no boxes in the examples yet)";
 }
 
 async function markNegative() {
@@ -295,7 +308,8 @@ async function markNegative() {
   try {
     const r = await api("api/negative/" + view.current.id, { method: "POST",
                         json: { seconds: Math.round((now() - view.shownAt) / 10) / 100 } });
-    setMessage("Image #" + r.image.id + " marked as a true negative");
+    setMessage("Image #" + r.image.id + " marked as a true negative; " + retrainNote(r.trainer));
+    renderTrainer(r.trainer);
     await nextImage();
   } catch (e) {
     setError("not saved: " + e.message);

@@ -17,14 +17,6 @@ function treeNode(n) {
   return li;
 }
 
-function renderTrainer(t) {
-  if (!t) return;
-  $("progress-state").textContent = t.state === "running" ? "running" + (t.queued ? " (+ refit queued)" : "")
-                                                             : (t.queued ? "starting" : t.state);
-  $("progress").value = t.fraction || 0;
-  $("progress-detail").textContent = t.checkpoint_version != null ? "checkpoint v" + t.checkpoint_version : "";
-}
-
 async function poll() {
   try {
     const m = await api("api/monitor");
@@ -36,8 +28,10 @@ async function poll() {
     $("updated").textContent = m.updated ? "updated " + new Date(m.updated * 1000).toLocaleTimeString() : "";
     if (m.has_frame) {
       $("frame").src = withToken("api/monitor/frame.jpg?seq=" + m.seq);
-      $("frame-info").textContent = m.frame_stamp != null ? "t = " + m.frame_stamp.toFixed(2) + " s" : "";
+      $("frame-info").textContent = m.frame_stamp != null ? "robot t = " + m.frame_stamp.toFixed(2) + " s" : "";
     }
+    $("detections-head").textContent = m.detections.length ? m.detections.length + " detection(s) on this frame"
+                                                             : "no detection on this frame";
     $("detections").replaceChildren(...m.detections.map((d) =>
       el("li", {}, d.label + (d.score != null ? " " + d.score.toFixed(2) : "") + " [" +
          d.box.map((v) => Math.round(v)).join(", ") + "]")));

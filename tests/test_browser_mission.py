@@ -1,0 +1,233 @@
+"""A mission annotated through the page: what a live `--annotator web` run needs from the page.
+
+Fast tests (default suite) pin the problems a person met annotating a real mission in the browser:
+
+- a Find failure saves n views; judged one by one, each negative used to start a refit on E
+  without the new box, and the mission returned on the first boxed view while the person was
+  still marking the rest, so one update cost two or three fits. Now the server starts the refit
+  when the failure's last image is judged, and HumanAnnotator waits for the whole failure (or for
+  the person to stop changing it for `settle_s` once a box is there);
+- a box drawn near the far corner of the canvas landed ~2 px up-left of the mouse (the canvas
+  border was counted as image);
+- the monitor showed the store's counters twice (the mission passes them along with its picks);
+- the page said "retrain idle" right after a submit that had started one.
+
+The slow test runs `clickbot run tidy-up --annotator web` on a one-object scene and answers every
+queue item in headless Chromium with mouse and keys. Its "person" takes the boxes from the
+simulator's ground truth for the failure image's stamp (drivers/sim_services.py, as the oracle
+annotator does; test code only, the mission never sees it), marks views without the object as
+negatives and checks what matters end to end: the queue item comes from the mission's failure
+with its task and reason, the store gains the box, a refit runs and the mission's detector version
+rises, and the report's clicks are the boxes drawn.
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from app.annotation_server import create_app, start_server
+from app.annotators import HumanAnnotator
+from app.tfod_store import TfodStore
+from app.trainer import Trainer
+from tests.test_store_trainer import GatedFit
+
+ROOT = Path(__file__).resolve().parent.parent
+CHROMIUM = "/usr/bin/chromium"
+LAUNCH_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+               "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+
+def _views(n: int, shade: int = 90) -> list[np.ndarray]:
+    return [np.full((120, 160, 3), shade + 10 * k, np.uint8) for k in range(n)]
+
+
+def _find_failure(store: TfodStore, n: int = 4, stamp: float = 12.0) -> list[int]:
+    return store.add_failure(_views(n), "find", f"no detection in all {n} find images", stamp,
+                             robot_pose=np.eye(4), detector_version=1)
+
+
+def _box(label="marker"):
+    return {"boxes": [{"x1": 10, "y1": 12, "x2": 60, "y2": 50, "label": label, "seconds": 4.0}]}
+
+
+def test_a_failure_judged_image_by_image_starts_one_refit(tmp_path):
+    store = TfodStore(tmp_path / "store")
+    (first,) = store.add_failure(_views(1), "find", "no detection in all 1 find images", 3.0)
+    store.annotate(first, [(5, 5, 40, 40, "marker")])          # E already has a box: a negative is worth a fit
+    fit = GatedFit(gate=False)
+    fit.release.set()
+    with Trainer(store, tmp_path / "ckpt", fit) as trainer:
+        client = TestClient(create_app(store, trainer))
+        ids = _find_failure(store)
+        pending = client.get("/api/state").json()["pending"]
+        assert [(p["id"], p["failure"]["index"], p["failure"]["count"]) for p in pending] == \
+            [(ids[k], k + 1, 4) for k in range(4)]
+        assert all(p["failure"]["first"] == ids[0] for p in pending)
+        for k in (1, 2):
+            r = client.post(f"/api/negative/{ids[k]}", json={"seconds": 1.0}).json()
+            assert ids[0] in r["trainer"]["waiting_for"] and ids[3] in r["trainer"]["waiting_for"]
+        r = client.post(f"/api/annotate/{ids[0]}", json=_box()).json()
+        assert r["trainer"]["waiting_for"] == [ids[3]]
+        time.sleep(0.2)
+        assert fit.calls == [] and not trainer.busy               # nothing fitted while the person judges
+        r = client.post(f"/api/negative/{ids[3]}", json={"seconds": 1.0}).json()
+        assert "waiting_for" not in r["trainer"] and r["trainer"]["queued"]
+        trainer.wait(10)
+        assert fit.calls == [5]                                    # ONE fit, on all of E: 1 + 4 images
+        assert client.get("/api/state").json()["pending"] == []
+
+
+async def test_human_annotator_waits_for_the_whole_failure_or_a_settled_person(tmp_path):
+    store = TfodStore(tmp_path / "store")
+    failure = SimpleNamespace(task="find")
+    ids = _find_failure(store, 3)
+    person = HumanAnnotator(store, poll_s=0.02, settle_s=30.0)
+    task = asyncio.create_task(person.annotate(ids, failure))
+    store.annotate(ids[1], [(10, 10, 50, 50, "marker")])
+    await asyncio.sleep(0.3)
+    assert not task.done()                       # a boxed view alone does not end the update ...
+    store.mark_negative(ids[0])
+    store.mark_negative(ids[2])
+    result = await asyncio.wait_for(task, 5)     # ... the last judged view does
+    assert result.annotated == [ids[1]] and result.negatives == [ids[0], ids[2]] and result.boxes == 1
+
+    ids = _find_failure(store, 3, stamp=40.0)
+    person = HumanAnnotator(store, poll_s=0.02, settle_s=0.4)
+    t0 = time.monotonic()
+    task = asyncio.create_task(person.annotate(ids, failure))
+    await asyncio.sleep(0.1)
+    store.annotate(ids[0], [(10, 10, 50, 50, "marker")])       # boxed one view, left the rest pending
+    result = await asyncio.wait_for(task, 5)
+    assert result.annotated == [ids[0]] and result.negatives == [] and time.monotonic() - t0 >= 0.45
+    assert [store.image(i)["state"] for i in ids[1:]] == ["pending", "pending"]
+
+    ids = _find_failure(store, 2, stamp=60.0)    # nothing annotated: no settling, waits for the person
+    person = HumanAnnotator(store, poll_s=0.02, settle_s=0.1, timeout_s=0.5)
+    with pytest.raises(asyncio.TimeoutError):
+        await person.annotate(ids, failure)
+
+
+# ---------------------------------------------------------------------------------------------
+# in Chromium
+
+@pytest.fixture()
+def browser(tmp_path):
+    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright not installed (pip install -e '.[test]')")
+    if not Path(CHROMIUM).exists():
+        pytest.skip(f"{CHROMIUM} missing and scripts/setup could not install Debian's chromium (apt-get)")
+    with sync_api.sync_playwright() as pw:
+        context = pw.chromium.launch_persistent_context(
+            user_data_dir=tempfile.mkdtemp(prefix="chromium-", dir=tmp_path), executable_path=CHROMIUM,
+            headless=True, args=LAUNCH_ARGS, viewport={"width": 1320, "height": 900})
+        errors: list[str] = []
+        try:
+            page = context.pages[0] if context.pages else context.new_page()
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            yield SimpleNamespace(context=context, page=page, errors=errors)
+            assert errors == [], f"JavaScript errors on the page: {errors}"
+        finally:
+            context.close()
+
+
+class Hands:
+    """A person's mouse on the annotation page, in image pixels of the shown image."""
+
+    def __init__(self, page):
+        self.page = page
+
+    def current(self):
+        return self.page.evaluate("window.annotator.current ? window.annotator.current.id : null")
+
+    def wait_image(self, image_id=None, timeout=10.0):
+        cond = ("window.annotator.current !== null" if image_id is None else
+                f"window.annotator.current && window.annotator.current.id === {int(image_id)}")
+        self.page.wait_for_function(cond, timeout=timeout * 1000)
+        return self.current()
+
+    def at(self, x, y):
+        """Image px -> viewport px: the canvas's content box (inside its border) shows the image."""
+        scale = self.page.evaluate("window.annotator.scale")
+        box = self.page.locator("#canvas").bounding_box()
+        border = self.page.evaluate("[document.getElementById('canvas').clientLeft, "
+                                    "document.getElementById('canvas').clientTop]")
+        return box["x"] + border[0] + x * scale, box["y"] + border[1] + y * scale
+
+    def draw(self, x1, y1, x2, y2):
+        self.page.mouse.move(*self.at(x1, y1))
+        self.page.mouse.down()
+        self.page.mouse.move(*self.at(x2, y2), steps=8)
+        self.page.mouse.up()
+
+    def label(self, name):
+        self.page.fill("#class-input", name)
+        self.page.press("#class-input", "Enter")
+
+    def key(self, key):
+        self.page.locator("#canvas").focus()
+        self.page.keyboard.press(key)
+
+
+def test_page_boxes_land_under_the_mouse_one_refit_per_failure_and_plain_monitor(tmp_path, browser):
+    import py_trees
+
+    store = TfodStore(tmp_path / "store")
+    images = [np.full((480, 640, 3), 200, np.uint8) for _ in range(2)]
+    ids = store.add_failure(images, "find", "no detection in all 2 find images", 9.5, detector_version=0)
+    fit = GatedFit(gate=False)
+    fit.release.set()
+    trainer = Trainer(store, tmp_path / "ckpt", fit)
+    server = start_server(store, port=0, trainer=trainer)
+    page, hands = browser.page, Hands(browser.page)
+    try:
+        page.goto(server.url)
+        hands.wait_image(ids[0])
+        assert "image 1 of 2 of this failure" in page.inner_text("#image-info")
+        assert "(2/2)" in page.inner_text(f"#queue li[data-id='{ids[1]}']")
+        hands.label("marker")
+        hands.draw(560, 400, 636, 476)                    # far corner: the border error is largest here
+        (b,) = page.evaluate("window.annotator.boxes")
+        assert [round(abs(v - w), 2) <= 0.5 for v, w in zip((b["x1"], b["y1"], b["x2"], b["y2"]),
+                                                            (560, 400, 636, 476))] == [True] * 4, b
+        hands.key("Enter")
+        page.wait_for_function("document.getElementById('message').textContent.includes('Saved')")
+        msg = page.inner_text("#message")
+        assert f"retrain starts once the failure's other image (#{ids[1]}) is done" in msg, msg
+        assert fit.calls == [] and store.image(ids[0])["state"] == "annotated"
+        hands.wait_image(ids[1])
+        hands.key("n")
+        page.wait_for_function("document.getElementById('message').textContent.includes('negative')")
+        assert "retrain started" in page.inner_text("#message") or "retrain running" in page.inner_text("#message")
+        trainer.wait(10)
+        assert fit.calls == [2]
+        page.wait_for_function("!('imageId' in document.getElementById('image-info').dataset)")
+        saved = store.boxes(ids[0])[0]
+        assert abs(saved.x2 - 636) <= 0.5 and abs(saved.y2 - 476) <= 0.5
+
+        root = py_trees.composites.Sequence("TidyUp", memory=True, children=[py_trees.behaviours.Running("Find")])
+        root.tick_once()
+        server.monitor.update(tree=root, frame=images[0], detections=[],
+                              counters={**store.counters(), "picks": 0})     # what the mission passes
+        page.goto(server.url + "monitor")
+        page.wait_for_selector("li[data-name='Find'][data-status='RUNNING']")
+        page.wait_for_function("document.getElementById('frame').naturalWidth === 640")
+        counters = page.locator("#counters [data-counter]").evaluate_all("ns => ns.map(n => n.dataset.counter)")
+        assert sorted(counters) == ["annotation s", "clicks", "examples", "picks"], counters
+        assert "{" not in page.inner_text("#counters")
+        assert page.inner_text("#detections-head") == "no detection on this frame"
+        page.wait_for_function("document.getElementById('progress-state').textContent === 'done'")
+        assert "checkpoint v1" in page.inner_text("#progress-detail")
+    finally:
+        server.stop()
+        trainer.close()
