@@ -80,6 +80,7 @@ find:
   sentry_period_s: 10.0
   pose: find_floor          # named pose of the first sweep image
   yaw_step_rad: 0.7853981633974483   # base turn between sweep images (8 x 45 deg looks all around)
+  home_tolerance_m: 0.05    # pose 0 first drives the base back to the mission's first position when further than this
 
 servo:
   discontinuity_px: 150.0   # failure: ||s - s_{t-1}||_1 above this
@@ -89,6 +90,7 @@ servo:
   s_star: [320.5, 240.5]    # desired box centre (px)
   max_steps: 400
   stall_steps: 60           # give up (no example) when ||e|| has not shrunk by 10 % for this many steps
+  hold_when_missing: true   # a step without detection keeps s_{t-1} (paper) and holds the camera still (no run-away on a stale e)
 
 vs_learning:
   alpha: 0.5
@@ -132,6 +134,8 @@ place:
   person_label: person
   tolerance_px: 10.0        # servo the bin under the gripper to this before releasing
   max_attempts: 3
+  hidden_steps: 3           # the target gone this many frames right next to the gripper = hidden by the held object:
+                            # finish the last few cm open loop (pinhole at the depth guess), then release
 
 mission:
   max_attempts: 3           # passes in a row without a TFOD update before an object is skipped

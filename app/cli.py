@@ -58,6 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--report", default=None, help="write the mission report JSON here")
         p.add_argument("--store", default=None, help="TFOD store folder (config tfod.store_dir)")
         p.add_argument("--max-seconds", type=float, default=None, help="stop after this much wall time")
+        p.add_argument("--record", default=None, metavar="DIR",
+                       help="save hand-camera frames with their detections here (about 1 per second)")
         p.set_defaults(handler=f"run {name}")
 
     swap = sub.add_parser("swap", help="hot-swap a subtree of the running mission").add_subparsers(

@@ -145,6 +145,7 @@ class Find(_Section):
     sentry_period_s: float = Field(10.0, gt=0)
     pose: str = "find_floor"                           # named pose of the first sweep image
     yaw_step_rad: float = Field(math.pi / 4, gt=0)     # base turn between sweep images (8 x 45 deg = all around)
+    home_tolerance_m: float = Field(0.05, gt=0)        # pose 0 drives back to the first base position beyond this
 
 
 class Servo(_Section):
@@ -155,6 +156,7 @@ class Servo(_Section):
     s_star: tuple[float, float] = (320.5, 240.5)
     max_steps: int = Field(400, ge=1)
     stall_steps: int = Field(60, ge=1)                 # give up (no example) when ||e|| stops shrinking this long
+    hold_when_missing: bool = True                     # no detection this step: s_{t-1} is kept, the camera waits
 
 
 class VsLearning(_Section):
@@ -190,6 +192,7 @@ class Place(_Section):
     person_label: str = "person"
     tolerance_px: float = Field(10.0, gt=0)            # servo the bin under the gripper to this before release
     max_attempts: int = Field(3, ge=1)
+    hidden_steps: int = Field(3, ge=1)                 # target gone this long next to the gripper: hidden by the held object
 
 
 class Mission(_Section):

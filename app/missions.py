@@ -226,10 +226,18 @@ async def run_mission(args, cfg, mission: str) -> int:
         else:
             perception = Perception(detector)
         original_detect = perception.detect
+        recorder = None
+        if getattr(args, "record", None):
+            from app.recorder import FrameRecorder
+            recorder = FrameRecorder(args.record)
 
         async def detect_and_remember(frame, labels=None):
             annotator.remember(frame)
-            return await original_detect(frame, labels)
+            dets = await original_detect(frame, labels)
+            if recorder is not None and runner is not None:
+                tip = runner.root.tip()
+                recorder.record(frame, perception.latest[1], tip.name if tip else None)
+            return dets
         perception.detect = detect_and_remember
 
         async def refit() -> tuple[int, float]:

@@ -20,6 +20,9 @@ from behaviours.failure import TaskAborted, TaskFailure
 
 log = logging.getLogger(__name__)
 
+# Raised by a leaf, these are defects in the code, not outcomes of the task: they stop the mission.
+PROGRAMMING_ERRORS = (AttributeError, TypeError, NameError, ImportError, AssertionError)
+
 
 class AsyncTask(py_trees.behaviour.Behaviour):
     """Base leaf: subclasses implement `async run()` (return normally = SUCCESS)."""
@@ -74,6 +77,9 @@ class AsyncTask(py_trees.behaviour.Behaviour):
         elif isinstance(exc, TaskAborted):
             self.error = exc
             log.info("%s: %s", self.name, exc)
+        elif isinstance(exc, PROGRAMMING_ERRORS):
+            # a bug is not a task failure: retrying from Find would hide it behind "scene clear"
+            raise RuntimeError(f"{self.name}: {type(exc).__name__}: {exc}") from exc
         else:
             self.error = exc
             log.error("%s: %s: %s", self.name, type(exc).__name__, exc, exc_info=exc)

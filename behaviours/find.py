@@ -46,14 +46,19 @@ class Find(AsyncTask):
         return [c for c in classes if not is_placement_label(c, cfg.place) and c not in skip]
 
     async def move_to_sweep_pose(self, i: int) -> None:
-        """Pose i: the find arm pose with the base turned i steps from the mission's first heading
-        (odometry), so every sweep looks in the same n directions."""
+        """Pose i: the find arm pose at the mission's first base position, the base turned i steps
+        from its first heading (odometry), so every sweep looks from the same n kinematic poses.
+        Going back to that position first also frees a base that the last task left pressed
+        against something (e.g. the bin it just placed into)."""
         cfg = self.cfg.find
+        home = self.services.extra.setdefault("home_pose", np.asarray(self.driver.base_pose(), dtype=float))
         if i == 0:
             await self.driver.go_to_pose(cfg.pose)
+            back = np.linalg.inv(np.asarray(self.driver.base_pose(), dtype=float)) @ home   # home in the base frame
+            if float(np.hypot(back[0, 3], back[1, 3])) > cfg.home_tolerance_m:
+                await self.driver.move_base_relative(float(back[0, 3]), float(back[1, 3]), 0.0)
         yaw = base_yaw(self.driver.base_pose())
-        home = self.services.extra.setdefault("home_yaw", yaw)
-        turn = wrap_angle(home + i * cfg.yaw_step_rad - yaw)
+        turn = wrap_angle(base_yaw(home) + i * cfg.yaw_step_rad - yaw)
         if abs(turn) > 0.01:
             await self.driver.move_base_relative(0.0, 0.0, turn)
 

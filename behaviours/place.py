@@ -7,7 +7,10 @@ Variants (hot-swappable at run time, app/hot_swap.py):
   matches the held object's label (cup_red -> bin_red); `person`: the `person` label.
 The placement Find's failure criterion is TFOD's Place example (bins are learned like objects).
 After the target is found the robot servos it under the gripper (done at place.tolerance_px, or as
-soon as the gripper is over the inner half of the target's box) and opens the gripper.
+soon as the gripper is over the inner half of the target's box) and opens the gripper. Arriving under
+the gripper, the target passes behind the held object (the hand camera looks past the fingers): when
+it vanishes within one box size of the gripper pixel, the last few cm are moved open loop from its
+last box (pinhole at the rim-depth guess) instead of counting as a detection failure.
 """
 from __future__ import annotations
 
@@ -18,11 +21,12 @@ import py_trees
 
 from behaviours import keys
 from behaviours.async_task import AsyncTask
-from behaviours.failure import TaskAborted
+from behaviours.failure import TaskAborted, TaskFailure
 from behaviours.find import Find
 from behaviours.grasp import grasp_offset_in_camera, gripper_pixel
 from behaviours.placement_labels import VARIANTS
 from behaviours.servo import servo_to
+from behaviours.target import box_centre
 from behaviours.tfod import TfodOnFailure
 
 log = logging.getLogger(__name__)
@@ -47,8 +51,37 @@ class GoToPlacement(AsyncTask):
             mx, my = (x2 - x1) / 4.0, (y2 - y1) / 4.0
             return x1 + mx <= s_drop[0] <= x2 - mx and y1 + my <= s_drop[1] <= y2 - my
 
-        await servo_to(self, placement.label, s_drop, cfg.place.tolerance_px, "place", start=placement.centre,
-                       done_when=over_target)
+        last: dict = {}
+
+        def remember(frame, box) -> None:
+            if box is not None:
+                last["box"], last["pose"] = box, frame.camera_pose
+
+        try:
+            await servo_to(self, placement.label, s_drop, cfg.place.tolerance_px, "place", start=placement.centre,
+                           done_when=over_target, on_detection=remember, max_missing=cfg.place.hidden_steps)
+        except TaskFailure:
+            box = last.get("box")
+            if box is None or not hidden_by_held_object(box, s_drop):
+                raise
+            made = await self.driver.move_camera_by(final_approach(box, s_drop, depth_guess, cfg.robot.hand_camera))
+            log.info("%s: %s hidden under the held object %.0f px from the gripper: moved the last %.2f m open loop",
+                     self.name, placement.label, float(np.linalg.norm(box_centre(box) - s_drop)),
+                     float(np.linalg.norm(made[:2])))
+
+
+def hidden_by_held_object(box, s_drop) -> bool:
+    """The target vanished while its box reached the gripper pixel (its centre within one box size
+    of it): the object in the gripper, right in front of the camera there, now covers it."""
+    x1, y1, x2, y2 = box
+    return float(np.linalg.norm(box_centre(box) - s_drop)) <= max(x2 - x1, y2 - y1)
+
+
+def final_approach(box, s_drop, depth_m: float, cam) -> np.ndarray:
+    """Camera displacement that brings the last-seen box centre under the gripper (pinhole at
+    `depth_m`: a camera move of +dx shifts the image by -f dx / Z)."""
+    e = box_centre(box) - np.asarray(s_drop, dtype=float)
+    return np.array([e[0] * depth_m / cam.fx, e[1] * depth_m / cam.fy, 0.0, 0.0, 0.0, 0.0])
 
 
 class Release(AsyncTask):

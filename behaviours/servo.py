@@ -72,7 +72,12 @@ async def servo_to(leaf: AsyncTask, label: str, s_star, tolerance_px: float, tas
             await driver.stop()
             raise TaskAborted(task, f"{label}: no progress for {cfg.servo.stall_steps} steps at "
                                     f"||e|| = {norm:.0f} px (the camera cannot get there)")
+        if obs.box is None and cfg.servo.hold_when_missing:
+            await driver.stop()          # s_{t-1} is reused, but moving on a stale error runs away
+            continue
         v = control(lplus, e)
+        log.debug("%s: %s step %d: e = %s px, box %s, missing %d", leaf.name, label, _step, np.round(e, 1).tolist(),
+                  obs.box and [round(b) for b in obs.box], obs.missing_steps)
         if _step % 50 == 49:
             log.info("%s: %s step %d: e = %s px, box %s, v = %s", leaf.name, label, _step + 1,
                      np.round(e, 1).tolist(), obs.box and [round(b) for b in obs.box], np.round(v[:3], 3).tolist())
