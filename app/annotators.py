@@ -144,7 +144,7 @@ class HumanAnnotator(Annotator):
     of those started another refit.)
     """
 
-    def __init__(self, store, poll_s: float = 0.5, timeout_s: float | None = None, settle_s: float = 20.0):
+    def __init__(self, store, poll_s: float = 0.5, timeout_s: float | None = None, settle_s: float = 60.0):
         self.store = store
         self.poll_s = poll_s
         self.timeout_s = timeout_s

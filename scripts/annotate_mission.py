@@ -60,9 +60,12 @@ class PagePerson:
         return None if v is None else int(v)
 
     def at(self, x: float, y: float) -> tuple[float, float]:
+        """Image px -> viewport px: the image fills the canvas's content box, inside its border."""
         scale = self.page.evaluate("window.annotator.scale")
         box = self.page.locator("#canvas").bounding_box()
-        return box["x"] + x * scale, box["y"] + y * scale
+        left, top = self.page.evaluate("[document.getElementById('canvas').clientLeft, "
+                                       "document.getElementById('canvas').clientTop]")
+        return box["x"] + left + x * scale, box["y"] + top + y * scale
 
     def state(self) -> dict:
         s = self.page.evaluate("""async () => {

@@ -231,3 +231,178 @@ def test_page_boxes_land_under_the_mouse_one_refit_per_failure_and_plain_monitor
     finally:
         server.stop()
         trainer.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# slow: a whole mission, annotated in the browser
+
+
+class GroundTruthCache:
+    """Test-side ground truth of the hand frames, as the oracle annotator keeps it.
+
+    The simulator keeps the ground truth of its last few seconds of frames only, and a Find
+    failure's first view is older than that by the time it reaches the queue. So, like the oracle
+    that remembers every frame the detector sees, this polls the latest hand frame's boxes
+    (drivers/sim_services.py) and answers for a failure image's stamp from the nearest sample
+    while the camera held still. Test code only: the mission never sees any of it.
+    """
+
+    def __init__(self, sim, period_s: float = 0.05):
+        import threading
+
+        self.sim, self.period_s = sim, period_s
+        self.frames: dict[float, list] = {}
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        while not self._stop.wait(self.period_s):
+            try:
+                fb = self.sim.boxes(None, "hand")
+            except Exception:
+                continue
+            with self._lock:
+                self.frames.setdefault(round(fb.stamp, 6), list(fb.boxes))
+
+    def at(self, stamp: float, tolerance_s: float = 0.3) -> list | None:
+        try:                                       # still in the simulator's own history: exact
+            return list(self.sim.boxes(stamp, "hand").boxes)
+        except Exception:
+            pass
+        with self._lock:
+            if not self.frames:
+                return None
+            near = min(self.frames, key=lambda s: abs(s - stamp))
+            return self.frames[near] if abs(near - stamp) <= tolerance_s else None
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(5)
+
+
+def _mission_command(tmp_path: Path, port: int, max_seconds: int) -> list[str]:
+    sets = ["mission.sim_mode=lockstep", "mission.sim_keep_targets=1", "mission.fit_recipe=fast",
+            "find.n_poses=4", "vs_learning.max_updates=8", "robot.frame_timeout_s=15",
+            f"mission.lplus_file={tmp_path / 'lplus.npy'}", f"mission.swap_file={tmp_path / 'swap.json'}",
+            f"annotation.port={port}"]
+    return [sys.executable, "-m", "app.cli", *sum((["--set", s] for s in sets), []), "run", "tidy-up",
+            "--scene", "vosvs", "--seed", "1", "--annotator", "web", "--store", str(tmp_path / "store"),
+            "--report", str(tmp_path / "report.json"), "--max-seconds", str(max_seconds)]
+
+
+@pytest.mark.slow
+def test_tidy_up_mission_annotated_by_a_person_in_chromium(tmp_path, browser):
+    """`clickbot run tidy-up --annotator web` (vosvs seed 1: one apple on the floor, 4 Find views)
+    with every failure answered on the page: the boxes a person would draw come from the
+    simulator's ground truth (GroundTruthCache, test code only), drawn with the mouse, labelled by
+    typing, submitted with Enter; views without a task object are marked negative with `n`."""
+    import re
+    import threading
+
+    from app.annotators import OracleAnnotator
+    from app.config import load_config
+    from drivers.sim_services import SimServices
+    from sim_driver.process import free_port
+
+    cfg = load_config()
+    port = free_port()
+    proc = subprocess.Popen(_mission_command(tmp_path, port, max_seconds=420), cwd=ROOT, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    lines: list[str] = []
+    threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True).start()
+    threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True).start()
+    page, hands = browser.page, Hands(browser.page)
+    sim = truth = None
+    judge = None
+    seen: list[dict] = []                   # queue items as the page showed them
+    drawn: dict[int, list] = {}             # image id -> boxes drawn (x1, y1, x2, y2, label)
+    negatives: list[int] = []
+    try:
+        deadline = time.monotonic() + 120
+        endpoint = None
+        while endpoint is None:             # the mission starts its own simulator on a free port
+            assert proc.poll() is None, "".join(lines)[-3000:]
+            assert time.monotonic() < deadline, "mission did not start its simulator"
+            m = re.search(r"started the simulator \(.*\) on (tcp/\S+)", "".join(lines))
+            endpoint = m.group(1) if m else None
+            time.sleep(0.2)
+        sim = SimServices(cfg, endpoint=endpoint)
+        truth = GroundTruthCache(sim)
+        judge = OracleAnnotator(None, sim, cfg)          # only its rule for which boxes are task objects
+        while True:
+            try:
+                page.goto(f"http://127.0.0.1:{port}/")
+                break
+            except Exception:
+                assert proc.poll() is None, "".join(lines)[-3000:]
+                time.sleep(1)
+
+        while proc.poll() is None:
+            try:
+                hands.wait_image(timeout=2)
+            except Exception:
+                continue
+            item = page.evaluate("window.annotator.current")
+            if item["id"] in drawn or item["id"] in negatives:
+                time.sleep(0.2)
+                continue
+            seen.append(item)
+            stamps = item["extra"].get("stamps") or [item["stamp"]]
+            stamp = stamps[item["failure"]["index"] - 1] if len(stamps) == item["failure"]["count"] else item["stamp"]
+            gt = truth.at(stamp)
+            assert gt is not None, f"no ground truth near stamp {stamp} for image {item['id']}"
+            boxes = judge._task_boxes(gt, item["task"])
+            if not boxes:
+                hands.key("n")
+                negatives.append(item["id"])
+            else:
+                for x1, y1, x2, y2, label in boxes:
+                    hands.label(label)
+                    hands.draw(x1, y1, x2, y2)
+                on_page = page.evaluate("window.annotator.boxes")
+                assert [b["label"] for b in on_page] == [b[4] for b in boxes]
+                hands.key("Enter")
+                drawn[item["id"]] = boxes
+            page.wait_for_function(f"!window.annotator.current || window.annotator.current.id !== {item['id']}",
+                                   timeout=10000)
+        out = "".join(lines)
+        assert proc.returncode == 0, out[-4000:]
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGINT)           # Ctrl-C: the mission stops the robot, writes its report
+            try:
+                proc.wait(60)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+        if truth is not None:
+            truth.close()
+        if sim is not None:
+            sim.close()
+
+    store = TfodStore(tmp_path / "store")
+    report = json.loads((tmp_path / "report.json").read_text())
+    summary = {k: report.get(k) for k in ("objects", "updates", "clicks", "stopped", "wall_seconds", "detector_fits")}
+    first = seen[0]                                      # the queue item came from the mission's first failure
+    assert first["task"] == "find" and first["reason"].startswith("no detection") and first["detector_version"] == 0
+    update = report["updates"][0]
+    assert first["id"] in update["image_ids"] and update["task"] == first["task"] and update["reason"] == first["reason"]
+    assert drawn, f"no task object in any failure image: {seen}"
+    for image_id, boxes in drawn.items():                # the store holds what was drawn, to the pixel
+        saved = store.boxes(image_id)
+        assert [b.label for b in saved] == [b[4] for b in boxes]
+        for s, b in zip(saved, boxes):
+            assert max(abs(s.x1 - b[0]), abs(s.y1 - b[1]), abs(s.x2 - b[2]), abs(s.y2 - b[3])) <= 1.0, (s, b)
+        assert store.image(image_id)["state"] == "annotated" and all(x.seconds and x.seconds > 0 for x in saved)
+    assert all(store.image(i)["state"] == "negative" for i in negatives)
+    refits = [u for u in report["updates"] if u["refitted"]]
+    assert refits and refits[0]["detector_version"] >= 1, summary            # a refit ran, the mission took it
+    assert report["detector_fits"] and report["detector_fits"][0]["version"] == 1
+    assert max(i["detector_version"] for i in seen) >= 1 or len(report["updates"]) == 1, summary
+    # one refit per update: the person judged a failure image by image, the trainer fitted once
+    assert len(report["detector_fits"]) <= len(refits) + 1, summary
+    n_boxes = sum(len(b) for b in drawn.values())
+    assert report["clicks"] == n_boxes == store.counters()["clicks"], summary
+    assert report["annotation_seconds"] == pytest.approx(store.counters()["annotation_seconds"])
+    assert report["annotator"] == "web" and store.verify() == []
