@@ -215,6 +215,16 @@ def test_page_boxes_land_under_the_mouse_one_refit_per_failure_and_plain_monitor
         saved = store.boxes(ids[0])[0]
         assert abs(saved.x2 - 636) <= 0.5 and abs(saved.y2 - 476) <= 0.5
 
+        # an image judged elsewhere (another page) leaves this page instead of taking boxes meant for it
+        more = store.add_failure(images, "servo", "lost the object for 20 steps", 20.0, detector_version=1)
+        hands.wait_image(more[0])
+        hands.draw(100, 100, 200, 200)                     # the person starts on it ...
+        store.mark_negative(more[0])                       # ... while someone else judges it
+        hands.wait_image(more[1], timeout=5)
+        assert "no longer pending" in page.inner_text("#message") and page.evaluate("window.annotator.boxes") == []
+        store.mark_negative(more[1])
+        trainer.wait(10)
+
         root = py_trees.composites.Sequence("TidyUp", memory=True, children=[py_trees.behaviours.Running("Find")])
         root.tick_once()
         server.monitor.update(tree=root, frame=images[0], detections=[],
@@ -227,7 +237,7 @@ def test_page_boxes_land_under_the_mouse_one_refit_per_failure_and_plain_monitor
         assert "{" not in page.inner_text("#counters")
         assert page.inner_text("#detections-head") == "no detection on this frame"
         page.wait_for_function("document.getElementById('progress-state').textContent === 'done'")
-        assert "checkpoint v1" in page.inner_text("#progress-detail")
+        assert "checkpoint v" in page.inner_text("#progress-detail")
     finally:
         server.stop()
         trainer.close()
@@ -359,6 +369,7 @@ def test_tidy_up_mission_annotated_by_a_person_in_chromium(tmp_path, browser):
                 negatives.append(item["id"])
             else:
                 for x1, y1, x2, y2, label in boxes:
+                    hands.key("Escape")          # deselect: a typed class applies to the selected box
                     hands.label(label)
                     hands.draw(x1, y1, x2, y2)
                 on_page = page.evaluate("window.annotator.boxes")

@@ -72,6 +72,12 @@ async function refresh() {
     view.queue = s.pending;
     view.classes = s.classes;
     view.allowNew = s.allow_new_classes;
+    if (view.current && !view.busy && !view.queue.some((q) => q.id === view.current.id)) {
+      // judged elsewhere (another page, an import) or a different store behind a restarted server:
+      // its boxes would be refused or land on the wrong image
+      setMessage("Image #" + view.current.id + " is no longer pending (handled elsewhere); showing the next one");
+      view.current = null; view.img = null; view.boxes = []; view.sel = -1; view.drag = null;
+    }
     renderQueue();
     renderClasses();
     renderTrainer(s.trainer);
