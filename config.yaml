@@ -146,4 +146,5 @@ mission:
   sim_mode: realtime        # the simulator a mission starts runs in real time, like the robot
   fit_recipe: full          # detector recipe per TFOD update: full (detector section) | fast (CI-sized missions)
   sim_keep_targets: 0       # sim only: keep this many task objects, move the rest away (0 = all; CI-sized runs)
+  sim_keep_labels: []       # sim only: keep just these task objects, e.g. [domino] (focused runs)
   detector: learned         # learned (TFOD) | oracle (sim ground-truth boxes: benchmark ablation of detection)

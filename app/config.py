@@ -204,6 +204,7 @@ class Mission(_Section):
     sim_mode: Literal["lockstep", "realtime"] = "realtime"   # the simulator a mission starts runs like the robot
     fit_recipe: Literal["full", "fast"] = "full"       # detector recipe per TFOD update; fast = CI-sized missions
     sim_keep_targets: int = Field(0, ge=0)             # sim only: keep this many task objects (0 = all), for CI
+    sim_keep_labels: list[str] = []                    # sim only: keep just these task objects (focused runs)
     detector: Literal["learned", "oracle"] = "learned"  # oracle: sim ground-truth boxes (benchmark ablation only)
 
 

@@ -200,9 +200,9 @@ async def run_mission(args, cfg, mission: str) -> int:
             from drivers.sim_services import SimServices
             sim = SimServices(cfg, endpoint=getattr(driver, "endpoint", None))
             scorer = MissionScorer(sim, cfg)
-            if cfg.mission.sim_keep_targets:
+            if cfg.mission.sim_keep_targets or cfg.mission.sim_keep_labels:
                 from app.bench.mission_score import prune_scene
-                scene_objects = prune_scene(sim, cfg.mission.sim_keep_targets)
+                scene_objects = prune_scene(sim, cfg.mission.sim_keep_targets, cfg.mission.sim_keep_labels)
             else:
                 scene_objects = [o.label for o in sim.object_poses().objects if o.kind in ("object", "cup")]
         if args.annotator == "oracle":

@@ -71,6 +71,7 @@ class ObjectPose:
     position: tuple[float, float, float]
     quaternion: tuple[float, float, float, float]   # x, y, z, w
     size: tuple[float, float, float]
+    aabb: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None   # world min, max corners
 
 
 @dataclass(frozen=True)
@@ -111,7 +112,8 @@ class StepResult:
 def _object(d: dict) -> ObjectPose:
     return ObjectPose(id=int(d["id"]), label=str(d["label"]), kind=str(d.get("kind", "object")),
                       set=str(d.get("set", "")), position=tuple(map(float, d["position"])),
-                      quaternion=tuple(map(float, d["quaternion"])), size=tuple(map(float, d.get("size", (0, 0, 0)))))
+                      quaternion=tuple(map(float, d["quaternion"])), size=tuple(map(float, d.get("size", (0, 0, 0)))),
+                      aabb=tuple(tuple(map(float, c)) for c in d["aabb"]) if "aabb" in d else None)
 
 
 class SimServices:

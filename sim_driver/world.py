@@ -192,10 +192,11 @@ class SimWorld:
         out = []
         for b, o in self._objects.items():
             pos, orn = pb.getBasePositionAndOrientation(b, physicsClientId=self.cid)
+            lo, hi = pb.getAABB(b, physicsClientId=self.cid)
             out.append({"id": b, "label": o.label, "kind": o.kind, "set": o.set,
                         "role": self.scene.roles.get(b, ""),
                         "position": [round(v, 5) for v in pos], "quaternion": [round(v, 6) for v in orn],
-                        "size": o.size})
+                        "size": o.size, "aabb": [[round(v, 5) for v in lo], [round(v, 5) for v in hi]]})
         return out
 
     def object_poses(self) -> dict:

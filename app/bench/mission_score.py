@@ -57,6 +57,8 @@ class MissionScorer:
                     c = np.array([(b.box[0] + b.box[2]) / 2, (b.box[1] + b.box[3]) / 2])
                     if np.linalg.norm(c - s_star) <= 2 * self.cfg.servo.tolerance_depth_px:
                         rec["servoed"] = True
+        elif stage == "depth":
+            rec["depth_true_m"] = self._camera_to_top(label)
         elif stage == "closed":
             ids, supports, _ = self._ids(label)
             c = self.sim.contacts()
@@ -65,6 +67,7 @@ class MissionScorer:
             rec["depth"] = rec["depth"] or (on_object and not hit_support)
             rec["closed_on_object"] = on_object
             rec["hit_support"] = hit_support
+            rec["closed_offset_m"] = self._grasp_offset(label)
         elif stage == "grasped":
             ids, _, _ = self._ids(label)
             rec["grasped"] = rec["grasped"] or self.sim.contacts().held in ids
@@ -79,6 +82,33 @@ class MissionScorer:
                         if dx <= b.size[0] / 2 and dy <= b.size[1] / 2:
                             rec["placed"] = True
 
+    def _camera_to_top(self, label: str) -> float | None:
+        """Distance from the hand camera to the object's top along the optical axis (what Depth estimates)."""
+        from drivers import kinematics
+        poses = self.sim.object_poses()
+        obj = next((o for o in poses.objects if o.label == label and o.kind != "support"), None)
+        if obj is None:
+            return None
+        cam = kinematics.link_pose("hand_camera_frame", poses.joints, _base_matrix(poses.base))
+        lo, hi = np.asarray(obj.aabb[0]), np.asarray(obj.aabb[1])
+        top = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, hi[2]])
+        return round(float((top - cam[:3, 3]) @ cam[:3, 2]), 4)
+
+    def _grasp_offset(self, label: str) -> list[float] | None:
+        """Where the closing fingers were relative to the object (diagnosis of a miss): the object's
+        centre minus the grasp centre in the world frame, and the object's top minus the fingertips' z."""
+        from drivers import kinematics
+        poses = self.sim.object_poses()
+        obj = next((o for o in poses.objects if o.label == label and o.kind != "support"), None)
+        if obj is None:
+            return None
+        palm = kinematics.link_pose("hand_palm_link", poses.joints, _base_matrix(poses.base))
+        tips = palm[:3, 3] + palm[:3, 2] * kinematics.FINGER_LENGTH        # approach axis = palm z
+        lo, hi = np.asarray(obj.aabb[0]), np.asarray(obj.aabb[1])
+        centre = (lo + hi) / 2
+        return [round(float(centre[0] - tips[0]), 4), round(float(centre[1] - tips[1]), 4),
+                round(float(hi[2] - tips[2]), 4)]
+
     def summary(self) -> dict:
         n = len(self.scores)
         rate = {s: (sum(1 for r in self.scores.values() if r.get(s)) / n if n else None)
@@ -86,15 +116,32 @@ class MissionScorer:
         return {"objects": self.scores, "rates": rate, "errors": self.errors}
 
 
-def prune_scene(sim_services, keep: int) -> list[str]:
-    """CI-sized scenes: move all but the first `keep` task objects far out of the robot's reach.
+def _base_matrix(base_xyyaw) -> np.ndarray:
+    x, y, yaw = base_xyyaw
+    m = np.eye(4)
+    m[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+    m[:2, 3] = (x, y)
+    return m
+
+
+def prune_scene(sim_services, keep: int, labels=()) -> list[str]:
+    """CI-sized or focused scenes: move all task objects but the first `keep` (or, when `labels`
+    are given, all but those labels) far out of the robot's reach.
 
     Returns the labels of the objects left in the scene. Scene setup only; the mission never calls it.
     """
     objects = [o for o in sim_services.object_poses().objects if o.kind in ("object", "cup")]
-    for i, o in enumerate(objects[keep:]):
+    if labels:
+        unknown = set(labels) - {o.label for o in objects}
+        if unknown:
+            raise ValueError(f"mission.sim_keep_labels: {sorted(unknown)} not in the scene "
+                             f"(it has {sorted(o.label for o in objects)})")
+        kept = [o for o in objects if o.label in set(labels)]
+    else:
+        kept = objects[:keep]
+    for i, o in enumerate(o for o in objects if o not in kept):
         sim_services.move_object(o.id, [20.0 + 2.0 * i, 20.0, 0.2])
-    return [o.label for o in objects[:keep]]
+    return [o.label for o in kept]
 
 
 class OracleBoxesDetector:
