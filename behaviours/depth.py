@@ -17,7 +17,7 @@ from behaviours import keys
 from behaviours.async_task import AsyncTask
 from behaviours.failure import TaskAborted
 from behaviours.servo import servo_to
-from models.depth import ActiveDepthEstimator, CannotEstimate, relative_dz
+from models.depth import ActiveDepthEstimator, CannotEstimate
 
 log = logging.getLogger(__name__)
 
@@ -63,8 +63,8 @@ class Depth(AsyncTask):
         await servo_to(self, target.label, cfg.servo.s_star, cfg.servo.tolerance_depth_px, "depth",
                        start=target.centre, extra_twist=[0.0, 0.0, cfg.depth.speed_m_s, 0.0, 0.0, 0.0],
                        on_detection=on_detection, max_missing=cfg.depth.max_missing)
-        log.debug("%s: boxes %s dz %s", self.name, np.round(np.array(estimator._boxes), 1).tolist(),
-                  np.round(relative_dz(estimator._poses), 4).tolist())
+        boxes, dz = estimator.observations()
+        log.debug("%s: boxes %s dz %s", self.name, np.round(boxes, 1).tolist(), np.round(dz, 4).tolist())
         pose = self.driver_camera_pose(last_pose.get("pose"))
         result = estimator.grasp_depth(pose)
         if isinstance(result, CannotEstimate):

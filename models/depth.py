@@ -178,6 +178,10 @@ class ActiveDepthEstimator:
         """True once the latest estimate puts the object within stop_m of the camera."""
         return isinstance(self.latest, DepthEstimate) and self.latest.depth_m <= self.stop_m
 
+    def observations(self) -> tuple[np.ndarray, np.ndarray]:
+        """(boxes (n,4), dz (n,)) added so far, dz relative to the last pose (for logs and diagnosis)."""
+        return np.array(self._boxes).reshape(-1, 4), relative_dz(self._poses) if self._poses else np.zeros(0)
+
     def aggregated_points(self) -> np.ndarray:
         """(k,3) object points, the latest estimate of each travel bin."""
         return np.array([self._bins[k] for k in sorted(self._bins)]).reshape(-1, 3)
