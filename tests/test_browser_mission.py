@@ -298,13 +298,13 @@ def _mission_command(tmp_path: Path, port: int, max_seconds: int) -> list[str]:
             f"mission.lplus_file={tmp_path / 'lplus.npy'}", f"mission.swap_file={tmp_path / 'swap.json'}",
             f"annotation.port={port}"]
     return [sys.executable, "-m", "app.cli", *sum((["--set", s] for s in sets), []), "run", "tidy-up",
-            "--scene", "vosvs", "--seed", "1", "--annotator", "web", "--store", str(tmp_path / "store"),
+            "--scene", "vosvs", "--seed", "2", "--annotator", "web", "--store", str(tmp_path / "store"),
             "--report", str(tmp_path / "report.json"), "--max-seconds", str(max_seconds)]
 
 
 @pytest.mark.slow
 def test_tidy_up_mission_annotated_by_a_person_in_chromium(tmp_path, browser):
-    """`clickbot run tidy-up --annotator web` (vosvs seed 1: one apple on the floor, 4 Find views)
+    """`clickbot run tidy-up --annotator web` (vosvs seed 2: one mug on a 125 mm support, 4 Find views)
     with every failure answered on the page: the boxes a person would draw come from the
     simulator's ground truth (GroundTruthCache, test code only), drawn with the mouse, labelled by
     typing, submitted with Enter; views without a task object are marked negative with `n`."""
