@@ -1,20 +1,22 @@
 """A small learned depth estimator for 10 box observations and camera movements (ODMD format).
 
 Why: Box_LS uses only box *size* and is exact on clean data but fragile under box noise, swapped
-boxes and real detectors. A network also sees the box *centres* (lateral motion makes them move by
-f * dx / z, a strong depth cue for small objects) and learns the noise. It trains only on sequences
-generated with the ODMD recipe (models/depth_synth.py), never on the ODMD files.
+boxes and real detectors. The pinhole fits of models/depth_fit.py also use the box *centres*
+(lateral motion moves them by f dx / z) and respect where the noise is (motion-space GLS for noisy
+camera motion, robust box-space least squares for noisy or swapped boxes); a network on top of
+them sees their estimates, residuals and the raw sequence, and learns which to trust and how the
+depth/size prior of the recipe shifts them. It predicts a log correction to the median of three fits
+(zero output = that median), with lengths divided by the total camera motion (as DBox does). It
+trains only on sequences generated with the ODMD recipe (models/depth_synth.py), never on the ODMD
+files.
 
 `HybridDepth` is the estimator this project uses: when the observations fit the pinhole model
 (Box_LS relative residual below 1e-6) Box_LS is exact and is returned; otherwise the network.
 
-The shipped weights (models/weights/odmd_depth_net.safetensors, 1 MB) come from two commands,
-run on the 2-core box (about 8 + 35 min with the machine shared):
-    python -m models.depth_net --out /tmp/dn1.safetensors --steps 1500 --pool 200000 --seed 0
-    python -m models.depth_net --out /tmp/dn4.safetensors --init /tmp/dn1.safetensors --steps 3000 \
-        --lr 1e-3 --pool 200000 --seed 1 --checkpoint-every 500
-and are its step-2000 checkpoint (/tmp/dn4.step2000.safetensors), picked on the ODMD validation
-sets among the 500-step checkpoints (the run was stopped there for time).
+The shipped weights (models/weights/odmd_depth_net.safetensors) come from one command, run with
+one torch thread at nice 19 on the shared 2-core box:
+    OMP_NUM_THREADS=1 python -m models.depth_net --out /tmp/dn/b.safetensors --steps 12000 \
+        --pool 300000 --seed 1 --checkpoint-every 2000 --refresh 2
 """
 from __future__ import annotations
 
@@ -31,10 +33,10 @@ from torch import nn
 
 from models.depth import (CannotEstimate, DepthEstimate, DepthResult, as_box_array, box_ls_solve,
                           check_observations, fill_missing_boxes)
+from models.depth_fit import CX, CY, fit_boxes, fit_motion
 from models.depth_synth import N_OBS, generate_mixture
 
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "odmd_depth_net.safetensors"
-N_FEATURES = 9 * N_OBS + 2
 RESIDUAL_EXACT = 1e-6
 
 
@@ -53,31 +55,70 @@ def box_ls_batch(boxes: np.ndarray, dz: np.ndarray) -> tuple[np.ndarray, np.ndar
     return x[:, 0], res
 
 
-def features(boxes: np.ndarray, movement: np.ndarray) -> np.ndarray:
-    """(N, N_FEATURES) float32 from (N,10,4) filled boxes and (N,10,3) movements."""
+N_PER_OBS = 11
+N_GLOBAL = 20
+N_FEATURES = N_PER_OBS * N_OBS + N_GLOBAL
+# per-observation features that change sign in the horizontal mirror image: xc - cx and mx / s
+MIRROR_COLUMNS = [i * N_PER_OBS + k for i in range(N_OBS) for k in (0, 4)]
+BOX_NOISE = 0.001        # ODMD's detection noise (normalised box units): residual scale of the box fit
+MOTION_NOISE = 0.01      # ODMD's motion noise (m): residual scale of the motion fit
+
+
+def _geometry(boxes: np.ndarray, movement: np.ndarray) -> dict[str, np.ndarray]:
+    """The pinhole fits (models/depth_fit.py) every feature is built from, batched."""
+    z_ls, res_ls = box_ls_batch(boxes, movement[..., 2])
+    t_mot, r_mot = fit_motion(boxes, movement)
+    t_rob, r_rob = fit_boxes(boxes, movement, iters=6, robust=2 * BOX_NOISE)
+    t_box, _ = fit_boxes(boxes, movement, iters=3)
+    bx = boxes.copy()
+    bx[..., 1] = CY                      # sizes and horizontal centres only (vertical centre ignored)
+    t_bx, _ = fit_boxes(bx, movement, iters=6, robust=2 * BOX_NOISE)
+    zs = np.stack([z_ls, t_mot[:, 0], t_rob[:, 0], t_box[:, 0], t_bx[:, 0]], axis=1)
+    z_ref = np.clip(np.median(zs[:, [1, 2, 4]], axis=1), 0.08, 2.5)
+    return {"zs": zs, "z_ref": z_ref, "res_ls": res_ls, "t_mot": t_mot, "r_mot": r_mot,
+            "t_rob": t_rob, "r_rob": r_rob}
+
+
+def features(boxes: np.ndarray, movement: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(features (N, N_FEATURES) float32, reference depth z_ref (N,)) from (N,10,4) filled boxes
+    and (N,10,3) movements. The network predicts log(z / z_ref); z_ref is the median of three
+    pinhole fits, so an untrained (zero) output is already a good estimator. Lengths are divided
+    by the total camera motion s (as DBox does): the geometry is the same at every scale."""
+    g = _geometry(boxes, movement)
     w = np.clip(boxes[..., 2], 1e-4, None)
     h = np.clip(boxes[..., 3], 1e-4, None)
-    z_ls, res = box_ls_batch(boxes, movement[..., 2])
-    per_obs = [boxes[..., 0] - 0.5, boxes[..., 1] - 0.5, 10 * w, 10 * h,
-               np.log(w / w[:, -1:]), np.log(h / h[:, -1:]),
-               movement[..., 0] * 4, movement[..., 1] * 4, movement[..., 2] * 4]
-    glob = [np.clip(z_ls, -1.0, 3.0), np.log10(res + 1e-9)]
+    s = np.clip(np.linalg.norm(movement[:, 0], axis=1), 0.02, None)
+    per_obs = [boxes[..., 0] - CX, boxes[..., 1] - CY, np.log(w / w[:, -1:]), np.log(h / h[:, -1:]),
+               movement[..., 0] / s[:, None], movement[..., 1] / s[:, None], movement[..., 2] / s[:, None],
+               np.log1p(g["r_rob"] / BOX_NOISE), np.log1p(g["r_mot"] / MOTION_NOISE),
+               np.log(w), np.log(h)]
+    z_ref = g["z_ref"]
+    rel = np.clip(np.log(np.clip(g["zs"], 1e-3, None) / z_ref[:, None]), -2.0, 2.0)
+    ratio = w / h
+    spread = ratio.std(1) / ratio.mean(1)
+    glob = [np.log(s), np.log(z_ref), np.log(z_ref / s), *rel.T, *(g["zs"] <= 0).T.astype(float),
+            np.log10(g["res_ls"] + 1e-12), np.log10(spread + 1e-12),
+            np.log(g["r_rob"].mean(1) / BOX_NOISE + 1e-6), np.log(g["r_mot"].mean(1) / MOTION_NOISE + 1e-6),
+            np.log(np.clip(g["t_mot"][:, 3:5], 1e-3, None)).T[0], np.log(np.clip(g["t_rob"][:, 3:5], 1e-3, None)).T[0],
+            np.log(np.clip(g["t_rob"][:, 4], 1e-3, None))]
     f = np.concatenate([np.stack(per_obs, -1).reshape(len(w), -1), np.stack(glob, -1)], axis=1)
-    return f.astype(np.float32)
+    return np.nan_to_num(f, nan=0.0, posinf=10.0, neginf=-10.0).astype(np.float32), z_ref
 
 
 class DepthNet(nn.Module):
-    """MLP: features -> depth (m), positive via softplus."""
+    """MLP: features -> log(z / z_ref); the last layer starts at zero (output = z_ref)."""
 
-    def __init__(self, width: int = 384) -> None:
+    def __init__(self, width: int = 256) -> None:
         super().__init__()
         self.body = nn.Sequential(nn.Linear(N_FEATURES, width), nn.GELU(), nn.Linear(width, width), nn.GELU(),
-                                  nn.Linear(width, width // 2), nn.GELU(), nn.Linear(width // 2, 1))
+                                  nn.Linear(width, width), nn.GELU(), nn.Linear(width, 1))
+        nn.init.zeros_(self.body[-1].weight)
+        nn.init.zeros_(self.body[-1].bias)
         self.register_buffer("mean", torch.zeros(N_FEATURES))
         self.register_buffer("std", torch.ones(N_FEATURES))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return nn.functional.softplus(self.body((x - self.mean) / self.std)[:, 0]) + 0.02
+        return self.body((x - self.mean) / self.std)[:, 0].clamp(-3.0, 3.0)
 
 
 def resample_to_n(boxes: np.ndarray, movement: np.ndarray, n: int = N_OBS) -> tuple[np.ndarray, np.ndarray]:
@@ -107,20 +148,17 @@ class LearnedDepth:
         self.net.eval()
 
     def predict(self, boxes: np.ndarray, movement: np.ndarray) -> np.ndarray:
-        """Depths (N,) for (N,10,4) boxes (missing filled) and (N,10,3) movements: the mean over
-        the four mirror images (x and/or y flipped in the image and in the motion), which the
-        pinhole geometry leaves unchanged; averaging them reduces the network's variance."""
-        preds = []
+        """Depths (N,) for (N,10,4) boxes (missing filled) and (N,10,3) movements: the geometric
+        mean over the sequence and its horizontal mirror image (x flipped about the principal point
+        in the image and in the motion), which the pinhole geometry leaves unchanged; averaging
+        reduces the network's variance. The fits are mirror-equivariant, so the mirror's features
+        are the same features with the signed horizontal columns negated (no second fit)."""
+        x, z_ref = features(boxes.astype(float), movement.astype(float))
+        mirror = x.copy()
+        mirror[:, MIRROR_COLUMNS] *= -1.0
         with torch.no_grad():
-            for flip_x in (False, True):
-                for flip_y in (False, True):
-                    b, m = boxes.copy(), movement.copy()
-                    if flip_x:
-                        b[..., 0], m[..., 0] = 1.0 - b[..., 0], -m[..., 0]
-                    if flip_y:
-                        b[..., 1], m[..., 1] = 1.0 - b[..., 1], -m[..., 1]
-                    preds.append(self.net(torch.from_numpy(features(b, m))).numpy().astype(float))
-        return np.mean(preds, axis=0)
+            out = self.net(torch.from_numpy(np.concatenate([x, mirror]))).numpy().astype(float)
+        return z_ref * np.exp(0.5 * (out[:len(x)] + out[len(x):]))
 
     def __call__(self, boxes, movement) -> DepthResult:
         boxes, movement = as_box_array(boxes), np.asarray(movement, dtype=float)
@@ -169,45 +207,58 @@ def _save_atomic(state: dict, path: Path, meta: dict) -> None:
     os.replace(tmp, path)
 
 
-def train(out: Path, steps: int, seed: int, batch: int = 1024, width: int = 384, lr: float = 2e-3,
-          pool: int = 400_000, checkpoint_every: int = 0, init: Path | None = None) -> dict:
-    """Train on freshly generated ODMD-recipe data (all perturbations mixed); save safetensors."""
+def _pool(n: int, rng: np.random.Generator, weights: dict[str, float]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(features, z_ref, depth) tensors for n fresh generated sequences."""
+    data = generate_mixture(int(n * 1.01) + 8, rng, weights)
+    valid = (data.boxes[..., 2] > 0) & (data.boxes[..., 3] > 0)
+    keep = np.flatnonzero(valid.sum(1) >= 2)[:n]             # noise can wipe out a tiny object's boxes
+    boxes = np.stack([fill_missing_boxes(b) if not v.all() else b for b, v in zip(data.boxes[keep], valid[keep])])
+    x, z_ref = features(boxes, data.camera_movement[keep])
+    return torch.from_numpy(x), torch.from_numpy(z_ref.astype(np.float32)), torch.from_numpy(data.depth[keep].astype(np.float32))
+
+
+MIXTURE = {"none": 0.05, "motion": 1.0, "detection": 1.3, "all": 0.5, "robot": 1.0}
+
+
+def train(out: Path, steps: int, seed: int, batch: int = 1024, width: int = 256, lr: float = 2e-3,
+          pool: int = 300_000, checkpoint_every: int = 0, init: Path | None = None, refresh: int = 2) -> dict:
+    """Train on freshly generated ODMD-recipe data (MIXTURE of perturbations); save safetensors.
+
+    One torch thread (the machine is shared with simulator runs). `refresh` times during the run a
+    quarter of the pool is replaced by new sequences, so late steps see data the net has not fit."""
     torch.manual_seed(seed)
-    torch.set_num_threads(2)
+    torch.set_num_threads(1)
     rng = np.random.default_rng(seed)
     net = DepthNet(width)
-    data = generate_mixture(pool, rng)
-    x = torch.from_numpy(features(np.stack([fill_missing_boxes(b) for b in data.boxes]), data.camera_movement))
-    z = torch.from_numpy(data.depth.astype(np.float32))
+    t0 = time.time()
+    x, zr, z = _pool(pool, rng, MIXTURE)
+    print(f"pool {pool} in {time.time() - t0:.0f} s", flush=True)
     net.mean.copy_(x.mean(0))
-    net.std.copy_(x.std(0) + 1e-6)
+    net.std.copy_(x.std(0) + 1e-3)
     if init is not None:                       # continue from earlier weights (same width)
         from safetensors.torch import load_file
         net.load_state_dict(load_file(str(init)))
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-5)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps, pct_start=0.1)
-    t0 = time.time()
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps, pct_start=0.05)
+    every = max(1, steps // (refresh + 1)) if refresh else 0
     for step in range(steps):
-        if step and step % (steps // 4) == 0:     # refresh part of the pool with new sequences
-            fresh = generate_mixture(pool // 4, rng)
-            fb = np.stack([fill_missing_boxes(b) for b in fresh.boxes])
+        if every and step and step % every == 0:
             k = torch.randint(0, pool, (pool // 4,))
-            x[k] = torch.from_numpy(features(fb, fresh.camera_movement))
-            z[k] = torch.from_numpy(fresh.depth.astype(np.float32))
+            x[k], zr[k], z[k] = _pool(pool // 4, rng, MIXTURE)
         i = torch.randint(0, pool, (batch,))
-        pred = net(x[i])
+        pred = zr[i] * torch.exp(net(x[i]))
         loss = (torch.abs(pred - z[i]) / z[i]).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
         sched.step()
-        if step % 500 == 0:
+        if step % 250 == 0:
             print(f"step {step} loss {loss.item() * 100:.2f} % ({time.time() - t0:.0f} s)", flush=True)
         if checkpoint_every and step and step % checkpoint_every == 0:
             _save_atomic(net.state_dict(), out.with_name(out.stem + f".step{step}.safetensors"),
                          {"step": step, "seed": seed, "width": width})
     meta = {"steps": steps, "seed": seed, "batch": batch, "width": width, "lr": lr, "pool": pool,
-            "init": str(init) if init else "",
+            "init": str(init) if init else "", "mixture": json.dumps(MIXTURE), "refresh": refresh,
             "train_seconds": round(time.time() - t0, 1)}
     _save_atomic(net.state_dict(), out, meta)
     return meta
@@ -218,15 +269,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=DEFAULT_WEIGHTS)
     p.add_argument("--steps", type=int, default=6000)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--width", type=int, default=384)
-    p.add_argument("--pool", type=int, default=400_000)
+    p.add_argument("--width", type=int, default=256)
+    p.add_argument("--pool", type=int, default=300_000)
     p.add_argument("--batch", type=int, default=1024)
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument("--checkpoint-every", type=int, default=0, help="also save every N steps (step-suffixed files)")
     p.add_argument("--init", type=Path, default=None, help="start from these weights (same --width)")
+    p.add_argument("--refresh", type=int, default=2, help="times a quarter of the pool is regenerated")
     a = p.parse_args(argv)
     print(json.dumps(train(a.out, a.steps, a.seed, batch=a.batch, width=a.width, lr=a.lr, pool=a.pool,
-                           checkpoint_every=a.checkpoint_every, init=a.init)))
+                           checkpoint_every=a.checkpoint_every, init=a.init,
+                           refresh=a.refresh)))
     return 0
 
 
