@@ -3,9 +3,10 @@
 `clickbot annotate --store DIR [--host H] [--port N]` serves one store; a mission run with
 `--annotator web` calls `start_server(store, ...)` and gets the same page in-process.
 
-    /            queue of pending failure images (task + reason), canvas to draw / move / resize /
-                 delete boxes, class picker (typed new names allowed), negative, submit, keyboard
-                 shortcuts, time per box; retrain progress bar
+    /            queue of pending failure images (task + reason, "k/n" of the failure's images),
+                 canvas to draw / move / resize / delete boxes, class picker (typed new names
+                 allowed), negative, submit, keyboard shortcuts, time per box; retrain progress
+                 bar (a refit starts when the last pending image of a failure is judged)
     /monitor     behaviour tree with each node's status, latest hand frame with detections,
                  mission counters - fed in-process by `Monitor.update(...)`
     /api/...     JSON API used by both pages (see `create_app`), COCO export / import
