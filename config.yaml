@@ -106,6 +106,8 @@ depth:
   max_missing: 3            # failure F: the detection is gone this many frames in a row
   max_travel_m: 1.0         # give up (no example) after advancing this far
   min_estimates: 3          # done only with estimates from this many 0.05 m steps of motion
+  grasp_estimate: final     # depth for grasping: median (paper: median of the latest estimate per 5 cm) |
+                            # final (the last estimate = Box_LS on the whole approach; measured closer, README)
 
 grasp:
   above_m: 0.16             # camera this far above the estimated depth before grasp planning

@@ -126,6 +126,9 @@ def relative_dz(camera_poses: Sequence[np.ndarray]) -> np.ndarray:
     return np.array([(last_inv @ np.asarray(t, dtype=float))[2, 3] for t in camera_poses])
 
 
+AGGREGATES = ("median", "final")
+
+
 class ActiveDepthEstimator:
     """The Depth task's estimator: one `add` per detection while the camera advances.
 
@@ -136,12 +139,15 @@ class ActiveDepthEstimator:
     """
 
     def __init__(self, stop_m: float = 0.2, aggregate_every_m: float = 0.05,
-                 method: DepthMethod = box_ls) -> None:
+                 method: DepthMethod = box_ls, aggregate: str = "median") -> None:
         if stop_m <= 0 or aggregate_every_m <= 0:
             raise ValueError("stop_m and aggregate_every_m must be positive")
+        if aggregate not in AGGREGATES:
+            raise ValueError(f"aggregate: expected one of {AGGREGATES}, got {aggregate!r}")
         self.stop_m = stop_m
         self.aggregate_every_m = aggregate_every_m
         self.method = method
+        self.aggregate = aggregate
         self._boxes: list[np.ndarray] = []
         self._poses: list[np.ndarray] = []
         self._travel_m = 0.0
@@ -150,7 +156,7 @@ class ActiveDepthEstimator:
 
     @classmethod
     def from_config(cls, cfg, method: DepthMethod = box_ls) -> "ActiveDepthEstimator":
-        return cls(cfg.depth.stop_m, cfg.depth.aggregate_every_m, method)
+        return cls(cfg.depth.stop_m, cfg.depth.aggregate_every_m, method, cfg.depth.grasp_estimate)
 
     def add(self, box: Sequence[float] | None, camera_pose: np.ndarray) -> DepthResult:
         """Add one observation (box [xc, yc, w, h] or None when not detected) and re-estimate."""
@@ -187,12 +193,19 @@ class ActiveDepthEstimator:
         return np.array([self._bins[k] for k in sorted(self._bins)]).reshape(-1, 3)
 
     def grasp_depth(self, camera_pose: np.ndarray | None = None) -> DepthResult:
-        """Median aggregated estimate as a depth along the optical axis of `camera_pose` (default:
-        the last observation's pose)."""
+        """The depth for grasping along the optical axis of `camera_pose` (default: the last
+        observation's pose): the median of the aggregated estimates (paper), or with
+        aggregate="final" the latest estimate, i.e. the method on every observation of the approach."""
         if not self._bins:
             return self.latest if isinstance(self.latest, CannotEstimate) else CannotEstimate("no estimate")
         pose = np.asarray(self._poses[-1] if camera_pose is None else camera_pose, dtype=float)
         depths = (self.aggregated_points() - pose[:3, 3]) @ pose[:3, 2]
+        if self.aggregate == "final":
+            last = self._bins[max(self._bins)]
+            z = float((last - pose[:3, 3]) @ pose[:3, 2])
+            method = self.latest.method if isinstance(self.latest, DepthEstimate) else "estimate"
+            return (DepthEstimate(z, "final_" + method, self.n_observations) if z > 0 else
+                    CannotEstimate(f"the object is estimated behind the camera ({z:.3g} m)"))
         z = float(np.median(depths))
         if z <= 0:
             return CannotEstimate(f"the object is estimated behind the camera ({z:.3g} m)")

@@ -111,3 +111,24 @@ def test_active_estimator_missing_detection_and_bad_pose():
         est.add([1, 2, 3, 4], np.eye(3))
     assert not est.done
     assert isinstance(est.grasp_depth(), CannotEstimate)
+
+
+def test_final_estimate_beats_the_median_of_early_estimates_on_pixel_count_boxes():
+    """Boxes counted in whole pixels (rounded, half a pixel short, as the simulator's segmentation
+    gives them) of a 3.5 cm object: the early 5 cm estimates have tiny baselines and drag the
+    paper's median down; Box_LS on the whole approach ("final", the Depth task's default) does not."""
+    obj_h, size = 0.2, 0.035
+    estimators = {a: ActiveDepthEstimator(stop_m=0.2, aggregate_every_m=0.05, aggregate=a)
+                  for a in ("median", "final")}
+    for cam_h in np.arange(0.78, 0.3, -0.012):
+        w = np.round(205.5 * size / (cam_h - obj_h) - 0.5)
+        for est in estimators.values():
+            est.add([320, 240, w, w], pose(cam_h))
+        if estimators["final"].done:
+            break
+    true = cam_h - obj_h
+    errors = {a: abs(est.grasp_depth().depth_m - true) for a, est in estimators.items()}
+    assert errors["final"] < 0.5 * errors["median"], errors
+    assert errors["final"] < 0.02, errors
+    with pytest.raises(ValueError, match="aggregate"):
+        ActiveDepthEstimator(aggregate="mean")
