@@ -3,7 +3,8 @@
 While the camera moves along its optical axis (and keeps the object centred with the learned
 servo control), each detection with its kinematic camera pose is added to models/depth.py's
 ActiveDepthEstimator (Box_LS; the latest estimate per 0.05 m of motion is kept). Done when the
-estimate is within 0.2 m; the median of the kept estimates is the depth used for grasping.
+estimate is within 0.2 m; the depth used for grasping is the median of the kept estimates (paper,
+depth.grasp_estimate: median) or, by default, the last estimate: Box_LS on the whole approach.
 Failure F: the detection disappears (depth.max_missing frames in a row) -> the last image is saved.
 """
 from __future__ import annotations
@@ -71,7 +72,8 @@ class Depth(AsyncTask):
             raise TaskAborted("depth", f"cannot estimate depth: {result.reason}")
         self.bb.set(keys.DEPTH, DepthResult(depth_m=float(result.depth_m), camera_pose=pose,
                                             n_estimates=int(result.n_observations)))
-        log.info("%s: %s at %.3f m (median of %d)", self.name, target.label, result.depth_m, result.n_observations)
+        log.info("%s: %s at %.3f m (%s, %d observations)", self.name, target.label, result.depth_m, result.method,
+                 result.n_observations)
         self.mission_log.mark(target.label, "depth")
         ev = self.services.emit("depth", target.label)
         if ev is not None and hasattr(ev, "__await__"):
