@@ -10,7 +10,9 @@ Fast tests (default suite) pin the problems a person met annotating a real missi
 - a box drawn near the far corner of the canvas landed ~2 px up-left of the mouse (the canvas
   border was counted as image);
 - the monitor showed the store's counters twice (the mission passes them along with its picks);
-- the page said "retrain idle" right after a submit that had started one.
+- the page said "retrain idle" right after a submit that had started one;
+- judging a Find failure meant clicking through its n views one at a time to find the one that
+  shows the object: the page now shows all of the failure's views as thumbnails.
 
 The slow test runs `clickbot run tidy-up --annotator web` on a one-object scene and answers every
 queue item in headless Chromium with mouse and keys. Its "person" takes the boxes from the
@@ -195,6 +197,12 @@ def test_page_boxes_land_under_the_mouse_one_refit_per_failure_and_plain_monitor
         hands.wait_image(ids[0])
         assert "image 1 of 2 of this failure" in page.inner_text("#image-info")
         assert "(2/2)" in page.inner_text(f"#queue li[data-id='{ids[1]}']")
+        figures = page.locator("#failure-views figure")            # all views of the failure, side by side
+        assert figures.count() == 2 and "current" in figures.nth(0).get_attribute("class")
+        page.click(f"#failure-views figure[data-id='{ids[1]}']")   # a thumbnail opens that view ...
+        hands.wait_image(ids[1])
+        page.click(f"#failure-views figure[data-id='{ids[0]}']")   # ... and back
+        hands.wait_image(ids[0])
         hands.label("marker")
         hands.draw(560, 400, 636, 476)                    # far corner: the border error is largest here
         (b,) = page.evaluate("window.annotator.boxes")
@@ -206,6 +214,7 @@ def test_page_boxes_land_under_the_mouse_one_refit_per_failure_and_plain_monitor
         assert f"retrain starts once the failure's other image (#{ids[1]}) is done" in msg, msg
         assert fit.calls == [] and store.image(ids[0])["state"] == "annotated"
         hands.wait_image(ids[1])
+        page.wait_for_selector(f"#failure-views figure.judged[data-id='{ids[0]}']")
         hands.key("n")
         page.wait_for_function("document.getElementById('message').textContent.includes('negative')")
         assert "retrain started" in page.inner_text("#message") or "retrain running" in page.inner_text("#message")

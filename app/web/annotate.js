@@ -41,12 +41,35 @@ function renderQueue() {
     return li;
   }));
   $("pending-count").textContent = String(view.queue.length);
+  renderViews();
 }
 
 function failureOf(item) {
   // " (2/4)": the image's place among the images its task failure saved
   const f = item.failure;
   return f && f.count > 1 ? " (" + f.index + "/" + f.count + ")" : "";
+}
+
+function renderViews() {
+  // every view the current image's failure saved, small: a Find failure's n views are judged
+  // together (which one shows the object best?); judged ones are greyed, pending ones open on click
+  const strip = $("failure-views");
+  const item = view.current, f = item && item.failure;
+  const pending = new Set(view.queue.map((q) => q.id));
+  const sig = f && f.count > 1 ? item.id + ":" + [...Array(f.count).keys()].map((k) => pending.has(f.first + k) ? 1 : 0).join("") : "";
+  if (sig === view.viewsSig) return;          // unchanged: keep the thumbnails (no refetch every second)
+  view.viewsSig = sig;
+  if (!sig) { strip.replaceChildren(); return; }
+  const figures = [];
+  for (let k = 0; k < f.count; k++) {
+    const id = f.first + k, open = pending.has(id);
+    const fig = el("figure", { class: "view" + (id === item.id ? " current" : "") + (open ? "" : " judged"), "data-id": id });
+    fig.append(el("img", { src: withToken("api/images/" + id + "/png"), alt: "view " + (k + 1) + " of " + f.count }),
+               el("figcaption", {}, "#" + id + " " + (k + 1) + "/" + f.count + (open ? "" : " judged")));
+    if (open && id !== item.id) fig.addEventListener("click", () => loadImage(view.queue.find((q) => q.id === id)));
+    figures.push(fig);
+  }
+  strip.replaceChildren(el("h3", {}, "This failure's views"), ...figures);
 }
 
 function knownClasses() {
