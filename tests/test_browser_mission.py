@@ -242,7 +242,7 @@ def test_page_boxes_land_under_the_mouse_one_refit_per_failure_and_plain_monitor
         page.wait_for_selector("li[data-name='Find'][data-status='RUNNING']")
         page.wait_for_function("document.getElementById('frame').naturalWidth === 640")
         counters = page.locator("#counters [data-counter]").evaluate_all("ns => ns.map(n => n.dataset.counter)")
-        assert sorted(counters) == ["annotation s", "clicks", "examples", "picks"], counters
+        assert sorted(counters) == ["annotation s", "clicks", "examples (boxed + negative)", "picks"], counters
         assert "{" not in page.inner_text("#counters")
         assert page.inner_text("#detections-head") == "no detection on this frame"
         page.wait_for_function("document.getElementById('progress-state').textContent === 'done'")

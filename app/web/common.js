@@ -49,7 +49,7 @@ function renderCounters(node, store, extra = {}) {
   const parts = [
     ["clicks", store.clicks],
     ["annotation s", store.annotation_seconds],
-    ["examples", plain(store.examples || {})],
+    ["examples (boxed + negative)", plain(store.examples || {})],
   ];
   for (const [k, v] of Object.entries(extra || {})) {
     if (!STORE_COUNTERS.includes(k)) parts.push([k, plain(v)]);
