@@ -117,6 +117,8 @@ grasp:
   max_missing: 3            # failure F: the detection is gone this many frames in a row
   held_min_opening_m: 0.005 # after the lift, fingers further apart than this = held
   tip_below_top_m: 0.015    # lowered to the estimated depth: fingertips pass it by this much
+  contact_tolerance_m: 0.002   # lowering that ends this much short stopped on contact (support or object top) ...
+  contact_backoff_m: 0.005  # ... and backs off this far before closing
 
 tfod:
   store_dir: runs/tfod

@@ -4,8 +4,8 @@ The camera moves 0.16 m above the estimated depth, servos the object under the g
 rotates about the gripper's approach axis through pi/2 collecting boxes, and models/grasp.py picks
 the angle with the narrowest box side (an antipodal grasp at the box centre). The open gripper is
 turned to it, lowered to the estimated depth (fingertips grasp.tip_below_top_m past it), closed
-with force, lifted; the grasp succeeded if the
-fingers stay apart. Failure F: the detection disappears -> the last image is saved. A grasp that
+with force (backing off a few mm first when the lowering stopped short on contact), lifted; the
+grasp succeeded if the fingers stay apart. Failure F: the detection disappears -> the last image is saved. A grasp that
 closes on nothing is no detection failure (TaskAborted: retry from Find, no example).
 
 Where the gripper is relative to the camera comes from the robot description (drivers/kinematics).
@@ -108,7 +108,13 @@ class Grasp(AsyncTask):
         await driver.move_camera_by(rotation_about_axis(plan.gripper_angle - angle, offset))
         # lowered to the estimated depth: the fingertips go grasp.tip_below_top_m past the box plane
         lower = d + cfg.grasp.tip_below_top_m - fingertip_depth_in_camera()
-        await driver.move_camera_by(np.array([0, 0, lower, 0, 0, 0]))
+        made = await driver.move_camera_by(np.array([0, 0, lower, 0, 0, 0]))
+        if float(made[2]) < lower - cfg.grasp.contact_tolerance_m:
+            # the fingers stopped on something (the support, or the object's top): back off before
+            # closing, so they close around the object instead of pressing on what it stands on
+            log.info("%s: lowering stopped %.0f mm short (contact): backing off %.0f mm", self.name,
+                     (lower - float(made[2])) * 1000, cfg.grasp.contact_backoff_m * 1000)
+            await driver.move_camera_by(np.array([0, 0, -cfg.grasp.contact_backoff_m, 0, 0, 0]))
         result = await driver.grasp(cfg.robot.gripper.grasp_force_n)
         await self._emit("closed", label)
         await driver.move_camera_by(np.array([0, 0, -cfg.grasp.lift_m, 0, 0, 0]))

@@ -68,6 +68,8 @@ class MissionScorer:
             rec["closed_on_object"] = on_object
             rec["hit_support"] = hit_support
             rec["closed_offset_m"] = self._grasp_offset(label)
+            rec.setdefault("closings", []).append({"on_object": on_object, "hit_support": hit_support,
+                                                   "offset_m": rec["closed_offset_m"]})
         elif stage == "grasped":
             ids, _, _ = self._ids(label)
             rec["grasped"] = rec["grasped"] or self.sim.contacts().held in ids
@@ -81,6 +83,9 @@ class MissionScorer:
                         dx, dy = abs(o.position[0] - b.position[0]), abs(o.position[1] - b.position[1])
                         if dx <= b.size[0] / 2 and dy <= b.size[1] / 2:
                             rec["placed"] = True
+                    if bins:                     # diagnosis: where it came to rest, from the nearest bin's centre
+                        b = min(bins, key=lambda b: np.hypot(o.position[0] - b.position[0], o.position[1] - b.position[1]))
+                        rec["rest_from_bin_m"] = [round(o.position[i] - b.position[i], 3) for i in range(3)]
 
     def _camera_to_top(self, label: str) -> float | None:
         """Distance from the hand camera to the object's top along the optical axis (what Depth estimates)."""
