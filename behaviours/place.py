@@ -102,6 +102,24 @@ class Release(AsyncTask):
                 await ev
 
 
+class PutDownHeld(AsyncTask):
+    """First of every pick pass: an object still held after a failed Place is put down where it is.
+
+    Why: otherwise the next Find detects the held object in front of the camera and servos toward
+    it, which can never work; put down, it is picked again (or its placement learned) next pass."""
+
+    task_name = "place"
+    writes = (keys.HOLDING,)
+
+    async def run(self) -> None:
+        holding = self.bb.get(keys.HOLDING)
+        if holding is None:
+            return
+        log.warning("%s: still holding %s after a failed placement: putting it down", self.name, holding)
+        await self.driver.open_gripper()
+        self.bb.set(keys.HOLDING, None)
+
+
 class PlaceRetry(py_trees.decorators.Retry):
     is_place_subtree = True
 

@@ -2,6 +2,7 @@
 
     MissionLoop                          re-run per object until Find reports the scene clear
       PickAndPlace (Sequence, memory)
+        PutDownHeld                      an object still held after a failed Place is put down first
         TFOD(find)   Find                sweep of n poses
         TFOD(servo)  LearnServo, Servo   L+ once, then 10 px
         TFOD(depth)  Depth               advance, Box_LS, 0.2 m, median per 5 cm
@@ -21,7 +22,7 @@ from behaviours.find import Find
 from behaviours.grasp import Grasp
 from behaviours.learn_servo import LearnServo
 from behaviours.mission_loop import MissionLoop
-from behaviours.place import build_place
+from behaviours.place import PutDownHeld, build_place
 from behaviours.servo import Servo
 from behaviours.tfod import TfodOnFailure
 
@@ -30,6 +31,7 @@ def pick_and_place(cfg, variant: str, sentry: bool = False) -> py_trees.behaviou
     servo = py_trees.composites.Sequence(name="ServoTask", memory=True, children=[
         LearnServo(name="LearnServo"), Servo(name="Servo", tolerance_px=cfg.servo.tolerance_depth_px)])
     return py_trees.composites.Sequence(name="PickAndPlace", memory=True, children=[
+        PutDownHeld(name="PutDownHeld"),
         TfodOnFailure("find", Find(name="Find", sentry=sentry)),
         TfodOnFailure("servo", servo),
         TfodOnFailure("depth", Depth(name="Depth")),

@@ -16,7 +16,8 @@ from py_trees.common import Status
 from app.config import load_config
 from behaviours.async_task import AsyncTask
 from behaviours.blackboard import init_blackboard
-from behaviours.place import final_approach, hidden_by_held_object
+from behaviours import keys
+from behaviours.place import PutDownHeld, final_approach, hidden_by_held_object
 from behaviours.services import MissionServices
 from models.servo import control
 
@@ -51,8 +52,14 @@ class Broken(AsyncTask):
 
 
 class NullDriver:
+    def __init__(self):
+        self.opened = 0
+
     async def stop(self):
         pass
+
+    async def open_gripper(self, width_m=None):
+        self.opened += 1
 
 
 async def test_a_defect_in_a_leaf_stops_the_mission_instead_of_failing_the_task():
@@ -65,3 +72,20 @@ async def test_a_defect_in_a_leaf_stops_the_mission_instead_of_failing_the_task(
     with pytest.raises(RuntimeError, match="Broken: AttributeError"):
         tree.tick()
     assert leaf.status != Status.FAILURE
+
+
+async def test_an_object_still_held_after_a_failed_place_is_put_down_before_the_next_find():
+    init_blackboard()
+    bb = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
+    bb.register_key(key=keys.HOLDING, access=py_trees.common.Access.WRITE)
+    driver = NullDriver()
+    leaf = PutDownHeld("PutDownHeld")
+    tree = py_trees.trees.BehaviourTree(leaf)
+    tree.setup(services=MissionServices(cfg=load_config(), driver=driver, perception=None, learner=None))
+    for holding, opened in ((None, 0), ("cracker_box", 1)):
+        bb.set(keys.HOLDING, holding)
+        tree.tick()
+        await asyncio.sleep(0.05)
+        tree.tick()
+        assert leaf.status == Status.SUCCESS
+        assert driver.opened == opened and bb.get(keys.HOLDING) is None
