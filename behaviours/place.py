@@ -52,17 +52,20 @@ class GoToPlacement(AsyncTask):
             return x1 + mx <= s_drop[0] <= x2 - mx and y1 + my <= s_drop[1] <= y2 - my
 
         last: dict = {}
+        holding = self.bb.get(keys.HOLDING)
 
         def remember(frame, box) -> None:
             if box is not None:
                 last["box"], last["pose"] = box, frame.camera_pose
+                held = [d.box for d in self.services.perception.latest[1] if d.label == holding]
+                last["held"] = min(held, key=lambda b: float(np.abs(box_centre(b) - s_drop).sum())) if held else None
 
         try:
             await servo_to(self, placement.label, s_drop, cfg.place.tolerance_px, "place", start=placement.centre,
                            done_when=over_target, on_detection=remember, max_missing=cfg.place.hidden_steps)
         except TaskFailure:
             box = last.get("box")
-            if box is None or not hidden_by_held_object(box, s_drop):
+            if box is None or not hidden_by_held_object(box, s_drop, last.get("held")):
                 raise
             made = await self.driver.move_camera_by(final_approach(box, s_drop, depth_guess, cfg.robot.hand_camera))
             log.info("%s: %s hidden under the held object %.0f px from the gripper: moved the last %.2f m open loop",
@@ -70,11 +73,18 @@ class GoToPlacement(AsyncTask):
                      float(np.linalg.norm(made[:2])))
 
 
-def hidden_by_held_object(box, s_drop) -> bool:
-    """The target vanished while its box reached the gripper pixel (its centre within one box size
-    of it): the object in the gripper, right in front of the camera there, now covers it."""
+def hidden_by_held_object(box, s_drop, held_box=None) -> bool:
+    """The target vanished behind the object in the gripper: its last box had reached the gripper
+    pixel (centre within one box size of it) or touched the held object's own detected box
+    (a big held object covers much of the view, so the target disappears at its edge)."""
     x1, y1, x2, y2 = box
-    return float(np.linalg.norm(box_centre(box) - s_drop)) <= max(x2 - x1, y2 - y1)
+    if float(np.linalg.norm(box_centre(box) - s_drop)) <= max(x2 - x1, y2 - y1):
+        return True
+    if held_box is None:
+        return False
+    hx1, hy1, hx2, hy2 = held_box
+    margin = 0.25 * max(x2 - x1, y2 - y1)
+    return x1 - margin <= hx2 and hx1 <= x2 + margin and y1 - margin <= hy2 and hy1 <= y2 + margin
 
 
 def final_approach(box, s_drop, depth_m: float, cam) -> np.ndarray:

@@ -30,6 +30,10 @@ def test_a_target_vanishing_next_to_the_gripper_is_hidden_far_away_is_not():
     far = (500, 300, 560, 360)                      # centre 250 px away, box 60 px
     assert hidden_by_held_object(near, s_drop)
     assert not hidden_by_held_object(far, s_drop)
+    held = (240, 0, 400, 290)                        # a big held box in front of the camera
+    at_its_edge = (405, 200, 470, 280)               # the bin's last box, next to it, far from the gripper
+    assert hidden_by_held_object(at_its_edge, s_drop, held)
+    assert not hidden_by_held_object(far, s_drop, held)
 
 
 def test_final_approach_moves_the_camera_like_the_servo_law_by_the_pinhole_distance():
