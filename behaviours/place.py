@@ -37,7 +37,7 @@ class GoToPlacement(AsyncTask):
 
     task_name = "place"
     swap_guard = True
-    reads = (keys.LPLUS, keys.PLACEMENT)
+    reads = (keys.LPLUS, keys.PLACEMENT, keys.HOLDING)
 
     async def run(self) -> None:
         placement = self.bb.get(keys.PLACEMENT)
