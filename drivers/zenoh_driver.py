@@ -565,7 +565,7 @@ class ZenohDriver(RobotDriver):
         goal = start @ exp6(d)
         period = 1.0 / self._ctl.rate_hz
         t0 = last = self.robot_time()
-        best, best_at = np.inf, t0
+        best, best_lin, best_at = np.inf, np.inf, t0
         reason = "reached"
         while True:
             err = relative(self.camera_pose("hand"), goal)
@@ -577,8 +577,10 @@ class ZenohDriver(RobotDriver):
             if now < t0:
                 reason = "interrupted by a robot reset"
                 break
-            if score < best * 0.8:         # progress: 20 % less error within stall_s
-                best, best_at = score, now
+            # progress within stall_s: 20 % less error, or (a long move at the speed cap) a quarter of
+            # the distance the speed allows in that time
+            if score < best * 0.8 or lin < best_lin - 0.25 * speed * self._ctl.stall_s:
+                best, best_lin, best_at = score, lin, now
             elif now - best_at > self._ctl.stall_s:
                 reason = "stalled"
                 break

@@ -121,6 +121,15 @@ async def test_closed_loops_reach_their_targets(robot):
             await driver.move_camera(np.zeros(5))
 
 
+async def test_a_long_camera_move_at_the_speed_cap_is_not_taken_for_a_stall(robot):
+    """0.25 m at 0.05 m/s takes 5 s; each second removes only 20 % of the first error or less, which
+    the old stall check (20 % less error per stall_s) called a stall after 5 cm."""
+    async with ZenohDriver(_cfg(), robot) as driver:
+        await driver.go_to_pose("find_floor")
+        made = await driver.move_camera_by(np.array([0.25, 0.0, 0.0, 0.0, 0.0, 0.0]), speed=0.05)
+        np.testing.assert_allclose(made[:3], [0.25, 0.0, 0.0], atol=3 * driver.cfg.robot.control.position_tolerance_m)
+
+
 def test_factory_picks_the_driver_by_kind():
     from drivers.factory import make_driver
     from drivers.hsr import HSRDriver
