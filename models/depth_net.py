@@ -13,10 +13,19 @@ files.
 `HybridDepth` is the estimator this project uses: when the observations fit the pinhole model
 (Box_LS relative residual below 1e-6) Box_LS is exact and is returned; otherwise the network.
 
-The shipped weights (models/weights/odmd_depth_net.safetensors) come from one command, run with
-one torch thread at nice 19 on the shared 2-core box:
+The shipped weights (models/weights/odmd_depth_net.safetensors, 2.7 MB) are an ensemble of three
+networks trained with these commands (one torch thread, nice 19, on the shared 2-core CPU box:
+18, 37 and 13 min) and then combined; picked on the ODMD validation sets: the three together beat
+each member on all three perturbed sets (the pair b + e was 0.02 better on robot, 0.04 worse on
+perturb_detection):
     OMP_NUM_THREADS=1 python -m models.depth_net --out /tmp/dn/b.safetensors --steps 12000 \
         --pool 300000 --seed 1 --checkpoint-every 2000 --refresh 2
+    OMP_NUM_THREADS=1 python -m models.depth_net --out /tmp/dn/c.safetensors --steps 24000 --width 384 \
+        --pool 300000 --seed 2 --checkpoint-every 4000 --refresh 3
+    OMP_NUM_THREADS=1 python -m models.depth_net --out /tmp/dn/e.safetensors --steps 12000 \
+        --pool 300000 --seed 4 --checkpoint-every 4000 --refresh 2
+    python -m models.depth_net --ensemble /tmp/dn/b.safetensors /tmp/dn/c.safetensors \
+        /tmp/dn/e.safetensors --out models/weights/odmd_depth_net.safetensors
 """
 from __future__ import annotations
 
@@ -31,8 +40,15 @@ import numpy as np
 import torch
 from torch import nn
 
-from models.depth import (CannotEstimate, DepthEstimate, DepthResult, as_box_array, box_ls_solve,
-                          check_observations, fill_missing_boxes)
+from models.depth import (
+    CannotEstimate,
+    DepthEstimate,
+    DepthResult,
+    as_box_array,
+    box_ls_solve,
+    check_observations,
+    fill_missing_boxes,
+)
 from models.depth_fit import CX, CY, fit_boxes, fit_motion
 from models.depth_synth import N_OBS, generate_mixture
 
@@ -128,11 +144,12 @@ def resample_to_n(boxes: np.ndarray, movement: np.ndarray, n: int = N_OBS) -> tu
 
 
 class LearnedDepth:
-    """The trained DepthNet as a depth method: (boxes (n,4), movement (n,3)) -> DepthResult.
+    """The trained DepthNet(s) as a depth method: (boxes (n,4), movement (n,3)) -> DepthResult.
 
     Boxes are ODMD-normalised [xc, yc, w, h] (pixels / (640, 480)) of the HSR hand camera
     (fx = fy = 205.5 px), the geometry it was trained on; movement as in models/depth.py (+z
-    toward the object, last row zero)."""
+    toward the object, last row zero). A weights file holds one network, or several (keys
+    "net0.", "net1.", ...: an ensemble written by `ensemble()`) whose log corrections are averaged."""
 
     name = "depth_net"
 
@@ -142,10 +159,20 @@ class LearnedDepth:
         if not path.exists():
             raise FileNotFoundError(f"depth network weights not found: {path} (train: python -m models.depth_net)")
         state = load_file(str(path))
-        width = state["body.0.weight"].shape[0]
-        self.net = DepthNet(width)
-        self.net.load_state_dict(state)
-        self.net.eval()
+        members = sorted({k.split(".", 1)[0] for k in state if k.startswith("net")}) or [""]
+        self.nets = []
+        for m in members:
+            prefix = f"{m}." if m else ""
+            sub = {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
+            net = DepthNet(sub["body.0.weight"].shape[0])
+            net.load_state_dict(sub)
+            self.nets.append(net.eval())
+
+    def correction(self, x: np.ndarray) -> np.ndarray:
+        """Mean log(z / z_ref) over the ensemble members for features x (N, N_FEATURES)."""
+        with torch.no_grad():
+            t = torch.from_numpy(x)
+            return np.mean([net(t).numpy().astype(float) for net in self.nets], axis=0)
 
     def predict(self, boxes: np.ndarray, movement: np.ndarray) -> np.ndarray:
         """Depths (N,) for (N,10,4) boxes (missing filled) and (N,10,3) movements: the geometric
@@ -156,8 +183,7 @@ class LearnedDepth:
         x, z_ref = features(boxes.astype(float), movement.astype(float))
         mirror = x.copy()
         mirror[:, MIRROR_COLUMNS] *= -1.0
-        with torch.no_grad():
-            out = self.net(torch.from_numpy(np.concatenate([x, mirror]))).numpy().astype(float)
+        out = self.correction(np.concatenate([x, mirror]))
         return z_ref * np.exp(0.5 * (out[:len(x)] + out[len(x):]))
 
     def __call__(self, boxes, movement) -> DepthResult:
@@ -264,6 +290,25 @@ def train(out: Path, steps: int, seed: int, batch: int = 1024, width: int = 256,
     return meta
 
 
+def ensemble(members: list[Path], out: Path) -> dict:
+    """Write one weights file holding the member networks (keys "net<i>.") for LearnedDepth."""
+    from safetensors import safe_open
+    from safetensors.torch import load_file
+    state, meta, i = {}, {"members": json.dumps([str(m) for m in members])}, 0
+    for m in members:
+        sub = load_file(str(m))
+        with safe_open(str(m), "pt") as f:
+            info = json.dumps(f.metadata() or {})
+        groups = sorted({k.split(".", 1)[0] for k in sub if k.startswith("net")}) or [""]
+        for g in groups:                      # a member that is itself an ensemble is flattened
+            prefix = f"{g}." if g else ""
+            state.update({f"net{i}.{k[len(prefix):]}": v for k, v in sub.items() if k.startswith(prefix)})
+            meta[f"net{i}"] = info
+            i += 1
+    _save_atomic(state, out, meta)
+    return meta
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description="train the ODMD-recipe depth network")
     p.add_argument("--out", type=Path, default=DEFAULT_WEIGHTS)
@@ -276,7 +321,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--checkpoint-every", type=int, default=0, help="also save every N steps (step-suffixed files)")
     p.add_argument("--init", type=Path, default=None, help="start from these weights (same --width)")
     p.add_argument("--refresh", type=int, default=2, help="times a quarter of the pool is regenerated")
+    p.add_argument("--ensemble", type=Path, nargs="+", default=None,
+                   help="instead of training: combine these trained weights files into --out")
     a = p.parse_args(argv)
+    if a.ensemble:
+        print(json.dumps(ensemble(a.ensemble, a.out)))
+        return 0
     print(json.dumps(train(a.out, a.steps, a.seed, batch=a.batch, width=a.width, lr=a.lr, pool=a.pool,
                            checkpoint_every=a.checkpoint_every, init=a.init,
                            refresh=a.refresh)))

@@ -8,7 +8,15 @@ import numpy as np
 import pytest
 
 from models.depth_fit import fit_boxes, fit_motion
-from models.depth_net import DEFAULT_WEIGHTS, N_FEATURES, HybridDepth, box_ls_batch, features
+from models.depth_net import (
+    DEFAULT_WEIGHTS,
+    N_FEATURES,
+    HybridDepth,
+    LearnedDepth,
+    box_ls_batch,
+    ensemble,
+    features,
+)
 from models.depth_synth import generate
 
 
@@ -53,7 +61,7 @@ def test_generator_keeps_odmd_geometry():
     b = generate(3000, rng, "none")
     assert np.all((b.boxes[..., :2] > 0) & (b.boxes[..., :2] < 1))         # objects stay in view
     start = b.depth - b.camera_movement[:, 0, 2]
-    in_range = lambda z: np.mean((z >= 0.55) & (z <= 1.0))                 # noqa: E731
+    in_range = lambda z: np.mean((z >= 0.55) & (z <= 1.0))
     assert 0.7 < in_range(start) < 0.9 and 0.7 < in_range(b.depth) < 0.9  # start and end swapped in half
     assert np.all(np.abs(b.camera_movement[:, 0, 2]) >= 0.05 - 1e-12)
     both = generate(500, rng, "all")
@@ -84,3 +92,13 @@ def test_shipped_network_improves_its_reference_and_is_fast():
     for _ in range(20):
         r = hybrid(one.boxes[0], one.camera_movement[0])
     assert (time.perf_counter() - t0) / 20 < 0.05 and r.depth_m > 0        # well inside a detection period
+
+
+def test_ensemble_file_holds_every_member_and_averages_them(tmp_path):
+    out = tmp_path / "ens.safetensors"
+    ensemble([DEFAULT_WEIGHTS, DEFAULT_WEIGHTS], out)
+    single, both = LearnedDepth(DEFAULT_WEIGHTS), LearnedDepth(out)
+    assert len(both.nets) == 2 * len(single.nets)
+    b = generate(40, np.random.default_rng(4), "all")
+    np.testing.assert_allclose(both.predict(b.boxes, b.camera_movement), single.predict(b.boxes, b.camera_movement),
+                               rtol=1e-6)
