@@ -15,7 +15,7 @@ files.
 
 The shipped weights (models/weights/odmd_depth_net.safetensors, 2.7 MB) are an ensemble of three
 networks trained with these commands (one torch thread, nice 19, on the shared 2-core CPU box:
-18, 37 and 13 min) and then combined; picked on the ODMD validation sets: the three together beat
+18, 37 and 11 min) and then combined; picked on the ODMD validation sets: the three together beat
 each member on all three perturbed sets (the pair b + e was 0.02 better on robot, 0.04 worse on
 perturb_detection):
     OMP_NUM_THREADS=1 python -m models.depth_net --out /tmp/dn/b.safetensors --steps 12000 \
