@@ -2,7 +2,6 @@
 features: exact on clean data, each fit beats Box_LS under the noise it models, a swapped box is
 muted, the generator keeps ODMD's geometry, and the shipped network improves on its own reference
 fit quickly enough for the Depth task."""
-import time
 
 import numpy as np
 import pytest
@@ -79,7 +78,7 @@ def test_features_are_finite_and_sized_and_reference_is_exact_on_clean(clean):
     np.testing.assert_allclose(z_ref[inside], clean.depth[inside], rtol=1e-6)
 
 
-def test_shipped_network_improves_its_reference_and_is_fast():
+def test_shipped_network_improves_its_reference_and_answers_one_sequence():
     rng = np.random.default_rng(9)
     hybrid = HybridDepth(DEFAULT_WEIGHTS)
     for kind in ("detection", "all"):
@@ -87,11 +86,8 @@ def test_shipped_network_improves_its_reference_and_is_fast():
         _, z_ref = features(b.boxes, b.camera_movement)
         assert _err(hybrid.predict(b.boxes, b.camera_movement), b.depth) < 0.9 * _err(z_ref, b.depth), kind
     one = generate(1, rng, "detection")
-    hybrid(one.boxes[0], one.camera_movement[0])
-    t0 = time.perf_counter()
-    for _ in range(20):
-        r = hybrid(one.boxes[0], one.camera_movement[0])
-    assert (time.perf_counter() - t0) / 20 < 0.05 and r.depth_m > 0        # well inside a detection period
+    r = hybrid(one.boxes[0], one.camera_movement[0])     # the Depth task's call (its speed: `clickbot bench odmd`)
+    assert r.depth_m > 0 and abs(r.depth_m - one.depth[0]) / one.depth[0] < 0.5
 
 
 def test_ensemble_file_holds_every_member_and_averages_them(tmp_path):
