@@ -5,7 +5,7 @@
         PutDownHeld                      an object still held after a failed Place is put down first
         TFOD(find)   Find                sweep of n poses
         TFOD(servo)  LearnServo, Servo   L+ once, then 10 px
-        TFOD(depth)  Depth               advance, Box_LS, 0.2 m, median per 5 cm
+        TFOD(depth)  Depth               advance, Box_LS, 0.2 m (grasp depth: Box_LS on the whole approach)
         TFOD(grasp)  Grasp               0.16 m above, 5 px under the gripper, rotate pi/2, force grasp
         PlaceRetry   TFOD(place) Place[variant]   (the hot-swappable subtree)
 

@@ -4,7 +4,8 @@ The pinhole model makes box size times depth constant: w_i * z_i = f * W. Moving
 its optical axis by a known amount and watching the box grow or shrink therefore gives the depth.
 Box_LS (ODMD, CVPR 2021) solves this in closed form by least squares; `ActiveDepthEstimator` is the
 Depth task's use of it: the camera advances, every detection re-estimates, and the latest estimate
-per 0.05 m of motion is aggregated by its median for grasping.
+per 0.05 m of motion is kept; for grasping either their median (the paper) or the last estimate
+(Box_LS on the whole approach, the project's default: the early estimates rest on tiny boxes).
 
 Conventions (those of the ODMD data): boxes are [xc, yc, w, h] in any consistent unit (pixels or
 normalised; depth does not depend on it). dz_i is observation i's camera position along the final
@@ -133,7 +134,8 @@ class ActiveDepthEstimator:
     """The Depth task's estimator: one `add` per detection while the camera advances.
 
     Every detection (with its kinematic camera pose) re-estimates the depth from all observations.
-    The latest estimate in each 0.05 m bin of camera travel is kept; `grasp_depth` is their median.
+    The latest estimate in each 0.05 m bin of camera travel is kept; `grasp_depth` is their median
+    (aggregate="median", the paper) or the last of them (aggregate="final").
     An estimate is stored as the object's point on the optical axis in odom, so estimates made at
     different camera positions aggregate consistently and give a depth from any later pose.
     """
