@@ -7,7 +7,6 @@ typed class, submits with Enter (store and retrain job change), marks the next i
 from __future__ import annotations
 
 import os
-import shutil
 import tempfile
 import time
 from pathlib import Path
