@@ -74,6 +74,7 @@ class MissionScorer:
             ids, _, _ = self._ids(label)
             rec["grasped"] = rec["grasped"] or self.sim.contacts().held in ids
         elif stage == "placed":
+            rec["release_from_bin_m"] = self._tips_from_bin()
             time.sleep(1.0)        # let it fall
             ids, _, objects = self._ids(label)
             bins = [o for o in objects if o.kind == "bin"]
@@ -98,6 +99,18 @@ class MissionScorer:
         lo, hi = np.asarray(obj.aabb[0]), np.asarray(obj.aabb[1])
         top = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, hi[2]])
         return round(float((top - cam[:3, 3]) @ cam[:3, 2]), 4)
+
+    def _tips_from_bin(self) -> list[float] | None:
+        """Where the fingertips were when the gripper opened, from the nearest bin's centre (x, y, z)."""
+        from drivers import kinematics
+        poses = self.sim.object_poses()
+        bins = [o for o in poses.objects if o.kind == "bin"]
+        if not bins:
+            return None
+        palm = kinematics.link_pose("hand_palm_link", poses.joints, _base_matrix(poses.base))
+        tips = palm[:3, 3] + palm[:3, 2] * kinematics.FINGER_LENGTH
+        b = min(bins, key=lambda b: np.hypot(tips[0] - b.position[0], tips[1] - b.position[1]))
+        return [round(float(tips[i] - b.position[i]), 3) for i in range(3)]
 
     def _grasp_offset(self, label: str) -> list[float] | None:
         """Where the closing fingers were relative to the object (diagnosis of a miss): the object's
