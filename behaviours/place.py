@@ -9,8 +9,9 @@ The placement Find's failure criterion is TFOD's Place example (bins are learned
 After the target is found the robot servos it under the gripper (done at place.tolerance_px, or as
 soon as the gripper is over the inner half of the target's box) and opens the gripper. Arriving under
 the gripper, the target passes behind the held object (the hand camera looks past the fingers): when
-it vanishes within one box size of the gripper pixel, the last few cm are moved open loop from its
-last box (pinhole at the rim-depth guess) instead of counting as a detection failure.
+it vanishes within one box size of the gripper pixel, or at the edge of the held object's own box,
+the rest of the way is moved open loop from its last box (pinhole at the rim-depth guess) instead of
+counting as a detection failure.
 """
 from __future__ import annotations
 
@@ -56,7 +57,7 @@ class GoToPlacement(AsyncTask):
 
         def remember(frame, box) -> None:
             if box is not None:
-                last["box"], last["pose"] = box, frame.camera_pose
+                last["box"] = box
                 held = [d.box for d in self.services.perception.latest[1] if d.label == holding]
                 last["held"] = min(held, key=lambda b: float(np.abs(box_centre(b) - s_drop).sum())) if held else None
 

@@ -85,43 +85,39 @@ class MissionScorer:
                         if dx <= b.size[0] / 2 and dy <= b.size[1] / 2:
                             rec["placed"] = True
                     if bins:                     # diagnosis: where it came to rest, from the nearest bin's centre
-                        b = min(bins, key=lambda b: np.hypot(o.position[0] - b.position[0], o.position[1] - b.position[1]))
+                        b = _nearest(bins, o.position)
                         rec["rest_from_bin_m"] = [round(o.position[i] - b.position[i], 3) for i in range(3)]
 
     def _camera_to_top(self, label: str) -> float | None:
         """Distance from the hand camera to the object's top along the optical axis (what Depth estimates)."""
         from drivers import kinematics
         poses = self.sim.object_poses()
-        obj = next((o for o in poses.objects if o.label == label and o.kind != "support"), None)
+        obj = _task_object(poses, label)
         if obj is None:
             return None
-        cam = kinematics.link_pose("hand_camera_frame", poses.joints, _base_matrix(poses.base))
+        cam = kinematics.link_pose("hand_camera_frame", poses.joints, kinematics.base_pose_matrix(*poses.base))
         lo, hi = np.asarray(obj.aabb[0]), np.asarray(obj.aabb[1])
         top = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, hi[2]])
         return round(float((top - cam[:3, 3]) @ cam[:3, 2]), 4)
 
     def _tips_from_bin(self) -> list[float] | None:
         """Where the fingertips were when the gripper opened, from the nearest bin's centre (x, y, z)."""
-        from drivers import kinematics
         poses = self.sim.object_poses()
         bins = [o for o in poses.objects if o.kind == "bin"]
         if not bins:
             return None
-        palm = kinematics.link_pose("hand_palm_link", poses.joints, _base_matrix(poses.base))
-        tips = palm[:3, 3] + palm[:3, 2] * kinematics.FINGER_LENGTH
-        b = min(bins, key=lambda b: np.hypot(tips[0] - b.position[0], tips[1] - b.position[1]))
+        tips = _fingertips(poses)
+        b = _nearest(bins, tips)
         return [round(float(tips[i] - b.position[i]), 3) for i in range(3)]
 
     def _grasp_offset(self, label: str) -> list[float] | None:
         """Where the closing fingers were relative to the object (diagnosis of a miss): the object's
         centre minus the grasp centre in the world frame, and the object's top minus the fingertips' z."""
-        from drivers import kinematics
         poses = self.sim.object_poses()
-        obj = next((o for o in poses.objects if o.label == label and o.kind != "support"), None)
+        obj = _task_object(poses, label)
         if obj is None:
             return None
-        palm = kinematics.link_pose("hand_palm_link", poses.joints, _base_matrix(poses.base))
-        tips = palm[:3, 3] + palm[:3, 2] * kinematics.FINGER_LENGTH        # approach axis = palm z
+        tips = _fingertips(poses)
         lo, hi = np.asarray(obj.aabb[0]), np.asarray(obj.aabb[1])
         centre = (lo + hi) / 2
         return [round(float(centre[0] - tips[0]), 4), round(float(centre[1] - tips[1]), 4),
@@ -134,12 +130,19 @@ class MissionScorer:
         return {"objects": self.scores, "rates": rate, "errors": self.errors}
 
 
-def _base_matrix(base_xyyaw) -> np.ndarray:
-    x, y, yaw = base_xyyaw
-    m = np.eye(4)
-    m[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
-    m[:2, 3] = (x, y)
-    return m
+def _task_object(poses, label: str):
+    return next((o for o in poses.objects if o.label == label and o.kind != "support"), None)
+
+
+def _fingertips(poses) -> np.ndarray:
+    """World position of the fingertips (palm + finger length along the approach axis, palm z)."""
+    from drivers import kinematics
+    palm = kinematics.link_pose("hand_palm_link", poses.joints, kinematics.base_pose_matrix(*poses.base))
+    return palm[:3, 3] + palm[:3, 2] * kinematics.FINGER_LENGTH
+
+
+def _nearest(bins, xy):
+    return min(bins, key=lambda b: np.hypot(xy[0] - b.position[0], xy[1] - b.position[1]))
 
 
 def prune_scene(sim_services, keep: int, labels=()) -> list[str]:
