@@ -74,6 +74,8 @@ detector:
   seed: 0
   samples: 128              # augmented training images per update (frozen backbone runs once on each; models/detector.py)
   rpn_iterations: 300       # proposal-net steps per update on the cached feature maps
+  input_long: 640           # long image side fed to the network: 640 = full size. The find views' objects are
+                            # 12-40 px; at 320 the fitted detector missed them even in its own training images (README)
 
 find:
   n_poses: 8                # n kinematic poses, one image each

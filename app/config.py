@@ -138,6 +138,7 @@ class Detector(_Section):
     seed: int = 0
     samples: int = Field(128, gt=0)          # augmented training images per update (one frozen-backbone pass each)
     rpn_iterations: int = Field(300, gt=0)   # proposal-net steps per update on the cached feature maps
+    input_long: int = Field(640, ge=64)      # long image side fed to the network (640 = the hand camera's full size)
 
 
 class Find(_Section):

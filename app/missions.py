@@ -38,11 +38,11 @@ class MissionDetector:
     def __init__(self, cfg, fit_overrides: dict | None = None):
         import torch
 
-        from models.detector import FewShotDetector
+        from models.detector import detector_from
 
         torch.set_num_threads(1)                  # 2 cores: the simulator renders on the other (2 threads oversubscribe and collapse)
         self.cfg = cfg
-        self._det = FewShotDetector(confidence=cfg.detector.confidence)
+        self._det = detector_from(cfg.detector)
         self._version = 0
         self._lock = threading.Lock()
         self.fit_overrides = dict(fit_overrides or {})
@@ -62,9 +62,9 @@ class MissionDetector:
         return list(self._det.classes)
 
     def fit(self, coco: dict, image_root: Path, checkpoint_dir: Path, progress, cancel) -> int:
-        from models.detector import FewShotDetector, FitConfig, fit_config_from
+        from models.detector import FitConfig, detector_from, fit_config_from
 
-        det = FewShotDetector(confidence=self.cfg.detector.confidence)
+        det = detector_from(self.cfg.detector)
         if self.cfg.mission.fit_recipe == "fast":
             recipe = FitConfig.fast(seed=self.cfg.detector.seed, **self.fit_overrides)
         else:

@@ -51,10 +51,10 @@ def detector_fit(cfg, **fit_overrides) -> FitFn:
 
     fit_overrides go to models.detector.FitConfig (e.g. samples=48, iterations=120 for CI sizes).
     """
-    from models.detector import FewShotDetector, FitCancelled, fit_config_from  # lazily: torch
+    from models.detector import FitCancelled, detector_from, fit_config_from  # lazily: torch
 
     def fit(coco: dict, image_root: Path, checkpoint_dir: Path, progress, cancel) -> Any:
-        detector = FewShotDetector(confidence=cfg.detector.confidence)
+        detector = detector_from(cfg.detector)
         try:
             detector.fit(coco, image_root, config=fit_config_from(cfg.detector, **fit_overrides),
                          progress=progress, cancel=cancel, show_progress=False)

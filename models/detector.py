@@ -352,6 +352,12 @@ def _shared_backbone() -> FrozenBackbone:
         return _BACKBONE
 
 
+def detector_from(cfg_detector) -> FewShotDetector:
+    """A detector with no classes yet, shaped by the `detector` section of config.yaml."""
+    return FewShotDetector(confidence=cfg_detector.confidence,
+                           arch=HeadConfig(input_long=getattr(cfg_detector, "input_long", HeadConfig.input_long)))
+
+
 def fit_config_from(cfg_detector, **overrides) -> FitConfig:
     """FitConfig from the `detector` section of config.yaml (fields that exist there)."""
     kw = {}
@@ -361,4 +367,5 @@ def fit_config_from(cfg_detector, **overrides) -> FitConfig:
     return replace(FitConfig(**kw), **overrides)
 
 
-__all__ = ["Detection", "FewShotDetector", "FitCancelled", "FitConfig", "FitReport", "HeadConfig"]
+__all__ = ["Detection", "FewShotDetector", "FitCancelled", "FitConfig", "FitReport", "HeadConfig", "detector_from",
+           "fit_config_from"]

@@ -93,11 +93,12 @@ def _read_json(path: Path) -> dict:
 
 
 def run(data: Path, ks: list[int], trials: int, eval_name: str, fit_config=None, seed: int = 0,
-        max_eval_images: int | None = None, show_progress: bool = True, confidence: float = 0.9) -> dict:
+        max_eval_images: int | None = None, show_progress: bool = True, confidence: float = 0.9,
+        input_long: int = 640) -> dict:
     """Fit on each k-shot set `trials` times (seeds seed, seed+1, ...) and average the scores."""
     import torch
 
-    from models.detector import FewShotDetector, FitConfig
+    from models.detector import FewShotDetector, FitConfig, HeadConfig
 
     eval_path = data / eval_name
     eval_coco = _read_json(eval_path)
@@ -106,12 +107,12 @@ def run(data: Path, ks: list[int], trials: int, eval_name: str, fit_config=None,
         if not p.is_file():
             raise BenchError(f"{p}: few-shot training set for k={k} not found")
     base = fit_config or FitConfig()
-    out = {"k": {}, "eval": str(eval_path), "threads": torch.get_num_threads(),
+    out = {"k": {}, "eval": str(eval_path), "threads": torch.get_num_threads(), "input_long": input_long,
            "load_avg_start": round(os.getloadavg()[0], 2)}
     for k in ks:
         per_trial = []
         for t in range(trials):
-            det = FewShotDetector(confidence=confidence)
+            det = FewShotDetector(confidence=confidence, arch=HeadConfig(input_long=input_long))
             cpu = time.process_time()
             report = det.fit(shot_paths[k], image_root=data, config=replace(base, seed=seed + t),
                              show_progress=show_progress)
@@ -143,7 +144,7 @@ def main(args, cfg) -> int:
     try:
         result = run(Path(args.data), list(args.k), int(args.trials), args.eval,
                      fit_config=fit_config_from(cfg.detector), seed=cfg.detector.seed,
-                     confidence=cfg.detector.confidence)
+                     confidence=cfg.detector.confidence, input_long=cfg.detector.input_long)
     except BenchError as exc:
         print(f"clickbot bench tfod: {exc}", file=sys.stderr)
         return 2

@@ -130,7 +130,7 @@ async def fit_detector_from_one_click(stage: Stage, fast: bool):
     """The project's detector fitted on one frame with one box (the click)."""
     from PIL import Image
 
-    from models.detector import FewShotDetector, FitConfig, fit_config_from
+    from models.detector import FitConfig, detector_from, fit_config_from
 
     for _ in range(10):
         frame = await stage.frame()
@@ -147,7 +147,7 @@ async def fit_detector_from_one_click(stage: Stage, fast: bool):
             "annotations": [{"id": 1, "image_id": 1, "category_id": 1, "bbox": [x1, y1, x2 - x1, y2 - y1],
                              "area": (x2 - x1) * (y2 - y1), "iscrowd": 0}],
             "categories": [{"id": 1, "name": stage.target.label}]}
-    det = FewShotDetector(confidence=stage.cfg.detector.confidence)
+    det = detector_from(stage.cfg.detector)
     config = FitConfig.fast(seed=stage.cfg.detector.seed) if fast else fit_config_from(stage.cfg.detector)
     t0 = time.perf_counter()
     await asyncio.to_thread(det.fit, coco, folder, config=config, show_progress=False)
