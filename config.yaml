@@ -142,6 +142,10 @@ place:
   max_attempts: 3
   hidden_steps: 3           # the target gone this many frames right next to the gripper = hidden by the held object:
                             # finish the last few cm open loop (pinhole at the depth guess), then release
+  release_above_rim_m: 0.08 # then lower the fingertips to this above the rim (triangulated from the servo's sideways
+                            # motion: the box centre shifts f dx / Z) before opening: a release from the find pose
+                            # dropped objects 0.5 m and they bounced out
+  min_baseline_m: 0.03      # less sideways motion than this: no rim depth, release where the servo ended
 
 mission:
   max_attempts: 3           # passes in a row without a TFOD update before an object is skipped

@@ -197,6 +197,8 @@ class Place(_Section):
     tolerance_px: float = Field(10.0, gt=0)            # servo the bin under the gripper to this before release
     max_attempts: int = Field(3, ge=1)
     hidden_steps: int = Field(3, ge=1)                 # target gone this long next to the gripper: hidden by the held object
+    release_above_rim_m: float = Field(0.08, ge=0)     # lower the fingertips to this above the target's rim, then release
+    min_baseline_m: float = Field(0.03, gt=0)          # camera motion across the line of sight that triangulates the rim
 
 
 class Mission(_Section):

@@ -11,7 +11,10 @@ soon as the gripper is over the inner half of the target's box) and opens the gr
 the gripper, the target passes behind the held object (the hand camera looks past the fingers): when
 it vanishes within one box size of the gripper pixel, or at the edge of the held object's own box,
 the rest of the way is moved open loop from its last box (pinhole at the rim-depth guess) instead of
-counting as a detection failure.
+counting as a detection failure. Before the release the gripper is lowered to
+place.release_above_rim_m over the rim, whose depth is triangulated from the servo's own sideways
+motion (models/depth.py triangulate_from_motion): dropped from the find pose, objects fell 0.5 m
+and bounced out of the bin.
 """
 from __future__ import annotations
 
@@ -24,17 +27,19 @@ from behaviours import keys
 from behaviours.async_task import AsyncTask
 from behaviours.failure import TaskAborted, TaskFailure
 from behaviours.find import Find
-from behaviours.grasp import grasp_offset_in_camera, gripper_pixel
+from behaviours.grasp import fingertip_depth_in_camera, grasp_offset_in_camera, gripper_pixel
 from behaviours.placement_labels import VARIANTS
 from behaviours.servo import servo_to
 from behaviours.target import box_centre
 from behaviours.tfod import TfodOnFailure
+from models.depth import CannotEstimate, triangulate_from_motion
 
 log = logging.getLogger(__name__)
 
 
 class GoToPlacement(AsyncTask):
-    """Servo the placement target under the gripper (place.tolerance_px, or the gripper over its inner half)."""
+    """Servo the placement target under the gripper (place.tolerance_px, or the gripper over its inner
+    half), then lower the gripper to place.release_above_rim_m over its rim."""
 
     task_name = "place"
     swap_guard = True
@@ -53,11 +58,13 @@ class GoToPlacement(AsyncTask):
             return x1 + mx <= s_drop[0] <= x2 - mx and y1 + my <= s_drop[1] <= y2 - my
 
         last: dict = {}
+        seen: list = []                      # (box centre, camera pose) of every detection: the rim's parallax
         holding = self.bb.get(keys.HOLDING)
 
         def remember(frame, box) -> None:
             if box is not None:
                 last["box"] = box
+                seen.append((box_centre(box), np.asarray(frame.camera_pose, dtype=float)))
                 held = [d.box for d in self.services.perception.latest[1] if d.label == holding]
                 last["held"] = min(held, key=lambda b: float(np.abs(box_centre(b) - s_drop).sum())) if held else None
 
@@ -68,10 +75,41 @@ class GoToPlacement(AsyncTask):
             box = last.get("box")
             if box is None or not hidden_by_held_object(box, s_drop, last.get("held")):
                 raise
-            made = await self.driver.move_camera_by(final_approach(box, s_drop, depth_guess, cfg.robot.hand_camera))
+            rim = rim_depth(seen, cfg)
+            made = await self.driver.move_camera_by(final_approach(box, s_drop, rim or depth_guess,
+                                                                   cfg.robot.hand_camera))
             log.info("%s: %s hidden under the held object %.0f px from the gripper: moved the last %.2f m open loop",
                      self.name, placement.label, float(np.linalg.norm(box_centre(box) - s_drop)),
                      float(np.linalg.norm(made[:2])))
+        rim = rim_depth(seen, cfg)
+        if rim is None:
+            log.info("%s: too little sideways motion to triangulate the %s rim: releasing from here",
+                     self.name, placement.label)
+            return
+        drop = lowering_to_rim(rim, cfg.place.release_above_rim_m)
+        made = await self.driver.move_camera_by(np.array([0.0, 0.0, drop, 0.0, 0.0, 0.0])) if drop > 0 else np.zeros(6)
+        log.info("%s: %s rim %.2f m below the camera: lowered %.2f of %.2f m", self.name, placement.label, rim,
+                 float(made[2]), drop)
+
+
+def rim_depth(seen, cfg) -> float | None:
+    """Depth of the placement target along the optical axis, triangulated from the detections the
+    servo made while moving sideways; None when the motion across the line of sight was too short."""
+    if len(seen) < 2:
+        return None
+    cam = cfg.robot.hand_camera
+    result = triangulate_from_motion([c for c, _ in seen], [p for _, p in seen], cam.fx, cam.fy, cam.cx, cam.cy)
+    if isinstance(result, CannotEstimate) or result.baseline_m < cfg.place.min_baseline_m:
+        return None
+    log.debug("rim triangulated at %s m from %d views, baseline %.2f m, %.1f px rms", np.round(result.point, 3).tolist(),
+              len(seen), result.baseline_m, result.rms_px)
+    return float(result.point[2])
+
+
+def lowering_to_rim(rim_depth_m: float, above_rim_m: float) -> float:
+    """How far to move the camera along its (downward) optical axis so that the fingertips end
+    `above_rim_m` over a rim `rim_depth_m` in front of the camera (never upward)."""
+    return max(0.0, rim_depth_m - fingertip_depth_in_camera() - above_rim_m)
 
 
 def hidden_by_held_object(box, s_drop, held_box=None) -> bool:

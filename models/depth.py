@@ -213,3 +213,54 @@ class ActiveDepthEstimator:
             return CannotEstimate(f"the object is estimated behind the camera ({z:.3g} m)")
         return DepthEstimate(z, "median_of_" + (self.latest.method if isinstance(self.latest, DepthEstimate)
                                                  else "estimates"), len(depths))
+
+
+@dataclass(frozen=True)
+class Triangulated:
+    """A point seen from several camera poses: where it is (in the last camera's optical frame) and
+    how far apart the views were across the line of sight (the baseline that backs the depth)."""
+
+    point: np.ndarray              # (3,) metres; point[2] is the depth along the last optical axis
+    baseline_m: float
+    rms_px: float                  # reprojection residual
+
+
+def triangulate_from_motion(pixels: Sequence, camera_poses: Sequence[np.ndarray], fx: float, fy: float,
+                            cx: float, cy: float) -> Triangulated | CannotEstimate:
+    """Depth from lateral motion and detection: linear (DLT) triangulation of one image point.
+
+    Why: Place servos the bin sideways under the gripper, which leaves its box size unchanged (no
+    Box_LS) but shifts its centre by f dx / Z per camera move dx. With camera i at (R_i, t_i) in the
+    last camera's frame, P_i = R_i^T (P - t_i) and u_i - cx = fx P_i,x / P_i,z, so every observation
+    gives two equations linear in P: ((u_i - cx) r3_i - fx r1_i) . (P - t_i) = 0 (r_k: columns of R_i),
+    and the same in v with fy, r2_i.
+    """
+    uv = np.asarray(pixels, dtype=float).reshape(-1, 2)
+    poses = [np.asarray(p, dtype=float) for p in camera_poses]
+    if len(poses) != len(uv):
+        raise ValueError(f"{len(uv)} pixels but {len(poses)} camera poses")
+    if len(uv) < 2:
+        return CannotEstimate(f"{len(uv)} observation(s): triangulation needs two views")
+    last_inv = np.linalg.inv(poses[-1])
+    rows, rhs, centres = [], [], []
+    for (u, v), pose in zip(uv, poses):
+        rel = last_inv @ pose
+        r, t = rel[:3, :3], rel[:3, 3]
+        centres.append(t)
+        for a in ((u - cx) * r[:, 2] - fx * r[:, 0], (v - cy) * r[:, 2] - fy * r[:, 1]):
+            rows.append(a)
+            rhs.append(a @ t)
+    point, *_ = np.linalg.lstsq(np.array(rows), np.array(rhs), rcond=None)
+    centres = np.array(centres)
+    rays = point - centres
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    offsets = centres - centres.mean(0)
+    across = offsets - (offsets * rays).sum(1, keepdims=True) * rays         # camera spread across the rays
+    baseline = float(2.0 * np.linalg.norm(across, axis=1).max())
+    if point[2] <= 0:
+        return CannotEstimate(f"triangulated point is behind the camera (z = {point[2]:.3f} m)")
+    res = []
+    for (u, v), pose in zip(uv, poses):
+        p = np.linalg.inv(last_inv @ pose) @ np.append(point, 1.0)
+        res.append(np.hypot(cx + fx * p[0] / p[2] - u, cy + fy * p[1] / p[2] - v))
+    return Triangulated(point=point, baseline_m=baseline, rms_px=float(np.sqrt(np.mean(np.square(res)))))

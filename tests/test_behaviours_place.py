@@ -93,3 +93,89 @@ async def test_an_object_still_held_after_a_failed_place_is_put_down_before_the_
         tree.tick()
         assert leaf.status == Status.SUCCESS
         assert driver.opened == opened and bb.get(keys.HOLDING) is None
+
+
+def test_the_rim_is_triangulated_from_sideways_motion_even_with_a_turned_camera():
+    from drivers.kinematics import axis_angle_matrix, transform
+    from models.depth import CannotEstimate, triangulate_from_motion
+
+    rim = np.array([0.12, -0.04, 0.52, 1.0])                        # in the last camera's frame
+    poses, pixels = [], []
+    for dx, dy, yaw in ((-0.25, 0.15, 0.2), (-0.15, 0.08, 0.1), (-0.05, 0.02, 0.03), (0.0, 0.0, 0.0)):
+        pose = transform(axis_angle_matrix((0, 0, 1), yaw), (dx, dy, 0.0))
+        p = np.linalg.inv(pose) @ rim
+        pixels.append((CAM.cx + CAM.fx * p[0] / p[2], CAM.cy + CAM.fy * p[1] / p[2]))
+        poses.append(pose)
+    found = triangulate_from_motion(pixels, poses, CAM.fx, CAM.fy, CAM.cx, CAM.cy)
+    assert np.allclose(found.point, rim[:3], atol=1e-9) and found.baseline_m > 0.2
+    assert isinstance(triangulate_from_motion(pixels[-1:], poses[-1:], CAM.fx, CAM.fy, CAM.cx, CAM.cy),
+                      CannotEstimate)
+
+
+class VirtualBin:
+    """Detects a 0.32 m bin whose rim is `rim_z` above the floor by projecting its corners from the
+    frame's kinematic camera pose; it vanishes near the gripper pixel, as behind a held object."""
+
+    classes = ["bin"]
+    version = 1
+
+    def __init__(self, centre_xy, rim_z: float, hide_near, hide_px: float = 45.0):
+        self.corners = np.array([[centre_xy[0] + sx * 0.16, centre_xy[1] + sy * 0.16, rim_z, 1.0]
+                                 for sx in (-1, 1) for sy in (-1, 1)])
+        self.hide_near, self.hide_px = np.asarray(hide_near, float), hide_px
+
+    def predict_frame(self, frame):
+        from models.detector import Detection
+
+        p = (np.linalg.inv(np.asarray(frame.camera_pose)) @ self.corners.T).T
+        u, v = CAM.cx + CAM.fx * p[:, 0] / p[:, 2], CAM.cy + CAM.fy * p[:, 1] / p[:, 2]
+        box = (float(u.min()), float(v.min()), float(u.max()), float(v.max()))
+        centre = np.array([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2])
+        if np.linalg.norm(centre - self.hide_near) < self.hide_px or box[2] < 0 or box[0] > 2 * CAM.cx:
+            return []
+        return [Detection(box, "bin", 0.99)]
+
+
+async def test_place_servos_over_the_bin_then_lowers_to_the_triangulated_rim():
+    from behaviours.grasp import grasp_offset_in_camera, gripper_pixel
+    from behaviours.place import GoToPlacement
+    from behaviours.services import Perception
+    from behaviours.target import Target
+    from drivers.zenoh_driver import ZenohDriver
+    from test_mission_support import synthetic_robot
+
+    cfg = load_config(None, ["robot.frame_timeout_s=10"])
+    with synthetic_robot() as endpoint:
+        async with ZenohDriver(cfg, endpoint) as driver:
+            await driver.go_to_pose("find_floor")
+            start = np.asarray(driver.camera_pose("hand"))
+            bin_xy = start[:2, 3] + np.array([0.10, -0.18])               # beside the camera, in view
+            rim_z = 0.14
+            detector = VirtualBin(bin_xy, rim_z, gripper_pixel(grasp_offset_in_camera(), 0.5, CAM))
+            init_blackboard()
+            bb = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
+            for key in (keys.LPLUS, keys.PLACEMENT, keys.HOLDING):
+                bb.register_key(key=key, access=py_trees.common.Access.WRITE)
+            z = start[2, 3] - rim_z
+            lplus = np.zeros((6, 2))
+            lplus[0, 0] = lplus[1, 1] = -z / CAM.fx                     # what LearnServo learns (optical frame)
+            bb.set(keys.LPLUS, lplus)
+            bb.set(keys.HOLDING, "soup_can")
+            frame = await driver.latest_frame("hand", timeout=10)
+            first = detector.predict_frame(frame)[0]
+            bb.set(keys.PLACEMENT, Target("bin", first.box, first.score, frame.stamp, np.asarray(frame.camera_pose)))
+            leaf = GoToPlacement("GoToPlacement")
+            tree = py_trees.trees.BehaviourTree(leaf)
+            tree.setup(services=MissionServices(cfg=cfg, driver=driver, perception=Perception(detector), learner=None))
+            for _ in range(1200):
+                tree.tick()
+                if leaf.status != Status.RUNNING:
+                    break
+                await asyncio.sleep(0.05)
+            assert leaf.status == Status.SUCCESS, leaf.error
+            end = np.asarray(driver.camera_pose("hand"))
+            gripper = (end @ np.append(grasp_offset_in_camera(), 1.0))[:3]
+            assert np.linalg.norm(gripper[:2] - bin_xy) < 0.05                  # over the bin
+            fingertips_z = end[2, 3] - 0.10                                     # the optical axis points down
+            assert fingertips_z == pytest.approx(rim_z + cfg.place.release_above_rim_m, abs=0.02)
+            assert start[2, 3] - end[2, 3] > 0.3                                # lowered from the find pose
