@@ -24,7 +24,7 @@ from models import augment
 from models.backbone import FrozenBackbone
 from models.coco import ExampleSet, load_examples, read_rgb
 from models.heads import (BoxClassifier, HeadConfig, Postprocess, ProposalNet, label_rois, pool_roi_features,
-                          sample_training_rois)
+                          refine_boxes, sample_training_rois)
 
 log = logging.getLogger(__name__)
 
@@ -138,9 +138,9 @@ class FewShotDetector:
         self.classifier.eval()
         with torch.inference_mode():
             feats = self.backbone(FrozenBackbone.to_tensor(small))
-            proposals = self.proposer(feats, size)
-            logits, deltas = self.classifier(pool_roi_features(feats, proposals))
-            boxes, scores, labels = self.post.run(logits, deltas, proposals, size)
+            proposals = self.proposer(feats, size)[0]
+            logits, deltas, proposals = refine_boxes(self.classifier, feats, proposals, size, self.arch.refine_steps)
+            boxes, scores, labels = self.post.run(logits, deltas, [proposals], size)
         out = []
         for box, label, score in zip((boxes / s).tolist(), labels.tolist(), scores.tolist()):
             if score >= thr:

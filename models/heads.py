@@ -43,6 +43,7 @@ class HeadConfig:
     hidden: int = 256                      # box classifier MLP width
     proposals: int = 100                   # RPN proposals kept per image at inference
     dropout: float = 0.3
+    refine_steps: int = 2                  # inference: re-pool and re-classify at the regressed boxes this many times
 
 
 def roi_feature_dim() -> int:
@@ -129,6 +130,23 @@ class Postprocess(RoIHeads):
 
 
 BOX_CODER = det_utils.BoxCoder(BOX_CODER_WEIGHTS)
+
+
+def refine_boxes(classifier: "BoxClassifier", feats: list[torch.Tensor], boxes: torch.Tensor,
+                 image_size: tuple[int, int], steps: int):
+    """Iterative box regression: classify `boxes`, move them by the predicted deltas, classify
+    again, `steps` times. Returns (logits, deltas, boxes the last logits and deltas belong to).
+
+    Why: on 20-40 px objects the stride-16 proposals overlap the object by IoU 0.5-0.6 only, where
+    the classifier (which scores its own ground-truth box at 0.95-1.00) stays below the 0.9 cut."""
+    h, w = image_size
+    logits, deltas = classifier(pool_roi_features(feats, [boxes]))
+    for _ in range(steps):
+        boxes = BOX_CODER.decode_single(deltas, boxes)
+        boxes = torch.stack([boxes[:, 0].clamp(0, w), boxes[:, 1].clamp(0, h),
+                             boxes[:, 2].clamp(0, w), boxes[:, 3].clamp(0, h)], dim=1)
+        logits, deltas = classifier(pool_roi_features(feats, [boxes]))
+    return logits, deltas, boxes
 
 
 def sample_training_rois(gt: np.ndarray, image_size: tuple[int, int], rng: np.random.Generator,
