@@ -103,6 +103,10 @@ def rim_depth(seen, cfg) -> float | None:
         return None
     log.debug("rim triangulated at %s m from %d views, baseline %.2f m, %.1f px rms", np.round(result.point, 3).tolist(),
               len(seen), result.baseline_m, result.rms_px)
+    pose = seen[-1][1]
+    down = -float(pose[2, 2])                      # the optical axis's downward component (odom z is up)
+    if down > 0.1:                                 # the rim is not below the floor (odom z = 0)
+        return min(float(result.point[2]), float(pose[2, 3]) / down)
     return float(result.point[2])
 
 
