@@ -139,7 +139,8 @@ class FewShotDetector:
         with torch.inference_mode():
             feats = self.backbone(FrozenBackbone.to_tensor(small))
             proposals = self.proposer(feats, size)[0]
-            logits, deltas, proposals = refine_boxes(self.classifier, feats, proposals, size, self.arch.refine_steps)
+            logits, deltas, proposals = refine_boxes(self.classifier, feats, proposals, size,
+                                                      self.arch.refine_steps, self.arch.refine_top)
             boxes, scores, labels = self.post.run(logits, deltas, [proposals], size)
         out = []
         for box, label, score in zip((boxes / s).tolist(), labels.tolist(), scores.tolist()):

@@ -41,9 +41,11 @@ class HeadConfig:
     anchor_sizes: tuple[int, ...] = (16, 32, 64, 128, 256)   # at network input scale, on the stride-16 map
     aspect_ratios: tuple[float, ...] = (0.5, 1.0, 2.0)
     hidden: int = 256                      # box classifier MLP width
-    proposals: int = 100                   # RPN proposals kept per image at inference
+    proposals: int = 300                   # RPN proposals kept per image at inference (a few-shot RPN ranks a
+                                           # small object low: 123rd for a 26 px brick in a mission view)
     dropout: float = 0.3
-    refine_steps: int = 2                  # inference: re-pool and re-classify at the regressed boxes this many times
+    refine_steps: int = 2                  # inference: re-pool and re-classify at the regressed boxes this many times ...
+    refine_top: int = 50                   # ... for the proposals with the highest object score after the first pass
 
 
 def roi_feature_dim() -> int:
@@ -133,14 +135,17 @@ BOX_CODER = det_utils.BoxCoder(BOX_CODER_WEIGHTS)
 
 
 def refine_boxes(classifier: "BoxClassifier", feats: list[torch.Tensor], boxes: torch.Tensor,
-                 image_size: tuple[int, int], steps: int):
-    """Iterative box regression: classify `boxes`, move them by the predicted deltas, classify
-    again, `steps` times. Returns (logits, deltas, boxes the last logits and deltas belong to).
+                 image_size: tuple[int, int], steps: int, top: int | None = None):
+    """Iterative box regression: classify `boxes`, keep the `top` most object-like, move them by the
+    predicted deltas, classify again, `steps` times. Returns (logits, deltas, the boxes they belong to).
 
     Why: on 20-40 px objects the stride-16 proposals overlap the object by IoU 0.5-0.6 only, where
     the classifier (which scores its own ground-truth box at 0.95-1.00) stays below the 0.9 cut."""
     h, w = image_size
     logits, deltas = classifier(pool_roi_features(feats, [boxes]))
+    if steps and top is not None and len(boxes) > top:
+        keep = logits.softmax(1)[:, 1:].max(1).values.topk(top).indices
+        logits, deltas, boxes = logits[keep], deltas[keep], boxes[keep]
     for _ in range(steps):
         boxes = BOX_CODER.decode_single(deltas, boxes)
         boxes = torch.stack([boxes[:, 0].clamp(0, w), boxes[:, 1].clamp(0, h),
