@@ -64,7 +64,7 @@ class GoToPlacement(AsyncTask):
         def remember(frame, box) -> None:
             if box is not None:
                 last["box"] = box
-                seen.append((box_centre(box), np.asarray(frame.camera_pose, dtype=float)))
+                seen.append((box, np.asarray(frame.camera_pose, dtype=float), frame.image.shape[:2]))
                 held = [d.box for d in self.services.perception.latest[1] if d.label == holding]
                 last["held"] = min(held, key=lambda b: float(np.abs(box_centre(b) - s_drop).sum())) if held else None
 
@@ -93,17 +93,35 @@ class GoToPlacement(AsyncTask):
 
 
 def rim_depth(seen, cfg) -> float | None:
-    """Depth of the placement target along the optical axis, triangulated from the detections the
-    servo made while moving sideways; None when the motion across the line of sight was too short."""
-    if len(seen) < 2:
-        return None
+    """Depth of the placement target's rim along the optical axis, triangulated from the detections
+    (box, camera pose, image size) the servo made while moving sideways; None when the motion across
+    the line of sight was too short.
+
+    Which pixel: seen from above, a container's outer walls widen its box toward the image centre
+    (the base is deeper, so it projects nearer the principal point), while the box edge farther from
+    the principal point is the rim's. The box centre mixes rim and base and triangulated 0.13 m too
+    deep on the sim's bin; the far edges (one virtual rim point) do not. Boxes cut by the image border
+    and views with the far edges on other sides than in most views are left out."""
     cam = cfg.robot.hand_camera
-    result = triangulate_from_motion([c for c, _ in seen], [p for _, p in seen], cam.fx, cam.fy, cam.cx, cam.cy)
+    pixels, poses, sides = [], [], []
+    for (x1, y1, x2, y2), pose, (h, w) in seen:
+        if x1 <= 1 or y1 <= 1 or x2 >= w - 1 or y2 >= h - 1:
+            continue
+        right, below = (x1 + x2) / 2 > cam.cx, (y1 + y2) / 2 > cam.cy
+        pixels.append((x2 if right else x1, y2 if below else y1))
+        poses.append(pose)
+        sides.append((right, below))
+    common = max(set(sides), key=sides.count) if sides else None
+    same = [k for k, side in enumerate(sides) if side == common]
+    if len(same) < 2:
+        return None
+    result = triangulate_from_motion([pixels[k] for k in same], [poses[k] for k in same],
+                                     cam.fx, cam.fy, cam.cx, cam.cy)
     if isinstance(result, CannotEstimate) or result.baseline_m < cfg.place.min_baseline_m:
         return None
     log.debug("rim triangulated at %s m from %d views, baseline %.2f m, %.1f px rms", np.round(result.point, 3).tolist(),
-              len(seen), result.baseline_m, result.rms_px)
-    pose = seen[-1][1]
+              len(same), result.baseline_m, result.rms_px)
+    pose = poses[same[-1]]
     down = -float(pose[2, 2])                      # the optical axis's downward component (odom z is up)
     if down > 0.1:                                 # the rim is not below the floor (odom z = 0)
         return min(float(result.point[2]), float(pose[2, 3]) / down)

@@ -113,15 +113,16 @@ def test_the_rim_is_triangulated_from_sideways_motion_even_with_a_turned_camera(
 
 
 class VirtualBin:
-    """Detects a 0.32 m bin whose rim is `rim_z` above the floor by projecting its corners from the
-    frame's kinematic camera pose; it vanishes near the gripper pixel, as behind a held object."""
+    """Detects a 0.32 m bin standing on the floor with its rim `rim_z` high: the box around its eight
+    corners projected from the frame's kinematic camera pose (so its walls widen the box, as in the
+    sim); it vanishes near the gripper pixel, as behind a held object."""
 
     classes = ["bin"]
     version = 1
 
     def __init__(self, centre_xy, rim_z: float, hide_near, hide_px: float = 45.0):
-        self.corners = np.array([[centre_xy[0] + sx * 0.16, centre_xy[1] + sy * 0.16, rim_z, 1.0]
-                                 for sx in (-1, 1) for sy in (-1, 1)])
+        self.corners = np.array([[centre_xy[0] + sx * 0.16, centre_xy[1] + sy * 0.16, z, 1.0]
+                                 for sx in (-1, 1) for sy in (-1, 1) for z in (0.0, rim_z)])
         self.hide_near, self.hide_px = np.asarray(hide_near, float), hide_px
 
     def predict_frame(self, frame):
@@ -145,11 +146,11 @@ async def test_place_servos_over_the_bin_then_lowers_to_the_triangulated_rim():
     from test_mission_support import synthetic_robot
 
     cfg = load_config(None, ["robot.frame_timeout_s=10"])
-    with synthetic_robot() as endpoint:
+    with synthetic_robot(width=CAM.width, height=CAM.height) as endpoint:     # boxes in the camera's pixels
         async with ZenohDriver(cfg, endpoint) as driver:
             await driver.go_to_pose("find_floor")
             start = np.asarray(driver.camera_pose("hand"))
-            bin_xy = start[:2, 3] + np.array([0.10, -0.18])               # beside the camera, in view
+            bin_xy = start[:2, 3] + np.array([0.30, -0.40])               # off to a corner of the view
             rim_z = 0.14
             detector = VirtualBin(bin_xy, rim_z, gripper_pixel(grasp_offset_in_camera(), 0.5, CAM))
             init_blackboard()

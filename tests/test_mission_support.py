@@ -18,11 +18,12 @@ def free_endpoint() -> str:
 
 
 @contextmanager
-def synthetic_robot(seconds: float = 300, rate: float = 25):
+def synthetic_robot(seconds: float = 300, rate: float = 25, width: int = 160, height: int = 120):
     """drivers.synthetic_robot as a real subprocess on a free loopback port (real zenoh, no physics)."""
     endpoint = free_endpoint()
     proc = subprocess.Popen([sys.executable, "-m", "drivers.synthetic_robot", "--endpoint", endpoint,
-                             "--rate", str(rate), "--width", "160", "--height", "120", "--seconds", str(seconds)],
+                             "--rate", str(rate), "--width", str(width), "--height", str(height),
+                             "--seconds", str(seconds)],
                             stdout=subprocess.PIPE, text=True)
     try:
         assert proc.stdout.readline().strip() == "ready"
