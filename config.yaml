@@ -108,6 +108,8 @@ depth:
   max_missing: 3            # failure F: the detection is gone this many frames in a row
   max_travel_m: 1.0         # give up (no example) after advancing this far
   min_estimates: 3          # done only with estimates from this many 0.05 m steps of motion
+  min_travel_m: 0.15        # ... and only after advancing this far (noisy boxes of a thin object over a few cm
+                            # gave 0.03 m for a 0.3 m depth)
   grasp_estimate: final     # depth for grasping: median (paper: median of the latest estimate per 5 cm) |
                             # final (the last estimate = Box_LS on the whole approach; measured closer, README)
 

@@ -175,6 +175,7 @@ class Depth(_Section):
     max_missing: int = Field(3, ge=1)                  # failure F: the detection is gone this many frames in a row
     max_travel_m: float = Field(1.0, gt=0)             # give up (no example) after advancing this far
     min_estimates: int = Field(3, ge=1)                # done only with estimates from this many 0.05 m steps
+    min_travel_m: float = Field(0.15, ge=0)            # ... and only after advancing this far
     grasp_estimate: Literal["median", "final"] = "final"   # median of the 5 cm estimates (paper) | Box_LS on all
 
 
