@@ -27,8 +27,9 @@ log = logging.getLogger(__name__)
 
 class Annotator(abc.ABC):
     @abc.abstractmethod
-    async def annotate(self, image_ids: list[int], failure) -> AnnotationResult:
-        """Annotate (some of) the failure images `image_ids` already in the store."""
+    async def annotate(self, image_ids: list[int], failure, done_labels=()) -> AnnotationResult:
+        """Annotate (some of) the failure images `image_ids` already in the store. done_labels: the
+        objects the mission has already tidied or given up (a person boxes a view with one still to do)."""
 
     def remember(self, frame) -> None:
         """Called for every frame the detector sees (the oracle caches its ground truth)."""
@@ -98,7 +99,7 @@ class OracleAnnotator(Annotator):
             out.append((x1, y1, x2, y2, label))
         return out
 
-    async def annotate(self, image_ids: list[int], failure) -> AnnotationResult:
+    async def annotate(self, image_ids: list[int], failure, done_labels=()) -> AnnotationResult:
         per_update = self.cfg.tfod.images_per_update
         annotated, negatives, boxes_drawn = [], [], 0
         unanswered = 0
@@ -110,8 +111,11 @@ class OracleAnnotator(Annotator):
                 unanswered += 1                            # stamp too old for the sim's history: left pending
                 continue
             judged.append((image_id, self._task_boxes(truth, failure.task)))
-        # the person annotates the most informative images (most task objects, then most area) ...
-        ranked = sorted((j for j in judged if j[1]), key=lambda j: (-len(j[1]), -_area(j[1])))
+        # the person annotates the most informative images (most objects still to do, most task objects,
+        # then most area); a view of only tidied objects first would end the mission with one still out ...
+        done = set(done_labels)
+        ranked = sorted((j for j in judged if j[1]),
+                        key=lambda j: (-sum(b[4] not in done for b in j[1]), -len(j[1]), -_area(j[1])))
         for image_id, boxes in ranked[:per_update]:
             await asyncio.to_thread(self.store.annotate, image_id, boxes, self.cfg.tfod.seconds_per_box * len(boxes))
             annotated.append(image_id)
@@ -150,7 +154,7 @@ class HumanAnnotator(Annotator):
         self.timeout_s = timeout_s
         self.settle_s = settle_s
 
-    async def annotate(self, image_ids: list[int], failure) -> AnnotationResult:
+    async def annotate(self, image_ids: list[int], failure, done_labels=()) -> AnnotationResult:
         ids = [int(i) for i in image_ids]
         log.info("waiting for annotation of %s failure images %s on the annotation page", failure.task, ids)
         loop = asyncio.get_running_loop()

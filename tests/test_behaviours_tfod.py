@@ -133,3 +133,35 @@ async def test_find_failure_without_task_objects_ends_the_mission(robot, tmp_pat
         bb = py_trees.blackboard.Blackboard
         assert bb.storage[f"{keys.NAMESPACE}/{keys.SCENE_CLEAR}"] is True
         assert store.counters()["images"]["negative"] == 1 and find.runs == 1
+
+
+async def test_the_oracle_boxes_the_view_with_an_object_still_to_do(tmp_path):
+    """Find failed with the tidied objects in one view and the last one to do in another: the one image
+    annotated per update must be the latter, or the mission would end 'scene clear' with it still out."""
+    import types
+
+    import numpy as np
+
+    from app.annotators import OracleAnnotator
+
+    truth = {1.0: [("lego_brick", (10, 10, 60, 50)), ("domino", (100, 10, 140, 60))],    # both in the bin
+             2.0: [("marker", (200, 200, 260, 230))]}
+
+    class Sim:
+        def boxes(self, stamp, camera):
+            return types.SimpleNamespace(boxes=[{"label": label, "box": box, "kind": "object"}
+                                                for label, box in truth[stamp]])
+
+    cfg = load_config()
+    store = TfodStore(tmp_path / "store")
+    image = np.zeros((480, 640, 3), np.uint8)
+    ids = store.add_failure([image, image], "find", "no detection in all 2 find images", stamp=2.0,
+                            robot_pose=np.eye(4), detector_version=1)
+    failure = types.SimpleNamespace(task="find", images=[types.SimpleNamespace(stamp=1.0),
+                                                         types.SimpleNamespace(stamp=2.0)])
+    result = await OracleAnnotator(store, Sim(), cfg).annotate(ids, failure, ("lego_brick", "domino"))
+    assert result.annotated == [ids[1]] and result.labels == ["marker"]
+    fresh = await OracleAnnotator(TfodStore(tmp_path / "other"), Sim(), cfg).annotate(
+        TfodStore(tmp_path / "other").add_failure([image, image], "find", "r", stamp=2.0, robot_pose=np.eye(4),
+                                                  detector_version=1), failure)
+    assert sorted(fresh.labels) == ["domino", "lego_brick"]             # nothing done yet: the busier view
