@@ -637,19 +637,26 @@ class ZenohDriver(RobotDriver):
             lo, hi = kinematics.joint_limits(name)
             if not np.isfinite(value) or not lo - 1e-9 <= value <= hi + 1e-9:
                 raise ValueError(f"{what}: {name} = {value:.3f} outside its limits [{lo:.3f}, {hi:.3f}]")
-        duration = max(abs(v - q.get(n, v)) / kinematics.velocity_limit(n) for n, v in targets.items())
-        duration = 1.2 * duration + 0.3
-        self._publish_joint_positions(pub, targets, duration)
+        def publish(q) -> float:
+            duration = max(abs(v - q.get(n, v)) / kinematics.velocity_limit(n) for n, v in targets.items())
+            duration = 1.2 * duration + 0.3
+            self._publish_joint_positions(pub, targets, duration)
+            return duration
+
         t0 = self.robot_time()
+        resend_at = t0 + publish(q) + 1.0
         while True:
             q = self.joint_state().position
             off = {n: q.get(n, np.inf) - v for n, v in targets.items()
                    if not abs(q.get(n, np.inf) - v) < self._ctl.joint_tolerance}
             if not off:
                 return
-            if not 0 <= self.robot_time() - t0 <= timeout:
+            now = self.robot_time()
+            if not 0 <= now - t0 <= timeout:
                 raise TimeoutError(f"{what} not reached after {timeout:g} s; off by "
                                    + ", ".join(f"{n} {e:+.3f}" for n, e in off.items()))
+            if now >= resend_at:       # a one-shot target can be lost (e.g. sent before the link was up): resend it
+                resend_at = now + publish(q) + 1.0
             await self._next_state()
 
     async def go_to_pose(self, name: str, timeout: float = 20.0) -> None:

@@ -146,7 +146,7 @@ async def test_place_servos_over_the_bin_then_lowers_to_the_triangulated_rim():
     from test_mission_support import synthetic_robot
 
     cfg = load_config(None, ["robot.frame_timeout_s=10"])
-    with synthetic_robot(width=CAM.width, height=CAM.height) as endpoint:     # boxes in the camera's pixels
+    with synthetic_robot(rate=10, width=CAM.width, height=CAM.height) as endpoint:     # boxes in camera pixels
         async with ZenohDriver(cfg, endpoint) as driver:
             await driver.go_to_pose("find_floor")
             start = np.asarray(driver.camera_pose("hand"))
