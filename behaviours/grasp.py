@@ -44,6 +44,11 @@ def fingertip_depth_in_camera() -> float:
     return float((np.linalg.inv(cam) @ palm)[2, 3] + kinematics.FINGER_LENGTH)
 
 
+def gripper_opening(driver) -> float:
+    """The fingers' opening in metres, from the hand motor's joint state."""
+    return kinematics.gripper_opening_m(driver.joint_state().position.get("hand_motor_joint", 0.0))
+
+
 def gripper_pixel(offset: np.ndarray, depth_m: float, cam) -> np.ndarray:
     """Pixel where the gripper's approach axis meets the plane at `depth_m` (pinhole projection)."""
     return np.array([cam.cx + cam.fx * offset[0] / depth_m, cam.cy + cam.fy * offset[1] / depth_m])
@@ -118,7 +123,7 @@ class Grasp(AsyncTask):
         result = await driver.grasp(cfg.robot.gripper.grasp_force_n)
         await self._emit("closed", label)
         await driver.move_camera_by(np.array([0, 0, -cfg.grasp.lift_m, 0, 0, 0]))
-        opening = kinematics.gripper_opening_m(driver.joint_state().position.get("hand_motor_joint", 0.0))
+        opening = gripper_opening(driver)
         if not result.held or opening < cfg.grasp.held_min_opening_m:
             await driver.open_gripper()
             raise TaskAborted("grasp", f"fingers closed on nothing (opening {opening * 1000:.0f} mm)")

@@ -27,7 +27,7 @@ from behaviours import keys
 from behaviours.async_task import AsyncTask
 from behaviours.failure import TaskAborted, TaskFailure
 from behaviours.find import Find
-from behaviours.grasp import fingertip_depth_in_camera, grasp_offset_in_camera, gripper_pixel
+from behaviours.grasp import fingertip_depth_in_camera, grasp_offset_in_camera, gripper_opening, gripper_pixel
 from behaviours.placement_labels import VARIANTS
 from behaviours.servo import servo_to
 from behaviours.target import box_centre
@@ -156,7 +156,8 @@ def final_approach(box, s_drop, depth_m: float, cam) -> np.ndarray:
 
 
 class Release(AsyncTask):
-    """Open the gripper over the placement target; the object is placed."""
+    """Open the gripper over the placement target; the object is placed (unless the fingers had
+    already closed on nothing: then it was lost on the way and the task aborts)."""
 
     task_name = "place"
     swap_guard = True
@@ -164,13 +165,20 @@ class Release(AsyncTask):
 
     async def run(self) -> None:
         holding = self.bb.get(keys.HOLDING)
+        if holding is None:
+            raise TaskAborted("place", "nothing in the gripper to place")
+        opening = gripper_opening(self.driver)
+        if opening < self.cfg.grasp.held_min_opening_m:
+            # the fingers closed on nothing: the object slipped out on the way (a 4 cm brick fell during the
+            # placement Find's base turns); it is not placed, the next pass finds and picks it again
+            self.bb.set(keys.HOLDING, None)
+            raise TaskAborted("place", f"{holding} was lost on the way (gripper opening {opening * 1000:.0f} mm)")
         await self.driver.open_gripper()
         self.bb.set(keys.HOLDING, None)
-        if holding is not None:
-            self.mission_log.mark(holding, "placed")
-            ev = self.services.emit("placed", holding)
-            if ev is not None and hasattr(ev, "__await__"):
-                await ev
+        self.mission_log.mark(holding, "placed")
+        ev = self.services.emit("placed", holding)
+        if ev is not None and hasattr(ev, "__await__"):
+            await ev
 
 
 class PutDownHeld(AsyncTask):

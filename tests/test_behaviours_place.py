@@ -180,3 +180,37 @@ async def test_place_servos_over_the_bin_then_lowers_to_the_triangulated_rim():
             fingertips_z = end[2, 3] - 0.10                                     # the optical axis points down
             assert fingertips_z == pytest.approx(rim_z + cfg.place.release_above_rim_m, abs=0.02)
             assert start[2, 3] - end[2, 3] > 0.3                                # lowered from the find pose
+
+
+class Hand(NullDriver):
+    """A driver whose fingers stand `opening_m` apart."""
+
+    def __init__(self, opening_m: float):
+        super().__init__()
+        from drivers import kinematics
+
+        self.position = {"hand_motor_joint": kinematics.hand_motor_position(opening_m)}
+
+    def joint_state(self):
+        import types
+        return types.SimpleNamespace(position=self.position)
+
+
+@pytest.mark.parametrize("opening_m, placed", [(0.04, True), (0.0, False)])
+async def test_release_places_only_an_object_still_between_the_fingers(opening_m, placed):
+    from behaviours.place import Release
+
+    mission_log = init_blackboard()
+    bb = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
+    bb.register_key(key=keys.HOLDING, access=py_trees.common.Access.WRITE)
+    bb.set(keys.HOLDING, "lego_brick")
+    driver = Hand(opening_m)
+    leaf = Release("Release")
+    tree = py_trees.trees.BehaviourTree(leaf)
+    tree.setup(services=MissionServices(cfg=load_config(), driver=driver, perception=None, learner=None))
+    tree.tick()
+    await asyncio.sleep(0.05)
+    tree.tick()
+    assert leaf.status == (Status.SUCCESS if placed else Status.FAILURE)
+    assert mission_log.obj("lego_brick").placed is placed and bb.get(keys.HOLDING) is None
+    assert driver.opened == (1 if placed else 0)
