@@ -62,19 +62,15 @@ class MissionDetector:
         return list(self._det.classes)
 
     def fit(self, coco: dict, image_root: Path, checkpoint_dir: Path, progress, cancel) -> int:
-        from app.trainer import Cancelled
-        from models.detector import FitCancelled, FitConfig, detector_from, fit_config_from
+        from models.detector import FitConfig, detector_from, fit_config_from
 
         det = detector_from(self.cfg.detector)
         if self.cfg.mission.fit_recipe == "fast":
             recipe = FitConfig.fast(seed=self.cfg.detector.seed, **self.fit_overrides)
         else:
             recipe = fit_config_from(self.cfg.detector, **self.fit_overrides)
-        try:
-            report = det.fit(coco, image_root, config=recipe,
-                             progress=progress, cancel=cancel, show_progress=False)
-        except FitCancelled as exc:          # the mission is stopping: a cancelled job, not a failed fit
-            raise Cancelled(str(exc)) from None
+        report = det.fit(coco, image_root, config=recipe,
+                         progress=progress, cancel=cancel, show_progress=False)
         version = self._version + 1
         try:
             path = det.save(checkpoint_dir)

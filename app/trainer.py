@@ -51,15 +51,12 @@ def detector_fit(cfg, **fit_overrides) -> FitFn:
 
     fit_overrides go to models.detector.FitConfig (e.g. samples=48, iterations=120 for CI sizes).
     """
-    from models.detector import FitCancelled, detector_from, fit_config_from  # lazily: torch
+    from models.detector import detector_from, fit_config_from  # lazily: torch
 
     def fit(coco: dict, image_root: Path, checkpoint_dir: Path, progress, cancel) -> Any:
         detector = detector_from(cfg.detector)
-        try:
-            detector.fit(coco, image_root, config=fit_config_from(cfg.detector, **fit_overrides),
-                         progress=progress, cancel=cancel, show_progress=False)
-        except FitCancelled as exc:
-            raise Cancelled(str(exc)) from None
+        detector.fit(coco, image_root, config=fit_config_from(cfg.detector, **fit_overrides),
+                     progress=progress, cancel=cancel, show_progress=False)
         return checkpoint_version(detector.save(checkpoint_dir))
 
     return fit
@@ -216,6 +213,9 @@ class Trainer:
         except (Cancelled, KeyboardInterrupt):
             self._finish(job, started, state="cancelled", error="cancelled")
         except Exception as exc:  # a failed fit is reported on the page, the job keeps serving
+            if self._cancel.is_set():          # whatever a fit raises once cancelled (e.g. FitCancelled) is a cancel
+                self._finish(job, started, state="cancelled", error="cancelled")
+                return
             log.error("fit %d failed: %s\n%s", job, exc, traceback.format_exc())
             self._finish(job, started, state="failed", error=f"{type(exc).__name__}: {exc}")
         else:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -131,3 +132,23 @@ def test_nothing_to_learn_and_cancel(tmp_path):
     assert not list((tmp_path / "c1").glob("v*.json"))            # no checkpoint from a cancelled fit
     with pytest.raises(RuntimeError, match="closed"):
         trainer.submit()
+
+
+def test_a_fit_that_stops_on_its_cancel_event_with_its_own_exception_is_cancelled(tmp_path):
+    """The detector's fit raises its own FitCancelled when the event is set; that is a cancel, not a failure."""
+    from models.detector import FitCancelled
+
+    def fit(coco, image_root, checkpoint_dir, progress, cancel):
+        while not cancel.wait(0.01):
+            pass
+        raise FitCancelled("fit cancelled; the detector keeps its previous model")
+
+    store = _store(tmp_path)
+    trainer = Trainer(store, tmp_path / "ckpt", fit)
+    trainer.submit()
+    deadline = time.monotonic() + 5
+    while trainer.progress()["state"] != "running":
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    trainer.close(cancel=True, timeout=5)
+    assert read_progress(store.root)["state"] == "cancelled"
