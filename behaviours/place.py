@@ -57,31 +57,31 @@ class GoToPlacement(AsyncTask):
             mx, my = (x2 - x1) / 4.0, (y2 - y1) / 4.0
             return x1 + mx <= s_drop[0] <= x2 - mx and y1 + my <= s_drop[1] <= y2 - my
 
-        last: dict = {}
-        seen: list = []                      # (box centre, camera pose) of every detection: the rim's parallax
+        seen: list = []             # (box, camera pose, image size) of every detection: the rim's parallax
+        held_box: dict = {}         # the held object's box nearest the gripper at the last detection
         holding = self.bb.get(keys.HOLDING)
 
         def remember(frame, box) -> None:
             if box is not None:
-                last["box"] = box
                 seen.append((box, np.asarray(frame.camera_pose, dtype=float), frame.image.shape[:2]))
                 held = [d.box for d in self.services.perception.latest[1] if d.label == holding]
-                last["held"] = min(held, key=lambda b: float(np.abs(box_centre(b) - s_drop).sum())) if held else None
+                held_box["last"] = min(held, key=lambda b: float(np.abs(box_centre(b) - s_drop).sum())) if held else None
 
+        hidden = None               # the target's last box when it vanished behind the held object
         try:
             await servo_to(self, placement.label, s_drop, cfg.place.tolerance_px, "place", start=placement.centre,
                            done_when=over_target, on_detection=remember, max_missing=cfg.place.hidden_steps)
         except TaskFailure:
-            box = last.get("box")
-            if box is None or not hidden_by_held_object(box, s_drop, last.get("held")):
+            if not seen or not hidden_by_held_object(seen[-1][0], s_drop, held_box.get("last")):
                 raise
-            rim = rim_depth(seen, cfg)
-            made = await self.driver.move_camera_by(final_approach(box, s_drop, rim or depth_guess,
+            hidden = seen[-1][0]
+        rim = rim_depth(seen, cfg)  # the open-loop move below adds no view: one triangulation serves both
+        if hidden is not None:
+            made = await self.driver.move_camera_by(final_approach(hidden, s_drop, rim or depth_guess,
                                                                    cfg.robot.hand_camera))
             log.info("%s: %s hidden under the held object %.0f px from the gripper: moved the last %.2f m open loop",
-                     self.name, placement.label, float(np.linalg.norm(box_centre(box) - s_drop)),
+                     self.name, placement.label, float(np.linalg.norm(box_centre(hidden) - s_drop)),
                      float(np.linalg.norm(made[:2])))
-        rim = rim_depth(seen, cfg)
         if rim is None:
             log.info("%s: too little sideways motion to triangulate the %s rim: releasing from here",
                      self.name, placement.label)

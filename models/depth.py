@@ -242,16 +242,15 @@ def triangulate_from_motion(pixels: Sequence, camera_poses: Sequence[np.ndarray]
     if len(uv) < 2:
         return CannotEstimate(f"{len(uv)} observation(s): triangulation needs two views")
     last_inv = np.linalg.inv(poses[-1])
-    rows, rhs, centres = [], [], []
-    for (u, v), pose in zip(uv, poses):
-        rel = last_inv @ pose
+    rels = [last_inv @ pose for pose in poses]                  # camera i in the last camera's frame
+    rows, rhs = [], []
+    for (u, v), rel in zip(uv, rels):
         r, t = rel[:3, :3], rel[:3, 3]
-        centres.append(t)
         for a in ((u - cx) * r[:, 2] - fx * r[:, 0], (v - cy) * r[:, 2] - fy * r[:, 1]):
             rows.append(a)
             rhs.append(a @ t)
     point, *_ = np.linalg.lstsq(np.array(rows), np.array(rhs), rcond=None)
-    centres = np.array(centres)
+    centres = np.array([rel[:3, 3] for rel in rels])
     rays = point - centres
     rays /= np.linalg.norm(rays, axis=1, keepdims=True)
     offsets = centres - centres.mean(0)
@@ -260,7 +259,7 @@ def triangulate_from_motion(pixels: Sequence, camera_poses: Sequence[np.ndarray]
     if point[2] <= 0:
         return CannotEstimate(f"triangulated point is behind the camera (z = {point[2]:.3f} m)")
     res = []
-    for (u, v), pose in zip(uv, poses):
-        p = np.linalg.inv(last_inv @ pose) @ np.append(point, 1.0)
+    for (u, v), rel in zip(uv, rels):
+        p = rel[:3, :3].T @ (point - rel[:3, 3])                 # the point in camera i's frame
         res.append(np.hypot(cx + fx * p[0] / p[2] - u, cy + fy * p[1] / p[2] - v))
     return Triangulated(point=point, baseline_m=baseline, rms_px=float(np.sqrt(np.mean(np.square(res)))))
