@@ -13,8 +13,8 @@ mouse and key actions it is told, one command at a time:
     scripts/annotate_mission.py do --dir /tmp/web/ui select 7           # click queue item #7
     scripts/annotate_mission.py do --dir /tmp/web/ui class marker       # type a class name (Enter)
     scripts/annotate_mission.py do --dir /tmp/web/ui draw 300 200 360 260   # drag a box (image px)
-    scripts/annotate_mission.py do --dir /tmp/web/ui submit             # Enter
-    scripts/annotate_mission.py do --dir /tmp/web/ui negative           # n (true negative)
+    scripts/annotate_mission.py do --dir /tmp/web/ui submit [7]         # Enter [only if #7 is shown]
+    scripts/annotate_mission.py do --dir /tmp/web/ui negative [7]       # n (true negative) [same check]
     scripts/annotate_mission.py do --dir /tmp/web/ui monitor mon.png    # screenshot of /monitor
     scripts/annotate_mission.py do --dir /tmp/web/ui quit
 
@@ -129,6 +129,8 @@ class PagePerson:
             return {"boxes": p.evaluate("window.annotator.boxes")}
         if cmd in ("submit", "negative"):
             image = self.current()
+            if args and int(args[0]) != image:            # `submit 7`: only if #7 is the image shown
+                raise ValueError(f"image #{image} is shown, not #{int(args[0])}: nothing submitted")
             p.locator("#canvas").focus()
             p.keyboard.press("Enter" if cmd == "submit" else "n")
             p.wait_for_function(f"(window.annotator.current ? window.annotator.current.id : null) !== {image} || "

@@ -177,3 +177,29 @@ def test_draw_submit_negative_and_monitor_in_chromium(tmp_path, browser_page):
     finally:
         server.stop()
         trainer.close()
+
+
+def test_queue_and_class_keys_stay_put_between_polls_so_clicks_land(tmp_path, browser_page):
+    """The page polls the server every second. It used to rebuild the queue and the class keys on
+    every poll: a click whose mousedown and mouseup straddled a rebuild was lost, and a person's next
+    box went to the image still shown (seen annotating a live mission)."""
+    page = browser_page
+    store = TfodStore(tmp_path / "store")
+    ids = store.add_failure(_failure_images(), "find", "no detection in all 2 find images", 5.0,
+                            robot_pose=np.eye(4), detector_version=0)
+    store.annotate(ids[0], [(10, 10, 60, 60, "mug")])         # a known class, so a class key shows
+    ids = ids[1:] + store.add_failure(_failure_images(), "servo", "mug not detected", 9.0,
+                                      robot_pose=np.eye(4), detector_version=1)
+    server = start_server(store, port=0)
+    try:
+        page.goto(server.url)
+        page.wait_for_function("document.getElementById('image-info').dataset.imageId === '%d'" % ids[0])
+        item, key = page.locator(f"#queue li[data-id='{ids[2]}']"), page.locator(".class-key").first
+        handles = [item.element_handle(), key.element_handle()]
+        page.wait_for_timeout(2500)                                # two polls of an unchanged state
+        assert [h.evaluate("e => e.isConnected") for h in handles] == [True, True]
+        item.click(timeout=3000)                                   # Playwright waits for a stable element
+        page.wait_for_function("document.getElementById('image-info').dataset.imageId === '%d'" % ids[2])
+        assert "current" in item.get_attribute("class")
+    finally:
+        server.stop()

@@ -30,9 +30,19 @@ function colourOf(label) {
 
 // ---- queue and state --------------------------------------------------------------------
 
+function rebuildIfChanged(node, content, build) {
+  // the page polls every second; rebuilding an unchanged list each time detaches the element under
+  // a person's mouse between mousedown and mouseup, and the click is lost (or a later action lands
+  // on another image): rebuild only when what the list shows has changed
+  const sig = JSON.stringify(content);
+  if (node.dataset.sig === sig) return;
+  node.dataset.sig = sig;
+  node.replaceChildren(...build());
+}
+
 function renderQueue() {
-  const list = $("queue");
-  list.replaceChildren(...view.queue.map((item) => {
+  const current = view.current ? view.current.id : null;
+  rebuildIfChanged($("queue"), [current, view.queue], () => view.queue.map((item) => {
     const li = el("li", { "data-id": item.id });
     if (view.current && item.id === view.current.id) li.classList.add("current");
     li.append(el("b", {}, "#" + item.id + " " + item.task), document.createTextNode(failureOf(item)), el("br"),
@@ -80,8 +90,8 @@ function knownClasses() {
 
 function renderClasses() {
   const names = knownClasses();
-  $("class-list").replaceChildren(...names.map((c) => el("option", { value: c })));
-  $("class-keys").replaceChildren(...names.slice(0, 9).map((c, i) => {
+  rebuildIfChanged($("class-list"), names, () => names.map((c) => el("option", { value: c })));
+  rebuildIfChanged($("class-keys"), names.slice(0, 9), () => names.slice(0, 9).map((c, i) => {
     const s = el("span", { class: "class-key", "data-class": c }, (i + 1) + " " + c);
     s.style.borderColor = colourOf(c);
     s.addEventListener("click", () => pickClass(c));
