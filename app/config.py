@@ -176,6 +176,8 @@ class Depth(_Section):
     max_travel_m: float = Field(1.0, gt=0)             # give up (no example) after advancing this far
     min_estimates: int = Field(3, ge=1)                # done only with estimates from this many 0.05 m steps
     min_travel_m: float = Field(0.15, ge=0)            # ... and only after advancing this far
+    min_growth_fraction: float = Field(0.5, ge=0, le=1)   # ... and once the boxes grew this share of what the
+                                                       # estimate implies (0 = off; models/depth.py growth_supports)
     grasp_estimate: Literal["median", "final"] = "final"   # median of the 5 cm estimates (paper) | Box_LS on all
 
 

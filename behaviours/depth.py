@@ -60,8 +60,10 @@ class Depth(AsyncTask):
                 raise TaskAborted("depth", f"advanced {travelled:.2f} m without reaching {cfg.depth.stop_m} m")
             # done when within stop_m, once enough motion backs the estimate (one tiny motion can't:
             # a 10-14 px domino box over 9 cm of travel gave 0.03 m for a 0.3 m depth)
+            # and only once the boxes grew as much as the estimate says they should
             return (estimator.done and len(estimator.aggregated_points()) >= cfg.depth.min_estimates
-                    and travelled >= cfg.depth.min_travel_m)
+                    and travelled >= cfg.depth.min_travel_m
+                    and estimator.growth_supports(cfg.depth.min_growth_fraction))
 
         await servo_to(self, target.label, cfg.servo.s_star, cfg.servo.tolerance_depth_px, "depth",
                        start=target.centre, extra_twist=[0.0, 0.0, cfg.depth.speed_m_s, 0.0, 0.0, 0.0],

@@ -186,6 +186,30 @@ class ActiveDepthEstimator:
         """True once the latest estimate puts the object within stop_m of the camera."""
         return isinstance(self.latest, DepthEstimate) and self.latest.depth_m <= self.stop_m
 
+    def growth_supports(self, min_fraction: float, window: int = 3) -> bool:
+        """True when the boxes grew at least `min_fraction` of the growth the latest estimate implies.
+
+        Why: an estimate "within stop_m" from boxes of 12-17 px that barely grew (a standing
+        domino from above: 13 -> 15 px over 0.16 m) came out at 0.14 m for about 0.3 m, Depth
+        stopped, and the fingers closed above the object. Pinhole: box size s_i is proportional to
+        1 / (z - dz_i), so the latest z predicts s_last / s_first = (z - dz_first) / (z - dz_last);
+        the sizes are sqrt(w h), the median of the first and of the last `window` detections.
+        min_fraction 0 disables the check."""
+        if min_fraction <= 0:
+            return True
+        if not isinstance(self.latest, DepthEstimate):
+            return False
+        boxes, dz = self.observations()
+        valid = np.flatnonzero(valid_box_mask(boxes))
+        if len(valid) < 2 * window:
+            return False
+        size = np.sqrt(boxes[valid, 2] * boxes[valid, 3])
+        first, last = valid[:window], valid[-window:]
+        observed = float(np.median(size[-window:]) / np.median(size[:window]))
+        z = self.latest.depth_m
+        predicted = float((z - np.mean(dz[first])) / (z - np.mean(dz[last])))
+        return observed - 1.0 >= min_fraction * (predicted - 1.0)
+
     def observations(self) -> tuple[np.ndarray, np.ndarray]:
         """(boxes (n,4), dz (n,)) added so far, dz relative to the last pose (for logs and diagnosis)."""
         return np.array(self._boxes).reshape(-1, 4), relative_dz(self._poses) if self._poses else np.zeros(0)

@@ -132,3 +132,25 @@ def test_final_estimate_beats_the_median_of_early_estimates_on_pixel_count_boxes
     assert errors["final"] < 0.02, errors
     with pytest.raises(ValueError, match="aggregate"):
         ActiveDepthEstimator(aggregate="mean")
+
+
+def test_growth_check_refuses_an_estimate_the_boxes_did_not_grow_for():
+    """A standing domino seen from above (Depth in a web-annotated mission): 12-17 px boxes over
+    0.16 m of approach, one small early box; Box_LS says within 0.2 m although the boxes grew by
+    a third of what that depth implies. Pixel-count boxes of a 3.5 cm object that did grow pass."""
+    w = [9, 13, 13, 13, 13, 13, 12, 13, 12, 13, 13, 13]
+    h = [9, 12, 13, 11, 12, 14, 13, 15, 15, 17, 15, 17]
+    est = ActiveDepthEstimator(stop_m=0.2)
+    for cam_h, bw, bh in zip(np.linspace(0.46, 0.30, len(w)), w, h):
+        est.add([320, 240, bw, bh], pose(cam_h))
+    assert est.done and est.latest.depth_m < 0.2                   # the estimate alone would stop Depth
+    assert not est.growth_supports(0.5)
+    assert est.growth_supports(0.0)                                 # 0 = the check is off
+
+    grown = ActiveDepthEstimator(stop_m=0.2)
+    for cam_h in np.arange(0.46, 0.15, -0.01):
+        bw = np.round(205.5 * 0.035 / cam_h - 0.5)
+        grown.add([320, 240, bw, bw], pose(cam_h))
+        if grown.done:
+            break
+    assert abs(grown.latest.depth_m - cam_h) < 0.02 and grown.growth_supports(0.5)
