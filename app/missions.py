@@ -31,7 +31,7 @@ class MissionDetector:
     """The detector D for one mission: starts with no classes, refitted on all of E by the Trainer.
 
     `fit` is the Trainer's fit function: it fits a fresh detector from the base model on E,
-    saves a versioned checkpoint when the detector's checkpoint module is there, and swaps the
+    saves the next versioned checkpoint (its version is the detector's), and swaps the
     mission over to it atomically (predictions never see a half-fitted model).
     """
 
@@ -62,6 +62,7 @@ class MissionDetector:
         return list(self._det.classes)
 
     def fit(self, coco: dict, image_root: Path, checkpoint_dir: Path, progress, cancel) -> int:
+        from models.checkpoint import checkpoint_version
         from models.detector import FitConfig, detector_from, fit_config_from
 
         det = detector_from(self.cfg.detector)
@@ -71,12 +72,11 @@ class MissionDetector:
             recipe = fit_config_from(self.cfg.detector, **self.fit_overrides)
         report = det.fit(coco, image_root, config=recipe,
                          progress=progress, cancel=cancel, show_progress=False)
-        version = self._version + 1
-        try:
-            path = det.save(checkpoint_dir)
-            log.info("detector checkpoint %s", path)
-        except ImportError:
-            log.info("no checkpoint module yet: detector v%d kept in memory", version)
+        path = det.save(checkpoint_dir)
+        # the file's version, so a mission resumed on a store goes on from its checkpoints
+        # (it used to call its first fit v1 again beside an older detector-v000001)
+        version = checkpoint_version(path)
+        log.info("detector checkpoint %s", path)
         with self._lock:
             self._det, self._version = det, version
         self.fits.append({"version": version, "seconds": round(report.seconds, 2), "images": report.images

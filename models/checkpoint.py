@@ -36,6 +36,14 @@ def checkpoint_name(version: int) -> str:
     return f"detector-v{version:06d}.safetensors"
 
 
+def checkpoint_version(path: str | Path) -> int:
+    """The version a checkpoint file's name carries (detector-v000004.safetensors -> 4)."""
+    m = _NAME.match(Path(path).name)
+    if not m:
+        raise CheckpointError(f"{path}: not a checkpoint name (expected {checkpoint_name(1)} or alike)")
+    return int(m.group(1))
+
+
 def list_checkpoints(checkpoint_dir: str | Path) -> list[tuple[int, Path]]:
     """(version, path) of every checkpoint in the folder, oldest first."""
     folder = Path(checkpoint_dir)

@@ -97,3 +97,26 @@ def test_handle_hot_reloads_newer_and_skips_corrupt(trained, tmp_path):
 def test_untrained_detector_cannot_be_saved(tmp_path):
     with pytest.raises(CheckpointError, match="no trained classes"):
         FewShotDetector().save(tmp_path)
+
+
+def test_a_mission_resumed_on_a_store_numbers_its_detector_after_the_stores_checkpoints(tmp_path, monkeypatch,
+                                                                                       trained):
+    """A web-annotated mission restarted on its store called its first refit v1 again (page and
+    image records) beside the earlier run's detector-v000001..3; the version is now the file's."""
+    from types import SimpleNamespace
+
+    from app.config import load_config
+    from app.missions import MissionDetector
+    from models.checkpoint import checkpoint_version
+
+    import models.detector
+    monkeypatch.setattr(models.detector, "detector_from", lambda cfg: trained)     # fitted once, for this module
+    monkeypatch.setattr(FewShotDetector, "fit", lambda self, *a, **k: SimpleNamespace(seconds=0.1, images=1))
+    checkpoints = tmp_path / "checkpoints"
+    first = MissionDetector(load_config(None, ["mission.fit_recipe=fast"]))
+    assert [first.fit({}, tmp_path, checkpoints, lambda f: None, None) for _ in range(3)] == [1, 2, 3]
+    resumed = MissionDetector(load_config(None, ["mission.fit_recipe=fast"]))
+    assert resumed.fit({}, tmp_path, checkpoints, lambda f: None, None) == 4 == resumed.version
+    assert [v for v, _ in list_checkpoints(checkpoints)] == [1, 2, 3, 4]
+    with pytest.raises(Exception, match="not a checkpoint name"):
+        checkpoint_version(tmp_path / "detector.pt")
