@@ -93,7 +93,8 @@ class Find(AsyncTask):
                 log.info("%s: %s at pose %d (score %.2f)", self.name, best.label, i, best.score)
                 return
             log.info("%s: pose %d/%d: nothing of %s (%d detections)", self.name, i + 1, cfg.find.n_poses,
-                     labels or "(no classes yet)", len(dets))
+                     labels or ("(no classes yet)" if not self.services.perception.classes
+                                else "(no class left to look for: placed, skipped or placement labels)"), len(dets))
             images.append(failure_image(frame))
         if self.sentry:
             raise TaskAborted(self.task_name, f"nothing in {len(images)} views (sentry mode)")
