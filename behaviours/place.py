@@ -200,7 +200,24 @@ class PutDownHeld(AsyncTask):
 
 
 class PlaceRetry(py_trees.decorators.Retry):
+    """Retries a failed Place attempt, but only while the gripper still holds the object: an object
+    that slipped out on the way made each retry sweep for the bin and abort again ("nothing in the
+    gripper to place", twice, in a clutter mission), so that failure goes up at once and the
+    mission picks the object again."""
+
     is_place_subtree = True
+
+    def __init__(self, name: str, child: py_trees.behaviour.Behaviour, num_failures: int):
+        super().__init__(name=name, child=child, num_failures=num_failures)
+        self.bb = self.attach_blackboard_client(name=name, namespace=keys.NAMESPACE)
+        self.bb.register_key(key=keys.HOLDING, access=py_trees.common.Access.READ)
+
+    def update(self) -> py_trees.common.Status:
+        if self.decorated.status == py_trees.common.Status.FAILURE and \
+                (not self.bb.exists(keys.HOLDING) or self.bb.get(keys.HOLDING) is None):
+            self.feedback_message = "nothing in the gripper: no retry"
+            return py_trees.common.Status.FAILURE
+        return super().update()
 
 
 def build_place(variant: str, cfg) -> py_trees.behaviour.Behaviour:

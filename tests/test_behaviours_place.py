@@ -214,3 +214,17 @@ async def test_release_places_only_an_object_still_between_the_fingers(opening_m
     assert leaf.status == (Status.SUCCESS if placed else Status.FAILURE)
     assert mission_log.obj("lego_brick").placed is placed and bb.get(keys.HOLDING) is None
     assert driver.opened == (1 if placed else 0)
+
+
+@pytest.mark.parametrize("holding, after_one_failure", [("soup_can", Status.RUNNING), (None, Status.FAILURE)])
+def test_place_is_retried_only_while_the_gripper_holds_the_object(holding, after_one_failure):
+    """A can that slipped out on the way: each retry swept for the bin and aborted again."""
+    from behaviours.place import PlaceRetry
+
+    py_trees.blackboard.Blackboard.clear()
+    writer = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
+    writer.register_key(key=keys.HOLDING, access=py_trees.common.Access.WRITE)
+    writer.set(keys.HOLDING, holding)
+    node = PlaceRetry("PlaceRetry[bin]", py_trees.behaviours.Failure(name="Place"), num_failures=3)
+    node.tick_once()
+    assert node.status == after_one_failure
