@@ -122,9 +122,10 @@ grasp:
   rotate_steps: 6           # views while rotating through rotate_rad
   max_missing: 3            # failure F: the detection is gone this many frames in a row
   held_min_opening_m: 0.005 # after the lift, fingers further apart than this = held
-  tip_below_top_m: 0.035    # lowered to the estimated depth: fingertips pass it by this much. 0.015 left them 4 mm over
-                            # a standing domino whose top Box_LS put 3.7 cm short (0.200 m for 0.237); deeper is safe
-                            # on the support side: a lowering stopped by contact backs off before closing (below)
+  tip_below_top_m: 0.015    # lowered to the estimated depth: fingertips pass it by this much ...
+  depth_error_px: 4.0       # ... plus depth * this / (box size at the end of Depth, px): Box_LS put a standing domino's
+                            # top 3.7 cm short on 25 px boxes (0.200 m for 0.237) and 1.5 cm left the fingers 4 mm over
+                            # it; big boxes need no deep reach (models/grasp.py fingertip_pass_m)
   contact_tolerance_m: 0.002   # lowering that ends this much short stopped on contact (support or object top) ...
   contact_backoff_m: 0.005  # ... and backs off this far before closing
 

@@ -18,7 +18,7 @@ from behaviours import keys
 from behaviours.async_task import AsyncTask
 from behaviours.failure import TaskAborted
 from behaviours.servo import servo_to
-from models.depth import ActiveDepthEstimator, CannotEstimate
+from models.depth import ActiveDepthEstimator, CannotEstimate, valid_box_mask
 
 log = logging.getLogger(__name__)
 
@@ -28,6 +28,7 @@ class DepthResult:
     depth_m: float                 # median estimate along the optical axis of `camera_pose`
     camera_pose: np.ndarray        # the camera pose the depth refers to
     n_estimates: int
+    box_px: float = 0.0            # sqrt(w h) of the last detection: how many pixels the estimate rests on
 
 
 def box_xywh(box) -> list[float]:
@@ -74,8 +75,10 @@ class Depth(AsyncTask):
         result = estimator.grasp_depth(pose)
         if isinstance(result, CannotEstimate):
             raise TaskAborted("depth", f"cannot estimate depth: {result.reason}")
+        last = boxes[valid_box_mask(boxes)][-1]
         self.bb.set(keys.DEPTH, DepthResult(depth_m=float(result.depth_m), camera_pose=pose,
-                                            n_estimates=int(result.n_observations)))
+                                            n_estimates=int(result.n_observations),
+                                            box_px=float(np.sqrt(last[2] * last[3]))))
         log.info("%s: %s at %.3f m (%s, %d observations)", self.name, target.label, result.depth_m, result.method,
                  result.n_observations)
         self.mission_log.mark(target.label, "depth")

@@ -23,7 +23,7 @@ from behaviours.failure import TaskAborted, TaskFailure
 from behaviours.servo import servo_to
 from behaviours.target import box_centre, failure_image
 from drivers import kinematics
-from models.grasp import NotGraspable, plan_grasp
+from models.grasp import NotGraspable, fingertip_pass_m, plan_grasp
 
 log = logging.getLogger(__name__)
 
@@ -111,8 +111,10 @@ class Grasp(AsyncTask):
             raise TaskAborted("grasp", f"not graspable: {plan.reason}")
         # 4. align the open gripper with the narrowest side, lower to the depth, close with force, lift
         await driver.move_camera_by(rotation_about_axis(plan.gripper_angle - angle, offset))
-        # lowered to the estimated depth: the fingertips go grasp.tip_below_top_m past the box plane
-        lower = d + cfg.grasp.tip_below_top_m - fingertip_depth_in_camera()
+        # lowered to the estimated depth: the fingertips go grasp.tip_below_top_m past the box plane,
+        # more where the depth rests on a small box (models/grasp.py fingertip_pass_m)
+        lower = d + fingertip_pass_m(cfg.grasp.tip_below_top_m, depth.depth_m, depth.box_px,
+                                     cfg.grasp.depth_error_px) - fingertip_depth_in_camera()
         made = await driver.move_camera_by(np.array([0, 0, lower, 0, 0, 0]))
         if float(made[2]) < lower - cfg.grasp.contact_tolerance_m:
             # the fingers stopped on something (the support, or the object's top): back off before

@@ -102,3 +102,15 @@ def plan_grasp(views: Sequence[View], depth_m: float, fx: float, fy: float | Non
     return GraspPlan(gripper_angle=gripper_angle_for(angle, side, closing_axis, near), view_angle=angle,
                      side=side, width_px=length_px, width_m=width_m,
                      centre_px=((x1 + x2) / 2.0, (y1 + y2) / 2.0), depth_m=depth_m)
+
+
+def fingertip_pass_m(base_m: float, depth_m: float, box_px: float, error_px: float) -> float:
+    """How far past the estimated top the fingertips go: base_m plus the depth error that
+    error_px of box size means at the end of Depth (pinhole: d = f W / s, so dd = d ds / s).
+
+    Why: Box_LS on 25 px boxes of a standing domino put its top 3.7 cm short (0.200 m for 0.237),
+    about 4 px of box size; on 100+ px boxes the same error is under a centimetre, and there a
+    flat 3.5 cm reach only goes deeper into a cluttered pile."""
+    if box_px <= 0:
+        return base_m + depth_m * error_px            # no box size known: as if the box were 1 px
+    return base_m + depth_m * error_px / box_px

@@ -53,3 +53,16 @@ def test_no_views_and_bad_input():
         plan_grasp(views_of_rectangle(0.1, 0.05, 0), -0.1, F)
     with pytest.raises(ValueError, match="focal"):
         plan_grasp(views_of_rectangle(0.1, 0.05, 0), DEPTH, 0.0)
+
+
+def test_fingertips_reach_deeper_where_the_depth_rests_on_a_small_box():
+    """The web-annotated mission's domino: Depth ended on 25 px boxes at 0.200 m for 0.237 m true,
+    and fingertips 1.5 cm past the estimate closed 4 mm above its top. A 120 px box's depth needs
+    no such reach."""
+    from models.grasp import fingertip_pass_m
+
+    domino = fingertip_pass_m(0.015, 0.200, 25.0, 4.0)
+    assert domino > (0.237 - 0.200) + 0.005                     # past the real top by more than 5 mm
+    assert fingertip_pass_m(0.015, 0.200, 120.0, 4.0) < 0.025
+    assert fingertip_pass_m(0.015, 0.200, 25.0, 0.0) == 0.015   # 0 px of error: the flat reach
+    assert fingertip_pass_m(0.015, 0.2, 0.0, 4.0) > domino       # unknown box size: the deepest
