@@ -126,6 +126,8 @@ grasp:
   depth_error_px: 4.0       # ... plus depth * this / (box size at the end of Depth, px): Box_LS put a standing domino's
                             # top 3.7 cm short on 25 px boxes (0.200 m for 0.237) and 1.5 cm left the fingers 4 mm over
                             # it; big boxes need no deep reach (models/grasp.py fingertip_pass_m)
+  floor_clearance_m: 0.005  # ... but the fingertips stay this far above the floor (odom z = 0): reaching into it beside
+                            # a 2 cm marker stalled the lowering and the fingers closed on nothing
   contact_tolerance_m: 0.002   # lowering that ends this much short stopped on contact (support or object top) ...
   contact_backoff_m: 0.005  # ... and backs off this far before closing
 

@@ -23,7 +23,7 @@ from behaviours.failure import TaskAborted, TaskFailure
 from behaviours.servo import servo_to
 from behaviours.target import box_centre, failure_image
 from drivers import kinematics
-from models.grasp import NotGraspable, fingertip_pass_m, plan_grasp
+from models.grasp import NotGraspable, fingertip_pass_m, lowering_above_floor, plan_grasp
 
 log = logging.getLogger(__name__)
 
@@ -115,6 +115,8 @@ class Grasp(AsyncTask):
         # more where the depth rests on a small box (models/grasp.py fingertip_pass_m)
         lower = d + fingertip_pass_m(cfg.grasp.tip_below_top_m, depth.depth_m, depth.box_px,
                                      cfg.grasp.depth_error_px) - fingertip_depth_in_camera()
+        lower = lowering_above_floor(lower, np.asarray(frame.camera_pose, dtype=float), fingertip_depth_in_camera(),
+                                     cfg.grasp.floor_clearance_m)
         made = await driver.move_camera_by(np.array([0, 0, lower, 0, 0, 0]))
         if float(made[2]) < lower - cfg.grasp.contact_tolerance_m:
             # the fingers stopped on something (the support, or the object's top): back off before

@@ -114,3 +114,17 @@ def fingertip_pass_m(base_m: float, depth_m: float, box_px: float, error_px: flo
     if box_px <= 0:
         return base_m + depth_m * error_px            # no box size known: as if the box were 1 px
     return base_m + depth_m * error_px / box_px
+
+
+def lowering_above_floor(lower_m: float, camera_pose: np.ndarray, fingertip_depth_m: float,
+                         clearance_m: float) -> float:
+    """The camera's lowering along its optical axis, cut so that the fingertips stay clearance_m
+    above the floor (odom z = 0, known from the robot's own kinematics).
+
+    Why: a deeper reach (fingertip_pass_m) put the fingertips into the floor beside a 2 cm marker;
+    the lowering stalled on the floor, backed off, and the fingers closed on nothing three times.
+    A camera not looking down (optical axis less than ~6 deg below horizontal) is left as is."""
+    down = -float(camera_pose[2, 2])
+    if down <= 0.1:
+        return lower_m
+    return min(lower_m, (float(camera_pose[2, 3]) - clearance_m) / down - fingertip_depth_m)

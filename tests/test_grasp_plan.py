@@ -66,3 +66,16 @@ def test_fingertips_reach_deeper_where_the_depth_rests_on_a_small_box():
     assert fingertip_pass_m(0.015, 0.200, 120.0, 4.0) < 0.025
     assert fingertip_pass_m(0.015, 0.200, 25.0, 0.0) == 0.015   # 0 px of error: the flat reach
     assert fingertip_pass_m(0.015, 0.2, 0.0, 4.0) > domino       # unknown box size: the deepest
+
+
+def test_the_lowering_keeps_the_fingertips_above_the_floor():
+    """A 2 cm marker on the floor: the deeper reach would have put the fingertips 1 cm into it."""
+    from models.grasp import lowering_above_floor
+
+    down = np.diag([1.0, -1.0, -1.0, 1.0])                 # optical axis straight down
+    down[2, 3] = 0.30                                       # camera 0.30 m above the floor
+    assert lowering_above_floor(0.25, down, 0.10, 0.005) == pytest.approx(0.195)
+    assert lowering_above_floor(0.05, down, 0.10, 0.005) == 0.05       # far above the floor: unchanged
+    level = np.eye(4)
+    level[2, 3] = 0.30                                      # not looking down: the floor says nothing
+    assert lowering_above_floor(0.25, level, 0.10, 0.005) == 0.25
