@@ -111,7 +111,7 @@ depth:
   min_travel_m: 0.15        # ... and only after advancing this far (noisy boxes of a thin object over a few cm
                             # gave 0.03 m for a 0.3 m depth)
   min_growth_fraction: 0.5 # ... and once the boxes grew at least half of what the estimate implies (13 -> 15 px
-                            # over 0.16 m gave 0.14 m for about 0.3 m, and the fingers closed above the domino)
+                            # over 0.16 m gave 0.14 m for 0.43 m, and the fingers closed above the domino)
   grasp_estimate: final     # depth for grasping: median (paper: median of the latest estimate per 5 cm) |
                             # final (the last estimate = Box_LS on the whole approach; measured closer, README)
 

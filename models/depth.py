@@ -190,7 +190,7 @@ class ActiveDepthEstimator:
         """True when the boxes grew at least `min_fraction` of the growth the latest estimate implies.
 
         Why: an estimate "within stop_m" from boxes of 12-17 px that barely grew (a standing
-        domino from above: 13 -> 15 px over 0.16 m) came out at 0.14 m for about 0.3 m, Depth
+        domino from above: 13 -> 15 px over 0.16 m) came out at 0.14 m for 0.43 m, Depth
         stopped, and the fingers closed above the object. Pinhole: box size s_i is proportional to
         1 / (z - dz_i), so the latest z predicts s_last / s_first = (z - dz_first) / (z - dz_last);
         the sizes are sqrt(w h), the median of the first and of the last `window` detections.
