@@ -125,7 +125,8 @@ grasp:
   tip_below_top_m: 0.015    # lowered to the estimated depth: fingertips pass it by this much ...
   depth_error_px: 4.0       # ... plus depth * this / (box size at the end of Depth, px): Box_LS put a standing domino's
                             # top 3.7 cm short on 25 px boxes (0.200 m for 0.237) and 1.5 cm left the fingers 4 mm over
-                            # it; big boxes need no deep reach (models/grasp.py fingertip_pass_m)
+                            # it; big boxes need no deep reach (models/grasp.py fingertip_pass_m). 4 px is the learned
+                            # detector's error: ground-truth-box ablations use 0 (a lying 2 cm marker's reach hit its support)
   floor_clearance_m: 0.005  # ... but the fingertips stay this far above the floor (odom z = 0): reaching into it beside
                             # a 2 cm marker stalled the lowering and the fingers closed on nothing
   contact_tolerance_m: 0.002   # lowering that ends this much short stopped on contact (support or object top) ...
