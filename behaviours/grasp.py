@@ -113,9 +113,10 @@ class Grasp(AsyncTask):
         await driver.move_camera_by(rotation_about_axis(plan.gripper_angle - angle, offset))
         # lowered to the estimated depth: the fingertips go grasp.tip_below_top_m past the box plane,
         # more where the depth rests on a small box (models/grasp.py fingertip_pass_m)
+        tips = fingertip_depth_in_camera()
         lower = d + fingertip_pass_m(cfg.grasp.tip_below_top_m, depth.depth_m, depth.box_px,
-                                     cfg.grasp.depth_error_px) - fingertip_depth_in_camera()
-        lower = lowering_above_floor(lower, np.asarray(frame.camera_pose, dtype=float), fingertip_depth_in_camera(),
+                                     cfg.grasp.depth_error_px) - tips
+        lower = lowering_above_floor(lower, np.asarray(frame.camera_pose, dtype=float), tips,
                                      cfg.grasp.floor_clearance_m)
         made = await driver.move_camera_by(np.array([0, 0, lower, 0, 0, 0]))
         if float(made[2]) < lower - cfg.grasp.contact_tolerance_m:

@@ -32,7 +32,7 @@ from behaviours.placement_labels import VARIANTS
 from behaviours.servo import servo_to
 from behaviours.target import box_centre
 from behaviours.tfod import TfodOnFailure
-from models.depth import CannotEstimate, triangulate_from_motion
+from models.depth import CannotEstimate, floor_depth, triangulate_from_motion
 
 log = logging.getLogger(__name__)
 
@@ -121,11 +121,8 @@ def rim_depth(seen, cfg) -> float | None:
         return None
     log.debug("rim triangulated at %s m from %d views, baseline %.2f m, %.1f px rms", np.round(result.point, 3).tolist(),
               len(same), result.baseline_m, result.rms_px)
-    pose = poses[same[-1]]
-    down = -float(pose[2, 2])                      # the optical axis's downward component (odom z is up)
-    if down > 0.1:                                 # the rim is not below the floor (odom z = 0)
-        return min(float(result.point[2]), float(pose[2, 3]) / down)
-    return float(result.point[2])
+    floor = floor_depth(poses[same[-1]])           # the rim is not below the floor
+    return float(result.point[2]) if floor is None else min(float(result.point[2]), floor)
 
 
 def lowering_to_rim(rim_depth_m: float, above_rim_m: float) -> float:

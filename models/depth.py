@@ -121,6 +121,16 @@ def box_ls(boxes: np.ndarray, dz: np.ndarray) -> DepthResult:
     return DepthEstimate(z, "box_ls", int(valid_box_mask(boxes).sum()))
 
 
+def floor_depth(camera_pose: np.ndarray, clearance_m: float = 0.0) -> float | None:
+    """How far along the camera's optical axis the plane clearance_m above the floor (odom z = 0)
+    lies: nothing the camera sees, and nothing it reaches for, is below it. None when the camera
+    does not look down (optical axis less than ~6 deg below horizontal)."""
+    down = -float(camera_pose[2, 2])               # the optical axis's downward component (odom z is up)
+    if down <= 0.1:
+        return None
+    return (float(camera_pose[2, 3]) - clearance_m) / down
+
+
 def relative_dz(camera_poses: Sequence[np.ndarray]) -> np.ndarray:
     """dz_i from 4x4 camera->odom poses: z of camera i's origin in the last camera's optical frame."""
     last_inv = np.linalg.inv(np.asarray(camera_poses[-1], dtype=float))

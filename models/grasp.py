@@ -15,6 +15,8 @@ from typing import Literal, Sequence
 
 import numpy as np
 
+from models.depth import floor_depth
+
 
 @dataclass(frozen=True)
 class GraspPlan:
@@ -123,8 +125,6 @@ def lowering_above_floor(lower_m: float, camera_pose: np.ndarray, fingertip_dept
 
     Why: a deeper reach (fingertip_pass_m) put the fingertips into the floor beside a 2 cm marker;
     the lowering stalled on the floor, backed off, and the fingers closed on nothing three times.
-    A camera not looking down (optical axis less than ~6 deg below horizontal) is left as is."""
-    down = -float(camera_pose[2, 2])
-    if down <= 0.1:
-        return lower_m
-    return min(lower_m, (float(camera_pose[2, 3]) - clearance_m) / down - fingertip_depth_m)
+    A camera not looking down (models/depth.py floor_depth is None) is left as is."""
+    floor = floor_depth(camera_pose, clearance_m)
+    return lower_m if floor is None else min(lower_m, floor - fingertip_depth_m)
