@@ -130,7 +130,8 @@ grasp:
   floor_clearance_m: 0.005  # ... but the fingertips stay this far above the floor (odom z = 0): reaching into it beside
                             # a 2 cm marker stalled the lowering and the fingers closed on nothing
   contact_tolerance_m: 0.002   # lowering that ends this much short stopped on contact (support or object top) ...
-  contact_backoff_m: 0.005  # ... and backs off this far before closing
+  contact_backoff_m: 0.005  # ... and backs off this far before closing,
+  contact_clear_m: 0.02     # ... lifting this far clear first (a 5 mm move from the pressed pose stalls)
 
 tfod:
   store_dir: runs/tfod

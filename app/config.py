@@ -192,7 +192,8 @@ class Grasp(_Section):
     depth_error_px: float = Field(4.0, ge=0)          # ... plus the depth error this much box size makes (fingertip_pass_m)
     floor_clearance_m: float = Field(0.005, ge=0)     # ... but the fingertips stay this far above the floor (odom z = 0)
     contact_tolerance_m: float = Field(0.002, gt=0)    # lowering that ends this much short stopped on contact
-    contact_backoff_m: float = Field(0.005, ge=0)      # ... then the gripper backs off this far before closing
+    contact_backoff_m: float = Field(0.005, ge=0)      # ... then the gripper backs off this far before closing,
+    contact_clear_m: float = Field(0.02, gt=0)         # ... lifting this far clear of the contact first
 
 
 class Place(_Section):

@@ -23,6 +23,7 @@ from behaviours.failure import TaskAborted, TaskFailure
 from behaviours.servo import servo_to
 from behaviours.target import box_centre, failure_image
 from drivers import kinematics
+from drivers.se3 import exp6, relative
 from models.grasp import NotGraspable, fingertip_pass_m, lowering_above_floor, plan_grasp
 
 log = logging.getLogger(__name__)
@@ -61,6 +62,20 @@ def rotation_about_axis(angle: float, axis_point: np.ndarray) -> np.ndarray:
     p = np.array([axis_point[0], axis_point[1], 0.0])
     t = p - r.apply(p)
     return np.concatenate([t, [0.0, 0.0, angle]])
+
+
+def hand_camera_pose(driver) -> np.ndarray:
+    """The hand camera's pose in odom from the robot's own joint states and odometry."""
+    return kinematics.camera_pose(driver.joint_state().position, driver.base_pose(), "hand")
+
+
+def move_along_lowering(before: np.ndarray, now: np.ndarray, along_m: float) -> np.ndarray:
+    """The camera move (t, rotvec from `now`) to `along_m` down the optical axis of `before`, the
+    pose a lowering started from, in that pose's orientation.
+
+    Why: pressing on a support tilts the wrist (1.4 deg seen on the HSR model); a back-off relative
+    to the pressed pose keeps that tilt as its goal and fights the wrist relaxing."""
+    return relative(now, before @ exp6(np.array([0.0, 0.0, along_m, 0.0, 0.0, 0.0])))
 
 
 class Grasp(AsyncTask):
@@ -118,13 +133,17 @@ class Grasp(AsyncTask):
                                      cfg.grasp.depth_error_px) - tips
         lower = lowering_above_floor(lower, np.asarray(frame.camera_pose, dtype=float), tips,
                                      cfg.grasp.floor_clearance_m)
+        before = hand_camera_pose(driver)
         made = await driver.move_camera_by(np.array([0, 0, lower, 0, 0, 0]))
         if float(made[2]) < lower - cfg.grasp.contact_tolerance_m:
             # the fingers stopped on something (the support, or the object's top): back off before
             # closing, so they close around the object instead of pressing on what it stands on
             log.info("%s: lowering stopped %.0f mm short (contact): backing off %.0f mm", self.name,
                      (lower - float(made[2])) * 1000, cfg.grasp.contact_backoff_m * 1000)
-            await driver.move_camera_by(np.array([0, 0, -cfg.grasp.contact_backoff_m, 0, 0, 0]))
+            # lift clear first, then down to the back-off height: a 5 mm move straight from the
+            # pressed pose stalled while the pressed wrist relaxed
+            for along in (float(made[2]) - cfg.grasp.contact_clear_m, float(made[2]) - cfg.grasp.contact_backoff_m):
+                await driver.move_camera_by(move_along_lowering(before, hand_camera_pose(driver), along))
         result = await driver.grasp(cfg.robot.gripper.grasp_force_n)
         await self._emit("closed", label)
         await driver.move_camera_by(np.array([0, 0, -cfg.grasp.lift_m, 0, 0, 0]))

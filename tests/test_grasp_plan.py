@@ -79,3 +79,18 @@ def test_the_lowering_keeps_the_fingertips_above_the_floor():
     level = np.eye(4)
     level[2, 3] = 0.30                                      # not looking down: the floor says nothing
     assert lowering_above_floor(0.25, level, 0.10, 0.005) == 0.25
+
+
+def test_the_back_off_after_a_contact_returns_to_the_lowering_line_without_its_tilt():
+    """Pressing on a support tilted the wrist by 1.4 deg; the back-off must aim at the lowering's own
+    line and orientation, 5 mm above where it stopped, not 5 mm above the pressed, tilted pose."""
+    from behaviours.grasp import move_along_lowering
+    from drivers.se3 import exp6
+
+    before = np.diag([1.0, -1.0, -1.0, 1.0])
+    before[:3, 3] = [0.7, -0.46, 0.42]
+    pressed = before @ exp6(np.array([-0.0005, -0.0051, 0.0763, 0.0296, -0.0014, -0.0021]))
+    move = move_along_lowering(before, pressed, 0.0763 - 0.005)
+    reached = pressed @ exp6(move)
+    assert np.allclose(reached[:3, :3], before[:3, :3], atol=1e-9)         # untilted
+    assert reached[:3, 3] == pytest.approx(before[:3, 3] + [0, 0, -0.0713], abs=1e-9)  # on the line, 5 mm up

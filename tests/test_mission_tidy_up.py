@@ -61,3 +61,15 @@ def test_pick_and_place_one_object_with_oracle_boxes(tmp_path):
     summary = {k: data[k] for k in ("objects", "updates", "stopped", "robot_seconds", "wall_seconds")}
     assert all(score[s] for s in ("found", "servoed", "depth", "grasped", "placed")), (score, summary)
     assert data["objects"][0]["placed"], summary
+
+
+@pytest.mark.slow
+def test_a_lying_marker_is_grasped_without_pressing_on_its_support(tmp_path):
+    """vosvs seed 0's marker (2 cm high, lying on a support): the reach for its 100 px boxes goes
+    past its bottom, the lowering stops on the support, and the back-off must free the fingers
+    before they close (a back-off that stalled on the pressed wrist closed on nothing 3 times)."""
+    data, _, _ = run_tidy_up(tmp_path, "mission.detector=oracle", "mission.sim_keep_labels=[marker]",
+                             max_seconds=400, timeout=600)
+    score = data["scored"]["objects"]["marker"]
+    assert score["closings"][0]["on_object"] and not score["closings"][0]["hit_support"], score
+    assert score["grasped"] and score["depth"], score
