@@ -68,7 +68,10 @@ sim:
   render_scale: 1.0         # 0.5 rasterises at half size and upsamples: ~2x cheaper frames, softer images
 
 detector:
-  confidence: 0.9           # paper: detections below 0.9 are ignored
+  confidence: 0.9           # paper: detections below 0.9 are ignored ...
+  track_confidence: 0.5     # ... except that a target being tracked (Servo, Depth, Grasp, Place) is kept on a box of
+                            # its label down to this score near its last box (servo.track_gate_px): about half the
+                            # learned detector's lost targets still had one at 0.57-0.90; 0.9 = the paper's rule
   checkpoint_dir: runs/checkpoints
   iterations: 600           # box-classifier steps per update on cached RoI features (paper: 1,000 full-model GPU iterations)
   seed: 0
@@ -87,6 +90,7 @@ find:
 servo:
   discontinuity_px: 150.0   # failure: ||s - s_{t-1}||_1 above this
   max_missing: 20           # failure: no detection for this many consecutive steps
+  track_gate_px: 20.0       # a weaker box (detector.track_confidence) counts within max(this, half the last box) px
   tolerance_depth_px: 10.0  # ||e|| below this before Depth
   tolerance_grasp_px: 5.0   # ||e|| below this before Grasp
   s_star: [320.5, 240.5]    # desired box centre (px)

@@ -133,10 +133,18 @@ class Sim(_Section):
 
 class Detector(_Section):
     confidence: float = Field(0.9, ge=0, le=1)
+    track_confidence: float = Field(0.5, ge=0, le=1)   # a tracked target is kept on weaker boxes near its last one
     checkpoint_dir: str = "runs/checkpoints"
     iterations: int = Field(600, gt=0)       # box-classifier steps on cached RoI features (paper: 1,000 full-model)
     seed: int = 0
     samples: int = Field(128, gt=0)          # augmented training images per update (one frozen-backbone pass each)
+
+    @model_validator(mode="after")
+    def _track_below_confidence(self) -> "Detector":
+        if self.track_confidence > self.confidence:
+            raise ValueError(f"track_confidence: {self.track_confidence} is above confidence {self.confidence} "
+                             "(it keeps a tracked target on weaker detections; equal to confidence turns that off)")
+        return self
     rpn_iterations: int = Field(300, gt=0)   # proposal-net steps per update on the cached feature maps
     input_long: int = Field(640, ge=64)      # long image side fed to the network (640 = the hand camera's full size)
 
@@ -152,6 +160,7 @@ class Find(_Section):
 class Servo(_Section):
     discontinuity_px: float = Field(150.0, gt=0)
     max_missing: int = Field(20, ge=1)
+    track_gate_px: float = Field(20.0, gt=0)   # weaker boxes count within max(this, half the last box) of s_{t-1}
     tolerance_depth_px: float = Field(10.0, gt=0)
     tolerance_grasp_px: float = Field(5.0, gt=0)
     s_star: tuple[float, float] = (320.5, 240.5)

@@ -48,10 +48,10 @@ class MissionDetector:
         self.fit_overrides = dict(fit_overrides or {})
         self.fits: list[dict] = []
 
-    def predict(self, image):
+    def predict(self, image, threshold: float | None = None):
         with self._lock:
             det = self._det
-        return det.predict(image)
+        return det.predict(image, threshold)
 
     @property
     def version(self) -> int:
@@ -231,9 +231,9 @@ async def run_mission(args, cfg, mission: str) -> int:
             from app.recorder import FrameRecorder
             recorder = FrameRecorder(args.record)
 
-        async def detect_and_remember(frame, labels=None):
+        async def detect_and_remember(frame, labels=None, min_score=None):
             annotator.remember(frame)
-            dets = await original_detect(frame, labels)
+            dets = await original_detect(frame, labels, min_score)
             if recorder is not None and runner is not None:
                 tip = runner.root.tip()
                 recorder.record(frame, perception.latest[1], tip.name if tip else None)

@@ -24,6 +24,7 @@ from behaviours.servo import servo_to
 from behaviours.target import box_centre, failure_image
 from drivers import kinematics
 from drivers.se3 import exp6, relative
+from models.servo import track_candidates, track_gate_px
 from models.grasp import NotGraspable, fingertip_pass_m, lowering_above_floor, plan_grasp
 
 log = logging.getLogger(__name__)
@@ -110,7 +111,10 @@ class Grasp(AsyncTask):
                 angle += float(made[5])
             frame = await driver.latest_frame("hand", newer_than=driver.joint_state().stamp,
                                               timeout=cfg.robot.frame_timeout_s)
-            dets = await self.services.perception.detect(frame, [label])
+            dets = await self.services.perception.detect(frame, [label], min_score=cfg.detector.track_confidence)
+            dets = track_candidates(dets, label, s_grip, cfg.detector.confidence,
+                                    track_gate_px(views[-1][1], cfg.servo.track_gate_px) if views
+                                    else cfg.servo.track_gate_px)   # just servoed there: tracked
             if not dets:
                 missing += 1
                 if missing >= cfg.grasp.max_missing:

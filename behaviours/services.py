@@ -21,7 +21,7 @@ from drivers.interface import Frame, RobotDriver
 class DetectorSource(Protocol):
     """The detector as the mission sees it: predictions, its version, its classes (hot-reloading)."""
 
-    def predict(self, image: np.ndarray) -> list: ...
+    def predict(self, image: np.ndarray, threshold: float | None = None) -> list: ...
     @property
     def version(self) -> int: ...
     @property
@@ -38,15 +38,17 @@ class Perception:
         self.seconds = 0.0
         self._lock = asyncio.Lock()
 
-    async def detect(self, frame: Frame, labels: Iterable[str] | None = None) -> list:
-        """Detections in `frame` above the configured confidence, optionally only of `labels`."""
+    async def detect(self, frame: Frame, labels: Iterable[str] | None = None,
+                     min_score: float | None = None) -> list:
+        """Detections in `frame` above the configured confidence (or above `min_score`, for a tracker
+        that keeps a target on weaker detections near its last box), optionally only of `labels`."""
         async with self._lock:           # one inference at a time: 2 cores
             t0 = time.perf_counter()
             predict_frame = getattr(self.detector, "predict_frame", None)   # detectors that need the stamp
             if predict_frame is not None:
                 dets = await asyncio.to_thread(predict_frame, frame)
             else:
-                dets = await asyncio.to_thread(self.detector.predict, frame.image)
+                dets = await asyncio.to_thread(self.detector.predict, frame.image, min_score)
             self.seconds += time.perf_counter() - t0
             self.calls += 1
         self.latest = (frame, list(dets))

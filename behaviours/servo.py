@@ -40,15 +40,16 @@ async def servo_to(leaf: AsyncTask, label: str, s_star, tolerance_px: float, tas
         raise TaskAborted(task, "no learned L+ on the blackboard")
     s_star = np.asarray(s_star, dtype=float)
     track = FeatureTracker(label=label, s_init=s_star if start is None else np.asarray(start, float),
-                              discontinuity_px=cfg.servo.discontinuity_px,
-                              max_missing=max_missing or cfg.servo.max_missing)
+                           discontinuity_px=cfg.servo.discontinuity_px,
+                           max_missing=max_missing or cfg.servo.max_missing,
+                           confidence=cfg.detector.confidence, min_gate_px=cfg.servo.track_gate_px)
     driver = leaf.driver
     stamp = None
     best, best_step = np.inf, 0
     for _step in range(cfg.servo.max_steps):
         frame = await driver.latest_frame("hand", newer_than=stamp, timeout=cfg.robot.frame_timeout_s)
         stamp = frame.stamp
-        dets = await leaf.services.perception.detect(frame, [label])
+        dets = await leaf.services.perception.detect(frame, [label], min_score=cfg.detector.track_confidence)
         obs = track.update(dets)
         if obs.failure is not None:
             await driver.stop()

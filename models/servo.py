@@ -3,7 +3,8 @@
 The image features s are the centre of the target label's box (paper eq. boxfeat). Several boxes
 of the label: the one nearest s_{t-1}; none: s_{t-1} is reused. The first step starts from s* so
 the servo locks onto the object closest to the desired position (the jump test starts after that
-first lock). Two failure signals stop the
+first lock). Once locked, a target with no detection above the confidence is kept on a weaker
+one of its label near s_{t-1} (`track_candidates`, hysteresis on the score). Two failure signals stop the
 Servo task (and save the last image for annotation): a physically improbable jump
 ||s - s_{t-1}||_1 > 150 px, and 20 consecutive steps without the label. e = s - s* (eq. e) and
 the control is v = -L+ e (eq. vs), a 6-DoF camera twist in the camera optical frame.
@@ -34,6 +35,30 @@ def nearest_detection(detections: list[Any], s_prev: np.ndarray) -> Any | None:
     if not detections:
         return None
     return min(detections, key=lambda d: float(np.abs(box_centre(d.box) - s_prev).sum()))
+
+
+def track_candidates(detections: Iterable[Any], label: str, s_prev: np.ndarray, confidence: float,
+                     gate_px: float | None) -> list[Any]:
+    """The detections of `label` a tracked target may use: those scoring >= `confidence` (the
+    paper's cut), or, when there are none, the weaker ones centred within `gate_px` of s_{t-1}
+    (max-norm; None: no weaker ones, e.g. before the first lock).
+
+    Why: on the learned detector's failure images about half of the lost targets still had a
+    box of their label at 0.5-0.9 where they had been (0.57-0.90 on 9 of 19 misses, two missions);
+    each loss was one more example, a click and a 2-3 min refit."""
+    boxes = label_boxes(detections, label)
+    confident = [d for d in boxes if d.score >= confidence]
+    if confident or gate_px is None:
+        return confident
+    s_prev = np.asarray(s_prev, dtype=float)
+    return [d for d in boxes if float(np.abs(box_centre(d.box) - s_prev).max()) <= gate_px]
+
+
+def track_gate_px(box, min_gate_px: float) -> float:
+    """How far from s_{t-1} a weaker detection may lie: half the last box's longer side, at least
+    `min_gate_px` (between frames a box centre moves a fraction of its size)."""
+    x1, y1, x2, y2 = (float(v) for v in box)
+    return max(float(min_gate_px), 0.5 * max(x2 - x1, y2 - y1))
 
 
 def image_features(detections: Iterable[Any], label: str, s_prev: np.ndarray) -> tuple[np.ndarray, Any | None]:
@@ -75,10 +100,16 @@ class Observation:
 class FeatureTracker:
     """s_t from successive detections with the paper's two failure signals (F)."""
 
-    def __init__(self, label: str, s_init, discontinuity_px: float = 150.0, max_missing: int = 20) -> None:
+    def __init__(self, label: str, s_init, discontinuity_px: float = 150.0, max_missing: int = 20,
+                 confidence: float = 0.0, min_gate_px: float = 20.0) -> None:
+        """confidence: detections below it count only near the last box (track_candidates); 0 takes
+        every detection given, as the paper's pre-filtered ones."""
         if discontinuity_px <= 0 or max_missing < 1:
             raise ValueError("discontinuity_px must be > 0 and max_missing >= 1")
         self.label = label
+        self.confidence = float(confidence)
+        self.min_gate_px = float(min_gate_px)
+        self.last_box = None
         self.s = np.asarray(s_init, dtype=float).reshape(2).copy()
         self.discontinuity_px = float(discontinuity_px)
         self.max_missing = int(max_missing)
@@ -88,12 +119,15 @@ class FeatureTracker:
     @classmethod
     def from_config(cls, cfg, label: str, s_init=None) -> "FeatureTracker":
         return cls(label, cfg.servo.s_star if s_init is None else s_init,
-                   cfg.servo.discontinuity_px, cfg.servo.max_missing)
+                   cfg.servo.discontinuity_px, cfg.servo.max_missing,
+                   cfg.detector.confidence, cfg.servo.track_gate_px)
 
     def update(self, detections: Iterable[Any]) -> Observation:
         """Features for this step's detections; `failure` is set when F fires."""
         s_prev = self.s
-        s, det = image_features(detections, self.label, s_prev)
+        gate = track_gate_px(self.last_box, self.min_gate_px) if self.locked and self.last_box else None
+        s, det = image_features(track_candidates(detections, self.label, s_prev, self.confidence, gate),
+                                self.label, s_prev)
         if det is None:
             self.missing += 1
             failure = (f"{self.label} not detected for {self.missing} consecutive steps"
@@ -105,4 +139,5 @@ class FeatureTracker:
             return Observation(s, det, 0, f"{self.label} jumped {jump:.0f} px (> {self.discontinuity_px:.0f} px)")
         self.s = s
         self.locked = True
+        self.last_box = det.box
         return Observation(s, det, 0, None)

@@ -25,7 +25,7 @@ class OneObject:
     classes = ["cube"]
     version = 1
 
-    def predict(self, image):
+    def predict(self, image, threshold=None):
         h, w = image.shape[:2]
         return [Detection((w / 2 - 10, h / 2 - 10, w / 2 + 10, h / 2 + 10), "cube", 0.99)]
 

@@ -25,6 +25,7 @@ def test_override_applies():
 
 @pytest.mark.parametrize("override, field", [
     ("detector.confidence=1.5", "detector.confidence"),
+    ("detector.track_confidence=0.95", "track_confidence"),
     ("servo.max_missing=0", "servo.max_missing"),
     ("robot.kind=roomba", "robot.kind"),
     ("servo.typo_field=3", "servo.typo_field"),

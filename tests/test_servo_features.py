@@ -42,6 +42,23 @@ def test_tracker_flags_discontinuity_over_150px_l1():
     np.testing.assert_allclose(tr.s, [420, 289])                        # s_{t-1} kept
 
 
+def test_a_tracked_target_is_kept_on_a_weaker_box_near_its_last_one_only():
+    """Hysteresis on the score: below the 0.9 confidence a box of the label counts only once the
+    target is locked and only within max(20 px, half the last box) of s_{t-1}; a confident box
+    anywhere still wins over a weak one."""
+    tr = FeatureTracker("cup", s_init=(320.5, 240.5), max_missing=2, confidence=0.9, min_gate_px=20)
+    assert tr.update([Det(320, 240, score=0.6)]).box is None                # not locked yet: ignored
+    assert tr.update([Det(320, 240, half=30)]).box is not None             # locked on a 60 px box
+    kept = tr.update([Det(345, 250, score=0.6), Det(100, 100, "bowl", score=0.99)])
+    assert kept.box is not None and tuple(kept.s) == (345, 250)            # 25 px off: inside the 30 px gate
+    lost = tr.update([Det(400, 250, score=0.6)])                           # 55 px off: outside
+    assert lost.box is None and lost.missing_steps == 1
+    both = tr.update([Det(346, 250, score=0.6), Det(420, 300, score=0.95)])
+    assert tuple(both.s) == (420, 300)                                     # the confident one is used
+    paper = FeatureTracker("cup", s_init=(320.5, 240.5), confidence=0.0)   # default: every box given counts
+    assert paper.update([Det(320, 240, score=0.1)]).box is not None
+
+
 def test_error_and_control_law():
     e = feature_error([330.5, 230.5], (320.5, 240.5))
     np.testing.assert_allclose(e, [10, -10])

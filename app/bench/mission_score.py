@@ -183,7 +183,7 @@ class OracleBoxesDetector:
         self.classes: list[str] = sorted({o.label for o in sim_services.object_poses().objects
                                           if o.kind != "support"})
 
-    def predict(self, image):
+    def predict(self, image, threshold=None):
         raise RuntimeError("OracleBoxesDetector needs the frame's stamp: use predict_frame")
 
     def predict_frame(self, frame) -> list:
