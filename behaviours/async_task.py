@@ -124,6 +124,12 @@ class AsyncTask(py_trees.behaviour.Behaviour):
                 mission_log.add_robot_time(time.monotonic() - self._started)
             self._started = 0.0
 
+    async def emit(self, stage: str, label: str) -> None:
+        """Tell the mission's observers (scorer, monitor) that `stage` happened to `label`."""
+        ev = self.services.emit(stage, label)
+        if ev is not None and hasattr(ev, "__await__"):
+            await ev
+
     @property
     def cfg(self):
         return self.services.cfg

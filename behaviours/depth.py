@@ -71,7 +71,7 @@ class Depth(AsyncTask):
                        on_detection=on_detection, max_missing=cfg.depth.max_missing)
         boxes, dz = estimator.observations()
         log.debug("%s: boxes %s dz %s", self.name, np.round(boxes, 1).tolist(), np.round(dz, 4).tolist())
-        pose = self.driver_camera_pose(last_pose.get("pose"))
+        pose = np.asarray(last_pose["pose"], dtype=float)
         result = estimator.grasp_depth(pose)
         if isinstance(result, CannotEstimate):
             raise TaskAborted("depth", f"cannot estimate depth: {result.reason}")
@@ -82,9 +82,4 @@ class Depth(AsyncTask):
         log.info("%s: %s at %.3f m (%s, %d observations)", self.name, target.label, result.depth_m, result.method,
                  result.n_observations)
         self.mission_log.mark(target.label, "depth")
-        ev = self.services.emit("depth", target.label)
-        if ev is not None and hasattr(ev, "__await__"):
-            await ev
-
-    def driver_camera_pose(self, fallback):
-        return np.asarray(fallback, dtype=float)
+        await self.emit("depth", target.label)

@@ -89,7 +89,7 @@ class Find(AsyncTask):
                     rec = self.mission_log.obj(target.label)
                     rec.attempts += 1
                     self.mission_log.mark(target.label, "found")
-                    await _maybe(self.services.emit("found", target.label))
+                    await self.emit("found", target.label)
                 log.info("%s: %s at pose %d (score %.2f)", self.name, best.label, i, best.score)
                 return
             log.info("%s: pose %d/%d: nothing of %s (%d detections)", self.name, i + 1, cfg.find.n_poses,
@@ -111,6 +111,3 @@ def wrap_angle(a: float) -> float:
     return float((a + np.pi) % (2 * np.pi) - np.pi)
 
 
-async def _maybe(value) -> None:
-    if value is not None and hasattr(value, "__await__"):
-        await value

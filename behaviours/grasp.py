@@ -149,7 +149,7 @@ class Grasp(AsyncTask):
             for along in (float(made[2]) - cfg.grasp.contact_clear_m, float(made[2]) - cfg.grasp.contact_backoff_m):
                 await driver.move_camera_by(move_along_lowering(before, hand_camera_pose(driver), along))
         result = await driver.grasp(cfg.robot.gripper.grasp_force_n)
-        await self._emit("closed", label)
+        await self.emit("closed", label)
         await driver.move_camera_by(np.array([0, 0, -cfg.grasp.lift_m, 0, 0, 0]))
         opening = gripper_opening(driver)
         if not result.held or opening < cfg.grasp.held_min_opening_m:
@@ -157,10 +157,5 @@ class Grasp(AsyncTask):
             raise TaskAborted("grasp", f"fingers closed on nothing (opening {opening * 1000:.0f} mm)")
         self.bb.set(keys.HOLDING, label)
         self.mission_log.mark(label, "grasped")
-        await self._emit("grasped", label)
+        await self.emit("grasped", label)
         log.info("%s: holding %s (opening %.0f mm)", self.name, label, opening * 1000)
-
-    async def _emit(self, stage: str, label: str) -> None:
-        ev = self.services.emit(stage, label)
-        if ev is not None and hasattr(ev, "__await__"):
-            await ev

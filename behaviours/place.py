@@ -173,9 +173,7 @@ class Release(AsyncTask):
         await self.driver.open_gripper()
         self.bb.set(keys.HOLDING, None)
         self.mission_log.mark(holding, "placed")
-        ev = self.services.emit("placed", holding)
-        if ev is not None and hasattr(ev, "__await__"):
-            await ev
+        await self.emit("placed", holding)
 
 
 class PutDownHeld(AsyncTask):

@@ -110,6 +110,4 @@ class Servo(AsyncTask):
         tol = self.tolerance_px or self.cfg.servo.tolerance_depth_px
         await servo_to(self, target.label, self.cfg.servo.s_star, tol, "servo", start=None)
         self.mission_log.mark(target.label, "servoed")
-        ev = self.services.emit("servoed", target.label)
-        if ev is not None and hasattr(ev, "__await__"):
-            await ev
+        await self.emit("servoed", target.label)
