@@ -29,6 +29,7 @@ class DepthResult:
     camera_pose: np.ndarray        # the camera pose the depth refers to
     n_estimates: int
     box_px: float = 0.0            # sqrt(w h) of the last detection: how many pixels the estimate rests on
+    box: tuple[float, float, float, float] | None = None   # that detection: Grasp's tracker starts on it
 
 
 def box_xywh(box) -> list[float]:
@@ -66,9 +67,9 @@ class Depth(AsyncTask):
                     and travelled >= cfg.depth.min_travel_m
                     and estimator.growth_supports(cfg.depth.min_growth_fraction))
 
-        await servo_to(self, target.label, cfg.servo.s_star, cfg.servo.tolerance_depth_px, "depth",
-                       start=target.centre, extra_twist=[0.0, 0.0, cfg.depth.speed_m_s, 0.0, 0.0, 0.0],
-                       on_detection=on_detection, max_missing=cfg.depth.max_missing)
+        end = await servo_to(self, target.label, cfg.servo.s_star, cfg.servo.tolerance_depth_px, "depth",
+                             start_box=target.box, extra_twist=[0.0, 0.0, cfg.depth.speed_m_s, 0.0, 0.0, 0.0],
+                             on_detection=on_detection, max_missing=cfg.depth.max_missing)
         boxes, dz = estimator.observations()
         log.debug("%s: boxes %s dz %s", self.name, np.round(boxes, 1).tolist(), np.round(dz, 4).tolist())
         pose = np.asarray(last_pose["pose"], dtype=float)
@@ -78,7 +79,7 @@ class Depth(AsyncTask):
         last = boxes[valid_box_mask(boxes)][-1]
         self.bb.set(keys.DEPTH, DepthResult(depth_m=float(result.depth_m), camera_pose=pose,
                                             n_estimates=int(result.n_observations),
-                                            box_px=float(np.sqrt(last[2] * last[3]))))
+                                            box_px=float(np.sqrt(last[2] * last[3])), box=end.box))
         log.info("%s: %s at %.3f m (%s, %d observations)", self.name, target.label, result.depth_m, result.method,
                  result.n_observations)
         self.mission_log.mark(target.label, "depth")

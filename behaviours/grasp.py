@@ -99,8 +99,8 @@ class Grasp(AsyncTask):
         d = depth.depth_m - float(made[2])
         # 2. servo the object under the gripper
         s_grip = gripper_pixel(offset, d, cam)
-        await servo_to(self, label, s_grip, cfg.servo.tolerance_grasp_px, "grasp", start=s_grip,
-                       max_missing=cfg.grasp.max_missing)
+        await servo_to(self, label, s_grip, cfg.servo.tolerance_grasp_px, "grasp", start_box=depth.box,
+                       max_missing=cfg.grasp.max_missing, depth_m=d)
         # 3. rotate through pi/2 about the gripper axis, keeping every view's box
         views = []
         step = cfg.grasp.rotate_rad / cfg.grasp.rotate_steps
@@ -133,10 +133,12 @@ class Grasp(AsyncTask):
         # lowered to the estimated depth: the fingertips go grasp.tip_below_top_m past the box plane,
         # more where the depth rests on a small box (models/grasp.py fingertip_pass_m)
         tips = fingertip_depth_in_camera()
-        lower = d + fingertip_pass_m(cfg.grasp.tip_below_top_m, depth.depth_m, depth.box_px,
-                                     cfg.grasp.depth_error_px) - tips
-        lower = lowering_above_floor(lower, np.asarray(frame.camera_pose, dtype=float), tips,
+        reach = fingertip_pass_m(cfg.grasp.tip_below_top_m, depth.depth_m, depth.box_px, cfg.grasp.depth_error_px)
+        lower = lowering_above_floor(d + reach - tips, np.asarray(frame.camera_pose, dtype=float), tips,
                                      cfg.grasp.floor_clearance_m)
+        log.info("%s: %s: closing across %.0f mm (%d views, %s side at %.2f rad), fingertips %.0f mm past the "
+                 "estimated top (lowering %.0f mm)", self.name, label, plan.width_m * 1000, len(views), plan.side,
+                 plan.view_angle, (lower + tips - d) * 1000, lower * 1000)
         before = hand_camera_pose(driver)
         made = await driver.move_camera_by(np.array([0, 0, lower, 0, 0, 0]))
         if float(made[2]) < lower - cfg.grasp.contact_tolerance_m:

@@ -69,7 +69,7 @@ class GoToPlacement(AsyncTask):
 
         hidden = None               # the target's last box when it vanished behind the held object
         try:
-            await servo_to(self, placement.label, s_drop, cfg.place.tolerance_px, "place", start=placement.centre,
+            await servo_to(self, placement.label, s_drop, cfg.place.tolerance_px, "place", start_box=placement.box,
                            done_when=over_target, on_detection=remember, max_missing=cfg.place.hidden_steps)
         except TaskFailure:
             if not seen or not hidden_by_held_object(seen[-1][0], s_drop, held_box.get("last")):

@@ -11,23 +11,38 @@ consecutive steps -> the last image is saved. 10 px before Depth, 5 px before Gr
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 
 import numpy as np
 
 from behaviours import keys
 from behaviours.async_task import AsyncTask
 from behaviours.failure import TaskAborted, TaskFailure
-from behaviours.target import failure_image
-from models.servo import FeatureTracker, control, feature_error
+from behaviours.target import Target, failure_image
+from drivers.interface import Frame
+from models.servo import FeatureTracker, control, feature_error, lplus_at_depth
 
 log = logging.getLogger(__name__)
 
 
-async def servo_to(leaf: AsyncTask, label: str, s_star, tolerance_px: float, task: str,
-                   start: np.ndarray | None = None, max_speed: float = 0.08, extra_twist=None,
-                   on_detection=None, max_missing: int | None = None, done_when=None) -> np.ndarray:
-    """Servo `label` to pixel `s_star` until ||e|| < tolerance; returns the final s.
+@dataclass(frozen=True)
+class ServoEnd:
+    """Where a servo loop left its target: s, the last box used and the frame it was seen in."""
 
+    s: np.ndarray
+    box: tuple[float, float, float, float] | None
+    frame: Frame
+
+
+async def servo_to(leaf: AsyncTask, label: str, s_star, tolerance_px: float, task: str,
+                   start_box=None, max_speed: float = 0.08, extra_twist=None,
+                   on_detection=None, max_missing: int | None = None, done_when=None,
+                   depth_m: float | None = None) -> ServoEnd:
+    """Servo `label` to pixel `s_star` until ||e|| < tolerance.
+
+    start_box: the target's box where the previous task left it; the tracker starts locked on it
+    (weaker boxes near it count from the first frame). None: it starts from s* (Find's handover).
+    depth_m: the target's depth when known (Grasp, Place): L+ is rescaled to it (lplus_at_depth).
     extra_twist: a constant twist added to -L+ e (Depth advances along the optical axis with it);
     with it the loop ends only when `on_detection(frame, box)` returns True.
     on_detection(frame, box or None) is called every step (Depth feeds its estimator with it).
@@ -38,11 +53,13 @@ async def servo_to(leaf: AsyncTask, label: str, s_star, tolerance_px: float, tas
     lplus = leaf.bb.get(keys.LPLUS)
     if lplus is None:
         raise TaskAborted(task, "no learned L+ on the blackboard")
+    if depth_m is not None:
+        lplus = lplus_at_depth(lplus, depth_m, cfg.robot.hand_camera.fx)
     s_star = np.asarray(s_star, dtype=float)
-    track = FeatureTracker(label=label, s_init=s_star if start is None else np.asarray(start, float),
-                           discontinuity_px=cfg.servo.discontinuity_px,
+    track = FeatureTracker(label=label, s_init=s_star, discontinuity_px=cfg.servo.discontinuity_px,
                            max_missing=max_missing or cfg.servo.max_missing,
-                           confidence=cfg.detector.confidence, min_gate_px=cfg.servo.track_gate_px)
+                           confidence=cfg.detector.confidence, min_gate_px=cfg.servo.track_gate_px,
+                           seed_box=start_box)
     driver = leaf.driver
     stamp = None
     best, best_step = np.inf, 0
@@ -58,14 +75,14 @@ async def servo_to(leaf: AsyncTask, label: str, s_star, tolerance_px: float, tas
             finished = on_detection(frame, obs.box)
             if extra_twist is not None and finished:
                 await driver.stop()
-                return obs.s
+                return ServoEnd(obs.s, track.last_box, frame)
         e = feature_error(obs.s, s_star)
         if done_when is not None and obs.box is not None and done_when(obs.box):
             await driver.stop()
-            return obs.s
+            return ServoEnd(obs.s, track.last_box, frame)
         if extra_twist is None and float(np.linalg.norm(e)) < tolerance_px and obs.box is not None:
             await driver.stop()
-            return obs.s
+            return ServoEnd(obs.s, track.last_box, frame)
         norm = float(np.linalg.norm(e))
         if norm < 0.9 * best:
             best, best_step = norm, _step
@@ -108,6 +125,9 @@ class Servo(AsyncTask):
         if target is None:
             raise TaskAborted("servo", "no target on the blackboard")
         tol = self.tolerance_px or self.cfg.servo.tolerance_depth_px
-        await servo_to(self, target.label, self.cfg.servo.s_star, tol, "servo", start=None)
+        end = await servo_to(self, target.label, self.cfg.servo.s_star, tol, "servo")
+        # the target where Servo left it: Depth's tracker starts locked on this box
+        self.bb.set(keys.TARGET, Target(target.label, end.box, target.score, end.frame.stamp,
+                                        np.asarray(end.frame.camera_pose, dtype=float)))
         self.mission_log.mark(target.label, "servoed")
         await self.emit("servoed", target.label)

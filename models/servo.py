@@ -82,6 +82,26 @@ def control(lplus: np.ndarray, e: np.ndarray) -> np.ndarray:
     return -lplus @ np.asarray(e, dtype=float).reshape(2)
 
 
+def learned_depth(lplus: np.ndarray, f_px: float) -> float:
+    """The depth (m) a learned L+ holds in its lateral rows: a point's image Jacobian for a lateral
+    camera translation is -f/Z, so a learned -L+ is about Z/f there (its mean singular value * f)."""
+    return float(np.mean(np.linalg.svd(np.asarray(lplus, dtype=float)[:2], compute_uv=False))) * f_px
+
+
+def lplus_at_depth(lplus: np.ndarray, depth_m: float, f_px: float, limits=(0.05, 2.0)) -> np.ndarray:
+    """L+ learned at one depth, used at `depth_m`: its translation rows scale with Z (a point's
+    image Jacobian for a camera translation goes with 1/Z), its rotation rows do not. The scale is
+    clipped to `limits`.
+
+    Why: L+ is learned at the Find distance (about 0.7 m); Grasp servos the object under the
+    gripper at 0.16 m, where the same L+ turns 77 px into 3 cm per 0.36 s detector step, about the
+    whole error: the camera swung +-30 px about the gripper pixel, stopped while moving, and the
+    fingers closed 3-6 cm beside the object or lost it behind them (learned-detector run, 18:25)."""
+    out = np.asarray(lplus, dtype=float).copy()
+    out[:3] *= float(np.clip(depth_m / learned_depth(lplus, f_px), *limits))
+    return out
+
+
 @dataclass(frozen=True)
 class Observation:
     """One servo step's features: s, the detection used (None = missing), and a failure reason."""
@@ -101,20 +121,23 @@ class FeatureTracker:
     """s_t from successive detections with the paper's two failure signals (F)."""
 
     def __init__(self, label: str, s_init, discontinuity_px: float = 150.0, max_missing: int = 20,
-                 confidence: float = 0.0, min_gate_px: float = 20.0) -> None:
+                 confidence: float = 0.0, min_gate_px: float = 20.0, seed_box=None) -> None:
         """confidence: detections below it count only near the last box (track_candidates); 0 takes
-        every detection given, as the paper's pre-filtered ones."""
+        every detection given, as the paper's pre-filtered ones. seed_box: where the previous task
+        left the target: the tracker starts locked on it (s_0 = its centre) instead of on s_init."""
         if discontinuity_px <= 0 or max_missing < 1:
             raise ValueError("discontinuity_px must be > 0 and max_missing >= 1")
         self.label = label
         self.confidence = float(confidence)
         self.min_gate_px = float(min_gate_px)
-        self.last_box = None
+        self.last_box = None if seed_box is None else tuple(float(v) for v in seed_box)
         self.s = np.asarray(s_init, dtype=float).reshape(2).copy()
         self.discontinuity_px = float(discontinuity_px)
         self.max_missing = int(max_missing)
         self.missing = 0
         self.locked = False          # no discontinuity check before the first detection (s_0 = s*)
+        if self.last_box is not None:
+            self.s, self.locked = box_centre(self.last_box), True
 
     @classmethod
     def from_config(cls, cfg, label: str, s_init=None) -> "FeatureTracker":

@@ -59,6 +59,19 @@ def test_a_tracked_target_is_kept_on_a_weaker_box_near_its_last_one_only():
     assert paper.update([Det(320, 240, score=0.1)]).box is not None
 
 
+def test_a_tracker_seeded_with_the_previous_tasks_box_starts_locked_on_it():
+    """Depth starts where Servo left the target, Grasp where Depth did: a weak box there counts
+    from the first frame, a far one does not, and a jump from the seed is a discontinuity."""
+    seed = (300.0, 220.0, 340.0, 260.0)                                    # centre (320, 240), 40 px
+    tr = FeatureTracker("cup", s_init=(0.0, 0.0), confidence=0.9, min_gate_px=20, seed_box=seed)
+    np.testing.assert_allclose(tr.s, [320, 240])
+    assert tr.update([Det(330, 245, score=0.6)]).box is not None           # weak, near: kept
+    far = FeatureTracker("cup", s_init=(0.0, 0.0), confidence=0.9, seed_box=seed)
+    assert far.update([Det(400, 300, score=0.6)]).box is None              # weak, far: missing
+    jump = FeatureTracker("cup", s_init=(0.0, 0.0), confidence=0.9, seed_box=seed)
+    assert "jumped" in jump.update([Det(500, 240)]).failure                # 180 px from the seed
+
+
 def test_error_and_control_law():
     e = feature_error([330.5, 230.5], (320.5, 240.5))
     np.testing.assert_allclose(e, [10, -10])
@@ -68,3 +81,34 @@ def test_error_and_control_law():
     np.testing.assert_allclose(v, [6e-3, -6e-3, 0, 0, 0, 0])
     with pytest.raises(ValueError, match="6x2"):
         control(np.zeros((2, 6)), e)
+
+
+def test_lplus_learned_far_is_rescaled_to_the_grasp_depth_so_the_close_servo_does_not_overshoot():
+    """L+ learned at 0.74 m (f 205.5 px) used 0.16 m from the object with 0.36 s detector steps:
+    as learned, each step moves the image by more than the error (it swung +-30 px about the gripper
+    pixel in a mission); rescaled to the depth, the error shrinks every step without changing sign."""
+    from models.servo import learned_depth, lplus_at_depth
+
+    f, z_learn, z, dt = 205.5, 0.74, 0.16, 0.36
+    lplus = np.zeros((6, 2))
+    lplus[0, 0] = lplus[1, 1] = -z_learn / f          # -L+ = Z/f on the lateral translations
+    lplus[3, 1] = 0.5                                   # a rotation row: not depth-dependent
+    assert learned_depth(lplus, f) == pytest.approx(z_learn)
+    scaled = lplus_at_depth(lplus, z, f)
+    assert scaled[0, 0] == pytest.approx(lplus[0, 0] * z / z_learn) and scaled[3, 1] == 0.5
+
+    def run(lp):
+        """The image error of a point, de = -(f/Z) v dt, v from the frame one step older (the
+        detector's latency) and capped at servo_to's 0.08 m/s."""
+        e_prev = e = np.array([0.0, 77.0])
+        errors = []
+        for _ in range(12):
+            v = control(lp, e_prev)[:2]
+            v = v * min(1.0, 0.08 / max(float(np.linalg.norm(v)), 1e-12))
+            e_prev, e = e, e - (f / z) * v * dt
+            errors.append(float(e[1]))
+        return np.array(errors)
+
+    assert np.abs(run(lplus)[-4:]).max() > 30                         # as learned: keeps swinging
+    close = run(scaled)
+    assert np.abs(close[5:]).max() < 6 and abs(close[-1]) < 1         # rescaled: settles
