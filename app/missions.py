@@ -205,6 +205,7 @@ async def run_mission(args, cfg, mission: str) -> int:
                 scene_objects = prune_scene(sim, cfg.mission.sim_keep_targets, cfg.mission.sim_keep_labels)
             else:
                 scene_objects = [o.label for o in sim.object_poses().objects if o.kind in ("object", "cup")]
+            scorer.remember_start()
         if args.annotator == "oracle":
             if sim is None:
                 raise SystemExit("--annotator oracle needs the simulator (robot.kind: sim)")

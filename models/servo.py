@@ -40,18 +40,16 @@ def nearest_detection(detections: list[Any], s_prev: np.ndarray) -> Any | None:
 def track_candidates(detections: Iterable[Any], label: str, s_prev: np.ndarray, confidence: float,
                      gate_px: float | None) -> list[Any]:
     """The detections of `label` a tracked target may use: those scoring >= `confidence` (the
-    paper's cut), or, when there are none, the weaker ones centred within `gate_px` of s_{t-1}
-    (max-norm; None: no weaker ones, e.g. before the first lock).
+    paper's cut) and the weaker ones centred within `gate_px` of s_{t-1} (max-norm; None: no
+    weaker ones, e.g. before the first lock). The nearest of them is s_t (image_features), so a
+    weak box where the target was beats a confident one across the image, which would be a jump.
 
     Why: on the learned detector's failure images about half of the lost targets still had a
     box of their label at 0.5-0.9 where they had been (0.57-0.90 on 9 of 19 misses, two missions);
     each loss was one more example, a click and a 2-3 min refit."""
-    boxes = label_boxes(detections, label)
-    confident = [d for d in boxes if d.score >= confidence]
-    if confident or gate_px is None:
-        return confident
     s_prev = np.asarray(s_prev, dtype=float)
-    return [d for d in boxes if float(np.abs(box_centre(d.box) - s_prev).max()) <= gate_px]
+    return [d for d in label_boxes(detections, label) if d.score >= confidence
+            or (gate_px is not None and float(np.abs(box_centre(d.box) - s_prev).max()) <= gate_px)]
 
 
 def track_gate_px(box, min_gate_px: float) -> float:

@@ -61,6 +61,7 @@ def test_pick_and_place_one_object_with_oracle_boxes(tmp_path):
     summary = {k: data[k] for k in ("objects", "updates", "stopped", "robot_seconds", "wall_seconds")}
     assert all(score[s] for s in ("found", "servoed", "depth", "grasped", "placed")), (score, summary)
     assert data["objects"][0]["placed"], summary
+    assert data["scored"]["moved"][label]["moved_m"] > 0.2, data["scored"]["moved"]   # carried to the bin
 
 
 @pytest.mark.slow

@@ -44,8 +44,8 @@ def test_tracker_flags_discontinuity_over_150px_l1():
 
 def test_a_tracked_target_is_kept_on_a_weaker_box_near_its_last_one_only():
     """Hysteresis on the score: below the 0.9 confidence a box of the label counts only once the
-    target is locked and only within max(20 px, half the last box) of s_{t-1}; a confident box
-    anywhere still wins over a weak one."""
+    target is locked and only within max(20 px, half the last box) of s_{t-1}; there it beats a
+    confident box across the image (a wrong marker 225 px away ended a mission's Servo as a jump)."""
     tr = FeatureTracker("cup", s_init=(320.5, 240.5), max_missing=2, confidence=0.9, min_gate_px=20)
     assert tr.update([Det(320, 240, score=0.6)]).box is None                # not locked yet: ignored
     assert tr.update([Det(320, 240, half=30)]).box is not None             # locked on a 60 px box
@@ -53,8 +53,10 @@ def test_a_tracked_target_is_kept_on_a_weaker_box_near_its_last_one_only():
     assert kept.box is not None and tuple(kept.s) == (345, 250)            # 25 px off: inside the 30 px gate
     lost = tr.update([Det(400, 250, score=0.6)])                           # 55 px off: outside
     assert lost.box is None and lost.missing_steps == 1
-    both = tr.update([Det(346, 250, score=0.6), Det(420, 300, score=0.95)])
-    assert tuple(both.s) == (420, 300)                                     # the confident one is used
+    both = tr.update([Det(346, 250, score=0.6), Det(560, 300, score=0.95)])
+    assert both.failure is None and tuple(both.s) == (346, 250)            # the weak near one, no jump
+    alone = tr.update([Det(420, 300, score=0.95)])
+    assert alone.failure is None and tuple(alone.s) == (420, 300)          # a confident one counts anywhere
     paper = FeatureTracker("cup", s_init=(320.5, 240.5), confidence=0.0)   # default: every box given counts
     assert paper.update([Det(320, 240, score=0.1)]).box is not None
 

@@ -26,6 +26,13 @@ class MissionScorer:
         self.cfg = cfg
         self.scores: dict[str, dict] = {}
         self.errors = 0
+        self.start: dict[str, list[float]] = {}
+
+    def remember_start(self) -> None:
+        """Where every task object is when the mission starts: the summary says where each ended and
+        how far it moved (an object pushed out of every Find view is otherwise just never seen)."""
+        self.start = {o.label: list(o.position) for o in self.sim.object_poses().objects
+                      if o.kind in ("object", "cup")}
 
     def _rec(self, label: str) -> dict:
         return self.scores.setdefault(label, {"found": False, "servoed": False, "depth": False,
@@ -127,7 +134,18 @@ class MissionScorer:
         n = len(self.scores)
         rate = {s: (sum(1 for r in self.scores.values() if r.get(s)) / n if n else None)
                 for s in ("found", "servoed", "depth", "grasped", "placed")}
-        return {"objects": self.scores, "rates": rate, "errors": self.errors}
+        return {"objects": self.scores, "rates": rate, "errors": self.errors, "moved": self._moved()}
+
+    def _moved(self) -> dict:
+        """label -> {"end_m": xyz, "moved_m": distance from its start}, for every task object."""
+        try:
+            end = {o.label: o.position for o in self.sim.object_poses().objects if o.label in self.start}
+        except Exception as exc:   # the simulator may be gone at the very end
+            log.warning("scorer: final object poses: %s", exc)
+            return {}
+        return {label: {"end_m": [round(float(v), 3) for v in end[label]],
+                        "moved_m": round(float(np.linalg.norm(np.subtract(end[label], p0))), 3)}
+                for label, p0 in self.start.items() if label in end}
 
 
 def _task_object(poses, label: str):
