@@ -119,7 +119,10 @@ def build(name: str, seed: int, cid: int) -> Scene:
     scene.floor = pb.loadURDF("plane.urdf", physicsClientId=cid)
     tex = pb.loadTexture(ob.texture_file(_floor_texture(rng), seed), physicsClientId=cid)
     pb.changeVisualShape(scene.floor, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1], physicsClientId=cid)
-    pb.changeDynamics(scene.floor, -1, lateralFriction=0.9, physicsClientId=cid)
+    # the floor needs rolling and spinning friction of its own: with Bullet's default 0 a nudged
+    # apple rolled 52 m away in a clutter run and no Find view showed it again
+    pb.changeDynamics(scene.floor, -1, lateralFriction=0.9, rollingFriction=0.001, spinningFriction=0.003,
+                      physicsClientId=cid)
     placed: list[tuple[float, float, float]] = [(0.0, 0.0, 0.32)]    # the robot's base
     if name == "vosvs":
         set_name = ob.SETS[seed % len(ob.SETS)]

@@ -200,3 +200,20 @@ def test_visible_fraction_drops_with_occlusion(world):
     covered = next(b for b in world.render("hand").boxes if b.id == can["id"])
     assert 0.2 < covered.visible_fraction < 0.8 and covered.pixels < alone.pixels
     pb.removeBody(plate, physicsClientId=world.cid)
+
+
+def test_a_pushed_apple_rolls_to_a_stop_on_the_floor(world):
+    """Bullet multiplies the two bodies' rolling friction; with none on the floor a clutter run's
+    apple, nudged by a grasp, rolled 52 m away and no Find view ever showed it again."""
+    world.reset("empty", 0)
+    apple = ob.spawn(ob.spec("apple"), world.cid, (1.5, 0.0))       # in front of the robot, clear of it
+    world._objects[apple.body] = apple
+    for _ in range(120):
+        world.step()
+    start = np.array(pb.getBasePositionAndOrientation(apple.body, physicsClientId=world.cid)[0])
+    pb.resetBaseVelocity(apple.body, [0.5, 0.0, 0.0], [0.0, 0.5 / 0.037, 0.0], physicsClientId=world.cid)
+    for _ in range(240 * 8):
+        world.step()
+    end = np.array(pb.getBasePositionAndOrientation(apple.body, physicsClientId=world.cid)[0])
+    speed = np.linalg.norm(pb.getBaseVelocity(apple.body, physicsClientId=world.cid)[0])
+    assert np.linalg.norm(end[:2] - start[:2]) < 1.0 and speed < 0.02, (end - start, speed)   # 0.40 m here
