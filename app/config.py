@@ -138,6 +138,8 @@ class Detector(_Section):
     iterations: int = Field(600, gt=0)       # box-classifier steps on cached RoI features (paper: 1,000 full-model)
     seed: int = 0
     samples: int = Field(128, gt=0)          # augmented training images per update (one frozen-backbone pass each)
+    rpn_iterations: int = Field(300, gt=0)   # proposal-net steps per update on the cached feature maps
+    input_long: int = Field(640, ge=64)      # long image side fed to the network (640 = the hand camera's full size)
 
     @model_validator(mode="after")
     def _track_below_confidence(self) -> "Detector":
@@ -145,8 +147,6 @@ class Detector(_Section):
             raise ValueError(f"track_confidence: {self.track_confidence} is above confidence {self.confidence} "
                              "(it keeps a tracked target on weaker detections; equal to confidence turns that off)")
         return self
-    rpn_iterations: int = Field(300, gt=0)   # proposal-net steps per update on the cached feature maps
-    input_long: int = Field(640, ge=64)      # long image side fed to the network (640 = the hand camera's full size)
 
 
 class Find(_Section):

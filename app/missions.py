@@ -225,7 +225,7 @@ async def run_mission(args, cfg, mission: str) -> int:
             log.warning("ABLATION: detections are the simulator's ground-truth boxes (mission.detector=oracle)")
             perception = Perception(OracleBoxesDetector(sim, cfg, cfg.mission.oracle_min_visible))
         else:
-            perception = Perception(detector)
+            perception = Perception(detector, cfg.detector.confidence)
         original_detect = perception.detect
         recorder = None
         if getattr(args, "record", None):

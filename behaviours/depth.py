@@ -18,7 +18,7 @@ from behaviours import keys
 from behaviours.async_task import AsyncTask
 from behaviours.failure import TaskAborted
 from behaviours.servo import servo_to
-from models.depth import ActiveDepthEstimator, CannotEstimate, valid_box_mask
+from models.depth import ActiveDepthEstimator, CannotEstimate
 
 log = logging.getLogger(__name__)
 
@@ -28,8 +28,15 @@ class DepthResult:
     depth_m: float                 # median estimate along the optical axis of `camera_pose`
     camera_pose: np.ndarray        # the camera pose the depth refers to
     n_estimates: int
-    box_px: float = 0.0            # sqrt(w h) of the last detection: how many pixels the estimate rests on
-    box: tuple[float, float, float, float] | None = None   # that detection: Grasp's tracker starts on it
+    box: tuple[float, float, float, float] | None = None   # the last detection: Grasp's tracker starts on it
+
+    @property
+    def box_px(self) -> float:
+        """sqrt(w h) of the last detection: how many pixels the estimate rests on (0: none)."""
+        if self.box is None:
+            return 0.0
+        x1, y1, x2, y2 = self.box
+        return float(np.sqrt((x2 - x1) * (y2 - y1)))
 
 
 def box_xywh(box) -> list[float]:
@@ -76,10 +83,8 @@ class Depth(AsyncTask):
         result = estimator.grasp_depth(pose)
         if isinstance(result, CannotEstimate):
             raise TaskAborted("depth", f"cannot estimate depth: {result.reason}")
-        last = boxes[valid_box_mask(boxes)][-1]
         self.bb.set(keys.DEPTH, DepthResult(depth_m=float(result.depth_m), camera_pose=pose,
-                                            n_estimates=int(result.n_observations),
-                                            box_px=float(np.sqrt(last[2] * last[3])), box=end.box))
+                                            n_estimates=int(result.n_observations), box=end.box))
         log.info("%s: %s at %.3f m (%s, %d observations)", self.name, target.label, result.depth_m, result.method,
                  result.n_observations)
         self.mission_log.mark(target.label, "depth")

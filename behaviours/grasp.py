@@ -21,11 +21,11 @@ from behaviours import keys
 from behaviours.async_task import AsyncTask
 from behaviours.failure import TaskAborted, TaskFailure
 from behaviours.servo import servo_to
-from behaviours.target import box_centre, failure_image
+from behaviours.target import failure_image
 from drivers import kinematics
 from drivers.se3 import exp6, relative
-from models.servo import track_candidates, track_gate_px
 from models.grasp import NotGraspable, fingertip_pass_m, lowering_above_floor, plan_grasp
+from models.servo import nearest_detection, track_candidates, track_gate_px
 
 log = logging.getLogger(__name__)
 
@@ -122,7 +122,7 @@ class Grasp(AsyncTask):
                                       labels=(label,))
                 continue
             missing = 0
-            box = min(dets, key=lambda det: float(np.abs(box_centre(det.box) - s_grip).sum())).box
+            box = nearest_detection(dets, s_grip).box
             views.append((angle, tuple(float(v) for v in box)))
         plan = plan_grasp(views, depth_m=d, fx=cam.fx, fy=cam.fy,
                                       max_opening_m=cfg.robot.gripper.max_opening_m)

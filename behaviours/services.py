@@ -29,10 +29,15 @@ class DetectorSource(Protocol):
 
 
 class Perception:
-    """Runs the detector off the event loop and keeps the latest detections for the monitor."""
+    """Runs the detector off the event loop and keeps the latest detections for the monitor.
 
-    def __init__(self, detector: DetectorSource):
+    `latest` holds only detections at or above `confidence` (the detector's cut): the weaker ones a
+    tracker asks for (min_score) reach that tracker alone, not the monitor, the recorder or Place's
+    look at the held object."""
+
+    def __init__(self, detector: DetectorSource, confidence: float = 0.0):
         self.detector = detector
+        self.confidence = float(confidence)
         self.latest: tuple[Frame | None, list] = (None, [])
         self.calls = 0
         self.seconds = 0.0
@@ -51,7 +56,7 @@ class Perception:
                 dets = await asyncio.to_thread(self.detector.predict, frame.image, min_score)
             self.seconds += time.perf_counter() - t0
             self.calls += 1
-        self.latest = (frame, list(dets))
+        self.latest = (frame, [d for d in dets if d.score >= self.confidence])
         if labels is not None:
             wanted = set(labels)
             dets = [d for d in dets if d.label in wanted]

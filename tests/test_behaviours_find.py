@@ -53,3 +53,22 @@ async def test_find_drives_the_base_back_to_the_first_position_then_finds_the_ob
             reader = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
             reader.register_key(key=keys.TARGET, access=py_trees.common.Access.READ)
             assert reader.get(keys.TARGET).label == "cube"
+
+
+async def test_weak_detections_reach_the_tracker_that_asked_but_not_the_monitor():
+    """A tracker asks for boxes down to 0.5; the monitor, recorder and Place read `latest`, which
+    keeps the detector's 0.9 cut."""
+    class Scored:
+        classes, version = ["cube"], 1
+
+        def predict(self, image, threshold=None):
+            dets = [Detection((0, 0, 10, 10), "cube", 0.95), Detection((20, 20, 30, 30), "cube", 0.6)]
+            return [d for d in dets if d.score >= (0.9 if threshold is None else threshold)]
+
+    class FakeFrame:
+        image = np.zeros((48, 64, 3), np.uint8)
+
+    perception = Perception(Scored(), confidence=0.9)
+    assert [d.score for d in await perception.detect(FakeFrame(), ["cube"], min_score=0.5)] == [0.95, 0.6]
+    assert [d.score for d in perception.latest[1]] == [0.95]
+    assert [d.score for d in await perception.detect(FakeFrame(), ["cube"])] == [0.95]
