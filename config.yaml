@@ -136,6 +136,11 @@ grasp:
   contact_tolerance_m: 0.002   # lowering that ends this much short stopped on contact (support or object top) ...
   contact_backoff_m: 0.005  # ... and backs off this far before closing,
   contact_clear_m: 0.02     # ... lifting this far clear first (a 5 mm move from the pressed pose stalls)
+  descent_error_px: 6.0     # the descent to above_m is checked by the box's growth, each box this much off at worst:
+                            # a box that grew so much the object must be nearer than the fingertips fails the grasp
+                            # (the Depth box did not cover the object) instead of servoing sideways into it.
+                            # 6 px: on 31 grasps of nine missions only the swept-off marker's growth said so (0.064 m);
+                            # every other one allowed at least 0.126 m (models/grasp.py farthest_distance_from_growth)
 
 tfod:
   store_dir: runs/tfod

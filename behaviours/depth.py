@@ -18,6 +18,7 @@ from behaviours import keys
 from behaviours.async_task import AsyncTask
 from behaviours.failure import TaskAborted
 from behaviours.servo import servo_to
+from drivers.interface import Frame
 from models.depth import ActiveDepthEstimator, CannotEstimate
 
 log = logging.getLogger(__name__)
@@ -29,14 +30,18 @@ class DepthResult:
     camera_pose: np.ndarray        # the camera pose the depth refers to
     n_estimates: int
     box: tuple[float, float, float, float] | None = None   # the last detection: Grasp's tracker starts on it
+    frame: Frame | None = None     # the image `box` was seen in: Grasp's failure image when that box misled
 
     @property
     def box_px(self) -> float:
         """sqrt(w h) of the last detection: how many pixels the estimate rests on (0: none)."""
-        if self.box is None:
-            return 0.0
-        x1, y1, x2, y2 = self.box
-        return float(np.sqrt((x2 - x1) * (y2 - y1)))
+        return 0.0 if self.box is None else box_size_px(self.box)
+
+
+def box_size_px(box) -> float:
+    """sqrt(w h) of an (x1, y1, x2, y2) box: its size in pixels, which scales with 1/depth."""
+    x1, y1, x2, y2 = box
+    return float(np.sqrt(max(x2 - x1, 0.0) * max(y2 - y1, 0.0)))
 
 
 def box_xywh(box) -> list[float]:
@@ -84,7 +89,8 @@ class Depth(AsyncTask):
         if isinstance(result, CannotEstimate):
             raise TaskAborted("depth", f"cannot estimate depth: {result.reason}")
         self.bb.set(keys.DEPTH, DepthResult(depth_m=float(result.depth_m), camera_pose=pose,
-                                            n_estimates=int(result.n_observations), box=end.box))
+                                            n_estimates=int(result.n_observations), box=end.box,
+                                            frame=end.frame))
         log.info("%s: %s at %.3f m (%s, %d observations)", self.name, target.label, result.depth_m, result.method,
                  result.n_observations)
         self.mission_log.mark(target.label, "depth")

@@ -5,7 +5,9 @@ rotates about the gripper's approach axis through pi/2 collecting boxes, and mod
 the angle with the narrowest box side (an antipodal grasp at the box centre). The open gripper is
 turned to it, lowered to the estimated depth (fingertips grasp.tip_below_top_m past it), closed
 with force (backing off a few mm first when the lowering stopped short on contact), lifted; the
-grasp succeeded if the fingers stay apart. Failure F: the detection disappears -> the last image is saved. A grasp that
+grasp succeeded if the fingers stay apart. Failure F: the detection disappears -> the last image is
+saved; or (ours, not the paper's) the box grew so much over the descent that the object must be
+nearer than the fingertips -> the camera goes back up and Depth's last image is saved. A grasp that
 closes on nothing is no detection failure (TaskAborted: retry from Find, no example).
 
 Where the gripper is relative to the camera comes from the robot description (drivers/kinematics).
@@ -24,7 +26,9 @@ from behaviours.servo import servo_to
 from behaviours.target import failure_image
 from drivers import kinematics
 from drivers.se3 import exp6, relative
-from models.grasp import NotGraspable, fingertip_pass_m, lowering_above_floor, plan_grasp
+from behaviours.depth import box_size_px
+from models.grasp import (NotGraspable, farthest_distance_from_growth, fingertip_pass_m, lowering_above_floor,
+                          plan_grasp)
 from models.servo import nearest_detection, track_candidates, track_gate_px
 
 log = logging.getLogger(__name__)
@@ -85,6 +89,30 @@ class Grasp(AsyncTask):
     reads = (keys.LPLUS, keys.TARGET, keys.DEPTH)
     writes = (keys.HOLDING,)
 
+    def descent_check(self, label: str, depth, descended_m: float, tips_m: float):
+        """The servo's on_detection: the first box after the descent must not have grown so much that
+        the object is nearer than the fingertips (models/grasp.py farthest_distance_from_growth).
+        If it has, Depth's box did not cover the object and its estimate came out too far: the
+        sideways servo would push the object off its support. That is a detection failure (F):
+        Depth's last image is saved, where the misleading box was."""
+        checked = []
+
+        def check(frame, box) -> bool:
+            if checked or box is None or depth.box is None or descended_m <= 0:
+                return False
+            checked.append(True)
+            before, after = box_size_px(depth.box), box_size_px(box)
+            farthest = farthest_distance_from_growth(before, after, descended_m, self.cfg.grasp.descent_error_px)
+            if farthest < tips_m:
+                image = failure_image(depth.frame if depth.frame is not None else frame)
+                raise TaskFailure("grasp", f"{label}'s box grew {after / before:.2f}x over the "
+                                  f"{descended_m * 1000:.0f} mm descent: it is at most {farthest:.3f} m away, "
+                                  f"nearer than the fingertips ({tips_m:.2f} m): Depth's {before:.0f} px box "
+                                  f"did not cover it", [image], labels=(label,))
+            return False
+
+        return check
+
     async def run(self) -> None:
         target = self.bb.get(keys.TARGET)
         depth = self.bb.get(keys.DEPTH)
@@ -94,13 +122,21 @@ class Grasp(AsyncTask):
         cam = cfg.robot.hand_camera
         offset = grasp_offset_in_camera()
         await driver.open_gripper()
+        tips = fingertip_depth_in_camera()
         # 1. camera above_m above the estimated depth
         made = await driver.move_camera_by(np.array([0, 0, depth.depth_m - cfg.grasp.above_m, 0, 0, 0]))
-        d = depth.depth_m - float(made[2])
-        # 2. servo the object under the gripper
+        descended = float(made[2])
+        d = depth.depth_m - descended
+        # 2. servo the object under the gripper; its first box checks the descent
         s_grip = gripper_pixel(offset, d, cam)
-        await servo_to(self, label, s_grip, cfg.servo.tolerance_grasp_px, "grasp", start_box=depth.box,
-                       max_missing=cfg.grasp.max_missing, depth_m=d)
+        try:
+            await servo_to(self, label, s_grip, cfg.servo.tolerance_grasp_px, "grasp", start_box=depth.box,
+                           max_missing=cfg.grasp.max_missing, depth_m=d,
+                           on_detection=self.descent_check(label, depth, descended, tips))
+        except TaskFailure:
+            # the fingertips may be down beside the object: undo the descent before the retry's Find
+            await driver.move_camera_by(np.array([0, 0, -descended, 0, 0, 0]))
+            raise
         # 3. rotate through pi/2 about the gripper axis, keeping every view's box
         views = []
         step = cfg.grasp.rotate_rad / cfg.grasp.rotate_steps
@@ -132,7 +168,6 @@ class Grasp(AsyncTask):
         await driver.move_camera_by(rotation_about_axis(plan.gripper_angle - angle, offset))
         # lowered to the estimated depth: the fingertips go grasp.tip_below_top_m past the box plane,
         # more where the depth rests on a small box (models/grasp.py fingertip_pass_m)
-        tips = fingertip_depth_in_camera()
         reach = fingertip_pass_m(cfg.grasp.tip_below_top_m, depth.depth_m, depth.box_px, cfg.grasp.depth_error_px)
         lower = lowering_above_floor(d + reach - tips, np.asarray(frame.camera_pose, dtype=float), tips,
                                      cfg.grasp.floor_clearance_m)

@@ -128,3 +128,22 @@ def lowering_above_floor(lower_m: float, camera_pose: np.ndarray, fingertip_dept
     A camera not looking down (models/depth.py floor_depth is None) is left as is."""
     floor = floor_depth(camera_pose, clearance_m)
     return lower_m if floor is None else min(lower_m, floor - fingertip_depth_m)
+
+
+def farthest_distance_from_growth(size_before_px: float, size_after_px: float, approach_m: float,
+                                  error_px: float) -> float:
+    """The farthest the object can be after the camera approached it by approach_m along its
+    optical axis, given its box size before and after (pinhole: s = f W / Z, so
+    Z_after = approach * s_before / (s_after - s_before)), with each size up to error_px off in the
+    direction that makes it farther. inf: the growth is within the error (no evidence it is near).
+
+    Why: Grasp's descent to 0.16 m above a Depth estimate that came out too far (half-boxes of a
+    lying marker: 0.198 m for 0.117) put the fingertips below the marker's top, and the servo under
+    the gripper then swept it off its support; its box had grown 1.8x over a 3.8 cm descent."""
+    if min(size_before_px, size_after_px) <= 0 or approach_m <= 0:
+        raise ValueError(f"box sizes ({size_before_px}, {size_after_px}) px and approach {approach_m} m "
+                         "must be > 0")
+    grown = (size_after_px - error_px) - (size_before_px + error_px)
+    if grown <= 0:
+        return math.inf
+    return approach_m * (size_before_px + error_px) / grown

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from models.grasp import GraspPlan, NotGraspable, plan_grasp
+from models.grasp import GraspPlan, NotGraspable, farthest_distance_from_growth, plan_grasp
 
 F, DEPTH = 205.5, 0.3
 
@@ -94,3 +94,16 @@ def test_the_back_off_after_a_contact_returns_to_the_lowering_line_without_its_t
     reached = pressed @ exp6(move)
     assert np.allclose(reached[:3, :3], before[:3, :3], atol=1e-9)         # untilted
     assert reached[:3, 3] == pytest.approx(before[:3, 3] + [0, 0, -0.0713], abs=1e-9)  # on the line, 5 mm up
+
+
+def test_the_growth_over_a_descent_bounds_how_far_the_object_can_be():
+    # the swept-off marker (19:11 run): Depth's 86 px box grew to 152 px over a 38 mm descent
+    assert farthest_distance_from_growth(85.9, 152.3, 0.038, 6.0) == pytest.approx(0.064, abs=0.001)
+    # a lego brick grasped at its first closing in the same run: 50.5 -> 75.9 px over 30 mm
+    assert farthest_distance_from_growth(50.5, 75.9, 0.030, 6.0) > 0.12
+    # exact pinhole sizes and no error give the distance itself
+    assert farthest_distance_from_growth(100.0, 125.0, 0.04, 0.0) == pytest.approx(0.16)
+    # growth within the box error is no evidence at all
+    assert farthest_distance_from_growth(25.0, 30.0, 0.04, 4.0) == math.inf
+    with pytest.raises(ValueError, match="must be > 0"):
+        farthest_distance_from_growth(0.0, 30.0, 0.04, 4.0)

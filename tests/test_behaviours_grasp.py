@@ -1,0 +1,125 @@
+"""Grasp's descent check, in a pinhole world: a camera looking straight down at an object's top.
+
+Depth hands Grasp an estimate; Grasp descends to 0.16 m above it and servos the object under the
+gripper. When the estimate came out far too far (Depth's box did not cover the object), the
+descent has already put the fingertips beside the object, and the sideways servo pushes it off its
+support. The box's growth over the descent says so; these tests pin that Grasp then goes back up
+without a sideways move and fails with Depth's image, and that a right estimate passes the check.
+"""
+from types import SimpleNamespace
+
+import numpy as np
+import py_trees
+import pytest
+
+from app.config import load_config
+from behaviours import keys
+from behaviours.blackboard import init_blackboard
+from behaviours.depth import DepthResult
+from behaviours.failure import TaskFailure
+from behaviours.grasp import Grasp, fingertip_depth_in_camera, grasp_offset_in_camera
+from behaviours.services import MissionServices
+from behaviours.target import Target
+from drivers.interface import Frame
+from models.detector import Detection
+
+CFG = load_config()
+CAM = CFG.robot.hand_camera
+WIDTH_M = 0.06                       # the object's top face, square
+
+
+class Rotated(Exception):
+    """The grasp went on to its rotation: the check passed and the servo converged."""
+
+
+class PinholeWorld:
+    """The robot (driver) and its detector (perception) in one: the object's top is `z_m` ahead on the
+    optical axis, under the gripper's approach axis; every detection is the whole top face."""
+
+    def __init__(self, z_m: float):
+        self.z = z_m
+        self.stamp = 0.0
+        self.moves = []              # move_camera_by deltas
+        self.twists = []             # move_camera velocities (the servo)
+
+    def box(self):
+        off = grasp_offset_in_camera()
+        u, v = CAM.cx + CAM.fx * off[0] / self.z, CAM.cy + CAM.fy * off[1] / self.z
+        half = CAM.fx * WIDTH_M / self.z / 2
+        return (u - half, v - half, u + half, v + half)
+
+    def frame(self):
+        self.stamp += 0.04
+        return Frame(image=np.full((CAM.height, CAM.width, 3), int(self.z * 1000) % 255, np.uint8),
+                     stamp=self.stamp, camera_pose=np.eye(4))
+
+    # -- driver --------------------------------------------------------------------------------
+    async def open_gripper(self, width_m=None):
+        pass
+
+    async def stop(self):
+        pass
+
+    async def move_camera_by(self, delta, speed=0.05, timeout=20.0):
+        delta = np.asarray(delta, dtype=float)
+        if delta[5]:
+            raise Rotated()
+        self.moves.append(delta)
+        self.z -= delta[2]
+        return delta
+
+    async def move_camera(self, v):
+        self.twists.append(np.asarray(v, dtype=float))
+
+    def joint_state(self):
+        return SimpleNamespace(stamp=self.stamp, position={})
+
+    async def latest_frame(self, camera, newer_than=None, timeout=None):
+        return self.frame()
+
+    # -- perception ----------------------------------------------------------------------------
+    async def detect(self, frame, labels=None, min_score=None):
+        return [Detection(box=self.box(), label="marker", score=0.95)]
+
+
+async def grasp_with_depth_estimate(true_m: float, estimated_m: float) -> tuple[PinholeWorld, Exception, Frame]:
+    """Run Grasp from the end of a Depth that said `estimated_m` where the object is `true_m` away."""
+    init_blackboard(lplus=np.vstack([np.diag([-0.7 / CAM.fx, -0.7 / CAM.fy]), np.zeros((4, 2))]))
+    world = PinholeWorld(true_m)
+    depth_frame = world.frame()
+    bb = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
+    for key in (keys.TARGET, keys.DEPTH):
+        bb.register_key(key=key, access=py_trees.common.Access.WRITE)
+    bb.set(keys.TARGET, Target("marker", world.box(), 0.95, depth_frame.stamp, np.eye(4)))
+    bb.set(keys.DEPTH, DepthResult(depth_m=estimated_m, camera_pose=np.eye(4), n_estimates=20, box=world.box(),
+                                   frame=depth_frame))
+    leaf = Grasp("Grasp")
+    leaf.setup(services=MissionServices(cfg=CFG, driver=world, perception=world))
+    with pytest.raises(Exception) as raised:
+        await leaf.run()
+    return world, raised.value, depth_frame
+
+
+async def test_a_depth_estimate_far_too_far_fails_the_grasp_and_backs_up_without_a_sideways_move():
+    # Depth said 0.20 m, the top is 0.11 m away: the 4 cm descent leaves the fingertips 3 cm past it
+    world, failure, depth_frame = await grasp_with_depth_estimate(true_m=0.11, estimated_m=0.20)
+    assert isinstance(failure, TaskFailure) and failure.task == "grasp"
+    assert "did not cover it" in failure.reason
+    assert failure.images[0].stamp == depth_frame.stamp          # Depth's image, where the box misled
+    assert not world.twists                                      # no sideways servo step at all
+    assert world.z == pytest.approx(0.11)                        # back up where Depth left the camera
+    assert world.z - fingertip_depth_in_camera() > 0            # fingertips above the top again
+
+
+async def test_a_right_depth_estimate_passes_the_descent_check():
+    world, outcome, _ = await grasp_with_depth_estimate(true_m=0.20, estimated_m=0.20)
+    assert isinstance(outcome, Rotated)                          # went on to rotate for the grasp plan
+    assert world.z == pytest.approx(CFG.grasp.above_m)
+
+
+async def test_an_estimate_a_little_too_far_is_within_the_box_error():
+    # 2 cm too far: the fingertips are still 4 cm above the top after the descent; the servo goes on
+    # (this world does not move the object with the servo's twists, so it ends as a stall, not as F)
+    world, outcome, _ = await grasp_with_depth_estimate(true_m=0.18, estimated_m=0.20)
+    assert not isinstance(outcome, TaskFailure), outcome
+    assert world.twists
