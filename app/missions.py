@@ -225,16 +225,16 @@ async def run_mission(args, cfg, mission: str) -> int:
             log.warning("ABLATION: detections are the simulator's ground-truth boxes (mission.detector=oracle)")
             perception = Perception(OracleBoxesDetector(sim, cfg, cfg.mission.oracle_min_visible))
         else:
-            perception = Perception(detector, cfg.detector.confidence)
+            perception = Perception(detector, cfg.detector.confidence, cfg.detector.zoom, cfg.detector.zoom_below_px)
         original_detect = perception.detect
         recorder = None
         if getattr(args, "record", None):
             from app.recorder import FrameRecorder
             recorder = FrameRecorder(args.record)
 
-        async def detect_and_remember(frame, labels=None, min_score=None):
+        async def detect_and_remember(frame, labels=None, min_score=None, near=None):
             annotator.remember(frame)
-            dets = await original_detect(frame, labels, min_score)
+            dets = await original_detect(frame, labels, min_score, near)
             if recorder is not None and runner is not None:
                 tip = runner.root.tip()
                 recorder.record(frame, perception.latest[1], tip.name if tip else None)

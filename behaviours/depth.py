@@ -20,6 +20,7 @@ from behaviours.failure import TaskAborted
 from behaviours.servo import servo_to
 from drivers.interface import Frame
 from models.depth import ActiveDepthEstimator, CannotEstimate
+from models.servo import box_size_px
 
 log = logging.getLogger(__name__)
 
@@ -36,12 +37,6 @@ class DepthResult:
     def box_px(self) -> float:
         """sqrt(w h) of the last detection: how many pixels the estimate rests on (0: none)."""
         return 0.0 if self.box is None else box_size_px(self.box)
-
-
-def box_size_px(box) -> float:
-    """sqrt(w h) of an (x1, y1, x2, y2) box: its size in pixels, which scales with 1/depth."""
-    x1, y1, x2, y2 = box
-    return float(np.sqrt(max(x2 - x1, 0.0) * max(y2 - y1, 0.0)))
 
 
 def box_xywh(box) -> list[float]:

@@ -26,10 +26,9 @@ from behaviours.servo import servo_to
 from behaviours.target import failure_image
 from drivers import kinematics
 from drivers.se3 import exp6, relative
-from behaviours.depth import box_size_px
 from models.grasp import (NotGraspable, farthest_distance_from_growth, fingertip_pass_m, lowering_above_floor,
                           plan_grasp)
-from models.servo import nearest_detection, track_candidates, track_gate_px
+from models.servo import box_size_px, nearest_detection, track_candidates, track_gate_px
 
 log = logging.getLogger(__name__)
 
@@ -130,7 +129,7 @@ class Grasp(AsyncTask):
         # 2. servo the object under the gripper; its first box checks the descent
         s_grip = gripper_pixel(offset, d, cam)
         try:
-            await servo_to(self, label, s_grip, cfg.servo.tolerance_grasp_px, "grasp", start_box=depth.box,
+            end = await servo_to(self, label, s_grip, cfg.servo.tolerance_grasp_px, "grasp", start_box=depth.box,
                            max_missing=cfg.grasp.max_missing, depth_m=d,
                            on_detection=self.descent_check(label, depth, descended, tips))
         except TaskFailure:
@@ -147,7 +146,8 @@ class Grasp(AsyncTask):
                 angle += float(made[5])
             frame = await driver.latest_frame("hand", newer_than=driver.joint_state().stamp,
                                               timeout=cfg.robot.frame_timeout_s)
-            dets = await self.services.perception.detect(frame, [label], min_score=cfg.detector.track_confidence)
+            dets = await self.services.perception.detect(frame, [label], min_score=cfg.detector.track_confidence,
+                                                         near=views[-1][1] if views else end.box)
             dets = track_candidates(dets, label, s_grip, cfg.detector.confidence,
                                     track_gate_px(views[-1][1], cfg.servo.track_gate_px) if views
                                     else cfg.servo.track_gate_px)   # just servoed there: tracked

@@ -16,6 +16,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from drivers.interface import Frame, RobotDriver
+from models.servo import box_centre, box_size_px
+from models.zoom import detect_zoomed
 
 
 class DetectorSource(Protocol):
@@ -35,23 +37,31 @@ class Perception:
     tracker asks for (min_score) reach that tracker alone, not the monitor, the recorder or Place's
     look at the held object."""
 
-    def __init__(self, detector: DetectorSource, confidence: float = 0.0):
+    def __init__(self, detector: DetectorSource, confidence: float = 0.0, zoom: float = 1.0,
+                 zoom_below_px: float = 0.0):
         self.detector = detector
         self.confidence = float(confidence)
+        self.zoom = float(zoom)                    # a tracked target smaller than zoom_below_px is detected
+        self.zoom_below_px = float(zoom_below_px)  # on a 1/zoom crop around its last box (models/zoom.py)
         self.latest: tuple[Frame | None, list] = (None, [])
         self.calls = 0
         self.seconds = 0.0
         self._lock = asyncio.Lock()
 
     async def detect(self, frame: Frame, labels: Iterable[str] | None = None,
-                     min_score: float | None = None) -> list:
+                     min_score: float | None = None, near=None) -> list:
         """Detections in `frame` above the configured confidence (or above `min_score`, for a tracker
-        that keeps a target on weaker detections near its last box), optionally only of `labels`."""
+        that keeps a target on weaker detections near its last box), optionally only of `labels`.
+        near: the tracked target's last box; when it is small, only the zoomed crop around it is
+        searched (the detections are in the frame's pixels all the same)."""
         async with self._lock:           # one inference at a time: 2 cores
             t0 = time.perf_counter()
             predict_frame = getattr(self.detector, "predict_frame", None)   # detectors that need the stamp
             if predict_frame is not None:
                 dets = await asyncio.to_thread(predict_frame, frame)
+            elif near is not None and self.zoom > 1 and box_size_px(near) < self.zoom_below_px:
+                dets = await asyncio.to_thread(detect_zoomed, self.detector.predict, frame.image,
+                                               box_centre(near), self.zoom, min_score)
             else:
                 dets = await asyncio.to_thread(self.detector.predict, frame.image, min_score)
             self.seconds += time.perf_counter() - t0

@@ -66,7 +66,8 @@ async def servo_to(leaf: AsyncTask, label: str, s_star, tolerance_px: float, tas
     for _step in range(cfg.servo.max_steps):
         frame = await driver.latest_frame("hand", newer_than=stamp, timeout=cfg.robot.frame_timeout_s)
         stamp = frame.stamp
-        dets = await leaf.services.perception.detect(frame, [label], min_score=cfg.detector.track_confidence)
+        dets = await leaf.services.perception.detect(frame, [label], min_score=cfg.detector.track_confidence,
+                                                     near=track.last_box)
         obs = track.update(dets)
         if obs.failure is not None:
             await driver.stop()

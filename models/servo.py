@@ -25,6 +25,12 @@ def box_centre(box) -> np.ndarray:
     return np.array([(x1 + x2) / 2.0, (y1 + y2) / 2.0])
 
 
+def box_size_px(box) -> float:
+    """sqrt(w h) of an (x1, y1, x2, y2) box: its size in pixels, which scales with 1/depth."""
+    x1, y1, x2, y2 = (float(v) for v in box)
+    return float(np.sqrt(max(x2 - x1, 0.0) * max(y2 - y1, 0.0)))
+
+
 def label_boxes(detections: Iterable[Any], label: str) -> list[Any]:
     """The detections of `label`; others are ignored (eq. boxfeat)."""
     return [d for d in detections if d.label == label]

@@ -78,7 +78,7 @@ class PinholeWorld:
         return self.frame()
 
     # -- perception ----------------------------------------------------------------------------
-    async def detect(self, frame, labels=None, min_score=None):
+    async def detect(self, frame, labels=None, min_score=None, near=None):
         return [Detection(box=self.box(), label="marker", score=0.95)]
 
 
