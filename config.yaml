@@ -142,7 +142,7 @@ grasp:
   contact_clear_m: 0.02     # ... lifting this far clear first (a 5 mm move from the pressed pose stalls)
   descent_error_px: 6.0     # the descent to above_m is checked by the box's growth, each box this much off at worst:
                             # a box that grew so much the object must be nearer than the fingertips fails the grasp
-                            # (the Depth box did not cover the object) instead of servoing sideways into it.
+                            # (the boxes are not both the object's) instead of servoing sideways into it.
                             # 6 px: on 31 grasps of nine missions only the swept-off marker's growth said so (0.064 m);
                             # every other one allowed at least 0.126 m (models/grasp.py farthest_distance_from_growth)
 

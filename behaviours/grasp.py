@@ -7,8 +7,9 @@ turned to it, lowered to the estimated depth (fingertips grasp.tip_below_top_m p
 with force (backing off a few mm first when the lowering stopped short on contact), lifted; the
 grasp succeeded if the fingers stay apart. Failure F: the detection disappears -> the last image is
 saved; or (ours, not the paper's) the box grew so much over the descent that the object must be
-nearer than the fingertips -> the camera goes back up and Depth's last image is saved. A grasp that
-closes on nothing is no detection failure (TaskAborted: retry from Find, no example).
+nearer than the fingertips -> the camera goes back up and Depth's last image and this one are
+saved. A grasp that closes on nothing is no detection failure (TaskAborted: retry from Find, no
+example).
 
 Where the gripper is relative to the camera comes from the robot description (drivers/kinematics).
 """
@@ -91,9 +92,10 @@ class Grasp(AsyncTask):
     def descent_check(self, label: str, depth, descended_m: float, tips_m: float):
         """The servo's on_detection: the first box after the descent must not have grown so much that
         the object is nearer than the fingertips (models/grasp.py farthest_distance_from_growth).
-        If it has, Depth's box did not cover the object and its estimate came out too far: the
-        sideways servo would push the object off its support. That is a detection failure (F):
-        Depth's last image is saved, where the misleading box was."""
+        If it has, the two boxes cannot both be the object's: Depth's covered half a marker and
+        its estimate came out too far, or the close one took in the object's support. Servoing
+        sideways on them would push the object off its support. That is a detection failure (F):
+        Depth's last image and this one are saved."""
         checked = []
 
         def check(frame, box) -> bool:
@@ -103,11 +105,11 @@ class Grasp(AsyncTask):
             before, after = box_size_px(depth.box), box_size_px(box)
             farthest = farthest_distance_from_growth(before, after, descended_m, self.cfg.grasp.descent_error_px)
             if farthest < tips_m:
-                image = failure_image(depth.frame if depth.frame is not None else frame)
+                frames = [depth.frame, frame] if depth.frame is not None else [frame]
                 raise TaskFailure("grasp", f"{label}'s box grew {after / before:.2f}x over the "
-                                  f"{descended_m * 1000:.0f} mm descent: it is at most {farthest:.3f} m away, "
-                                  f"nearer than the fingertips ({tips_m:.2f} m): Depth's {before:.0f} px box "
-                                  f"did not cover it", [image], labels=(label,))
+                                  f"{descended_m * 1000:.0f} mm descent ({before:.0f} -> {after:.0f} px): taken at "
+                                  f"its word it is at most {farthest:.3f} m away, nearer than the fingertips "
+                                  f"({tips_m:.2f} m)", [failure_image(f) for f in frames], labels=(label,))
             return False
 
         return check

@@ -4,7 +4,7 @@ Depth hands Grasp an estimate; Grasp descends to 0.16 m above it and servos the 
 gripper. When the estimate came out far too far (Depth's box did not cover the object), the
 descent has already put the fingertips beside the object, and the sideways servo pushes it off its
 support. The box's growth over the descent says so; these tests pin that Grasp then goes back up
-without a sideways move and fails with Depth's image, and that a right estimate passes the check.
+without a sideways move and fails with Depth's image and its own, and that a right estimate passes the check.
 """
 from types import SimpleNamespace
 
@@ -104,8 +104,9 @@ async def test_a_depth_estimate_far_too_far_fails_the_grasp_and_backs_up_without
     # Depth said 0.20 m, the top is 0.11 m away: the 4 cm descent leaves the fingertips 3 cm past it
     world, failure, depth_frame = await grasp_with_depth_estimate(true_m=0.11, estimated_m=0.20)
     assert isinstance(failure, TaskFailure) and failure.task == "grasp"
-    assert "did not cover it" in failure.reason
-    assert failure.images[0].stamp == depth_frame.stamp          # Depth's image, where the box misled
+    assert "nearer than the fingertips" in failure.reason
+    assert failure.images[0].stamp == depth_frame.stamp          # Depth's image and the one after the descent
+    assert len(failure.images) == 2 and failure.images[1].stamp > depth_frame.stamp
     assert not world.twists                                      # no sideways servo step at all
     assert world.z == pytest.approx(0.11)                        # back up where Depth left the camera
     assert world.z - fingertip_depth_in_camera() > 0            # fingertips above the top again
