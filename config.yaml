@@ -80,9 +80,10 @@ detector:
   input_long: 640           # long image side fed to the network: 640 = full size. The find views' objects are
                             # 12-40 px; at 320 the fitted detector missed them even in its own training images (README)
   zoom: 2.0                 # a tracked target (Servo, Depth, Grasp, Place) whose last box is under zoom_below_px (sqrt(w h))
-  zoom_below_px: 40.0       # is detected on the 1/zoom crop around it scaled up to full size: same inference cost, twice the
-                            # resolution. A mission's Servo/Depth failure images of a 10-15 px domino scored 0.01-0.02 full
-                            # frame and 0.999-1.0 zoomed; 1.0 = off (models/zoom.py)
+  zoom_below_px: 40.0       # and that the full frame missed is looked for again on the 1/zoom crop around it, scaled up to
+                            # full size: twice the resolution. A mission's Servo/Depth failure images of a 10-15 px domino
+                            # scored 0.01-0.02 full frame and 0.999-1.0 zoomed; but an early detector found a 30 px lego
+                            # brick only full frame (0.997), so the crop is a second look; 1.0 = off (models/zoom.py)
 
 find:
   n_poses: 8                # n kinematic poses, one image each

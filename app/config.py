@@ -140,8 +140,8 @@ class Detector(_Section):
     samples: int = Field(128, gt=0)          # augmented training images per update (one frozen-backbone pass each)
     rpn_iterations: int = Field(300, gt=0)   # proposal-net steps per update on the cached feature maps
     input_long: int = Field(640, ge=64)      # long image side fed to the network (640 = the hand camera's full size)
-    zoom: float = Field(2.0, ge=1)           # a tracked target smaller than zoom_below_px is detected on a 1/zoom crop
-    zoom_below_px: float = Field(40.0, ge=0)  # ... around its last box, scaled up (models/zoom.py); zoom 1 = off
+    zoom: float = Field(2.0, ge=1)           # a tracked target smaller than zoom_below_px that the full frame missed is
+    zoom_below_px: float = Field(40.0, ge=0)  # ... looked for on a 1/zoom crop around its last box (models/zoom.py); 1 = off
 
     @model_validator(mode="after")
     def _track_below_confidence(self) -> "Detector":

@@ -17,7 +17,7 @@ import numpy as np
 
 from drivers.interface import Frame, RobotDriver
 from models.servo import box_centre, box_size_px
-from models.zoom import detect_zoomed
+from models.zoom import detect_zoomed, in_window, zoom_window
 
 
 class DetectorSource(Protocol):
@@ -41,8 +41,8 @@ class Perception:
                  zoom_below_px: float = 0.0):
         self.detector = detector
         self.confidence = float(confidence)
-        self.zoom = float(zoom)                    # a tracked target smaller than zoom_below_px is detected
-        self.zoom_below_px = float(zoom_below_px)  # on a 1/zoom crop around its last box (models/zoom.py)
+        self.zoom = float(zoom)                    # a tracked target smaller than zoom_below_px, missed in the
+        self.zoom_below_px = float(zoom_below_px)  # full frame, is looked for on a 1/zoom crop around its last box
         self.latest: tuple[Frame | None, list] = (None, [])
         self.calls = 0
         self.seconds = 0.0
@@ -52,25 +52,34 @@ class Perception:
                      min_score: float | None = None, near=None) -> list:
         """Detections in `frame` above the configured confidence (or above `min_score`, for a tracker
         that keeps a target on weaker detections near its last box), optionally only of `labels`.
-        near: the tracked target's last box; when it is small, only the zoomed crop around it is
-        searched (the detections are in the frame's pixels all the same)."""
+        near: the tracked target's last box; when it is small and the full frame has no box of
+        `labels` around it, the zoomed crop there is searched too (models/zoom.py; its boxes are
+        in the frame's pixels)."""
+        wanted = None if labels is None else set(labels)
         async with self._lock:           # one inference at a time: 2 cores
             t0 = time.perf_counter()
             predict_frame = getattr(self.detector, "predict_frame", None)   # detectors that need the stamp
             if predict_frame is not None:
                 dets = await asyncio.to_thread(predict_frame, frame)
-            elif near is not None and self.zoom > 1 and box_size_px(near) < self.zoom_below_px:
-                dets = await asyncio.to_thread(detect_zoomed, self.detector.predict, frame.image,
-                                               box_centre(near), self.zoom, min_score)
             else:
                 dets = await asyncio.to_thread(self.detector.predict, frame.image, min_score)
+                if self._needs_zoom(frame, dets, wanted, near):
+                    dets = list(dets) + await asyncio.to_thread(detect_zoomed, self.detector.predict, frame.image,
+                                                                box_centre(near), self.zoom, min_score)
             self.seconds += time.perf_counter() - t0
             self.calls += 1
         self.latest = (frame, [d for d in dets if d.score >= self.confidence])
-        if labels is not None:
-            wanted = set(labels)
+        if wanted is not None:
             dets = [d for d in dets if d.label in wanted]
         return list(dets)
+
+    def _needs_zoom(self, frame: Frame, dets: list, wanted: set | None, near) -> bool:
+        """A small tracked target with no box of its label in the full frame around it."""
+        if near is None or self.zoom <= 1 or box_size_px(near) >= self.zoom_below_px:
+            return False
+        height, width = frame.image.shape[:2]
+        window = zoom_window(box_centre(near), width, height, self.zoom)
+        return not any(in_window(box_centre(d.box), window) for d in dets if wanted is None or d.label in wanted)
 
     @property
     def version(self) -> int:

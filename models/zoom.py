@@ -5,6 +5,10 @@ of full frames, scored it 0.01-0.02 in the Servo and Depth failure images of a l
 mission, and 0.999-1.0 on a 2x crop around the same place (the few-shot training set has it at
 that size through zoom and copy-paste augmentation). A tracker knows where its target is, so it
 can ask for the crop: one inference of the same input size, at twice the resolution.
+
+Only as a second look: the detector fitted on the first Find image alone scored a 30 px lego
+brick 0.997 in the full frame and found nothing on the 2x crop (a size it had not been shown), so
+the crop is searched only where the full frame has no box of the target's label.
 """
 from __future__ import annotations
 
@@ -26,6 +30,11 @@ def zoom_window(centre: Sequence[float], width: int, height: int, zoom: float) -
     x0 = int(round(min(max(centre[0] - w / 2, 0), width - w)))
     y0 = int(round(min(max(centre[1] - h / 2, 0), height - h)))
     return x0, y0, w, h
+
+
+def in_window(point: Sequence[float], window: tuple[int, int, int, int]) -> bool:
+    x0, y0, w, h = window
+    return x0 <= point[0] <= x0 + w and y0 <= point[1] <= y0 + h
 
 
 def detect_zoomed(predict: Callable[[np.ndarray, float | None], list], image: np.ndarray,
