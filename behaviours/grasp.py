@@ -132,8 +132,8 @@ class Grasp(AsyncTask):
         s_grip = gripper_pixel(offset, d, cam)
         try:
             end = await servo_to(self, label, s_grip, cfg.servo.tolerance_grasp_px, "grasp", start_box=depth.box,
-                           max_missing=cfg.grasp.max_missing, depth_m=d,
-                           on_detection=self.descent_check(label, depth, descended, tips))
+                                 max_missing=cfg.grasp.max_missing, depth_m=d,
+                                 on_detection=self.descent_check(label, depth, descended, tips))
         except TaskFailure:
             # the fingertips may be down beside the object: undo the descent before the retry's Find
             await driver.move_camera_by(np.array([0, 0, -descended, 0, 0, 0]))
