@@ -116,6 +116,10 @@ class OracleAnnotator(Annotator):
         done = set(done_labels)
         ranked = sorted((j for j in judged if j[1]),
                         key=lambda j: (-sum(b[4] not in done for b in j[1]), -len(j[1]), -_area(j[1])))
+        if failure.task == "find" and done and not any(b[4] not in done for _, boxes in judged for b in boxes):
+            # the Find views show only objects already tidied or given up: nothing new, and the person
+            # says so without drawing a box (the mission then ends 'scene clear')
+            ranked = []
         for image_id, boxes in ranked[:per_update]:
             await asyncio.to_thread(self.store.annotate, image_id, boxes, self.cfg.tfod.seconds_per_box * len(boxes))
             annotated.append(image_id)

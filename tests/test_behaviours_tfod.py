@@ -165,3 +165,28 @@ async def test_the_oracle_boxes_the_view_with_an_object_still_to_do(tmp_path):
         TfodStore(tmp_path / "other").add_failure([image, image], "find", "r", stamp=2.0, robot_pose=np.eye(4),
                                                   detector_version=1), failure)
     assert sorted(fresh.labels) == ["domino", "lego_brick"]             # nothing done yet: the busier view
+
+
+async def test_a_find_view_of_only_tidied_objects_costs_no_click(tmp_path):
+    """The last Find of a mission sees the tidied objects in the bin: nothing new, and no box drawn."""
+    import types
+
+    import numpy as np
+
+    from app.annotators import OracleAnnotator
+
+    class Sim:
+        def boxes(self, stamp, camera):
+            return types.SimpleNamespace(boxes=[{"label": "lego_brick", "box": (10, 10, 60, 50), "kind": "object"},
+                                                {"label": "domino", "box": (100, 10, 140, 60), "kind": "object"}])
+
+    store = TfodStore(tmp_path / "store")
+    image = np.zeros((480, 640, 3), np.uint8)
+    failure = types.SimpleNamespace(task="find", images=[types.SimpleNamespace(stamp=1.0)])
+    ids = store.add_failure([image], "find", "no detection in all 1 find images", stamp=1.0,
+                            robot_pose=np.eye(4), detector_version=1)
+    oracle = OracleAnnotator(store, Sim(), load_config())
+    result = await oracle.annotate(ids, failure, ("lego_brick", "domino"))
+    assert result.boxes == 0 and oracle.clicks == 0 and result.annotated == [] and result.labels == []
+    servo = types.SimpleNamespace(task="servo", images=failure.images)   # other tasks box what they see
+    assert (await oracle.annotate(ids, servo, ("lego_brick", "domino"))).boxes == 2
