@@ -19,7 +19,8 @@ from behaviours import keys
 from behaviours.async_task import AsyncTask
 from behaviours.failure import TaskAborted, TaskFailure
 from behaviours.placement_labels import is_placement_label, placement_labels_for
-from behaviours.target import Target, box_centre, failure_image, inside
+from behaviours.target import Target, failure_image, inside
+from models.servo import box_centre, nearest_detection
 
 log = logging.getLogger(__name__)
 
@@ -78,7 +79,7 @@ class Find(AsyncTask):
                 bins = [d.box for d in dets if is_placement_label(d.label, cfg.place)]
                 candidates = [d for d in candidates if not any(inside(box_centre(d.box), b) for b in bins)]
             if candidates:
-                best = min(candidates, key=lambda d: float(np.abs(box_centre(d.box) - s_star).sum()))
+                best = nearest_detection(candidates, s_star)
                 target = Target(label=best.label, box=tuple(map(float, best.box)), score=float(best.score),
                                 stamp=frame.stamp, camera_pose=np.asarray(frame.camera_pose))
                 if self.placement:

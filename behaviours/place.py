@@ -30,9 +30,9 @@ from behaviours.find import Find
 from behaviours.grasp import fingertip_depth_in_camera, grasp_offset_in_camera, gripper_opening, gripper_pixel
 from behaviours.placement_labels import VARIANTS
 from behaviours.servo import servo_to
-from behaviours.target import box_centre
 from behaviours.tfod import TfodOnFailure
 from models.depth import CannotEstimate, floor_depth, triangulate_from_motion
+from models.servo import box_centre, label_boxes, nearest_detection
 
 log = logging.getLogger(__name__)
 
@@ -64,8 +64,8 @@ class GoToPlacement(AsyncTask):
         def remember(frame, box) -> None:
             if box is not None:
                 seen.append((box, np.asarray(frame.camera_pose, dtype=float), frame.image.shape[:2]))
-                held = [d.box for d in self.services.perception.latest[1] if d.label == holding]
-                held_box["last"] = min(held, key=lambda b: float(np.abs(box_centre(b) - s_drop).sum())) if held else None
+                held = nearest_detection(label_boxes(self.services.perception.latest[1], holding), s_drop)
+                held_box["last"] = held.box if held is not None else None
 
         hidden = None               # the target's last box when it vanished behind the held object
         try:

@@ -15,9 +15,10 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from behaviours.target import inside
 from drivers.interface import Frame, RobotDriver
 from models.servo import box_centre, box_size_px
-from models.zoom import detect_zoomed, in_window, zoom_window
+from models.zoom import detect_zoomed, zoom_window
 
 
 class DetectorSource(Protocol):
@@ -78,8 +79,9 @@ class Perception:
         if near is None or self.zoom <= 1 or box_size_px(near) >= self.zoom_below_px:
             return False
         height, width = frame.image.shape[:2]
-        window = zoom_window(box_centre(near), width, height, self.zoom)
-        return not any(in_window(box_centre(d.box), window) for d in dets if wanted is None or d.label in wanted)
+        x0, y0, w, h = zoom_window(box_centre(near), width, height, self.zoom)
+        return not any(inside(box_centre(d.box), (x0, y0, x0 + w, y0 + h)) for d in dets
+                       if wanted is None or d.label in wanted)
 
     @property
     def version(self) -> int:

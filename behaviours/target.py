@@ -16,16 +16,6 @@ class Target:
     stamp: float
     camera_pose: np.ndarray
 
-    @property
-    def centre(self) -> np.ndarray:
-        x1, y1, x2, y2 = self.box
-        return np.array([(x1 + x2) / 2.0, (y1 + y2) / 2.0])
-
-
-def box_centre(box) -> np.ndarray:
-    x1, y1, x2, y2 = box
-    return np.array([(x1 + x2) / 2.0, (y1 + y2) / 2.0])
-
 
 def failure_image(frame) -> FailureImage:
     return FailureImage(image=frame.image, stamp=frame.stamp, camera_pose=np.asarray(frame.camera_pose))

@@ -32,11 +32,6 @@ def zoom_window(centre: Sequence[float], width: int, height: int, zoom: float) -
     return x0, y0, w, h
 
 
-def in_window(point: Sequence[float], window: tuple[int, int, int, int]) -> bool:
-    x0, y0, w, h = window
-    return x0 <= point[0] <= x0 + w and y0 <= point[1] <= y0 + h
-
-
 def detect_zoomed(predict: Callable[[np.ndarray, float | None], list], image: np.ndarray,
                   centre: Sequence[float], zoom: float, threshold: float | None = None) -> list:
     """Detections of `predict(image, threshold)` run on the zoomed crop around `centre`, in the
