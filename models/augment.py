@@ -104,11 +104,25 @@ def _iou_one(box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     return inter / np.maximum(area, 1e-6)       # fraction of each existing box that `box` covers
 
 
+def paste_scale(crop_shape: tuple[int, ...], rng: np.random.Generator, scale_range: tuple[float, float],
+                size_px: tuple[float, float] | None = None) -> float:
+    """Scale factor of one paste: uniform in `scale_range` of the crop's own size, or, with `size_px`,
+    log-uniform so the pasted box's size sqrt(w h) lands in that range of pixels. The hand camera sees
+    one object at 10-20 px from the find pose and at 150 px under the gripper; crops from one distance
+    pasted at the others teach every distance from a failure at one."""
+    if size_px is None:
+        return float(rng.uniform(*scale_range))
+    size = float(np.sqrt(crop_shape[0] * crop_shape[1]))
+    target = float(np.exp(rng.uniform(np.log(size_px[0]), np.log(size_px[1]))))
+    return target / max(size, 1.0)
+
+
 def copy_paste(s: Sample, crops: list[tuple[np.ndarray, int]], rng: np.random.Generator, n: int,
                scale_range: tuple[float, float] = (0.7, 1.3), feather: float = 0.12,
-               max_cover: float = 0.3) -> Sample:
+               max_cover: float = 0.3, size_px: tuple[float, float] | None = None) -> Sample:
     """Paste up to `n` object crops (rectangular, edges feathered into the background) at random
-    places, scales and orientations; a paste may cover at most `max_cover` of any box already there."""
+    places, scales (`paste_scale`) and orientations; a paste may cover at most `max_cover` of any box
+    already there."""
     out = s.copy()
     h, w = out.image.shape[:2]
     img = out.image.astype(np.float32)
@@ -117,11 +131,13 @@ def copy_paste(s: Sample, crops: list[tuple[np.ndarray, int]], rng: np.random.Ge
         crop, label = crops[int(rng.integers(len(crops)))]
         crop = dihedral(Sample(crop, np.zeros((0, 4), np.float32), np.zeros(0, np.int64)),
                         int(rng.integers(4)), bool(rng.integers(2))).image
-        sc = rng.uniform(*scale_range)
+        sc = paste_scale(crop.shape, rng, scale_range, size_px)
         ch, cw = max(4, int(round(crop.shape[0] * sc))), max(4, int(round(crop.shape[1] * sc)))
         if ch >= h or cw >= w:
             continue
-        crop = cv2.resize(crop, (cw, ch), interpolation=cv2.INTER_LINEAR).astype(np.float32)
+        shrink = ch < crop.shape[0]
+        crop = cv2.resize(crop, (cw, ch), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+        crop = crop.astype(np.float32)
         for _try in range(10):
             x0, y0 = int(rng.integers(0, w - cw + 1)), int(rng.integers(0, h - ch + 1))
             box = np.array([x0, y0, x0 + cw, y0 + ch], np.float32)

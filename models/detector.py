@@ -59,6 +59,10 @@ class FitConfig:
     copy_paste_p: float = 0.7
     paste_max: int = 4
     paste_scale: tuple[float, float] = (0.6, 1.8)
+    paste_size_p: float = 0.5              # this share of pastes sized by paste_size_px instead (augment.paste_scale):
+                                           # fitted on one mission's store, scored on two others' failure images,
+                                           # recall at 0.9 went 80 -> 87 of 143 boxes over four training sets (README)
+    paste_size_px: tuple[float, float] = (10.0, 160.0)
     zoom_p: float = 0.5
     max_zoom: float = 2.0
     colour_p: float = 0.8
@@ -214,7 +218,8 @@ class FewShotDetector:
                 for _ in range(int(rng.integers(1, cfg.paste_max + 1))):
                     group = by_class[int(rng.integers(len(by_class)))]   # class-balanced
                     pool.append(group[int(rng.integers(len(group)))])
-                s = augment.copy_paste(s, pool, rng, len(pool), scale_range=cfg.paste_scale)
+                size_px = cfg.paste_size_px if cfg.paste_size_p and rng.random() < cfg.paste_size_p else None
+                s = augment.copy_paste(s, pool, rng, len(pool), scale_range=cfg.paste_scale, size_px=size_px)
             if rng.random() < cfg.zoom_p:
                 s = augment.zoom(s, rng, cfg.max_zoom)
             s = augment.dihedral(s, int(rng.integers(4)), bool(rng.integers(2)))
