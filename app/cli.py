@@ -23,6 +23,7 @@ HANDLERS = {
     "annotate": "app.annotation_server:main",
     "bench transport": "app.bench.transport:main",
     "bench tfod": "app.bench.tfod:main",
+    "bench store-transfer": "app.bench.store_transfer:main",
     "bench vs-learning": "app.bench.vs_learning:main",
     "bench odmd": "app.bench.odmd:main",
 }
@@ -93,6 +94,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=1, choices=[1, 2],
                    help="torch CPU threads (1: on a shared, loaded 2-core box 2 threads run ~10x slower)")
     p.set_defaults(handler="bench tfod")
+
+    p = bench.add_parser("store-transfer", help="fit on one mission's TFOD store, score other missions' failure images")
+    p.add_argument("--train", required=True, help="TFOD store whose annotated + negative images are E")
+    p.add_argument("--upto", type=int, default=None, help="only E's images with id <= this (the store at that point)")
+    p.add_argument("--eval", nargs="+", required=True, help="TFOD stores whose annotated images are scored")
+    p.add_argument("--fit", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override a models.detector.FitConfig field, e.g. --fit paste_size_p=0 (repeatable)")
+    p.add_argument("--json", default=None)
+    p.set_defaults(handler="bench store-transfer")
 
     p = bench.add_parser("vs-learning", help="learn visual servo control from detection (paper's table)")
     p.add_argument("--trials", type=int, default=10)
