@@ -121,6 +121,12 @@ depth:
                             # gave 0.03 m for a 0.3 m depth)
   min_growth_fraction: 0.5 # ... and once the boxes grew at least half of what the estimate implies (13 -> 15 px
                             # over 0.16 m gave 0.14 m for 0.43 m, and the fingers closed above the domino)
+  settle_m: 0.03            # ... and once the estimated object point moved less than this over the last 0.05 m of
+                            # approach: on noisy 11-45 px boxes Box_LS rises toward the truth as the boxes grow, and
+                            # Depths stopped while it still rose 5-17 cm per 5 cm ended with the fingers closing
+                            # above the object (4 of 4 such closings in two missions); every Depth on ground-truth
+                            # boxes had settled within 3 mm (models/depth.py ActiveDepthEstimator.settled; 0 = off)
+  unsettled_stop_m: 0.13    # ... but settled or not, done once the estimate is within this (fingertips are 0.10 m ahead)
   grasp_estimate: final     # depth for grasping: median (paper: median of the latest estimate per 5 cm) |
                             # final (the last estimate = Box_LS on the whole approach; measured closer, README)
 

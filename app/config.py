@@ -189,6 +189,9 @@ class Depth(_Section):
     min_travel_m: float = Field(0.15, ge=0)            # ... and only after advancing this far
     min_growth_fraction: float = Field(0.5, ge=0, le=1)   # ... and once the boxes grew this share of what the
                                                        # estimate implies (0 = off; models/depth.py growth_supports)
+    settle_m: float = Field(0.03, ge=0)                # ... and once the estimate moved less than this over the last
+                                                       # aggregate_every_m of approach (0 = off; ActiveDepthEstimator.settled)
+    unsettled_stop_m: float = Field(0.13, ge=0)        # ... or, settled or not, once it is within this
     grasp_estimate: Literal["median", "final"] = "final"   # median of the 5 cm estimates (paper) | Box_LS on all
 
 

@@ -70,9 +70,12 @@ class Depth(AsyncTask):
             # done when within stop_m, once enough motion backs the estimate (one tiny motion can't:
             # a 10-14 px domino box over 9 cm of travel gave 0.03 m for a 0.3 m depth)
             # and only once the boxes grew as much as the estimate says they should
+            # and the estimate has stopped moving (or is so near that the fingertips come close)
             return (estimator.done and len(estimator.aggregated_points()) >= cfg.depth.min_estimates
                     and travelled >= cfg.depth.min_travel_m
-                    and estimator.growth_supports(cfg.depth.min_growth_fraction))
+                    and estimator.growth_supports(cfg.depth.min_growth_fraction)
+                    and (cfg.depth.settle_m <= 0 or estimator.settled(cfg.depth.settle_m, cfg.depth.aggregate_every_m)
+                         or estimator.latest.depth_m <= cfg.depth.unsettled_stop_m))
 
         end = await servo_to(self, target.label, cfg.servo.s_star, cfg.servo.tolerance_depth_px, "depth",
                              start_box=target.box, extra_twist=[0.0, 0.0, cfg.depth.speed_m_s, 0.0, 0.0, 0.0],

@@ -164,6 +164,7 @@ class ActiveDepthEstimator:
         self._poses: list[np.ndarray] = []
         self._travel_m = 0.0
         self._bins: dict[int, np.ndarray] = {}   # travel bin -> object point (odom, 3)
+        self._history: list[tuple[float, np.ndarray]] = []   # (travel, object point) of every estimate
         self.latest: DepthResult = CannotEstimate("no observation yet")
 
     @classmethod
@@ -184,7 +185,9 @@ class ActiveDepthEstimator:
         self.latest = result
         if isinstance(result, DepthEstimate):
             axis = pose[:3, 2]
-            self._bins[int(self._travel_m // self.aggregate_every_m)] = pose[:3, 3] + result.depth_m * axis
+            point = pose[:3, 3] + result.depth_m * axis
+            self._bins[int(self._travel_m // self.aggregate_every_m)] = point
+            self._history.append((self._travel_m, point))
         return result
 
     @property
@@ -219,6 +222,24 @@ class ActiveDepthEstimator:
         z = self.latest.depth_m
         predicted = float((z - np.mean(dz[first])) / (z - np.mean(dz[last])))
         return observed - 1.0 >= min_fraction * (predicted - 1.0)
+
+    def settled(self, tolerance_m: float, window_m: float = 0.05) -> bool:
+        """True when the estimated object point moved less than tolerance_m along the optical axis
+        since the latest estimate made at least window_m of camera travel ago.
+
+        Why: on a learned detector's noisy 11-45 px boxes, Box_LS converges from below as the boxes
+        grow; a Depth stopped while it still rose 5-17 cm per 5 cm of approach came out 2-10 cm too
+        near, and the fingers closed above the object (five closings on nothing in two missions). Every
+        Depth on ground-truth boxes, and every one that ended in a held object, had settled within
+        2.4 cm over its last 5 cm of approach (README)."""
+        if not self._history:
+            return False
+        travel, point = self._history[-1]
+        earlier = [p for t, p in self._history if t <= travel - window_m]
+        if not earlier:
+            return False
+        axis = self._poses[-1][:3, 2]
+        return abs(float((point - earlier[-1]) @ axis)) < tolerance_m
 
     def observations(self) -> tuple[np.ndarray, np.ndarray]:
         """(boxes (n,4), dz (n,)) added so far, dz relative to the last pose (for logs and diagnosis)."""

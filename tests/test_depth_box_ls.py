@@ -154,3 +154,27 @@ def test_growth_check_refuses_an_estimate_the_boxes_did_not_grow_for():
         if grown.done:
             break
     assert abs(grown.latest.depth_m - cam_h) < 0.02 and grown.growth_supports(0.5)
+
+
+def test_an_estimate_still_rising_is_not_settled_and_a_steady_one_is():
+    """A standing domino on a learned detector's boxes (mission log, 2026-12-13 23:59): 10-17 px over
+    0.165 m of approach. Box_LS said 0.150 m and every other stop rule passed, but over the last
+    5 cm the estimated top had moved 8 cm deeper; the fingers closed 5 cm past that estimate and on
+    nothing. Exact boxes of the same approach settle within millimetres."""
+    w = [10.1, 12.8, 11.4, 11.5, 15.8, 17.1, 15.8, 17.1, 16.3, 15.6, 15.9, 15.7, 17.5]
+    h = [11.0, 9.9, 10.5, 11.1, 15.3, 14.0, 15.2, 13.9, 13.7, 14.5, 15.4, 13.9, 17.3]
+    dz = [-0.165, -0.165, -0.151, -0.132, -0.116, -0.108, -0.083, -0.077, -0.062, -0.046, -0.039, -0.015, 0.0]
+    top = 0.10                                                     # any height: only dz matters
+    noisy, exact = ActiveDepthEstimator(stop_m=0.2), ActiveDepthEstimator(stop_m=0.2)
+    for bw, bh, d in zip(w, h, dz):
+        cam_h = top + 0.35 - d                                     # the true depth at the end: 0.35 m
+        noisy.add([320, 240, bw, bh], pose(cam_h))
+        side = 205.5 * 0.024 / (cam_h - top)
+        exact.add([320, 240, side, side], pose(cam_h))
+    assert noisy.done and noisy.growth_supports(0.5)               # the earlier rules would stop here ...
+    assert not noisy.settled(0.03)                                 # ... this one goes on approaching
+    assert exact.settled(0.03) and exact.latest.depth_m == pytest.approx(0.35, abs=1e-6)
+    early = ActiveDepthEstimator(stop_m=0.2)
+    for d in (0.0, -0.01, -0.02):                                  # under 5 cm of approach: nothing to compare
+        early.add([320, 240, 20, 20], pose(0.5 + d))
+    assert not early.settled(0.03)
