@@ -150,7 +150,7 @@ grasp:
   held_wider_m: 0.015       # after the lift, fingers further apart than the planned closing width plus this (or plus
   held_wider_fraction: 0.25 # this fraction of it, the larger) = pinched across a diagonal: put back down, grasp again.
                             # A 61 mm lego brick held at 90 mm (its side's diagonal) dropped on the first base turn;
-                            # face-to-face holds in twelve missions' logs were within 6 mm of the plan or narrower
+                            # face-to-face holds in six missions' logs (18 grasps) were within 8 mm of the plan or narrower
   descent_error_px: 6.0     # the descent to above_m is checked by the box's growth, each box this much off at worst:
                             # a box that grew so much the object must be nearer than the fingertips fails the grasp
                             # (the boxes are not both the object's) instead of servoing sideways into it.
