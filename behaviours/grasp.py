@@ -6,8 +6,8 @@ the angle with the narrowest box side (an antipodal grasp at the box centre). Th
 turned to it, lowered to the estimated depth (fingertips grasp.tip_below_top_m past it), closed
 with force (backing off a few mm first when the lowering stopped short on contact), lifted; the
 grasp succeeded if the fingers stay apart, and not much further apart than the plan's width (else the
-object hangs pinched on a diagonal and is put back down: TaskAborted, no example). Failure F: the detection disappears -> the last image is
-saved; or (ours, not the paper's) the box grew so much over the descent that the object must be
+object hangs pinched on a diagonal and is put back down: TaskAborted, no example). Failure F: the
+detection disappears -> the last image is saved; or (ours, not the paper's) the box grew so much over the descent that the object must be
 nearer than the fingertips -> the camera goes back up and Depth's last image and this one are
 saved. A grasp that closes on nothing is no detection failure (TaskAborted: retry from Find, no
 example).

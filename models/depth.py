@@ -227,11 +227,10 @@ class ActiveDepthEstimator:
         """True when the estimated object point moved less than tolerance_m along the optical axis
         since the latest estimate made at least window_m of camera travel ago.
 
-        Why: on a learned detector's noisy 11-45 px boxes, Box_LS converges from below as the boxes
-        grow; a Depth stopped while it still rose 5-17 cm per 5 cm of approach came out 2-10 cm too
-        near, and the fingers closed above the object (five closings on nothing in two missions). Every
-        Depth on ground-truth boxes, and every one that ended in a held object, had settled within
-        2.4 cm over its last 5 cm of approach (README)."""
+        Why: on a learned detector's noisy 11-45 px boxes, Box_LS rises toward the truth as the boxes
+        grow. Four Depths of two missions stopped while it still rose 8-17 cm per 5 cm of approach, and
+        each time the fingers closed above the object, on nothing. Replayed, every Depth on ground-truth
+        boxes had settled within 3 mm, and 6 of 7 that ended in a held object within 3 cm (README)."""
         if not self._history:
             return False
         travel, point = self._history[-1]
