@@ -147,10 +147,6 @@ grasp:
   contact_tolerance_m: 0.002   # lowering that ends this much short stopped on contact (support or object top) ...
   contact_backoff_m: 0.005  # ... and backs off this far before closing,
   contact_clear_m: 0.02     # ... lifting this far clear first (a 5 mm move from the pressed pose stalls)
-  held_wider_m: 0.015       # after the lift, fingers further apart than the planned closing width plus this (or plus
-  held_wider_fraction: 0.25 # this fraction of it, the larger) = pinched across a diagonal: put back down, grasp again.
-                            # A 61 mm lego brick held at 90 mm (its side's diagonal) was on the floor by the placement Find's first frame;
-                            # face-to-face holds in six missions' logs (18 grasps) were within 8 mm of the plan or narrower
   descent_error_px: 6.0     # the descent to above_m is checked by the box's growth, each box this much off at worst:
                             # a box that grew so much the object must be nearer than the fingertips fails the grasp
                             # (the boxes are not both the object's) instead of servoing sideways into it.

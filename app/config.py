@@ -208,8 +208,6 @@ class Grasp(_Section):
     contact_tolerance_m: float = Field(0.002, gt=0)    # lowering that ends this much short stopped on contact
     contact_backoff_m: float = Field(0.005, ge=0)      # ... then the gripper backs off this far before closing,
     contact_clear_m: float = Field(0.02, gt=0)         # ... lifting this far clear of the contact first
-    held_wider_m: float = Field(0.015, ge=0)           # held this much wider than the planned width (or ...
-    held_wider_fraction: float = Field(0.25, ge=0)     # ... this fraction of it, the larger) = pinched on a diagonal
     descent_error_px: float = Field(6.0, ge=0)         # box size error the descent check allows (farthest_distance_from_growth)
 
 

@@ -5,9 +5,8 @@ rotates about the gripper's approach axis through pi/2 collecting boxes, and mod
 the angle with the narrowest box side (an antipodal grasp at the box centre). The open gripper is
 turned to it, lowered to the estimated depth (fingertips grasp.tip_below_top_m past it), closed
 with force (backing off a few mm first when the lowering stopped short on contact), lifted; the
-grasp succeeded if the fingers stay apart, and not much further apart than the plan's width (else the
-object hangs pinched on a diagonal and is put back down: TaskAborted, no example). Failure F: the
-detection disappears -> the last image is saved; or (ours, not the paper's) the box grew so much over the descent that the object must be
+grasp succeeded if the fingers stay apart. Failure F: the detection disappears -> the last image is
+saved; or (ours, not the paper's) the box grew so much over the descent that the object must be
 nearer than the fingertips -> the camera goes back up and Depth's last image and this one are
 saved. A grasp that closes on nothing is no detection failure (TaskAborted: retry from Find, no
 example).
@@ -28,8 +27,8 @@ from behaviours.servo import servo_to
 from behaviours.target import failure_image
 from drivers import kinematics
 from drivers.se3 import exp6, relative
-from models.grasp import (NotGraspable, farthest_distance_from_growth, fingertip_pass_m, held_wider_than_planned,
-                          lowering_above_floor, plan_grasp)
+from models.grasp import (NotGraspable, farthest_distance_from_growth, fingertip_pass_m, lowering_above_floor,
+                          plan_grasp)
 from models.servo import box_size_px, nearest_detection, track_candidates, track_gate_px
 
 log = logging.getLogger(__name__)
@@ -195,13 +194,6 @@ class Grasp(AsyncTask):
         if not result.held or opening < cfg.grasp.held_min_opening_m:
             await driver.open_gripper()
             raise TaskAborted("grasp", f"fingers closed on nothing (opening {opening * 1000:.0f} mm)")
-        if held_wider_than_planned(opening, plan.width_m, cfg.grasp.held_wider_m, cfg.grasp.held_wider_fraction):
-            # pinched across a diagonal: it would drop on the way; put it back down and grasp again
-            await driver.move_camera_by(np.array([0, 0, cfg.grasp.lift_m, 0, 0, 0]))
-            await driver.open_gripper()
-            await driver.move_camera_by(np.array([0, 0, -cfg.grasp.lift_m, 0, 0, 0]))
-            raise TaskAborted("grasp", f"{label} held across {opening * 1000:.0f} mm where the plan closed across "
-                                       f"{plan.width_m * 1000:.0f} mm (pinched on a diagonal): put back down")
         self.bb.set(keys.HOLDING, label)
         self.mission_log.mark(label, "grasped")
         await self.emit("grasped", label)

@@ -147,15 +147,3 @@ def farthest_distance_from_growth(size_before_px: float, size_after_px: float, a
     if grown <= 0:
         return math.inf
     return approach_m * (size_before_px + error_px) / grown
-
-
-def held_wider_than_planned(opening_m: float, width_m: float, tolerance_m: float, tolerance_fraction: float) -> bool:
-    """True when the lifted fingers stand further apart than the planned closing width allows: the
-    object hangs pinched across a diagonal, not between the faces the plan chose.
-
-    The plan's width is the narrowest box side at the estimated depth, so it is off by the depth
-    error (tolerance_fraction) and a few mm of box (tolerance_m); the larger of the two is allowed.
-    Why: a 61 mm lego brick was held at 90 mm, the diagonal of its side (pinched by one top edge and
-    the opposite bottom edge), and it lay on the floor by the placement Find's first frame; every
-    face-to-face hold in six missions' logs (18 grasps) was within 8 mm of its plan (or narrower)."""
-    return opening_m > width_m + max(tolerance_m, tolerance_fraction * width_m)

@@ -5,8 +5,6 @@ gripper. When the estimate came out far too far (Depth's box did not cover the o
 descent has already put the fingertips beside the object, and the sideways servo pushes it off its
 support. The box's growth over the descent says so; these tests pin that Grasp then goes back up
 without a sideways move and fails with Depth's image and its own, and that a right estimate passes the check.
-Through the whole grasp: an object held far wider than the plan's width (pinched on a diagonal) is put
-back down, one held across its planned width is kept.
 """
 from types import SimpleNamespace
 
@@ -18,12 +16,11 @@ from app.config import load_config
 from behaviours import keys
 from behaviours.blackboard import init_blackboard
 from behaviours.depth import DepthResult
-from behaviours.failure import TaskAborted, TaskFailure
+from behaviours.failure import TaskFailure
 from behaviours.grasp import Grasp, fingertip_depth_in_camera, grasp_offset_in_camera
 from behaviours.services import MissionServices
 from behaviours.target import Target
-from drivers import kinematics
-from drivers.interface import Frame, GraspResult
+from drivers.interface import Frame
 from models.detector import Detection
 
 CFG = load_config()
@@ -127,78 +124,3 @@ async def test_an_estimate_a_little_too_far_is_within_the_box_error():
     world, outcome, _ = await grasp_with_depth_estimate(true_m=0.18, estimated_m=0.20)
     assert not isinstance(outcome, TaskFailure), outcome
     assert world.twists
-
-
-class GraspingWorld(PinholeWorld):
-    """The same world through the whole grasp: the camera may rotate (the square top keeps its box), and
-    the closed fingers end `held_opening_m` apart."""
-
-    def __init__(self, z_m: float, held_opening_m: float):
-        super().__init__(z_m)
-        self.held_opening_m = held_opening_m
-        self.opening_m = kinematics.MAX_OPENING_M
-        self.gripper = []            # "open" / "close", in order
-
-    async def move_camera_by(self, delta, speed=0.05, timeout=20.0):
-        delta = np.asarray(delta, dtype=float)
-        self.moves.append(delta)
-        self.z -= delta[2]
-        return delta
-
-    async def open_gripper(self, width_m=None):
-        self.gripper.append("open")
-        self.opening_m = kinematics.MAX_OPENING_M
-
-    async def grasp(self, force_n):
-        self.gripper.append("close")
-        self.opening_m = self.held_opening_m
-        return GraspResult(held=True, opening_m=self.held_opening_m)
-
-    def joint_state(self):
-        return SimpleNamespace(stamp=self.stamp, position={**kinematics.NAMED_POSES["find_floor"],
-                                                           "hand_motor_joint": kinematics.hand_motor_position(
-                                                               self.opening_m)})
-
-    def base_pose(self):
-        return np.eye(4)
-
-
-async def grasp_holding_at(opening_m: float) -> tuple[GraspingWorld, Exception | None]:
-    init_blackboard(lplus=np.vstack([np.diag([-0.7 / CAM.fx, -0.7 / CAM.fy]), np.zeros((4, 2))]))
-    world = GraspingWorld(0.20, opening_m)
-    bb = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
-    for key in (keys.TARGET, keys.DEPTH, keys.HOLDING):
-        bb.register_key(key=key, access=py_trees.common.Access.WRITE)
-    bb.set(keys.HOLDING, None)
-    bb.set(keys.TARGET, Target("marker", world.box(), 0.95, 0.0, np.eye(4)))
-    bb.set(keys.DEPTH, DepthResult(depth_m=0.20, camera_pose=np.eye(4), n_estimates=20, box=world.box(),
-                                   frame=world.frame()))
-    leaf = Grasp("Grasp")
-    leaf.setup(services=MissionServices(cfg=CFG, driver=world, perception=world))
-    try:
-        await leaf.run()
-    except Exception as exc:               # noqa: BLE001 - the outcome under test
-        return world, exc
-    return world, None
-
-
-async def test_an_object_held_far_wider_than_planned_is_put_back_down():
-    # the plan closes across the 60 mm top; 90 mm after the lift is the diagonal of its side
-    world, outcome = await grasp_holding_at(0.090)
-    assert isinstance(outcome, TaskAborted) and "pinched on a diagonal" in outcome.reason
-    assert world.gripper[-2:] == ["close", "open"]                 # let go ...
-    lift, down, up = (m[2] for m in world.moves[-3:])
-    assert lift == pytest.approx(-CFG.grasp.lift_m) and down == pytest.approx(CFG.grasp.lift_m)   # ... down where it was
-    assert up == pytest.approx(-CFG.grasp.lift_m)
-    bb = py_trees.blackboard.Client(name="check", namespace=keys.NAMESPACE)
-    bb.register_key(key=keys.HOLDING, access=py_trees.common.Access.READ)
-    assert bb.get(keys.HOLDING) is None
-
-
-async def test_an_object_held_across_its_planned_width_is_kept():
-    world, outcome = await grasp_holding_at(0.062)
-    assert outcome is None, outcome
-    assert world.gripper[-1] == "close"
-    bb = py_trees.blackboard.Client(name="check", namespace=keys.NAMESPACE)
-    bb.register_key(key=keys.HOLDING, access=py_trees.common.Access.READ)
-    assert bb.get(keys.HOLDING) == "marker"

@@ -4,8 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from models.grasp import (GraspPlan, NotGraspable, farthest_distance_from_growth, held_wider_than_planned,
-                          plan_grasp)
+from models.grasp import GraspPlan, NotGraspable, farthest_distance_from_growth, plan_grasp
 
 F, DEPTH = 205.5, 0.3
 
@@ -108,13 +107,3 @@ def test_the_growth_over_a_descent_bounds_how_far_the_object_can_be():
     assert farthest_distance_from_growth(25.0, 30.0, 0.04, 4.0) == math.inf
     with pytest.raises(ValueError, match="must be > 0"):
         farthest_distance_from_growth(0.0, 30.0, 0.04, 4.0)
-
-
-def test_a_hold_much_wider_than_the_plan_is_a_diagonal_pinch():
-    """Plan width -> opening after the lift, from the missions' logs (mm)."""
-    def wider(plan_mm, held_mm):
-        return held_wider_than_planned(held_mm / 1000, plan_mm / 1000, 0.015, 0.25)
-
-    assert wider(61, 90) and wider(63, 86)                 # lego brick pinched across its side's diagonal
-    assert not wider(67, 73) and not wider(70, 74)         # lego brick, apple: face to face
-    assert not wider(88, 86) and not wider(22, 20) and not wider(67, 43)   # wood block, marker, sugar box
