@@ -163,8 +163,7 @@ class ActiveDepthEstimator:
         self._boxes: list[np.ndarray] = []
         self._poses: list[np.ndarray] = []
         self._travel_m = 0.0
-        self._bins: dict[int, np.ndarray] = {}   # travel bin -> object point (odom, 3)
-        self._history: list[tuple[float, np.ndarray]] = []   # (travel, object point) of every estimate
+        self._history: list[tuple[float, np.ndarray]] = []   # (travel, object point in odom) of every estimate
         self.latest: DepthResult = CannotEstimate("no observation yet")
 
     @classmethod
@@ -185,9 +184,7 @@ class ActiveDepthEstimator:
         self.latest = result
         if isinstance(result, DepthEstimate):
             axis = pose[:3, 2]
-            point = pose[:3, 3] + result.depth_m * axis
-            self._bins[int(self._travel_m // self.aggregate_every_m)] = point
-            self._history.append((self._travel_m, point))
+            self._history.append((self._travel_m, pose[:3, 3] + result.depth_m * axis))
         return result
 
     @property
@@ -246,18 +243,19 @@ class ActiveDepthEstimator:
 
     def aggregated_points(self) -> np.ndarray:
         """(k,3) object points, the latest estimate of each travel bin."""
-        return np.array([self._bins[k] for k in sorted(self._bins)]).reshape(-1, 3)
+        bins = {int(t // self.aggregate_every_m): p for t, p in self._history}   # the latest per bin wins
+        return np.array([bins[k] for k in sorted(bins)]).reshape(-1, 3)
 
     def grasp_depth(self, camera_pose: np.ndarray | None = None) -> DepthResult:
         """The depth for grasping along the optical axis of `camera_pose` (default: the last
         observation's pose): the median of the aggregated estimates (paper), or with
         aggregate="final" the latest estimate, i.e. the method on every observation of the approach."""
-        if not self._bins:
+        if not self._history:
             return self.latest if isinstance(self.latest, CannotEstimate) else CannotEstimate("no estimate")
         pose = np.asarray(self._poses[-1] if camera_pose is None else camera_pose, dtype=float)
         depths = (self.aggregated_points() - pose[:3, 3]) @ pose[:3, 2]
         if self.aggregate == "final":
-            last = self._bins[max(self._bins)]
+            last = self._history[-1][1]         # the latest estimate: the last one of the last bin
             z = float((last - pose[:3, 3]) @ pose[:3, 2])
             method = self.latest.method if isinstance(self.latest, DepthEstimate) else "estimate"
             return (DepthEstimate(z, "final_" + method, self.n_observations) if z > 0 else
