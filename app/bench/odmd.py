@@ -9,7 +9,6 @@ would answer CannotEstimate for them.
 """
 from __future__ import annotations
 
-import json
 import logging
 import sys
 import time
@@ -17,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.atomic_file import write_json_atomic
+from app.bench import print_result
 from models.depth import box_ls_solve, fill_missing_boxes
 
 log = logging.getLogger(__name__)
@@ -78,7 +77,5 @@ def main(args, cfg) -> int:
         except ValueError as exc:
             print(f"clickbot bench odmd: {exc}", file=sys.stderr)
             return 2
-    print(json.dumps(out, indent=2))
-    if args.json:
-        write_json_atomic(args.json, out)
+    print_result(out, args.json)
     return 0

@@ -16,14 +16,13 @@ field for an ablation, e.g. --fit paste_size_p=0.
 """
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
 from dataclasses import asdict, fields
 from pathlib import Path
 
-from app.atomic_file import write_json_atomic
+from app.bench import print_result
 from app.bench.tfod import BenchError
 
 SIZE_BANDS = ((0.0, 25.0), (25.0, 60.0), (60.0, float("inf")))   # find/servo views, Depth, under the gripper
@@ -132,8 +131,5 @@ def main(args, cfg) -> int:
     except BenchError as exc:
         print(f"clickbot bench store-transfer: {exc}", file=sys.stderr)
         return 2
-    text = json.dumps(out, indent=1)
-    print(text)
-    if args.json:
-        write_json_atomic(args.json, out)
+    print_result(out, args.json)
     return 0

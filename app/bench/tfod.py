@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.atomic_file import write_json_atomic
+from app.bench import print_result
 
 STAT_NAMES = ("ap", "ap50", "ap75", "aps", "apm", "apl")
 # every scored detection counts toward AP: COCO AP integrates over all scores, so the mission's
@@ -148,8 +148,5 @@ def main(args, cfg) -> int:
     except BenchError as exc:
         print(f"clickbot bench tfod: {exc}", file=sys.stderr)
         return 2
-    text = json.dumps(result, indent=2)
-    print(text)
-    if args.json:
-        write_json_atomic(args.json, result)
+    print_result(result, args.json)
     return 0

@@ -21,7 +21,6 @@ from __future__ import annotations
 import asyncio
 import collections
 import datetime
-import json
 import os
 import platform
 import socket
@@ -32,7 +31,7 @@ import time
 
 import numpy as np
 
-from app.atomic_file import write_json_atomic
+from app.bench import print_result
 from app.config import Config
 from drivers.zenoh_driver import ZenohDriver
 from drivers.zenoh_session import key
@@ -187,7 +186,5 @@ def main(args, cfg: Config) -> int:
         "machine": f"{platform.machine()} {os.cpu_count()} cores",
         "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
     })
-    print(json.dumps(result, indent=2))
-    if args.json:
-        write_json_atomic(args.json, result)
+    print_result(result, args.json)
     return 0

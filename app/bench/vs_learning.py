@@ -18,7 +18,6 @@ one click, and for --oracle-boxes; the learner sees detections and driver measur
 from __future__ import annotations
 
 import asyncio
-import json
 import logging
 import sys
 import tempfile
@@ -29,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from app.atomic_file import write_json_atomic
+from app.bench import print_result
 from models.servo import FeatureTracker, control, feature_error
 from models.vs_learning import ENTRY_NAMES, FORMULATIONS, ServoLearner, LearningLost
 
@@ -345,7 +345,5 @@ def main(args, cfg) -> int:
     except (RuntimeError, ValueError, TimeoutError) as exc:
         print(f"clickbot bench vs-learning: {exc}", file=sys.stderr)
         return 2
-    print(json.dumps(out, indent=2))
-    if args.json:
-        write_json_atomic(args.json, out)
+    print_result(out, args.json)
     return 0
