@@ -24,6 +24,7 @@ HANDLERS = {
     "bench transport": "app.bench.transport:main",
     "bench tfod": "app.bench.tfod:main",
     "bench store-transfer": "app.bench.store_transfer:main",
+    "bench lost-targets": "app.bench.lost_targets:main",
     "bench vs-learning": "app.bench.vs_learning:main",
     "bench odmd": "app.bench.odmd:main",
 }
@@ -103,6 +104,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override a models.detector.FitConfig field, e.g. --fit paste_size_p=0 (repeatable)")
     p.add_argument("--json", default=None)
     p.set_defaults(handler="bench store-transfer")
+
+    p = bench.add_parser("lost-targets", help="replay the track cut on a mission's lost-target failure images")
+    p.add_argument("stores", nargs="+", help="TFOD stores (each with its checkpoints/ folder)")
+    p.add_argument("--thresholds", default=None, help="comma-separated track cuts to count (default 0.2-0.5)")
+    p.add_argument("--json", default=None)
+    p.set_defaults(handler="bench lost-targets")
 
     p = bench.add_parser("vs-learning", help="learn visual servo control from detection (paper's table)")
     p.add_argument("--trials", type=int, default=10)
