@@ -20,6 +20,7 @@ from drivers import kinematics as kin
 GRIPPER_POSITION_FORCE_N = 30.0
 GRIPPER_CLOSE_SPEED = 0.08        # m/s per finger while force-grasping
 MAX_GRASP_FORCE_N = 100.0
+BASE_LEAD = (0.02, 0.02, 0.05)    # m, m, rad: how far the base's servo target may lead the base itself
 
 
 @dataclass
@@ -171,6 +172,7 @@ class SimRobot:
             c = self.controls[name]
             c.velocity, c.trajectory = v, None
         rates = [c.advance(t, dt) for c in self.controls.values()]
+        self._limit_base_lead()
         targets = [c.target for c in self.controls.values()]
         lift = self.controls["arm_lift_joint"]
         targets.append(0.5 * lift.target)
@@ -190,6 +192,20 @@ class SimRobot:
                 pb.setJointMotorControl2(self.body, j, pb.POSITION_CONTROL, targetPosition=half,
                                          force=GRIPPER_POSITION_FORCE_N, maxVelocity=0.15, positionGain=0.5,
                                          physicsClientId=self.cid)
+
+    def _limit_base_lead(self) -> None:
+        """A blocked base does not wind up: its target stays within BASE_LEAD of where it is.
+
+        Why: the base is velocity-commanded like the HSR's, but the sim integrates those velocities
+        into a servo target. Pressed against a static bin, the target ran on 0.26 m past the base, and
+        a later command away from the bin first had to wind that back: the base stood still, pressed
+        into the bin, and a mission's drive home timed out on every retry. A real base stalls while
+        blocked and moves off as soon as the command turns."""
+        names = kin.VIRTUAL_BASE_JOINTS
+        states = pb.getJointStates(self.body, [self.joint_index[n] for n in names], physicsClientId=self.cid)
+        for name, (q, *_), lead in zip(names, states, BASE_LEAD):
+            c = self.controls[name]
+            c.target = float(np.clip(c.target, q - lead, q + lead))
 
     def state(self) -> RobotState:
         names = list(kin.VIRTUAL_BASE_JOINTS) + list(kin.ARM_JOINTS + kin.HEAD_JOINTS) + list(kin.FINGER_JOINTS)

@@ -217,3 +217,20 @@ def test_a_pushed_apple_rolls_to_a_stop_on_the_floor(world):
     end = np.array(pb.getBasePositionAndOrientation(apple.body, physicsClientId=world.cid)[0])
     speed = np.linalg.norm(pb.getBaseVelocity(apple.body, physicsClientId=world.cid)[0])
     assert np.linalg.norm(end[:2] - start[:2]) < 1.0 and speed < 0.02, (end - start, speed)   # 0.40 m here
+
+
+def test_a_base_pressed_against_the_bin_backs_off_as_soon_as_commanded(world):
+    """Velocity commands were integrated into the base's servo target even while the base was
+    blocked: pressed 3 s against the (static) bin, the target ran 0.5 m past it, and a command
+    away from the bin first had to wind that back, so the base stood still and a mission's drive
+    home timed out on every retry."""
+    world.reset("empty", 0)                                          # the bin 0.8 m ahead
+    world.robot.set_base_velocity(0.3, 0.0, 0.0)
+    for _ in range(int(4.0 / world.dt)):
+        world.step()
+    pressed = world.robot.state().base[0]
+    assert pressed < 0.6                                             # stopped by the bin
+    world.robot.set_base_velocity(-0.3, 0.0, 0.0)
+    for _ in range(int(1.0 / world.dt)):
+        world.step()
+    assert pressed - world.robot.state().base[0] > 0.2               # 0.28 m back in the 1 s
