@@ -181,6 +181,7 @@ place:
 mission:
   max_attempts: 3           # passes in a row without a TFOD update before an object is skipped
   max_passes_per_object: 12
+  max_errors_in_row: 5      # passes in a row that failed on a robot error (a move timed out) end the mission: stuck
   lplus_file: runs/lplus.npy            # learned L+ (6x2), learned once and reused
   swap_file: runs/swap_place.json       # `clickbot swap place` also writes here; the runner watches it
   oracle_min_visible: 0.3   # the sim oracle boxes objects at least this visible

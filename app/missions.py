@@ -164,6 +164,8 @@ def build_report(mission_log, store, scorer=None, scene_objects=None, wall_secon
 
 
 async def run_mission(args, cfg, mission: str) -> int:
+    from py_trees.common import Status
+
     from app.annotators import HumanAnnotator, OracleAnnotator
     from app.hot_swap import SwapListener
     from app.runner import MissionRunner
@@ -280,6 +282,9 @@ async def run_mission(args, cfg, mission: str) -> int:
             swap.close()
             swap_session.close()
         log.info("%s finished: %s", mission, status.name)
+        if status == Status.FAILURE:              # the robot is stuck (behaviours/mission_loop.py)
+            runner.request_stop(getattr(root, "stop_reason", None) or "the mission tree failed")
+            return 1
         return 0
     finally:
         trainer.close(cancel=True)

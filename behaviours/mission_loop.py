@@ -5,7 +5,10 @@ decorator reports the scene clear. A pass that ends in SUCCESS finished one obje
 in FAILURE is retried from Find (after a TFOD update the detector is better; after a non-detection
 failure the robot simply tries again), and an object that fails `max_attempts` passes in a row without a
 TFOD update (or `max_passes_per_object` passes in all) is skipped, so one unreachable object cannot
-stall the mission.
+stall the mission. A pass that fails on a robot error (a move that timed out, a lost link) is
+retried without counting against an object, but `max_errors_in_row` such passes in a row, with
+nothing learned or done between them, end the mission: the robot is stuck, and retrying forever
+would hide that.
 
 In sentry mode (`sentry_period_s` set) nothing ever ends the loop: when Find sees nothing the loop
 waits the sentry period (RUNNING, without ticking the child) before looking again.
@@ -27,9 +30,12 @@ log = logging.getLogger(__name__)
 class MissionLoop(py_trees.decorators.Decorator):
     def __init__(self, child: py_trees.behaviour.Behaviour, max_attempts: int = 3,
                  max_passes_per_object: int = 12, sentry_period_s: float | None = None,
-                 name: str = "MissionLoop"):
+                 max_errors_in_row: int = 5, name: str = "MissionLoop"):
         super().__init__(name=name, child=child)
         self.max_attempts = max_attempts
+        self.max_errors_in_row = max_errors_in_row
+        self.errors_in_row = 0
+        self.stop_reason: str | None = None       # why the loop ended in FAILURE
         self.max_passes_per_object = max_passes_per_object
         self.sentry_period_s = sentry_period_s
         self.bb = self.attach_blackboard_client(name=name, namespace=keys.NAMESPACE)
@@ -58,6 +64,7 @@ class MissionLoop(py_trees.decorators.Decorator):
         mission_log = self.bb.get(keys.LOG)
         label = mission_log.current
         if status == Status.SUCCESS:
+            self.errors_in_row = 0
             self.picked += 1
             if label is not None:
                 rec = mission_log.obj(label)
@@ -73,9 +80,15 @@ class MissionLoop(py_trees.decorators.Decorator):
                 log.info("%s: scene clear after %d passes, %d objects", self.name, self.passes, self.picked)
                 return Status.SUCCESS
             self.bb.set(keys.SCENE_CLEAR, False)
+        learned = self._learned_last_pass()
+        error = None if learned else self._robot_error_last_pass()
+        self.errors_in_row = self.errors_in_row + 1 if error is not None else 0
+        if self.errors_in_row >= self.max_errors_in_row:
+            self.stop_reason = f"{self.errors_in_row} passes in a row failed on a robot error, the last: {error}"
+            log.error("%s: %s; stopping the mission", self.name, self.stop_reason)
+            return Status.FAILURE
         if label is not None:
             rec = mission_log.obj(label)
-            learned = self._learned_last_pass()
             counts = not learned and self._task_failed_last_pass()
             n = self._failures_in_row.get(label, 0) + (1 if counts else 0)
             self._failures_in_row[label] = n
@@ -96,6 +109,15 @@ class MissionLoop(py_trees.decorators.Decorator):
             if isinstance(getattr(node, "error", None), TaskAborted) and node.status == Status.FAILURE:
                 return True
         return False
+
+    def _robot_error_last_pass(self) -> str | None:
+        """'Leaf: ErrorType: message' when the pass failed on an error that is neither a task's
+        failure criterion nor a TaskAborted (a timeout, a lost link), else None."""
+        for node in self.decorated.iterate():
+            exc = getattr(node, "error", None)
+            if exc is not None and not isinstance(exc, TaskAborted) and node.status == Status.FAILURE:
+                return f"{node.name}: {type(exc).__name__}: {exc}"
+        return None
 
     def _learned_last_pass(self) -> bool:
         """A pass that ended in a TFOD update is progress, not a failed attempt."""

@@ -43,11 +43,13 @@ def pick_and_place(cfg, variant: str, sentry: bool = False) -> py_trees.behaviou
 def tidy_up_tree(cfg, variant: str | None = None) -> MissionLoop:
     return MissionLoop(pick_and_place(cfg, variant or cfg.place.variant),
                        max_attempts=cfg.mission.max_attempts,
-                       max_passes_per_object=cfg.mission.max_passes_per_object, name="TidyUp")
+                       max_passes_per_object=cfg.mission.max_passes_per_object,
+                       max_errors_in_row=cfg.mission.max_errors_in_row, name="TidyUp")
 
 
 def sentry_tree(cfg, variant: str | None = None) -> MissionLoop:
     return MissionLoop(pick_and_place(cfg, variant or cfg.place.variant, sentry=True),
                        max_attempts=cfg.mission.max_attempts,
                        max_passes_per_object=cfg.mission.max_passes_per_object,
+                       max_errors_in_row=cfg.mission.max_errors_in_row,
                        sentry_period_s=cfg.find.sentry_period_s, name="Sentry")

@@ -19,6 +19,7 @@ from behaviours.failure import TASKS
 from behaviours.mission_loop import MissionLoop
 from behaviours.services import MissionServices
 from behaviours.tfod import TfodLearner, TfodOnFailure
+from behaviours.async_task import AsyncTask
 from behaviours.blackboard import init_blackboard
 from drivers.zenoh_driver import ZenohDriver
 from test_mission_support import ScriptedTask, synthetic_robot
@@ -190,3 +191,36 @@ async def test_a_find_view_of_only_tidied_objects_costs_no_click(tmp_path):
     assert result.boxes == 0 and oracle.clicks == 0 and result.annotated == [] and result.labels == []
     servo = types.SimpleNamespace(task="servo", images=failure.images)   # other tasks box what they see
     assert (await oracle.annotate(ids, servo, ("lego_brick", "domino"))).boxes == 2
+
+
+class ScriptedOutcomes(AsyncTask):
+    """A Find whose runs end as scripted: 'timeout' raises the driver's TimeoutError, 'ok' succeeds."""
+
+    task_name = "find"
+
+    def __init__(self, outcomes: list[str]):
+        super().__init__("Find")
+        self.outcomes, self.runs = list(outcomes), 0
+
+    async def run(self) -> None:
+        outcome = self.outcomes[min(self.runs, len(self.outcomes) - 1)]
+        self.runs += 1
+        if outcome == "timeout":
+            raise TimeoutError("move_base_relative: 1.110 m / 0.000 rad short of the goal after 30 s")
+
+
+class StoppedDriver:
+    async def stop(self) -> None:
+        pass
+
+
+async def test_a_robot_stuck_on_the_same_error_ends_the_mission_and_a_done_pass_resets_the_count():
+    """The base pressed against the bin timed out Find's drive home on every pass; the loop retried
+    it for ever (a robot error is not the object's fault, so it never counted)."""
+    init_blackboard()
+    find = ScriptedOutcomes(["timeout"] * 4 + ["ok"] + ["timeout"] * 20)
+    root = MissionLoop(py_trees.composites.Sequence("Pass", memory=True, children=[find]), max_errors_in_row=5)
+    tree = py_trees.trees.BehaviourTree(root)
+    tree.setup(services=MissionServices(cfg=load_config(), driver=StoppedDriver(), perception=None, learner=None))
+    await tick_until(tree, lambda: root.status == Status.FAILURE, timeout=10.0, period=0.005)
+    assert find.runs == 10 and root.picked == 1 and root.errors_in_row == 5   # 4 errors, a done pass, 5 errors

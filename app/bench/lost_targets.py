@@ -31,13 +31,34 @@ NO_OBJECT_IOU = 0.1          # a box overlapping no annotated box of its label m
 THRESHOLDS = (0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5)
 
 
-def lost_target_rows(cfg, store) -> list[dict]:
-    """One row per annotated tracked-task failure image whose target has an annotated box: the best
-    score of the target's label within its gate (full frame and zoom), and the false boxes."""
-    from models.checkpoint import checkpoint_name
-    from models.detector import FewShotDetector
+def lost_target_scores(cfg, detector, frame, target, boxes) -> dict:
+    """The tracker's rule replayed on one failure image: the best score of a box of the target's
+    label in its gate (full frame; and the zoomed crop for a small one) and the false boxes."""
     from models.servo import box_centre, box_size_px, track_gate_px
     from models.zoom import detect_zoomed
+
+    gt = (target.x1, target.y1, target.x2, target.y2)
+    centre, gate = box_centre(gt), track_gate_px(gt, cfg.servo.track_gate_px)
+    full = detector.predict(frame, threshold=0.0)
+    zoomed = []
+    if cfg.detector.zoom > 1 and box_size_px(gt) < cfg.detector.zoom_below_px:
+        zoomed = detect_zoomed(detector.predict, frame, centre, cfg.detector.zoom, 0.0)
+    in_gate = [d for d in full + zoomed
+               if d.label == target.label and float(np.abs(box_centre(d.box) - centre).max()) <= gate]
+    on_target = [d for d in in_gate if iou(d.box, gt) >= NO_OBJECT_IOU]
+    false_boxes = [d.score for d in full
+                   if all(iou(d.box, (b.x1, b.y1, b.x2, b.y2)) < NO_OBJECT_IOU for b in boxes if b.label == d.label)]
+    return {"size_px": round(box_size_px(gt), 1),
+            "best_full": round(max((d.score for d in on_target if d in full), default=0.0), 3),
+            "best": round(max((d.score for d in on_target), default=0.0), 3),
+            "best_false_in_gate": round(max((d.score for d in in_gate if d not in on_target), default=0.0), 3),
+            "false_scores": [round(s, 3) for s in sorted(false_boxes, reverse=True) if s >= min(THRESHOLDS)]}
+
+
+def lost_target_rows(cfg, store) -> list[dict]:
+    """One row per annotated tracked-task failure image whose target has an annotated box."""
+    from models.checkpoint import checkpoint_name
+    from models.detector import FewShotDetector
 
     detectors: dict[int, FewShotDetector] = {}
     rows = []
@@ -52,35 +73,13 @@ def lost_target_rows(cfg, store) -> list[dict]:
                              f"but {path} is missing")
         if version not in detectors:
             detectors[version] = FewShotDetector.load(path)
-        detector = detectors[version]
         boxes = store.boxes(image["id"])
         target = next((b for b in boxes if b.label == labels[0]), None)
         if target is None:
             continue                                   # the annotator saw no target there (a true loss)
-        frame = store.read_image(image["id"])
-        full = detector.predict(frame, threshold=0.0)
-        gt = (target.x1, target.y1, target.x2, target.y2)
-        centre, gate = box_centre(gt), track_gate_px(gt, cfg.servo.track_gate_px)
-
-        def in_gate(det) -> bool:
-            return det.label == target.label and float(np.abs(box_centre(det.box) - centre).max()) <= gate
-
-        def on_target(det) -> bool:
-            return iou(det.box, gt) >= NO_OBJECT_IOU
-
-        zoomed = []
-        if cfg.detector.zoom > 1 and box_size_px(gt) < cfg.detector.zoom_below_px:
-            zoomed = detect_zoomed(detector.predict, frame, centre, cfg.detector.zoom, 0.0)
-        kept = [d.score for d in full + zoomed if in_gate(d) and on_target(d)]
-        false_in_gate = [d.score for d in full + zoomed if in_gate(d) and not on_target(d)]
-        false_boxes = [d.score for d in full
-                       if all(iou(d.box, (b.x1, b.y1, b.x2, b.y2)) < NO_OBJECT_IOU for b in boxes if b.label == d.label)]
+        scores = lost_target_scores(cfg, detectors[version], store.read_image(image["id"]), target, boxes)
         rows.append({"store": str(store.root), "image": image["id"], "task": image["task"], "label": target.label,
-                     "detector_version": int(version), "size_px": round(box_size_px(gt), 1),
-                     "best_full": round(max((d.score for d in full if in_gate(d) and on_target(d)), default=0.0), 3),
-                     "best": round(max(kept, default=0.0), 3),
-                     "best_false_in_gate": round(max(false_in_gate, default=0.0), 3),
-                     "false_scores": [round(s, 3) for s in sorted(false_boxes, reverse=True) if s >= min(THRESHOLDS)]})
+                     "detector_version": int(version), **scores})
     return rows
 
 
