@@ -69,9 +69,10 @@ sim:
 
 detector:
   confidence: 0.9           # paper: detections below 0.9 are ignored ...
-  track_confidence: 0.5     # ... except that a target being tracked (Servo, Depth, Grasp, Place) is kept on a box of
-                            # its label down to this score near its last box (servo.track_gate_px): about half the
-                            # learned detector's lost targets still had one at 0.57-0.90; 0.9 = the paper's rule
+  track_confidence: 0.35    # ... except that a target being tracked (Servo, Depth, Grasp, Place) is kept on a box of
+                            # its label down to this score near its last box (servo.track_gate_px). Replayed on 4
+                            # missions' 28 lost targets (`clickbot bench lost-targets`): 0.5 keeps 8, 0.35 keeps 17,
+                            # with false boxes in 2 of their gates (1 at 0.5); 0.9 = the paper's rule
   checkpoint_dir: runs/checkpoints
   iterations: 600           # box-classifier steps per update on cached RoI features (paper: 1,000 full-model GPU iterations)
   seed: 0

@@ -133,7 +133,7 @@ class Sim(_Section):
 
 class Detector(_Section):
     confidence: float = Field(0.9, ge=0, le=1)
-    track_confidence: float = Field(0.5, ge=0, le=1)   # a tracked target is kept on weaker boxes near its last one
+    track_confidence: float = Field(0.35, ge=0, le=1)   # a tracked target is kept on weaker boxes near its last one
     checkpoint_dir: str = "runs/checkpoints"
     iterations: int = Field(600, gt=0)       # box-classifier steps on cached RoI features (paper: 1,000 full-model)
     seed: int = 0

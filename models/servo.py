@@ -52,7 +52,8 @@ def track_candidates(detections: Iterable[Any], label: str, s_prev: np.ndarray, 
 
     Why: on the learned detector's failure images about half of the lost targets still had a
     box of their label at 0.5-0.9 where they had been (0.57-0.90 on 9 of 19 misses, two missions);
-    each loss was one more example, a click and a 2-3 min refit."""
+    each loss was one more example, a click and a 2-3 min refit. With that 0.5 cut, the targets
+    four later missions lost had one at 0.35-0.5 in 9 of 28 (`clickbot bench lost-targets`)."""
     s_prev = np.asarray(s_prev, dtype=float)
     return [d for d in label_boxes(detections, label) if d.score >= confidence
             or (gate_px is not None and float(np.abs(box_centre(d.box) - s_prev).max()) <= gate_px)]
