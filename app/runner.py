@@ -2,8 +2,8 @@
 
 It prints the tree once at start (py_trees.display.unicode_tree), logs a node's status only when
 it changes, applies hot-swaps of the Place subtree between ticks when no grasp or placement is
-in progress, and on Ctrl-C / SIGTERM / a wall-time limit interrupts the tree (which cancels the
-running leaf's motion task) and stops the robot. The TFOD store writes atomically, so whatever
+in progress, and on Ctrl-C / SIGTERM / a wall-time limit stops the tree (each running leaf cancels its
+motion task, awaited) and stops the robot. The TFOD store writes atomically, so whatever
 state the mission is stopped in, the store on disk is consistent.
 """
 from __future__ import annotations
@@ -154,12 +154,25 @@ class MissionRunner:
         finally:
             for sig in installed:
                 loop.remove_signal_handler(sig)
-            if self.root.status == Status.RUNNING:
-                self.tree.interrupt()
-            await asyncio.sleep(0)              # let cancelled motion tasks unwind
+            status = self.root.status
+            if status == Status.RUNNING:
+                await self.stop_leaves()
             try:
                 await driver.stop()
             except Exception as exc:
                 log.warning("stop on exit failed: %s", exc)
-        log.info("mission ended after %d ticks: %s", self.ticks, self.stop_reason or self.root.status.name)
-        return self.root.status
+        log.info("mission ended after %d ticks: %s", self.ticks, self.stop_reason or status.name)
+        return status
+
+    async def stop_leaves(self, timeout_s: float = 5.0) -> None:
+        """Stop the running tree (each running leaf's terminate cancels its motion task) and wait
+        for those tasks to unwind, so none sends a command after the robot was told to stop.
+
+        Why: py_trees' BehaviourTree.interrupt() only ends tick_tock; it stopped no leaf, and a Find
+        interrupted by SIGTERM went on driving the base until the driver closed under it."""
+        tasks = [t for t in (getattr(n, "_task", None) for n in self.root.iterate()) if t is not None and not t.done()]
+        self.root.stop(Status.INVALID)
+        if tasks:
+            done, pending = await asyncio.wait(tasks, timeout=timeout_s)
+            if pending:
+                log.warning("%d leaf tasks still running %g s after the stop", len(pending), timeout_s)

@@ -26,7 +26,7 @@ from behaviours.mission_loop import MissionLoop
 from behaviours.services import MissionServices
 from drivers.zenoh_driver import ZenohDriver
 from drivers.zenoh_session import open_session
-from test_mission_support import ScriptedTask, synthetic_robot
+from test_mission_support import Mover, ScriptedTask, synthetic_robot
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -134,3 +134,28 @@ async def test_killing_the_mission_leaves_a_consistent_store_and_a_stopped_robot
     assert store.verify() == []
     counters = store.counters()
     assert counters["images"]["annotated"] >= 1 and counters["examples"]["servo"] >= 1
+
+
+async def test_a_stopped_mission_leaves_no_leaf_driving_the_robot(robot):
+    """On SIGTERM the runner called py_trees' BehaviourTree.interrupt(), which stops no leaf: a Find
+    went on driving the base after the mission had stopped the robot, until the driver closed."""
+    cfg = load_config(None, [f"zenoh.endpoint={robot}"])
+    init_blackboard()
+    async with ZenohDriver(cfg, robot) as driver:
+        mover = Mover(seconds=30.0)
+        root = MissionLoop(py_trees.composites.Sequence("Pass", memory=True, children=[mover]))
+        services = MissionServices(cfg=cfg, driver=driver, perception=None, learner=None)
+        start = driver.base_pose()[:3, 3].copy()
+
+        def on_tick(runner, frame):
+            if np.linalg.norm(driver.base_pose()[:3, 3] - start) > 0.01:
+                runner.request_stop("test: stop while the base moves")
+
+        runner = MissionRunner(root, services, max_seconds=20, on_tick=on_tick, print_tree=False)
+        await runner.run()
+        assert runner.stop_reason == "test: stop while the base moves"
+        await asyncio.sleep(0.6)                      # > the robot's safety stop (0.2 s)
+        p1 = driver.base_pose()[:3, 3].copy()
+        await asyncio.sleep(0.5)
+        assert np.linalg.norm(driver.base_pose()[:3, 3] - p1) < 1e-4, "a leaf still drives the base"
+        assert mover._task is None or mover._task.done()
