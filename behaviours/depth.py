@@ -33,6 +33,17 @@ class DepthResult:
     box: tuple[float, float, float, float] | None = None   # the last detection: Grasp's tracker starts on it
     frame: Frame | None = None     # the image `box` was seen in: Grasp's failure image when that box misled
 
+    def depth_from(self, camera_pose) -> float:
+        """The estimate seen from `camera_pose`: less the camera's motion along the optical axis
+        since `camera_pose` the estimate refers to (Depth's last frame).
+
+        Why: the camera moves on after Depth's last frame (while that frame is detected, then
+        stopping): 22-24 mm at the learned detector's rate. Grasp moved to 0.16 m above the
+        estimate from where the camera had stopped, and its fingertips ended that much nearer."""
+        then = np.asarray(self.camera_pose, dtype=float)
+        moved = np.asarray(camera_pose, dtype=float)[:3, 3] - then[:3, 3]
+        return float(self.depth_m - moved @ then[:3, 2])
+
     @property
     def box_px(self) -> float:
         """sqrt(w h) of the last detection: how many pixels the estimate rests on (0: none)."""

@@ -69,11 +69,6 @@ def rotation_about_axis(angle: float, axis_point: np.ndarray) -> np.ndarray:
     return np.concatenate([t, [0.0, 0.0, angle]])
 
 
-def hand_camera_pose(driver) -> np.ndarray:
-    """The hand camera's pose in odom from the robot's own joint states and odometry."""
-    return kinematics.camera_pose(driver.joint_state().position, driver.base_pose(), "hand")
-
-
 def move_along_lowering(before: np.ndarray, now: np.ndarray, along_m: float) -> np.ndarray:
     """The camera move (t, rotvec from `now`) to `along_m` down the optical axis of `before`, the
     pose a lowering started from, in that pose's orientation.
@@ -89,7 +84,7 @@ class Grasp(AsyncTask):
     reads = (keys.LPLUS, keys.TARGET, keys.DEPTH)
     writes = (keys.HOLDING,)
 
-    def descent_check(self, label: str, depth, descended_m: float, tips_m: float):
+    def descent_check(self, label: str, depth, tips_m: float):
         """The servo's on_detection: the first box after the descent must not have grown so much that
         the object is nearer than the fingertips (models/grasp.py farthest_distance_from_growth).
         If it has, the two boxes cannot both be the object's: Depth's covered half a marker and
@@ -99,9 +94,12 @@ class Grasp(AsyncTask):
         checked = []
 
         def check(frame, box) -> bool:
-            if checked or box is None or depth.box is None or descended_m <= 0:
+            if checked or box is None or depth.box is None:
                 return False
             checked.append(True)
+            descended_m = depth.depth_m - depth.depth_from(frame.camera_pose)   # since Depth's box, not the move's
+            if descended_m <= 0:
+                return False
             before, after = box_size_px(depth.box), box_size_px(box)
             farthest = farthest_distance_from_growth(before, after, descended_m, self.cfg.grasp.descent_error_px)
             if farthest < tips_m:
@@ -124,16 +122,17 @@ class Grasp(AsyncTask):
         offset = grasp_offset_in_camera()
         await driver.open_gripper()
         tips = fingertip_depth_in_camera()
-        # 1. camera above_m above the estimated depth
-        made = await driver.move_camera_by(np.array([0, 0, depth.depth_m - cfg.grasp.above_m, 0, 0, 0]))
+        # 1. camera above_m above the estimated depth (from where the camera is now)
+        d = depth.depth_from(driver.camera_pose("hand"))
+        made = await driver.move_camera_by(np.array([0, 0, d - cfg.grasp.above_m, 0, 0, 0]))
         descended = float(made[2])
-        d = depth.depth_m - descended
+        d -= descended
         # 2. servo the object under the gripper; its first box checks the descent
         s_grip = gripper_pixel(offset, d, cam)
         try:
             end = await servo_to(self, label, s_grip, cfg.servo.tolerance_grasp_px, "grasp", start_box=depth.box,
                                  max_missing=cfg.grasp.max_missing, depth_m=d,
-                                 on_detection=self.descent_check(label, depth, descended, tips))
+                                 on_detection=self.descent_check(label, depth, tips))
         except TaskFailure:
             # the fingertips may be down beside the object: undo the descent before the retry's Find
             await driver.move_camera_by(np.array([0, 0, -descended, 0, 0, 0]))
@@ -176,7 +175,7 @@ class Grasp(AsyncTask):
         log.info("%s: %s: closing across %.0f mm (%d views, %s side at %.2f rad), fingertips %.0f mm past the "
                  "estimated top (lowering %.0f mm)", self.name, label, plan.width_m * 1000, len(views), plan.side,
                  plan.view_angle, (lower + tips - d) * 1000, lower * 1000)
-        before = hand_camera_pose(driver)
+        before = driver.camera_pose("hand")
         made = await driver.move_camera_by(np.array([0, 0, lower, 0, 0, 0]))
         if float(made[2]) < lower - cfg.grasp.contact_tolerance_m:
             # the fingers stopped on something (the support, or the object's top): back off before
@@ -186,7 +185,7 @@ class Grasp(AsyncTask):
             # lift clear first, then down to the back-off height: a 5 mm move straight from the
             # pressed pose stalled while the pressed wrist relaxed
             for along in (float(made[2]) - cfg.grasp.contact_clear_m, float(made[2]) - cfg.grasp.contact_backoff_m):
-                await driver.move_camera_by(move_along_lowering(before, hand_camera_pose(driver), along))
+                await driver.move_camera_by(move_along_lowering(before, driver.camera_pose("hand"), along))
         result = await driver.grasp(cfg.robot.gripper.grasp_force_n)
         await self.emit("closed", label)
         await driver.move_camera_by(np.array([0, 0, -cfg.grasp.lift_m, 0, 0, 0]))

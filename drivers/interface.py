@@ -89,6 +89,12 @@ class RobotDriver(abc.ABC):
     def base_pose(self) -> np.ndarray:
         """The latest odometry: 4x4 base -> odom."""
 
+    def camera_pose(self, camera: Camera = "hand") -> np.ndarray:
+        """The camera pose now (4x4 camera -> odom), from the latest joint state and odometry."""
+        from drivers import kinematics
+
+        return kinematics.camera_pose(self.joint_state().position, self.base_pose(), camera)
+
     # -- motion ----------------------------------------------------------------------------
     @abc.abstractmethod
     async def move_camera(self, twist: np.ndarray) -> None:

@@ -37,7 +37,7 @@ class PinholeWorld:
     optical axis, under the gripper's approach axis; every detection is the whole top face."""
 
     def __init__(self, z_m: float):
-        self.z = z_m
+        self.z = self.z0 = z_m
         self.stamp = 0.0
         self.moves = []              # move_camera_by deltas
         self.twists = []             # move_camera velocities (the servo)
@@ -48,10 +48,16 @@ class PinholeWorld:
         half = CAM.fx * WIDTH_M / self.z / 2
         return (u - half, v - half, u + half, v + half)
 
+    def camera_pose(self, camera="hand"):
+        """The camera looks along odom's +z at the object; it has come z0 - z nearer."""
+        pose = np.eye(4)
+        pose[2, 3] = self.z0 - self.z
+        return pose
+
     def frame(self):
         self.stamp += 0.04
         return Frame(image=np.full((CAM.height, CAM.width, 3), int(self.z * 1000) % 255, np.uint8),
-                     stamp=self.stamp, camera_pose=np.eye(4))
+                     stamp=self.stamp, camera_pose=self.camera_pose())
 
     # -- driver --------------------------------------------------------------------------------
     async def open_gripper(self, width_m=None):
@@ -82,17 +88,21 @@ class PinholeWorld:
         return [Detection(box=self.box(), label="marker", score=0.95)]
 
 
-async def grasp_with_depth_estimate(true_m: float, estimated_m: float) -> tuple[PinholeWorld, Exception, Frame]:
-    """Run Grasp from the end of a Depth that said `estimated_m` where the object is `true_m` away."""
+async def grasp_with_depth_estimate(true_m: float, estimated_m: float,
+                                    moved_on_m: float = 0.0) -> tuple[PinholeWorld, Exception, Frame]:
+    """Run Grasp from the end of a Depth that said `estimated_m` where the object is `true_m` away
+    in its last frame, after which the camera moved on `moved_on_m` toward it."""
     init_blackboard(lplus=np.vstack([np.diag([-0.7 / CAM.fx, -0.7 / CAM.fy]), np.zeros((4, 2))]))
     world = PinholeWorld(true_m)
     depth_frame = world.frame()
+    world.z -= moved_on_m
     bb = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
     for key in (keys.TARGET, keys.DEPTH):
         bb.register_key(key=key, access=py_trees.common.Access.WRITE)
-    bb.set(keys.TARGET, Target("marker", world.box(), 0.95, depth_frame.stamp, np.eye(4)))
-    bb.set(keys.DEPTH, DepthResult(depth_m=estimated_m, camera_pose=np.eye(4), n_estimates=20, box=world.box(),
-                                   frame=depth_frame))
+    depth_frame_box = PinholeWorld(true_m).box()
+    bb.set(keys.TARGET, Target("marker", depth_frame_box, 0.95, depth_frame.stamp, np.eye(4)))
+    bb.set(keys.DEPTH, DepthResult(depth_m=estimated_m, camera_pose=depth_frame.camera_pose, n_estimates=20,
+                                   box=depth_frame_box, frame=depth_frame))
     leaf = Grasp("Grasp")
     leaf.setup(services=MissionServices(cfg=CFG, driver=world, perception=world))
     with pytest.raises(Exception) as raised:
@@ -124,3 +134,13 @@ async def test_an_estimate_a_little_too_far_is_within_the_box_error():
     world, outcome, _ = await grasp_with_depth_estimate(true_m=0.18, estimated_m=0.20)
     assert not isinstance(outcome, TaskFailure), outcome
     assert world.twists
+
+
+async def test_grasp_measures_its_descent_from_where_the_camera_went_after_depths_last_frame():
+    """The camera moves on after Depth's last frame (22-24 mm in a learned-detector mission, while that
+    frame was detected and the arm stopped). Grasp went 0.16 m above the estimate from where the
+    camera had stopped, and the fingertips ended that much nearer: 0.100 m from a box's top,
+    where the descent check (fed the move alone) then called a right box growth a far-too-far Depth."""
+    world, outcome, _ = await grasp_with_depth_estimate(true_m=0.20, estimated_m=0.20, moved_on_m=0.024)
+    assert isinstance(outcome, Rotated), outcome                 # the descent check passed
+    assert world.z == pytest.approx(CFG.grasp.above_m)           # 0.16 m above the top, not 0.136
