@@ -173,6 +173,6 @@ class MissionRunner:
         tasks = [t for t in (getattr(n, "_task", None) for n in self.root.iterate()) if t is not None and not t.done()]
         self.root.stop(Status.INVALID)
         if tasks:
-            done, pending = await asyncio.wait(tasks, timeout=timeout_s)
+            _, pending = await asyncio.wait(tasks, timeout=timeout_s)
             if pending:
                 log.warning("%d leaf tasks still running %g s after the stop", len(pending), timeout_s)
