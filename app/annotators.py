@@ -41,6 +41,29 @@ def task_labels(task: str, label: str, place_cfg) -> bool:
     return placement if task == "place" else not placement
 
 
+def with_label_scope(coco: dict, place_cfg) -> dict:
+    """E with what each failure image was annotated for: an annotator boxes the task objects of
+    an image (task_labels), so a Servo image's unboxed bin and a Place image's unboxed mug are not
+    known background. Each image with a task gets LVIS's `neg_category_ids`: the task's classes
+    it has no box of (models/coco.py); the fit then teaches it nothing about the other classes.
+    Images without a task (plain COCO) stay exhaustive. A malformed E is left for the fit's
+    checks (models/coco.py) to name."""
+    if not isinstance(coco.get("images"), list):
+        return coco
+    boxed: dict[int, set[int]] = {}
+    for a in coco.get("annotations", []):
+        boxed.setdefault(a.get("image_id"), set()).add(a.get("category_id"))
+    images = []
+    for image in coco["images"]:
+        task = image.get("task")
+        if task is not None:
+            neg = [c["id"] for c in coco.get("categories", [])
+                   if task_labels(task, c["name"], place_cfg) and c["id"] not in boxed.get(image["id"], ())]
+            image = {**image, "neg_category_ids": neg}
+        images.append(image)
+    return {**coco, "images": images}
+
+
 class OracleAnnotator(Annotator):
     """Annotates from simulator ground truth; books cfg.tfod.seconds_per_box per box."""
 

@@ -1,7 +1,11 @@
 """Few-shot examples E as COCO JSON: parsed, checked, and fingerprinted.
 
 E is what the detector is fitted on: images with boxes drawn by a person (or the sim oracle), plus
-true negatives (images with no annotation). A bad box must stop the fit with the annotation's id,
+true negatives (images with no annotation). An image may be annotated for some classes only (a
+Servo image has its pick objects boxed, not the bin beside them): LVIS's per-image
+`neg_category_ids` says which classes are known absent, and an image that carries it is exhaustive
+for those classes and its boxes' classes only (`Example.known`). Without it, plain COCO: every
+class is exhaustively annotated. A bad box must stop the fit with the annotation's id,
 not silently train on garbage; the fingerprint ties a checkpoint to the exact E it came from.
 """
 from __future__ import annotations
@@ -32,6 +36,7 @@ class Example:
     height: int
     boxes: np.ndarray            # (N, 4) float32 xyxy
     labels: tuple[str, ...]
+    known: frozenset[str] | None = None   # classes whose every instance is boxed; None = all (plain COCO)
 
 
 @dataclass(frozen=True)
@@ -122,6 +127,9 @@ def load_examples(coco: dict | str | Path, image_root: str | Path | None = None,
                 raise ExamplesError(f"{src}: image id {iid}: '{key}' must be a positive integer")
         if not isinstance(img.get("file_name"), str) or not img["file_name"]:
             raise ExamplesError(f"{src}: image id {iid}: 'file_name' missing")
+        neg = img.get("neg_category_ids", [])
+        if not isinstance(neg, list) or any(c not in names for c in neg):
+            raise ExamplesError(f"{src}: image id {iid}: 'neg_category_ids' must list known category ids, got {neg!r}")
         images[iid] = img
 
     per_image: dict[int, list[tuple[np.ndarray, str]]] = {iid: [] for iid in images}
@@ -154,7 +162,9 @@ def load_examples(coco: dict | str | Path, image_root: str | Path | None = None,
             raise ExamplesError(f"{src}: image id {iid}: file not found: {path}")
         items = per_image[iid]
         boxes = np.stack([b for b, _ in items]) if items else np.zeros((0, 4), np.float32)
-        examples.append(Example(iid, path, img["width"], img["height"], boxes, tuple(n for _, n in items)))
+        labels = tuple(n for _, n in items)
+        known = frozenset(labels) | {names[c] for c in img["neg_category_ids"]} if "neg_category_ids" in img else None
+        examples.append(Example(iid, path, img["width"], img["height"], boxes, labels, known))
 
     classes = tuple(names[c] for c in sorted(names))
     return ExampleSet(classes, tuple(examples), coco_digest(data), src)

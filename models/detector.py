@@ -198,13 +198,15 @@ class FewShotDetector:
                          time.perf_counter() - t0, rpn_losses, losses)
 
     def _augmented(self, es: ExampleSet, cfg: FitConfig, rng: np.random.Generator):
-        """Yield `cfg.samples` augmented images at network input scale (see models/augment.py)."""
+        """Yield `cfg.samples` augmented images at network input scale (see models/augment.py), each
+        with its source image's known-class mask (known_classes)."""
         index = {c: i + 1 for i, c in enumerate(es.classes)}
-        base, crops = [], {}
+        base, known, crops = [], [], {}
         for ex in es.examples:
             img = read_rgb(ex.path, ex.width, ex.height)
             labels = np.array([index[n] for n in ex.labels], np.int64)
             base.append(augment.Sample(img, ex.boxes.copy(), labels))
+            known.append(known_classes(ex, es.classes))
             for box, lab in zip(ex.boxes, labels):
                 x1, y1, x2, y2 = (int(round(v)) for v in box)
                 if x2 - x1 >= 4 and y2 - y1 >= 4:
@@ -212,7 +214,8 @@ class FewShotDetector:
         by_class = [crops[c] for c in sorted(crops)]
         order = rng.permutation(len(base))
         for i in range(cfg.samples):
-            s = base[order[i % len(base)]]
+            j = order[i % len(base)]
+            s = base[j]
             if by_class and rng.random() < cfg.copy_paste_p:
                 pool = []
                 for _ in range(int(rng.integers(1, cfg.paste_max + 1))):
@@ -229,27 +232,29 @@ class FewShotDetector:
                 s.image = augment.blur(s.image, rng)
             s = augment.resize(s, self.scale_for(*s.image.shape[:2]))
             keep = ((s.boxes[:, 2] - s.boxes[:, 0]) >= 2) & ((s.boxes[:, 3] - s.boxes[:, 1]) >= 2)
-            yield augment.Sample(s.image, s.boxes[keep], s.labels[keep])
+            yield augment.Sample(s.image, s.boxes[keep], s.labels[keep]), known[j]
 
     def _cache(self, es: ExampleSet, cfg: FitConfig, tick):
         """One backbone pass per augmented image: keep its stride-16/32 maps (for the proposal net)
         and the pooled features of its training RoIs (for the box classifier)."""
         rng = np.random.default_rng(cfg.seed)
         maps: dict[tuple[int, int], list] = {}
-        xs, ys, ts = [], [], []
-        for s in self._augmented(es, cfg, rng):
+        xs, ys, ts, ms = [], [], [], []
+        for s, known in self._augmented(es, cfg, rng):
             feats = self.backbone(FrozenBackbone.to_tensor(s.image))
             gt_boxes, gt_labels = torch.from_numpy(s.boxes).reshape(-1, 4), torch.from_numpy(s.labels)
             maps.setdefault(tuple(s.image.shape[:2]), []).append(
-                ([f[0].half() for f in feats], {"boxes": gt_boxes, "labels": torch.ones_like(gt_labels)}, gt_labels))
+                ([f[0].half() for f in feats], {"boxes": gt_boxes, "labels": torch.ones_like(gt_labels)}, gt_labels,
+                 known))
             rois = torch.from_numpy(sample_training_rois(s.boxes, s.image.shape[:2], rng, cfg.rois_per_gt,
                                                          cfg.background_rois))
             labels, targets = label_rois(rois, gt_boxes, gt_labels)
             xs.append(pool_roi_features(feats, [rois]).half())
             ys.append(labels)
             ts.append(targets)
+            ms.append(unknown_logits(labels, known))
             tick()
-        return maps, (torch.cat(xs), torch.cat(ys), torch.cat(ts))
+        return maps, (torch.cat(xs), torch.cat(ys), torch.cat(ts), torch.cat(ms))
 
     def _train_proposer(self, maps: dict, cfg: FitConfig, tick):
         rng = np.random.default_rng(cfg.seed + 1)
@@ -275,21 +280,22 @@ class FewShotDetector:
     def _add_proposal_rois(self, proposer: ProposalNet, maps: dict, rois, cfg: FitConfig):
         """Add the trained proposal net's own top proposals on every cached image to the box
         classifier's training RoIs, so it learns on the boxes it will be shown at inference."""
-        xs, ys, ts = [rois[0]], [rois[1]], [rois[2]]
+        xs, ys, ts, ms = ([r] for r in rois)
         proposer.eval()
         with torch.inference_mode():
             for size, bucket in maps.items():
-                for feats, target, gt_labels in bucket:
+                for feats, target, gt_labels, known in bucket:
                     f = [m[None].float() for m in feats]
                     props = proposer(f, size)[0][: cfg.proposal_rois]
                     labels, targets = label_rois(props, target["boxes"], gt_labels)
                     xs.append(pool_roi_features(f, [props]).half())
                     ys.append(labels)
                     ts.append(targets)
-        return torch.cat(xs), torch.cat(ys), torch.cat(ts)
+                    ms.append(unknown_logits(labels, known))
+        return torch.cat(xs), torch.cat(ys), torch.cat(ts), torch.cat(ms)
 
     def _train_classifier(self, num_classes: int, rois, cfg: FitConfig, tick):
-        x, y, t = rois
+        x, y, t, unknown = rois
         rng = np.random.default_rng(cfg.seed + 2)
         net = BoxClassifier(num_classes, self.arch).train()
         opt = torch.optim.SGD(net.parameters(), lr=cfg.cls_lr, momentum=0.9, weight_decay=cfg.weight_decay)
@@ -304,7 +310,7 @@ class FewShotDetector:
             idx = torch.from_numpy(idx)
             logits, deltas = net(x[idx].float())
             yy, tt = y[idx], t[idx]
-            loss = F.cross_entropy(logits, yy)
+            loss = F.cross_entropy(logits.masked_fill(unknown[idx], float("-inf")), yy)
             pos = yy > 0
             if pos.any():
                 loss = loss + F.smooth_l1_loss(deltas[pos], tt[pos], beta=1 / 9, reduction="sum") / len(idx)
@@ -329,6 +335,23 @@ class FewShotDetector:
         from models.checkpoint import load_checkpoint
 
         return load_checkpoint(path, expected_classes=expected_classes, confidence=confidence)
+
+
+def known_classes(example, classes: tuple[str, ...]) -> np.ndarray:
+    """(C + 1,) bool over [background, *classes]: the classes whose every instance is boxed in the
+    example (all of them for plain COCO); background is always known."""
+    if example.known is None:
+        return np.ones(len(classes) + 1, bool)
+    return np.array([True] + [c in example.known for c in classes])
+
+
+def unknown_logits(roi_labels: torch.Tensor, known: np.ndarray) -> torch.Tensor:
+    """(R, C + 1) bool: the logits a RoI's loss leaves out. A background RoI of an image not
+    annotated for class c may lie on an unboxed c (the bin in a Servo image), so its softmax runs
+    over background and the image's known classes only, and it teaches nothing about c. A RoI on a
+    box keeps every class: it is that box's class and no other."""
+    unknown = torch.from_numpy(~known)[None].expand(len(roi_labels), -1)
+    return unknown & (roi_labels == 0)[:, None]
 
 
 def _cosine_lr(it: int, total: int, lr: float, warmup: int) -> float:

@@ -193,6 +193,31 @@ async def test_a_find_view_of_only_tidied_objects_costs_no_click(tmp_path):
     assert (await oracle.annotate(ids, servo, ("lego_brick", "domino"))).boxes == 2
 
 
+def test_each_failure_image_is_trained_as_annotated_for_its_tasks_objects_only(tmp_path):
+    """A Servo image has its pick objects boxed and a Place image its bin: the bin beside the mug in
+    the Servo view, and the mug in a Place view without the bin, are not known background."""
+    import numpy as np
+
+    from app.annotators import with_label_scope
+
+    cfg = load_config()
+    store = TfodStore(tmp_path / "store")
+    image = np.zeros((48, 64, 3), np.uint8)
+    (servo,) = store.add_failure([image], "servo", "mug lost", stamp=1.0, robot_pose=np.eye(4))
+    place_boxed, place_empty = store.add_failure([image, image], "place", "no bin", stamp=2.0, robot_pose=np.eye(4))
+    store.add_classes(["mug", "sponge", "bin"])
+    store.annotate(servo, [(4, 4, 20, 20, "mug")])
+    store.annotate(place_boxed, [(30, 4, 60, 40, "bin")])
+    store.mark_negative(place_empty)
+    examples = store.examples().coco
+    coco = with_label_scope(examples, cfg.place)
+    ids = {c["name"]: c["id"] for c in coco["categories"]}
+    neg = {i["id"]: sorted(i["neg_category_ids"]) for i in coco["images"]}
+    assert neg == {servo: [ids["sponge"]], place_boxed: [], place_empty: [ids["bin"]]}
+    plain = {**examples, "images": [{k: v for k, v in i.items() if k != "task"} for i in examples["images"]]}
+    assert all("neg_category_ids" not in i for i in with_label_scope(plain, cfg.place)["images"])
+
+
 class ScriptedOutcomes(AsyncTask):
     """A Find whose runs end as scripted: 'timeout' raises the driver's TimeoutError, 'ok' succeeds."""
 

@@ -36,6 +36,23 @@ def test_true_negative_image_allowed(coco):
     assert es.n_boxes == 0 and len(es.examples) == 1
 
 
+def test_an_image_annotated_for_some_classes_knows_only_those(coco):
+    """LVIS's neg_category_ids: the image is exhaustive for its boxes' classes and the listed ones."""
+    data, root = coco
+    (ex,) = load_examples(data, root).examples
+    assert ex.known is None                          # plain COCO: every class boxed where it is
+    data = copy.deepcopy(data)
+    data["images"][0]["neg_category_ids"] = []
+    (ex,) = load_examples(data, root).examples
+    assert ex.known == {"mug"}                       # the unboxed duck may be in view
+    data["images"][0]["neg_category_ids"] = [1]
+    (ex,) = load_examples(data, root).examples
+    assert ex.known == {"mug", "duck"}
+    data["images"][0]["neg_category_ids"] = [5]
+    with pytest.raises(ExamplesError, match="image id 1: 'neg_category_ids'"):
+        load_examples(data, root)
+
+
 @pytest.mark.parametrize("change, words", [
     ({"bbox": [4, 5, -3, 10]}, "non-positive size"),
     ({"bbox": [4, 5, 0, 10]}, "non-positive size"),

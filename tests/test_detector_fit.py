@@ -111,6 +111,26 @@ def test_negatives_only_fit_predicts_nothing():
     assert det.predict(read_rgb(HELD_OUT)) == []
 
 
+def test_an_image_not_annotated_for_a_class_does_not_teach_it_as_background():
+    """The held-out drill view added to E unboxed: as a plain COCO image it says 'no drill here',
+    and the detector learns to miss that drill; marked as annotated for no class (neg_category_ids
+    empty, as a Place view is for the pick objects it shows) it teaches nothing about the drill."""
+    torch.set_num_threads(1)
+    image = read_rgb(HELD_OUT)
+
+    def drill_score(unboxed_view: dict) -> float:
+        examples = drill_examples()
+        examples["images"].append({"id": 4, "file_name": str(HELD_OUT.relative_to(TFOD)), "width": 640,
+                                   "height": 480, **unboxed_view})
+        det = FewShotDetector()
+        det.fit(examples, TFOD, config=FitConfig.fast(), show_progress=False)
+        return max((d.score for d in det.predict(image, threshold=0.0) if iou(d.box, HELD_OUT_BOX) > 0.5),
+                   default=0.0)
+
+    as_background, as_unknown = drill_score({}), drill_score({"neg_category_ids": []})
+    assert as_unknown > as_background + 0.2, (as_unknown, as_background)
+
+
 def test_predict_refuses_bad_image():
     det = FewShotDetector()
     with pytest.raises(ValueError, match="HxWx3 uint8"):
