@@ -56,7 +56,8 @@ def detector_fit(cfg, **fit_overrides) -> FitFn:
 
     def fit(coco: dict, image_root: Path, checkpoint_dir: Path, progress, cancel) -> Any:
         detector = detector_from(cfg.detector)
-        detector.fit(with_label_scope(coco, cfg.place), image_root, config=fit_config_from(cfg.detector, **fit_overrides),
+        detector.fit(with_label_scope(coco, cfg.place), image_root,
+                     config=fit_config_from(cfg.detector, **fit_overrides),
                      progress=progress, cancel=cancel, show_progress=False)
         return checkpoint_version(detector.save(checkpoint_dir))
 
