@@ -169,12 +169,14 @@ async def test_grasp_measures_its_descent_from_where_the_camera_went_after_depth
 async def test_closing_on_nothing_twice_at_the_box_sends_the_plans_view_to_annotation():
     """Once is a retry without an example (the object may have slipped); the second closing on
     nothing in a row at the same label's box is a detection failure with the view the plan came
-    from, so the person can box what is really there (a neighbour the detector took for it)."""
+    from, so the person can box what is really there (a neighbour the detector took for it). That
+    is asked once per object: in a learned clutter mission a standing cracker box went on closing on
+    nothing after its view had been annotated, and each second closing cost two more clicks."""
     from behaviours.failure import TaskAborted
 
     outcomes, worlds = [], []
     services = None
-    for _ in range(3):
+    for _ in range(5):
         world = EmptyWorld(0.20)
         services = services or MissionServices(cfg=CFG, driver=world, perception=world)
         services.driver = services.perception = world
@@ -186,4 +188,5 @@ async def test_closing_on_nothing_twice_at_the_box_sends_the_plans_view_to_annot
     assert isinstance(outcomes[1], TaskFailure) and outcomes[1].task == "grasp", outcomes[1]
     assert "closed on nothing" in outcomes[1].reason and outcomes[1].labels == ("marker",)
     assert len(outcomes[1].images) == 1
-    assert isinstance(outcomes[2], TaskAborted)                  # the count starts again after the example
+    assert all(isinstance(o, TaskAborted) for o in outcomes[2:])  # asked once: the box was right or put right,
+    #                                                                  so more clicks would not make the grasp hold
