@@ -2,9 +2,11 @@
 
 A bounding box is axis-aligned in the image, so turning the camera changes its width and height;
 the narrowest side over a rotation of pi/2 (height at theta = width at theta + pi/2; theta + pi
-repeats theta) is the best parallel-jaw grasp. The plan is an antipodal grasp at that box's centre:
-the camera rotation that puts the fingers' closing axis across the narrowest side, and the width
-in metres (side in px * depth / f). Wider than the gripper opens (135 mm on the HSR) gives an
+repeats theta) is the best parallel-jaw grasp. The narrowest side comes from the rectangle fitted
+to all views' boxes (fit_footprint), not from the single narrowest box, which with the learned
+detector was often a partial one. The plan is an antipodal grasp at the boxes' centre: the camera
+rotation that puts the fingers' closing axis across the narrowest side, and the width in metres
+(side in px * depth / f). Wider than the gripper opens (135 mm on the HSR) gives an
 explicit NotGraspable instead of an attempt that cannot succeed.
 """
 from __future__ import annotations
@@ -53,6 +55,60 @@ def narrowest_side(views: Sequence[View]) -> tuple[int, Literal["width", "height
     return best
 
 
+@dataclass(frozen=True)
+class Footprint:
+    """A rectangle fitted to boxes seen at several camera rotations: its sides (px) and the
+    camera rotation at which its `short` side lies along image y."""
+
+    angle: float
+    long_px: float
+    short_px: float
+    loss: float                       # mean Huber loss (px^2) of the fitted box sides against the seen ones
+
+
+def fit_footprint(views: Sequence[View], step_rad: float = math.radians(1.0), huber_px: float = 3.0) -> Footprint:
+    """Fit the rectangle whose axis-aligned boxes best explain all views (robust least squares).
+
+    A rectangle with sides L, S whose long side is at image angle a spans a box
+    L|cos a| + S|sin a| wide and L|sin a| + S|cos a| high; a camera turned by theta sees it at
+    a = phi - theta. For each phi on a grid over [0, pi/2) (turning by pi/2 swaps L and S) the
+    sides are a linear fit with Huber's loss (a partial box is an outlier, not a vote); the phi with
+    the smallest loss wins.
+
+    Why: the narrowest single box side is one noisy box, and with the learned detector often a
+    partial one: a learned clutter mission planned 56 mm across an 85 mm block (and 15 mm across a
+    66 mm soup can), at the angle of that one box. A round object fits as a square (sides about
+    0.8 of its diameter); its grasp angle does not matter."""
+    theta = np.array([a for a, _ in views], dtype=float)
+    boxes = np.array([b for _, b in views], dtype=float).reshape(-1, 4)
+    seen = np.concatenate([boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]])
+    best = None
+    for phi in np.arange(0.0, math.pi / 2, step_rad):
+        c, s = np.abs(np.cos(phi - theta)), np.abs(np.sin(phi - theta))
+        design = np.vstack([np.column_stack([c, s]), np.column_stack([s, c])])   # width rows, height rows
+        sides, cost = huber_fit(design, seen, huber_px)
+        if best is None or cost < best[0]:
+            best = (cost, float(phi), float(sides[0]), float(sides[1]))
+    loss, phi, along_x, along_y = best                      # the sides along image x and y at rotation phi
+    if along_x >= along_y:
+        return Footprint(phi, along_x, along_y, loss)
+    return Footprint(phi + math.pi / 2, along_y, along_x, loss)   # turned by pi/2 the short side is along y
+
+
+def huber_fit(design: np.ndarray, seen: np.ndarray, delta: float, iterations: int = 10) -> tuple[np.ndarray, float]:
+    """x >= 0 minimising Huber's loss of design @ x - seen (iteratively reweighted least squares),
+    and that loss's mean."""
+    weights = np.ones(len(seen))
+    for _ in range(iterations):
+        w = np.sqrt(weights)
+        x, *_ = np.linalg.lstsq(design * w[:, None], seen * w, rcond=None)
+        x = np.clip(x, 0.0, None)
+        r = np.abs(design @ x - seen)
+        weights = np.where(r <= delta, 1.0, delta / np.maximum(r, 1e-9))
+    loss = np.where(r <= delta, 0.5 * r ** 2, delta * (r - 0.5 * delta))
+    return x, float(loss.mean())
+
+
 def side_to_metres(length_px: float, depth_m: float, f_px: float) -> float:
     """Pinhole back-projection of an image length at depth: L = l * z / f."""
     return length_px * depth_m / f_px
@@ -94,16 +150,21 @@ def plan_grasp(views: Sequence[View], depth_m: float, fx: float, fy: float | Non
         clean.append((float(angle), tuple(b)))
     if not clean:
         return NotGraspable("no valid detection box in any view")
-    i, side, length_px = narrowest_side(clean)
-    angle, (x1, y1, x2, y2) = clean[i]
+    if len(clean) >= 3:
+        footprint = fit_footprint(clean)
+        angle, side, length_px = footprint.angle, "height", footprint.short_px
+    else:                                   # too few views to fit two sides and an angle
+        i, side, length_px = narrowest_side(clean)
+        angle = clean[i][0]
     width_m = side_to_metres(length_px, depth_m, fx if side == "width" else fy)
     if width_m > max_opening_m:
         return NotGraspable(f"narrowest side is {width_m * 1000:.0f} mm at {depth_m:.2f} m, wider than the "
                             f"gripper's {max_opening_m * 1000:.0f} mm opening", width_m)
     near = clean[-1][0] if current_angle is None else float(current_angle)
+    centres = np.array([((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0) for _, b in clean])
     return GraspPlan(gripper_angle=gripper_angle_for(angle, side, closing_axis, near), view_angle=angle,
                      side=side, width_px=length_px, width_m=width_m,
-                     centre_px=((x1 + x2) / 2.0, (y1 + y2) / 2.0), depth_m=depth_m)
+                     centre_px=tuple(float(v) for v in np.median(centres, axis=0)), depth_m=depth_m)
 
 
 def fingertip_pass_m(base_m: float, depth_m: float, box_px: float, error_px: float) -> float:
