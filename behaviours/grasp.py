@@ -163,8 +163,9 @@ class Grasp(AsyncTask):
             missing = 0
             box = nearest_detection(dets, s_grip).box
             views.append((angle, tuple(float(v) for v in box)))
-        plan = plan_grasp(views, depth_m=d, fx=cam.fx, fy=cam.fy,
-                                      max_opening_m=cfg.robot.gripper.max_opening_m)
+        log.debug("%s: %s: views (angle, box) %s", self.name, label,
+                  [(round(a, 2), [round(v) for v in b]) for a, b in views])
+        plan = plan_grasp(views, depth_m=d, fx=cam.fx, fy=cam.fy, max_opening_m=cfg.robot.gripper.max_opening_m)
         if isinstance(plan, NotGraspable):
             raise TaskAborted("grasp", f"not graspable: {plan.reason}")
         # 4. align the open gripper with the narrowest side, lower to the depth, close with force, lift
