@@ -153,10 +153,6 @@ grasp:
                             # (the boxes are not both the object's) instead of servoing sideways into it.
                             # 6 px: on 31 grasps of nine missions only the swept-off marker's growth said so (0.064 m);
                             # every other one allowed at least 0.126 m (models/grasp.py farthest_distance_from_growth)
-  empty_closings_to_annotate: 2  # closing on nothing at an object's box this many times in a row is a detection failure
-                            # (F, ours): the plan's view is saved. In a learned clutter mission three closings on nothing
-                            # skipped the apple without a single example; its boxes were not the apple's (29 x 64 px under
-                            # the gripper for a 74 mm sphere). Once is a retry without one: the object may have slipped
 
 tfod:
   store_dir: runs/tfod

@@ -209,7 +209,6 @@ class Grasp(_Section):
     contact_backoff_m: float = Field(0.005, ge=0)      # ... then the gripper backs off this far before closing,
     contact_clear_m: float = Field(0.02, gt=0)         # ... lifting this far clear of the contact first
     descent_error_px: float = Field(6.0, ge=0)         # box size error the descent check allows (farthest_distance_from_growth)
-    empty_closings_to_annotate: int = Field(2, ge=1)   # closings on nothing in a row at one label's box that are F
 
 
 class Place(_Section):

@@ -8,10 +8,8 @@ with force (backing off a few mm first when the lowering stopped short on contac
 grasp succeeded if the fingers stay apart. Failure F: the detection disappears -> the last image is
 saved; or (ours, not the paper's) the box grew so much over the descent that the object must be
 nearer than the fingertips -> the camera goes back up and Depth's last image and this one are
-saved. A grasp that closes on nothing is no detection failure the first time (TaskAborted: retry
-from Find, no example): the object may have slipped. Closing on nothing at an object's box
-grasp.empty_closings_to_annotate times in a row is one (ours), once per object: the view the plan
-came from is saved.
+saved. A grasp that closes on nothing is no detection failure (TaskAborted: retry from Find, no
+example).
 
 Where the gripper is relative to the camera comes from the robot description (drivers/kinematics).
 """
@@ -193,23 +191,9 @@ class Grasp(AsyncTask):
         await self.emit("closed", label)
         await driver.move_camera_by(np.array([0, 0, -cfg.grasp.lift_m, 0, 0, 0]))
         opening = gripper_opening(driver)
-        empty = self.services.extra.setdefault("empty_closings", {})     # label -> closings on nothing in a row
-        asked = self.services.extra.setdefault("empty_closings_asked", set())   # labels whose view was annotated
         if not result.held or opening < cfg.grasp.held_min_opening_m:
             await driver.open_gripper()
-            reason = f"fingers closed on nothing (opening {opening * 1000:.0f} mm)"
-            empty[label] = empty.get(label, 0) + 1
-            if empty[label] < cfg.grasp.empty_closings_to_annotate or label in asked:
-                # the object may have slipped: try again. Once its view has been annotated, the box was
-                # right or has been put right, and more clicks would not make the grasp hold
-                raise TaskAborted("grasp", reason)
-            # again where the box said the object is: the box may not be the object's (a neighbour
-            # never annotated, boxed as it), so the view the plan came from goes to the person, once
-            empty[label] = 0
-            asked.add(label)
-            raise TaskFailure("grasp", f"{reason} at {label}'s box, {cfg.grasp.empty_closings_to_annotate} "
-                              "times in a row", [failure_image(frame)], labels=(label,))
-        empty.pop(label, None)
+            raise TaskAborted("grasp", f"fingers closed on nothing (opening {opening * 1000:.0f} mm)")
         self.bb.set(keys.HOLDING, label)
         self.mission_log.mark(label, "grasped")
         await self.emit("grasped", label)

@@ -88,32 +88,12 @@ class PinholeWorld:
         return [Detection(box=self.box(), label="marker", score=0.95)]
 
 
-class EmptyWorld(PinholeWorld):
-    """The box says the object is under the gripper, but the fingers close on nothing there (the box
-    was a neighbour's, or the object slipped): the grasp goes all the way through its closing."""
-
-    def __init__(self, z_m: float):
-        super().__init__(z_m)
-        self.closings = 0
-
-    async def move_camera_by(self, delta, speed=0.05, timeout=20.0):
-        delta = np.asarray(delta, dtype=float)
-        self.moves.append(delta)
-        self.z -= delta[2]
-        return delta
-
-    async def grasp(self, force_n):
-        self.closings += 1
-        return SimpleNamespace(held=False)
-
-
-async def grasp_with_depth_estimate(true_m: float, estimated_m: float, moved_on_m: float = 0.0,
-                                    world: PinholeWorld | None = None,
-                                    services: MissionServices | None = None) -> tuple[PinholeWorld, Exception, Frame]:
+async def grasp_with_depth_estimate(true_m: float, estimated_m: float,
+                                    moved_on_m: float = 0.0) -> tuple[PinholeWorld, Exception, Frame]:
     """Run Grasp from the end of a Depth that said `estimated_m` where the object is `true_m` away
     in its last frame, after which the camera moved on `moved_on_m` toward it."""
     init_blackboard(lplus=np.vstack([np.diag([-0.7 / CAM.fx, -0.7 / CAM.fy]), np.zeros((4, 2))]))
-    world = world or PinholeWorld(true_m)
+    world = PinholeWorld(true_m)
     depth_frame = world.frame()
     world.z -= moved_on_m
     bb = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
@@ -124,7 +104,7 @@ async def grasp_with_depth_estimate(true_m: float, estimated_m: float, moved_on_
     bb.set(keys.DEPTH, DepthResult(depth_m=estimated_m, camera_pose=depth_frame.camera_pose, n_estimates=20,
                                    box=depth_frame_box, frame=depth_frame))
     leaf = Grasp("Grasp")
-    leaf.setup(services=services or MissionServices(cfg=CFG, driver=world, perception=world))
+    leaf.setup(services=MissionServices(cfg=CFG, driver=world, perception=world))
     with pytest.raises(Exception) as raised:
         await leaf.run()
     return world, raised.value, depth_frame
@@ -164,29 +144,3 @@ async def test_grasp_measures_its_descent_from_where_the_camera_went_after_depth
     world, outcome, _ = await grasp_with_depth_estimate(true_m=0.20, estimated_m=0.20, moved_on_m=0.024)
     assert isinstance(outcome, Rotated), outcome                 # the descent check passed
     assert world.z == pytest.approx(CFG.grasp.above_m)           # 0.16 m above the top, not 0.136
-
-
-async def test_closing_on_nothing_twice_at_the_box_sends_the_plans_view_to_annotation():
-    """Once is a retry without an example (the object may have slipped); the second closing on
-    nothing in a row at the same label's box is a detection failure with the view the plan came
-    from, so the person can box what is really there (a neighbour the detector took for it). That
-    is asked once per object: in a learned clutter mission a standing cracker box went on closing on
-    nothing after its view had been annotated, and each second closing cost two more clicks."""
-    from behaviours.failure import TaskAborted
-
-    outcomes, worlds = [], []
-    services = None
-    for _ in range(5):
-        world = EmptyWorld(0.20)
-        services = services or MissionServices(cfg=CFG, driver=world, perception=world)
-        services.driver = services.perception = world
-        _, outcome, _ = await grasp_with_depth_estimate(0.20, 0.20, world=world, services=services)
-        outcomes.append(outcome)
-        worlds.append(world)
-    assert all(w.closings == 1 for w in worlds)                  # each pass closed the fingers once
-    assert isinstance(outcomes[0], TaskAborted), outcomes[0]
-    assert isinstance(outcomes[1], TaskFailure) and outcomes[1].task == "grasp", outcomes[1]
-    assert "closed on nothing" in outcomes[1].reason and outcomes[1].labels == ("marker",)
-    assert len(outcomes[1].images) == 1
-    assert all(isinstance(o, TaskAborted) for o in outcomes[2:])  # asked once: the box was right or put right,
-    #                                                                  so more clicks would not make the grasp hold
