@@ -75,9 +75,8 @@ def fit_footprint(views: Sequence[View], step_rad: float = math.radians(1.0), hu
     sides are a linear fit with Huber's loss (a partial box is an outlier, not a vote); the phi with
     the smallest loss wins.
 
-    Why: the narrowest single box side is one noisy box, and with the learned detector often a
-    partial one: a learned clutter mission planned 56 mm across an 85 mm block (and 15 mm across a
-    66 mm soup can), at the angle of that one box. A round object fits as a square (sides about
+    Why: the narrowest single box side is one noisy box: learned clutter missions planned 56 mm
+    across an 85 mm block and 15-22 mm across a 66 mm soup can, at the angle of that one box. A round object fits as a square (sides about
     0.8 of its diameter); its grasp angle does not matter."""
     theta = np.array([a for a, _ in views], dtype=float)
     boxes = np.array([b for _, b in views], dtype=float).reshape(-1, 4)
