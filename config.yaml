@@ -73,6 +73,10 @@ detector:
                             # its label down to this score near its last box (servo.track_gate_px). Replayed on 4
                             # missions' 28 lost targets (`clickbot bench lost-targets`): 0.5 keeps 8, 0.35 keeps 17,
                             # with false boxes in 2 of their gates (1 at 0.5); 0.9 = the paper's rule
+  label_scope: false        # true: a failure image teaches only its task's classes (a Servo view's unboxed bin is not
+                            # "no bin"). Measured in session 9: the bin learned from 1 example instead of 2 (vosvs seed 2,
+                            # 8 clicks for 13), but the pick views no longer teach that support blocks are no bin, and a
+                            # placement Find took one for the bin (0.91): a silent misplacement. Off until Place checks it
   checkpoint_dir: runs/checkpoints
   iterations: 600           # box-classifier steps per update on cached RoI features (paper: 1,000 full-model GPU iterations)
   seed: 0

@@ -64,6 +64,11 @@ def with_label_scope(coco: dict, place_cfg) -> dict:
     return {**coco, "images": images}
 
 
+def training_examples(coco: dict, cfg) -> dict:
+    """E as the detector is fitted on it: with each image's label scope when detector.label_scope is on."""
+    return with_label_scope(coco, cfg.place) if cfg.detector.label_scope else coco
+
+
 class OracleAnnotator(Annotator):
     """Annotates from simulator ground truth; books cfg.tfod.seconds_per_box per box."""
 

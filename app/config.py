@@ -142,6 +142,7 @@ class Detector(_Section):
     input_long: int = Field(640, ge=64)      # long image side fed to the network (640 = the hand camera's full size)
     zoom: float = Field(2.0, ge=1)           # a tracked target smaller than zoom_below_px that the full frame missed is
     zoom_below_px: float = Field(40.0, ge=0)  # ... looked for on a 1/zoom crop around its last box (models/zoom.py); 1 = off
+    label_scope: bool = False                # fit each failure image on its task's objects only (annotators.with_label_scope)
 
     @model_validator(mode="after")
     def _track_below_confidence(self) -> "Detector":

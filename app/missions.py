@@ -62,11 +62,11 @@ class MissionDetector:
         return list(self._det.classes)
 
     def fit(self, coco: dict, image_root: Path, checkpoint_dir: Path, progress, cancel) -> int:
-        from app.annotators import with_label_scope
+        from app.annotators import training_examples
         from models.checkpoint import checkpoint_version
         from models.detector import FitConfig, detector_from, fit_config_from
 
-        coco = with_label_scope(coco, self.cfg.place)
+        coco = training_examples(coco, self.cfg)
         det = detector_from(self.cfg.detector)
         if self.cfg.mission.fit_recipe == "fast":
             recipe = FitConfig.fast(seed=self.cfg.detector.seed, **self.fit_overrides)

@@ -51,12 +51,12 @@ def detector_fit(cfg, **fit_overrides) -> FitFn:
 
     fit_overrides go to models.detector.FitConfig (e.g. samples=48, iterations=120 for CI sizes).
     """
-    from app.annotators import with_label_scope
+    from app.annotators import training_examples
     from models.detector import detector_from, fit_config_from  # lazily: torch
 
     def fit(coco: dict, image_root: Path, checkpoint_dir: Path, progress, cancel) -> Any:
         detector = detector_from(cfg.detector)
-        detector.fit(with_label_scope(coco, cfg.place), image_root,
+        detector.fit(training_examples(coco, cfg), image_root,
                      config=fit_config_from(cfg.detector, **fit_overrides),
                      progress=progress, cancel=cancel, show_progress=False)
         return checkpoint_version(detector.save(checkpoint_dir))

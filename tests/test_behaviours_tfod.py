@@ -198,7 +198,7 @@ def test_each_failure_image_is_trained_as_annotated_for_its_tasks_objects_only(t
     the Servo view, and the mug in a Place view without the bin, are not known background."""
     import numpy as np
 
-    from app.annotators import with_label_scope
+    from app.annotators import training_examples, with_label_scope
 
     cfg = load_config()
     store = TfodStore(tmp_path / "store")
@@ -216,6 +216,10 @@ def test_each_failure_image_is_trained_as_annotated_for_its_tasks_objects_only(t
     assert neg == {servo: [ids["sponge"]], place_boxed: [], place_empty: [ids["bin"]]}
     plain = {**examples, "images": [{k: v for k, v in i.items() if k != "task"} for i in examples["images"]]}
     assert all("neg_category_ids" not in i for i in with_label_scope(plain, cfg.place)["images"])
+    # the mission fits on it only with detector.label_scope on (off by default: see config.yaml)
+    assert training_examples(examples, cfg) is examples
+    scoped_cfg = load_config(None, ["detector.label_scope=true"])
+    assert training_examples(examples, scoped_cfg) == coco
 
 
 class ScriptedOutcomes(AsyncTask):

@@ -99,7 +99,7 @@ def parse_fit_overrides(items: list[str]) -> dict:
 
 
 def run(cfg, train: Path, evals: list[Path], upto: int | None = None, fit_overrides: dict | None = None) -> dict:
-    from app.annotators import with_label_scope
+    from app.annotators import training_examples
     from app.tfod_store import TfodStore
     from models.detector import detector_from, fit_config_from
 
@@ -107,7 +107,7 @@ def run(cfg, train: Path, evals: list[Path], upto: int | None = None, fit_overri
         if not (path / "store.json").is_file():
             raise BenchError(f"{path}: not a TFOD store (no store.json)")
     train_store = TfodStore(train)
-    coco = with_label_scope(training_set(train_store, upto), cfg.place)
+    coco = training_examples(training_set(train_store, upto), cfg)
     detector = detector_from(cfg.detector)
     fit_config = fit_config_from(cfg.detector, **(fit_overrides or {}))
     cpu = time.process_time()
