@@ -3,8 +3,8 @@
 A bounding box is axis-aligned in the image, so turning the camera changes its width and height;
 the narrowest side over a rotation of pi/2 (height at theta = width at theta + pi/2; theta + pi
 repeats theta) is the best parallel-jaw grasp. The narrowest side comes from the rectangle fitted
-to all views' boxes (fit_footprint), not from the single narrowest box, which with the learned
-detector was often a partial one. The plan is an antipodal grasp at the boxes' centre: the camera
+to all views' boxes (fit_footprint), not from the single narrowest box, which is one noisy box.
+The plan is an antipodal grasp at the boxes' centre: the camera
 rotation that puts the fingers' closing axis across the narrowest side, and the width in metres
 (side in px * depth / f). Wider than the gripper opens (135 mm on the HSR) gives an
 explicit NotGraspable instead of an attempt that cannot succeed.
@@ -25,7 +25,7 @@ class GraspPlan:
     """An antipodal grasp: turn the camera to `gripper_angle` and close across `width_m`."""
 
     gripper_angle: float              # camera rotation (rad, same reference as the views' angles)
-    view_angle: float                 # the view with the narrowest side
+    view_angle: float                 # camera rotation at which `side` is the narrowest (fitted, or the narrowest view)
     side: Literal["width", "height"]  # which box side was the narrowest in that view
     width_px: float
     width_m: float
@@ -76,8 +76,9 @@ def fit_footprint(views: Sequence[View], step_rad: float = math.radians(1.0), hu
     the smallest loss wins.
 
     Why: the narrowest single box side is one noisy box: learned clutter missions planned 56 mm
-    across an 85 mm block and 15-22 mm across a 66 mm soup can, at the angle of that one box. A round object fits as a square (sides about
-    0.8 of its diameter); its grasp angle does not matter."""
+    across an 85 mm block and 15-22 mm across a 66 mm soup can, at the angle of that one box.
+    A round object fits as a square (sides about 0.8 of its diameter); its grasp angle does not
+    matter."""
     theta = np.array([a for a, _ in views], dtype=float)
     boxes = np.array([b for _, b in views], dtype=float).reshape(-1, 4)
     seen = np.concatenate([boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]])
