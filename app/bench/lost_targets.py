@@ -43,18 +43,18 @@ def lost_target_scores(cfg, detector, frame, target, boxes) -> dict:
     zoomed = []
     if cfg.detector.zoom > 1 and box_size_px(gt) < cfg.detector.zoom_below_px:
         zoomed = detect_zoomed(detector.predict, frame, centre, cfg.detector.zoom, 0.0)
-    def gated(dets):
-        return [d for d in dets if d.label == target.label and float(np.abs(box_centre(d.box) - centre).max()) <= gate]
+    def gated(dets):  # the target's label within the gate: (on the annotated box, elsewhere)
+        dets = [d for d in dets if d.label == target.label and float(np.abs(box_centre(d.box) - centre).max()) <= gate]
+        on = [d for d in dets if iou(d.box, gt) >= NO_OBJECT_IOU]
+        return on, [d for d in dets if iou(d.box, gt) < NO_OBJECT_IOU]
 
-    in_gate = gated(full + zoomed)
-    on_target = [d for d in in_gate if iou(d.box, gt) >= NO_OBJECT_IOU]
-    on_target_full = [d for d in gated(full) if iou(d.box, gt) >= NO_OBJECT_IOU]
+    (on_full, off_full), (on_zoomed, off_zoomed) = gated(full), gated(zoomed)
     false_boxes = [d.score for d in full
                    if all(iou(d.box, (b.x1, b.y1, b.x2, b.y2)) < NO_OBJECT_IOU for b in boxes if b.label == d.label)]
     return {"size_px": round(box_size_px(gt), 1),
-            "best_full": round(max((d.score for d in on_target_full), default=0.0), 3),
-            "best": round(max((d.score for d in on_target), default=0.0), 3),
-            "best_false_in_gate": round(max((d.score for d in in_gate if d not in on_target), default=0.0), 3),
+            "best_full": round(max((d.score for d in on_full), default=0.0), 3),
+            "best": round(max((d.score for d in on_full + on_zoomed), default=0.0), 3),
+            "best_false_in_gate": round(max((d.score for d in off_full + off_zoomed), default=0.0), 3),
             "false_scores": [round(s, 3) for s in sorted(false_boxes, reverse=True) if s >= min(THRESHOLDS)]}
 
 
