@@ -36,8 +36,8 @@ def test_narrowest_side_of_rotated_rectangle():
 
 def test_one_partial_box_does_not_decide_the_grasp():
     """The learned detector's boxes jitter by a few px and now and then cover part of the object;
-    the single narrowest side was such a box (56 mm planned across an 85 mm block). The rectangle
-    fitted to all views keeps the width and the angle of the object."""
+    the single narrowest side is then that box (56 mm was planned across an 85 mm block). The
+    rectangle fitted to all views keeps the width and the angle of the object."""
     rng = np.random.default_rng(0)
     for length, width, yaw in ((0.12, 0.04, math.radians(30)), (0.085, 0.085, math.radians(20))):
         views = [(a, np.asarray(b) + rng.normal(0, 3, 4)) for a, b in views_of_rectangle(length, width, yaw, n=7)]
@@ -46,9 +46,8 @@ def test_one_partial_box_does_not_decide_the_grasp():
         plan = plan_grasp(views, DEPTH, F, F)
         assert plan.width_m == pytest.approx(width, abs=0.006), (length, width)
         # across the short side: the fingers close along image x at gripper_angle (x-closing)
-        short_axis = yaw + math.pi / 2 if length > width else None
-        if short_axis is not None:
-            assert abs(math.remainder(plan.gripper_angle - short_axis, math.pi)) < math.radians(6)
+        if length > width:
+            assert abs(math.remainder(plan.gripper_angle - (yaw + math.pi / 2), math.pi)) < math.radians(6)
         else:                                                        # a square: across a pair of faces
             assert abs(math.remainder(plan.gripper_angle - yaw, math.pi / 2)) < math.radians(6)
 
