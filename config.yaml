@@ -134,6 +134,9 @@ depth:
   unsettled_stop_m: 0.13    # ... but settled or not, done once the estimate is within this (fingertips are 0.10 m ahead)
   grasp_estimate: final     # depth for grasping: median (paper: median of the latest estimate per 5 cm) |
                             # final (the last estimate = Box_LS on the whole approach; measured closer, README)
+  method: box_ls            # box_ls (ODMD's, box sizes only) | fits (median of three pinhole fits that also use the box
+                            # centres and mute a box that does not fit) | hybrid (fits + the ODMD-trained network);
+                            # models/depth_methods.py; compare them on missions' Depths: clickbot bench depth-replay
 
 grasp:
   above_m: 0.16             # camera this far above the estimated depth before grasp planning

@@ -27,6 +27,7 @@ HANDLERS = {
     "bench lost-targets": "app.bench.lost_targets:main",
     "bench vs-learning": "app.bench.vs_learning:main",
     "bench odmd": "app.bench.odmd:main",
+    "bench depth-replay": "app.bench.depth_replay:main",
 }
 
 
@@ -128,6 +129,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--weights", default=None, help="depth network safetensors (default: models/weights/)")
     p.add_argument("--json", default=None)
     p.set_defaults(handler="bench odmd")
+
+    p = bench.add_parser("depth-replay", help="every depth method on the Depths of simulated missions' reports")
+    p.add_argument("reports", nargs="+", help="mission report JSON files (clickbot run tidy-up --report)")
+    p.add_argument("--json", default=None)
+    p.set_defaults(handler="bench depth-replay")
     return parser
 
 

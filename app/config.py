@@ -194,6 +194,7 @@ class Depth(_Section):
                                                        # aggregate_every_m of approach (0 = off; ActiveDepthEstimator.settled)
     unsettled_stop_m: float = Field(0.13, ge=0)        # ... or, settled or not, once it is within this
     grasp_estimate: Literal["median", "final"] = "final"   # median of the 5 cm estimates (paper) | Box_LS on all
+    method: Literal["box_ls", "fits", "hybrid"] = "box_ls"   # the estimator (models/depth_methods.py)
 
 
 class Grasp(_Section):
@@ -271,6 +272,16 @@ class Config(_Section):
     annotation: Annotation = Annotation()
     place: Place = Place()
     mission: Mission = Mission()
+
+    @model_validator(mode="after")
+    def _depth_method_fits_camera(self) -> "Config":
+        if self.depth.method != "box_ls":
+            from models.depth_methods import check_camera
+            try:
+                check_camera(self.robot.hand_camera)
+            except ValueError as exc:
+                raise ValueError(f"depth.method: {exc}") from None
+        return self
 
 
 def _apply_override(data: dict, dotted: str, raw: str, source: str) -> None:

@@ -151,6 +151,7 @@ def build_report(mission_log, store, scorer=None, scene_objects=None, wall_secon
                        "training_seconds": round(mission_log.training_seconds / n_obj, 2),
                        "wall_seconds": round(wall_seconds / n_obj, 2)},
         "updates": [vars(u) for u in mission_log.updates],
+        "depth_runs": mission_log.depth_runs,
         "store": str(store.root),
     }
     if runner is not None:

@@ -19,7 +19,7 @@ from behaviours.async_task import AsyncTask
 from behaviours.failure import TaskAborted
 from behaviours.servo import servo_to
 from drivers.interface import Frame
-from models.depth import ActiveDepthEstimator, CannotEstimate
+from models.depth import ActiveDepthEstimator, CannotEstimate, DepthEstimate
 from models.servo import box_size_px
 
 log = logging.getLogger(__name__)
@@ -102,5 +102,9 @@ class Depth(AsyncTask):
                                             frame=end.frame))
         log.info("%s: %s at %.3f m (%s, %d observations)", self.name, target.label, result.depth_m, result.method,
                  result.n_observations)
+        at_last_box = estimator.grasp_depth()     # at the last detection's pose, the frame of the movement
+        if isinstance(at_last_box, DepthEstimate):
+            self.mission_log.record_depth(target.label, estimator.observations()[0], estimator.movement(),
+                                          estimator.last_pose, at_last_box.depth_m, at_last_box.method)
         self.mission_log.mark(target.label, "depth")
         await self.emit("depth", target.label)

@@ -40,6 +40,7 @@ class MissionLog:
     training_seconds: float = 0.0
     updates: list = field(default_factory=list)      # LearningOutcome per TFOD update
     events: list = field(default_factory=list)       # (wall time, event, label) for scorers and the monitor
+    depth_runs: list = field(default_factory=list)   # each Depth's observations (`record_depth`)
     current: str | None = None                       # label being manipulated
 
     def obj(self, label: str) -> ObjectRecord:
@@ -52,6 +53,15 @@ class MissionLog:
             raise ValueError(f"unknown stage {stage!r}")
         setattr(self.obj(label), stage, True)
         self.events.append((time.monotonic(), stage, label))
+
+    def record_depth(self, label: str, boxes, movement, camera_pose, depth_m: float, method: str) -> None:
+        """One finished Depth: its boxes [xc, yc, w, h] (px), the camera movement in the last pose's
+        optical frame, that pose (odom) and the estimate. Why: `clickbot bench depth-replay` re-runs
+        every depth method on what the robot saw and scores it against the simulator afterwards."""
+        self.depth_runs.append({"label": label, "boxes": [[round(float(v), 2) for v in b] for b in boxes],
+                                "movement": [[round(float(v), 5) for v in m] for m in movement],
+                                "camera_pose": [[round(float(v), 6) for v in r] for r in camera_pose],
+                                "depth_m": round(float(depth_m), 4), "method": method})
 
     def add_robot_time(self, seconds: float) -> None:
         self.robot_seconds += seconds

@@ -40,7 +40,8 @@ class CannotEstimate:
 
 
 DepthResult = DepthEstimate | CannotEstimate
-# An estimator maps (boxes (n,4), dz (n,)) to a result.
+# An estimator of the Depth task maps (boxes (n,4), movement (n,3)) to a result; movement[i] is camera
+# i's origin in the last camera's optical frame (ODMD's camera_movement), so movement[:, 2] is dz.
 DepthMethod = Callable[[np.ndarray, np.ndarray], DepthResult]
 
 _MIN_DZ_SPAN_M = 1e-6
@@ -121,6 +122,11 @@ def box_ls(boxes: np.ndarray, dz: np.ndarray) -> DepthResult:
     return DepthEstimate(z, "box_ls", int(valid_box_mask(boxes).sum()))
 
 
+def box_ls_on_movement(boxes: np.ndarray, movement: np.ndarray) -> DepthResult:
+    """Box_LS as a DepthMethod: it uses only the motion along the optical axis."""
+    return box_ls(boxes, np.asarray(movement, dtype=float).reshape(-1, 3)[:, 2])
+
+
 def floor_depth(camera_pose: np.ndarray, clearance_m: float = 0.0) -> float | None:
     """How far along the camera's optical axis the plane clearance_m above the floor (odom z = 0)
     lies: nothing the camera sees, and nothing it reaches for, is below it. None when the camera
@@ -131,10 +137,15 @@ def floor_depth(camera_pose: np.ndarray, clearance_m: float = 0.0) -> float | No
     return (float(camera_pose[2, 3]) - clearance_m) / down
 
 
+def relative_movement(camera_poses: Sequence[np.ndarray]) -> np.ndarray:
+    """(n,3) from 4x4 camera->odom poses: camera i's origin in the last camera's optical frame."""
+    last_inv = np.linalg.inv(np.asarray(camera_poses[-1], dtype=float))
+    return np.array([(last_inv @ np.asarray(t, dtype=float))[:3, 3] for t in camera_poses]).reshape(-1, 3)
+
+
 def relative_dz(camera_poses: Sequence[np.ndarray]) -> np.ndarray:
     """dz_i from 4x4 camera->odom poses: z of camera i's origin in the last camera's optical frame."""
-    last_inv = np.linalg.inv(np.asarray(camera_poses[-1], dtype=float))
-    return np.array([(last_inv @ np.asarray(t, dtype=float))[2, 3] for t in camera_poses])
+    return relative_movement(camera_poses)[:, 2]
 
 
 AGGREGATES = ("median", "final")
@@ -151,7 +162,7 @@ class ActiveDepthEstimator:
     """
 
     def __init__(self, stop_m: float = 0.2, aggregate_every_m: float = 0.05,
-                 method: DepthMethod = box_ls, aggregate: str = "median") -> None:
+                 method: DepthMethod = box_ls_on_movement, aggregate: str = "median") -> None:
         if stop_m <= 0 or aggregate_every_m <= 0:
             raise ValueError("stop_m and aggregate_every_m must be positive")
         if aggregate not in AGGREGATES:
@@ -167,7 +178,11 @@ class ActiveDepthEstimator:
         self.latest: DepthResult = CannotEstimate("no observation yet")
 
     @classmethod
-    def from_config(cls, cfg, method: DepthMethod = box_ls) -> "ActiveDepthEstimator":
+    def from_config(cls, cfg, method: DepthMethod | None = None) -> "ActiveDepthEstimator":
+        """The estimator config.depth describes (its method by depth.method unless `method` is given)."""
+        if method is None:
+            from models.depth_methods import depth_method
+            method = depth_method(cfg.depth.method, cfg.robot.hand_camera)
         return cls(cfg.depth.stop_m, cfg.depth.aggregate_every_m, method, cfg.depth.grasp_estimate)
 
     def add(self, box: Sequence[float] | None, camera_pose: np.ndarray) -> DepthResult:
@@ -180,7 +195,7 @@ class ActiveDepthEstimator:
             self._travel_m += float(np.linalg.norm(pose[:3, 3] - self._poses[-1][:3, 3]))
         self._boxes.append(row)
         self._poses.append(pose)
-        result = self.method(np.array(self._boxes), relative_dz(self._poses))
+        result = self.method(np.array(self._boxes), relative_movement(self._poses))
         self.latest = result
         if isinstance(result, DepthEstimate):
             axis = pose[:3, 2]
@@ -240,6 +255,15 @@ class ActiveDepthEstimator:
     def observations(self) -> tuple[np.ndarray, np.ndarray]:
         """(boxes (n,4), dz (n,)) added so far, dz relative to the last pose (for logs and diagnosis)."""
         return np.array(self._boxes).reshape(-1, 4), relative_dz(self._poses) if self._poses else np.zeros(0)
+
+    @property
+    def last_pose(self) -> np.ndarray | None:
+        """The camera pose of the last observation (the frame of `movement` and of the estimates)."""
+        return self._poses[-1] if self._poses else None
+
+    def movement(self) -> np.ndarray:
+        """(n,3) camera positions in the last pose's optical frame (what the method saw last)."""
+        return relative_movement(self._poses) if self._poses else np.zeros((0, 3))
 
     def aggregated_points(self) -> np.ndarray:
         """(k,3) object points, the latest estimate of each travel bin."""

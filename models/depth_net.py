@@ -48,6 +48,7 @@ from models.depth import (
     box_ls_solve,
     check_observations,
     fill_missing_boxes,
+    valid_box_mask,
 )
 from models.depth_fit import CX, CY, fit_boxes, fit_motion
 from models.depth_synth import N_OBS, generate_mixture
@@ -195,6 +196,41 @@ class LearnedDepth:
             return problem
         b, m = resample_to_n(fill_missing_boxes(boxes), movement)
         return DepthEstimate(float(self.predict(b[None], m[None])[0]), self.name, len(boxes))
+
+
+def pinhole_fits_depth(boxes: np.ndarray, movement: np.ndarray) -> np.ndarray:
+    """Depths (N,) for (N,n,4) filled boxes and (N,n,3) movements: the median of three whole-sequence
+    pinhole fits (motion-space GLS, robust box-space, robust box-space on sizes and horizontal centres;
+    models/depth_fit.py), the network's reference depth z_ref. No learned part."""
+    return _geometry(boxes.astype(float), movement.astype(float))["z_ref"]
+
+
+class PinholeFitsDepth:
+    """The median of three pinhole fits (`pinhole_fits_depth`) as a depth method: classical, so
+    nothing of it depends on a training distribution. A longer sequence is thinned evenly to
+    `max_observations` (always keeping the last): the robust fit's leave-one-out start costs n^2
+    rows, 34 ms at 80 observations, and the Depth task re-estimates on every frame."""
+
+    name = "pinhole_fits"
+
+    def __init__(self, max_observations: int = 30) -> None:
+        self.max_observations = max_observations
+
+    def predict(self, boxes: np.ndarray, movement: np.ndarray) -> np.ndarray:
+        return pinhole_fits_depth(boxes, movement)
+
+    def __call__(self, boxes, movement) -> DepthResult:
+        boxes, movement = as_box_array(boxes), np.asarray(movement, dtype=float)
+        if movement.ndim != 2 or movement.shape[1] != 3:
+            return CannotEstimate(f"the fits need 3-D camera movement (n, 3), got {movement.shape}")
+        problem = check_observations(boxes, movement[:, 2])
+        if problem:
+            return problem
+        b, m = fill_missing_boxes(boxes), movement
+        if len(b) > self.max_observations:
+            b, m = resample_to_n(b, m, self.max_observations)
+        z = float(self.predict(b[None], m[None])[0])
+        return DepthEstimate(z, self.name, int(valid_box_mask(boxes).sum()))
 
 
 class HybridDepth:

@@ -66,6 +66,7 @@ class MissionScorer:
                         rec["servoed"] = True
         elif stage == "depth":
             rec["depth_true_m"] = self._camera_to_top(label)
+            rec.setdefault("depth_tops", []).append(self._top(label))   # `clickbot bench depth-replay` truth
         elif stage == "closed":
             ids, supports, _ = self._ids(label)
             c = self.sim.contacts()
@@ -95,17 +96,23 @@ class MissionScorer:
                         b = _nearest(bins, o.position)
                         rec["rest_from_bin_m"] = [round(o.position[i] - b.position[i], 3) for i in range(3)]
 
+    def _top(self, label: str) -> list[float] | None:
+        """The centre of the object's top (its bounding box's top face) in the world frame."""
+        obj = _task_object(self.sim.object_poses(), label)
+        if obj is None:
+            return None
+        lo, hi = np.asarray(obj.aabb[0]), np.asarray(obj.aabb[1])
+        return [round(float(v), 4) for v in ((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, hi[2])]
+
     def _camera_to_top(self, label: str) -> float | None:
         """Distance from the hand camera to the object's top along the optical axis (what Depth estimates)."""
         from drivers import kinematics
         poses = self.sim.object_poses()
-        obj = _task_object(poses, label)
-        if obj is None:
+        top = self._top(label)
+        if top is None:
             return None
         cam = kinematics.link_pose("hand_camera_frame", poses.joints, kinematics.base_pose_matrix(*poses.base))
-        lo, hi = np.asarray(obj.aabb[0]), np.asarray(obj.aabb[1])
-        top = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, hi[2]])
-        return round(float((top - cam[:3, 3]) @ cam[:3, 2]), 4)
+        return round(float((np.asarray(top) - cam[:3, 3]) @ cam[:3, 2]), 4)
 
     def _tips_from_bin(self) -> list[float] | None:
         """Where the fingertips were when the gripper opened, from the nearest bin's centre (x, y, z)."""
