@@ -161,6 +161,13 @@ grasp:
                             # 6 px: on 31 grasps of nine missions only the swept-off marker's growth said so (0.064 m);
                             # every other one allowed at least 0.126 m (models/grasp.py farthest_distance_from_growth)
 
+  locate_top: true          # move the gripper over the object's top as the rotation views triangulate it (the camera
+                            # turns about the gripper axis 6 cm beside it: views up to 8.5 cm apart) and lower to its depth;
+                            # learned-box Depths were 1-5 cm short and the closings 1.4-4.3 cm beside the object
+  locate_min_baseline_m: 0.03   # ... only from views this far apart across the line of sight,
+  locate_max_rms_px: 4.0    # ... whose box centres reproject to one point within this (else Depth's estimate),
+  locate_max_shift_m: 0.06  # ... and only when the fix moves the gripper less than this
+
 tfod:
   store_dir: runs/tfod
   seconds_per_box: 7.0      # annotation cost booked per box (paper)

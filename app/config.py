@@ -211,6 +211,11 @@ class Grasp(_Section):
     contact_backoff_m: float = Field(0.005, ge=0)      # ... then the gripper backs off this far before closing,
     contact_clear_m: float = Field(0.02, gt=0)         # ... lifting this far clear of the contact first
     descent_error_px: float = Field(6.0, ge=0)         # box size error the descent check allows (farthest_distance_from_growth)
+    locate_top: bool = True                            # triangulate the box centre from the rotation views and move the
+                                                       # gripper over it, lowered to its depth (models/grasp.py)
+    locate_min_baseline_m: float = Field(0.03, gt=0)   # ... only from views this far apart across the line of sight,
+    locate_max_rms_px: float = Field(4.0, gt=0)        # ... whose box centres reproject to one point within this,
+    locate_max_shift_m: float = Field(0.06, gt=0)      # ... and only when the fix moves the gripper less than this
 
 
 class Place(_Section):

@@ -3,7 +3,10 @@
 The camera moves 0.16 m above the estimated depth, servos the object under the gripper (5 px),
 rotates about the gripper's approach axis through pi/2 collecting boxes, and models/grasp.py picks
 the angle with the narrowest box side (an antipodal grasp at the box centre). The open gripper is
-turned to it, lowered to the estimated depth (fingertips grasp.tip_below_top_m past it), closed
+turned to it and (ours) moved over the object's top as the rotation views triangulate it: the
+camera turns about the gripper axis 6 cm beside it, so the views' parallax says where the top is,
+which Depth's estimate on noisy boxes did not (grasp.locate_top). It is lowered to that depth, or
+Depth's when the views do not agree (fingertips grasp.tip_below_top_m past it), closed
 with force (backing off a few mm first when the lowering stopped short on contact), lifted; the
 grasp succeeded if the fingers stay apart. Failure F: the detection disappears -> the last image is
 saved; or (ours, not the paper's) the box grew so much over the descent that the object must be
@@ -27,8 +30,8 @@ from behaviours.servo import servo_to
 from behaviours.target import failure_image
 from drivers import kinematics
 from drivers.se3 import exp6, relative
-from models.grasp import (NotGraspable, farthest_distance_from_growth, fingertip_pass_m, lowering_above_floor,
-                          plan_grasp)
+from models.grasp import (NotGraspable, farthest_distance_from_growth, fingertip_pass_m, gripper_correction,
+                          locate_from_rotation, lowering_above_floor, plan_grasp)
 from models.servo import box_size_px, nearest_detection, track_candidates, track_gate_px
 
 log = logging.getLogger(__name__)
@@ -112,6 +115,30 @@ class Grasp(AsyncTask):
 
         return check
 
+    async def over_located_top(self, label: str, views, view_poses, offset: np.ndarray, d: float) -> float:
+        """Move the gripper over the object's top as the rotation views triangulate it, and return its
+        depth from here; or, when they do not locate it (or grasp.locate_top is off), the depth `d`
+        Depth gave, from where the gripper is (models/grasp.py locate_from_rotation)."""
+        cfg = self.cfg.grasp
+        if not cfg.locate_top:
+            return d
+        top = locate_from_rotation([box for _, box in views], view_poses, self.cfg.robot.hand_camera,
+                                   cfg.locate_min_baseline_m, cfg.locate_max_rms_px)
+        if isinstance(top, str):
+            log.info("%s: %s: top not located from the rotation (%s): Depth's %.3f m", self.name, label, top, d)
+            return d
+        sideways, located = gripper_correction(top.point, self.driver.camera_pose("hand"), offset)
+        shift = float(np.hypot(np.linalg.norm(sideways), located - d))
+        if shift > cfg.locate_max_shift_m:
+            log.info("%s: %s: the rotation put the top %.0f mm from Depth's estimate (over %.0f): Depth's %.3f m",
+                     self.name, label, shift * 1000, cfg.locate_max_shift_m * 1000, d)
+            return d
+        made = await self.driver.move_camera_by(np.array([sideways[0], sideways[1], 0.0, 0.0, 0.0, 0.0]))
+        log.info("%s: %s: top located at %.3f m (Depth: %.3f) from views %.0f mm apart (%.1f px rms): moved %.0f mm "
+                 "sideways over it", self.name, label, located, d, top.baseline_m * 1000, top.rms_px,
+                 float(np.linalg.norm(made[:2])) * 1000)
+        return located - float(made[2])
+
     async def run(self) -> None:
         target = self.bb.get(keys.TARGET)
         depth = self.bb.get(keys.DEPTH)
@@ -138,7 +165,7 @@ class Grasp(AsyncTask):
             await driver.move_camera_by(np.array([0, 0, -descended, 0, 0, 0]))
             raise
         # 3. rotate through pi/2 about the gripper axis, keeping every view's box
-        views = []
+        views, view_poses = [], []
         step = cfg.grasp.rotate_rad / cfg.grasp.rotate_steps
         angle, missing, frame = 0.0, 0, None
         for i in range(cfg.grasp.rotate_steps + 1):
@@ -161,17 +188,20 @@ class Grasp(AsyncTask):
             missing = 0
             box = nearest_detection(dets, s_grip).box
             views.append((angle, tuple(float(v) for v in box)))
+            view_poses.append(np.asarray(frame.camera_pose, dtype=float))
         log.debug("%s: %s: views (angle, box) %s", self.name, label,
                   [(round(a, 2), [round(v) for v in b]) for a, b in views])
         plan = plan_grasp(views, depth_m=d, fx=cam.fx, fy=cam.fy, max_opening_m=cfg.robot.gripper.max_opening_m)
         if isinstance(plan, NotGraspable):
             raise TaskAborted("grasp", f"not graspable: {plan.reason}")
-        # 4. align the open gripper with the narrowest side, lower to the depth, close with force, lift
+        # 4. align the open gripper with the narrowest side (over the located top), lower to the depth,
+        # close with force, lift
         await driver.move_camera_by(rotation_about_axis(plan.gripper_angle - angle, offset))
+        d = await self.over_located_top(label, views, view_poses, offset, d)
         # lowered to the estimated depth: the fingertips go grasp.tip_below_top_m past the box plane,
         # more where the depth rests on a small box (models/grasp.py fingertip_pass_m)
         reach = fingertip_pass_m(cfg.grasp.tip_below_top_m, depth.depth_m, depth.box_px, cfg.grasp.depth_error_px)
-        lower = lowering_above_floor(d + reach - tips, np.asarray(frame.camera_pose, dtype=float), tips,
+        lower = lowering_above_floor(d + reach - tips, driver.camera_pose("hand"), tips,
                                      cfg.grasp.floor_clearance_m)
         log.info("%s: %s: closing across %.0f mm (%d views, %s side at %.2f rad), fingertips %.0f mm past the "
                  "estimated top (lowering %.0f mm)", self.name, label, plan.width_m * 1000, len(views), plan.side,

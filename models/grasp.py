@@ -208,3 +208,51 @@ def farthest_distance_from_growth(size_before_px: float, size_after_px: float, a
     if grown <= 0:
         return math.inf
     return approach_m * (size_before_px + error_px) / grown
+
+
+@dataclass(frozen=True)
+class LocatedTop:
+    """Where the rotation views put the object's box centre: `point` (odom, metres), from views
+    `baseline_m` apart across the line of sight, reprojected to `rms_px`."""
+
+    point: np.ndarray
+    baseline_m: float
+    rms_px: float
+
+
+def locate_from_rotation(boxes: Sequence[Sequence[float]], camera_poses: Sequence[np.ndarray], cam,
+                         min_baseline_m: float, max_rms_px: float) -> LocatedTop | str:
+    """Triangulate the box centre from the rotation views (models/depth.py triangulate_from_motion).
+
+    Why: the camera rotates about the gripper's axis, 6 cm beside it, so the rotation's views are up
+    to 8.5 cm apart: a baseline half the 0.16 m depth. An object the servo put under the gripper
+    at a wrong depth is not on the gripper axis (the gripper pixel depends on the depth), and its box
+    moves as the camera turns; that parallax says where it is. On a learned detector's boxes Depth
+    came out 1-5 cm short, and so the fingers closed above objects and 1.4-4.3 cm beside them.
+    A tall object's box takes in the side face nearest the image centre, so the centre sits a few
+    pixels toward it in every view and the point comes out somewhat deeper than the top (the safe
+    side: the lowering stops on contact). Returns the reason as a string when the views do not
+    locate it (too little baseline, or boxes that do not agree)."""
+    from models.depth import CannotEstimate, triangulate_from_motion
+
+    centres = [((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0) for b in boxes]
+    if len(centres) < 3:
+        return f"{len(centres)} rotation views: the top is located from 3 or more"
+    result = triangulate_from_motion(centres, camera_poses, cam.fx, cam.fy, cam.cx, cam.cy)
+    if isinstance(result, CannotEstimate):
+        return result.reason
+    if result.baseline_m < min_baseline_m:
+        return f"views {result.baseline_m * 100:.1f} cm apart, under {min_baseline_m * 100:.1f} cm"
+    if result.rms_px > max_rms_px:
+        return f"box centres {result.rms_px:.1f} px rms off one point (over {max_rms_px:.1f} px: boxes disagree)"
+    last = np.asarray(camera_poses[-1], dtype=float)
+    return LocatedTop(point=last[:3, :3] @ result.point + last[:3, 3], baseline_m=result.baseline_m,
+                      rms_px=result.rms_px)
+
+
+def gripper_correction(top_odom: np.ndarray, camera_pose: np.ndarray, grasp_offset: np.ndarray) -> tuple[np.ndarray, float]:
+    """(sideways camera move (x, y) in the camera frame that puts `top_odom` on the gripper's approach
+    axis, the top's depth along the optical axis) seen from `camera_pose`; the gripper axis runs
+    parallel to the optical axis through `grasp_offset` (camera frame)."""
+    p = np.linalg.inv(np.asarray(camera_pose, dtype=float)) @ np.append(np.asarray(top_odom, dtype=float), 1.0)
+    return p[:2] - np.asarray(grasp_offset, dtype=float)[:2], float(p[2])

@@ -144,3 +144,59 @@ async def test_grasp_measures_its_descent_from_where_the_camera_went_after_depth
     world, outcome, _ = await grasp_with_depth_estimate(true_m=0.20, estimated_m=0.20, moved_on_m=0.024)
     assert isinstance(outcome, Rotated), outcome                 # the descent check passed
     assert world.z == pytest.approx(CFG.grasp.above_m)           # 0.16 m above the top, not 0.136
+
+
+class StillCamera:
+    """A driver whose camera stays at `pose` and records the moves asked of it."""
+
+    def __init__(self, pose):
+        self.pose, self.moves = pose, []
+
+    def camera_pose(self, camera="hand"):
+        return self.pose
+
+    async def move_camera_by(self, delta, speed=0.05, timeout=20.0):
+        self.moves.append(np.asarray(delta, dtype=float))
+        return np.asarray(delta, dtype=float)
+
+
+def located_grasp(views_and_poses, pose):
+    init_blackboard()
+    leaf = Grasp("Grasp")
+    driver = StillCamera(pose)
+    leaf.setup(services=MissionServices(cfg=CFG, driver=driver, perception=None))
+    views = [(0.0, box) for box in views_and_poses[0]]
+    return leaf, driver, views
+
+
+async def test_grasp_moves_the_gripper_over_the_top_the_rotation_located_and_lowers_to_its_depth():
+    """Depth said 0.16 m for a top 0.20 m below: the servo left the object 15 mm off the gripper axis;
+    the rotation views (2 px jitter) locate it and Grasp moves sideways over it before lowering."""
+    from test_grasp_plan import rotation_views
+    from behaviours.grasp import gripper_pixel
+    offset = grasp_offset_in_camera()
+    start = np.diag([1.0, -1.0, -1.0, 1.0])
+    start[2, 3] = 0.5
+    s_grip = gripper_pixel(offset, 0.16, CAM)
+    top = (start @ np.append(np.array([(s_grip[0] - CAM.cx) / CAM.fx, (s_grip[1] - CAM.cy) / CAM.fy, 1.0]) * 0.2,
+                             1.0))[:3]
+    boxes, poses = rotation_views(top, start, CAM, jitter_px=2.0, rng=np.random.default_rng(0))
+    leaf, driver, views = located_grasp((boxes, poses), poses[-1])
+    d = await leaf.over_located_top("marker", views, poses, offset, 0.16)
+    assert d == pytest.approx(0.20, abs=0.01)
+    (move,) = driver.moves
+    after = poses[-1].copy()
+    after[:3, 3] += after[:3, :3] @ move[:3]
+    assert np.linalg.norm((np.linalg.inv(after) @ np.append(top, 1.0))[:2] - offset[:2]) < 0.005
+    assert np.linalg.norm(move[:2]) == pytest.approx(0.015, abs=0.004) and not move[2:].any()
+
+
+async def test_grasp_keeps_depths_estimate_when_the_rotation_views_disagree():
+    from test_grasp_plan import rotation_views
+    start = np.diag([1.0, -1.0, -1.0, 1.0])
+    start[2, 3] = 0.5
+    boxes, poses = rotation_views(np.array([0.0, 0.06, 0.3]), start, CAM)
+    boxes[3] = tuple(v + 40.0 for v in boxes[3])                 # one box on something else
+    leaf, driver, views = located_grasp((boxes, poses), poses[-1])
+    assert await leaf.over_located_top("marker", views, poses, grasp_offset_in_camera(), 0.17) == 0.17
+    assert not driver.moves

@@ -125,3 +125,68 @@ def test_the_growth_over_a_descent_bounds_how_far_the_object_can_be():
     assert farthest_distance_from_growth(25.0, 30.0, 0.04, 4.0) == math.inf
     with pytest.raises(ValueError, match="must be > 0"):
         farthest_distance_from_growth(0.0, 30.0, 0.04, 4.0)
+
+
+def rotation_views(top_odom, start_pose, cam, n=7, jitter_px=0.0, rng=None):
+    """Boxes (x1, y1, x2, y2) of a 4 cm top and the camera poses while the camera turns through pi/2
+    about the gripper axis, as Grasp turns it (behaviours/grasp.py rotation_about_axis)."""
+    from behaviours.grasp import grasp_offset_in_camera, rotation_about_axis
+    from drivers.se3 import exp6
+    offset = grasp_offset_in_camera()
+    boxes, poses = [], []
+    for k in range(n):
+        move = rotation_about_axis(k * (math.pi / 2) / (n - 1), offset)
+        pose = start_pose @ exp6(np.concatenate([move[:3], move[3:]])) if k else start_pose
+        q = np.linalg.inv(pose) @ np.append(top_odom, 1.0)
+        u, v = cam.cx + cam.fx * q[0] / q[2], cam.cy + cam.fy * q[1] / q[2]
+        if rng is not None:
+            u, v = u + rng.normal(0, jitter_px), v + rng.normal(0, jitter_px)
+        half = cam.fx * 0.02 / q[2]
+        boxes.append((u - half, v - half, u + half, v + half))
+        poses.append(pose)
+    return boxes, poses
+
+
+def test_the_rotation_views_locate_a_top_the_gripper_is_not_over():
+    """Depth said 0.16 m but the top is 0.20 m below the camera, so the servo left it 15 mm off the
+    gripper axis (the gripper pixel was computed for 0.16 m). The rotation's parallax finds it, with
+    2 px of jitter per box centre, and the correction puts the gripper axis through it."""
+    from app.config import load_config
+    from behaviours.grasp import grasp_offset_in_camera, gripper_pixel
+    from models.grasp import LocatedTop, gripper_correction, locate_from_rotation
+    cam = load_config().robot.hand_camera
+    offset = grasp_offset_in_camera()
+    start = np.diag([1.0, -1.0, -1.0, 1.0])                  # looking straight down from 0.5 m
+    start[2, 3] = 0.5
+    s_grip = gripper_pixel(offset, 0.16, cam)                 # where the servo put the box centre
+    ray = np.array([(s_grip[0] - cam.cx) / cam.fx, (s_grip[1] - cam.cy) / cam.fy, 1.0])
+    top = (start @ np.append(ray * 0.20, 1.0))[:3]            # ... which is the object's at 0.20 m
+    _, before = gripper_correction(top, start, offset)
+    off_axis = gripper_correction(top, start, offset)[0]
+    assert before == pytest.approx(0.20) and np.linalg.norm(off_axis) == pytest.approx(0.015, abs=1e-3)
+    exact = locate_from_rotation(*rotation_views(top, start, cam), cam, min_baseline_m=0.03, max_rms_px=4.0)
+    assert isinstance(exact, LocatedTop) and np.linalg.norm(exact.point - top) < 1e-6 and exact.baseline_m > 0.06
+    boxes, poses = rotation_views(top, start, cam, jitter_px=2.0, rng=np.random.default_rng(0))
+    located = locate_from_rotation(boxes, poses, cam, min_baseline_m=0.03, max_rms_px=4.0)
+    assert isinstance(located, LocatedTop) and np.linalg.norm(located.point - top) < 0.01, located
+    sideways, depth = gripper_correction(located.point, poses[-1], offset)
+    moved = poses[-1].copy()
+    moved[:3, 3] += moved[:3, :3] @ np.array([sideways[0], sideways[1], 0.0])
+    now = np.linalg.inv(moved) @ np.append(top, 1.0)
+    assert np.linalg.norm(now[:2] - offset[:2]) < 0.005 and depth == pytest.approx(0.20, abs=0.01)
+
+
+def test_views_that_do_not_agree_or_barely_move_locate_nothing():
+    from app.config import load_config
+    from models.grasp import locate_from_rotation
+    cam = load_config().robot.hand_camera
+    start = np.diag([1.0, -1.0, -1.0, 1.0])
+    start[2, 3] = 0.5
+    top = np.array([0.0, 0.06, 0.3])
+    boxes, poses = rotation_views(top, start, cam)
+    boxes[3] = tuple(v + 40.0 for v in boxes[3])              # one box on something else
+    assert "px rms" in locate_from_rotation(boxes, poses, cam, 0.03, 4.0)
+    boxes, poses = rotation_views(top, start, cam, n=2)       # 2 views
+    assert "3 or more" in locate_from_rotation(boxes, poses, cam, 0.03, 4.0)
+    boxes, poses = rotation_views(top, start, cam)
+    assert "apart" in locate_from_rotation(boxes[:3], poses[:3], cam, 0.5, 4.0)
