@@ -62,23 +62,11 @@ class MissionDetector:
         return list(self._det.classes)
 
     def fit(self, coco: dict, image_root: Path, checkpoint_dir: Path, progress, cancel) -> int:
-        from app.annotators import training_examples
-        from models.checkpoint import checkpoint_version
-        from models.detector import FitConfig, detector_from, fit_config_from
+        from app.trainer import fit_and_save
 
-        coco = training_examples(coco, self.cfg)
-        det = detector_from(self.cfg.detector)
-        if self.cfg.mission.fit_recipe == "fast":
-            recipe = FitConfig.fast(seed=self.cfg.detector.seed, **self.fit_overrides)
-        else:
-            recipe = fit_config_from(self.cfg.detector, **self.fit_overrides)
-        report = det.fit(coco, image_root, config=recipe,
-                         progress=progress, cancel=cancel, show_progress=False)
-        path = det.save(checkpoint_dir)
-        # the file's version, so a mission resumed on a store goes on from its checkpoints
-        # (it used to call its first fit v1 again beside an older detector-v000001)
-        version = checkpoint_version(path)
-        log.info("detector checkpoint %s", path)
+        # the checkpoint file's version, so a mission resumed on a store goes on from its checkpoints
+        det, version, report = fit_and_save(self.cfg, coco, image_root, checkpoint_dir, progress, cancel,
+                                            **self.fit_overrides)
         with self._lock:
             self._det, self._version = det, version
         self.fits.append({"version": version, "seconds": round(report.seconds, 2), "images": report.images

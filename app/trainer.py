@@ -6,7 +6,7 @@ Progress (state idle/running/done/failed, fraction done, checkpoint version, err
 in-process (`Trainer.progress()`) and from any other process (`read_progress(store_dir)`: the
 job writes `trainer.json` in the store folder atomically), so the page and the mission see it.
 
-The fit itself is the detector's (models/): `detector_fit(cfg)` adapts it. A fit function has
+The fit itself is the detector's (models/): `fit_and_save` runs it, `detector_fit(cfg)` adapts it. A fit function has
 the signature `fit(coco, image_root, checkpoint_dir, progress, cancel) -> checkpoint version`,
 where progress(fraction) reports 0..1 and cancel is a threading.Event it should honour.
 """
@@ -15,7 +15,6 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-import re
 import threading
 import time
 import traceback
@@ -45,29 +44,36 @@ def read_progress(store_dir: str | Path) -> dict:
         return {"state": "idle", "fraction": 0.0, "job": 0, "queued": False, "checkpoint_version": None}
 
 
-def detector_fit(cfg, **fit_overrides) -> FitFn:
-    """The project's detector as a fit function: a fresh FewShotDetector fine-tuned from the base
-    model on all of E (models.detector), saved as the next versioned checkpoint in checkpoint_dir.
+def fit_and_save(cfg, coco: dict, image_root: Path, checkpoint_dir: Path, progress, cancel, **fit_overrides):
+    """A fresh FewShotDetector fine-tuned from the base model on all of E (models.detector), saved as
+    the next versioned checkpoint in checkpoint_dir: (detector, its checkpoint version, fit report).
 
-    fit_overrides go to models.detector.FitConfig (e.g. samples=48, iterations=120 for CI sizes).
-    """
+    The recipe is config.detector's, or the CI-sized one with mission.fit_recipe: fast; E is fitted
+    as app/annotators.training_examples prepares it (detector.label_scope). fit_overrides go to
+    models.detector.FitConfig (e.g. samples=48, iterations=120)."""
     from app.annotators import training_examples
-    from models.detector import detector_from, fit_config_from  # lazily: torch
+    from models.checkpoint import checkpoint_version
+    from models.detector import FitConfig, detector_from, fit_config_from  # lazily: torch
 
+    detector = detector_from(cfg.detector)
+    if cfg.mission.fit_recipe == "fast":
+        recipe = FitConfig.fast(seed=cfg.detector.seed, **fit_overrides)
+    else:
+        recipe = fit_config_from(cfg.detector, **fit_overrides)
+    report = detector.fit(training_examples(coco, cfg), image_root, config=recipe,
+                          progress=progress, cancel=cancel, show_progress=False)
+    path = detector.save(checkpoint_dir)
+    log.info("detector checkpoint %s", path)
+    return detector, checkpoint_version(path), report
+
+
+def detector_fit(cfg, **fit_overrides) -> FitFn:
+    """`fit_and_save` as a Trainer's fit function (the annotation page's; the mission's is
+    app/missions.py MissionDetector.fit, which also swaps the running detector)."""
     def fit(coco: dict, image_root: Path, checkpoint_dir: Path, progress, cancel) -> Any:
-        detector = detector_from(cfg.detector)
-        detector.fit(training_examples(coco, cfg), image_root,
-                     config=fit_config_from(cfg.detector, **fit_overrides),
-                     progress=progress, cancel=cancel, show_progress=False)
-        return checkpoint_version(detector.save(checkpoint_dir))
+        return fit_and_save(cfg, coco, image_root, checkpoint_dir, progress, cancel, **fit_overrides)[1]
 
     return fit
-
-
-def checkpoint_version(path: str | Path) -> int | str:
-    """The version number in a checkpoint file name (its last run of digits), else the name."""
-    digits = re.findall(r"\d+", Path(path).stem)
-    return int(digits[-1]) if digits else Path(path).name
 
 
 class Trainer:
