@@ -46,9 +46,18 @@ class _Recorder:
             frame = await self.robot.latest_frame("hand", newer_than=last)
             last = frame.stamp
             name = f"hand_{len(self.index):04d}.png"
-            await asyncio.to_thread(save_frame_png, frame, os.path.join(self.out, name))
-            self.index.append({"file": name, "stamp": frame.stamp, "phase": self.phase,
-                               "camera_position": np.round(frame.camera_pose[:3, 3], 4).tolist()})
+            entry = {"file": name, "stamp": frame.stamp, "phase": self.phase,
+                     "camera_position": np.round(frame.camera_pose[:3, 3], 4).tolist()}
+            saving = asyncio.ensure_future(asyncio.to_thread(save_frame_png, frame, os.path.join(self.out, name)))
+            try:
+                await asyncio.shield(saving)
+            except asyncio.CancelledError:
+                # the thread writes the file all the same: index it before stopping (the index had
+                # one frame fewer than the folder when the demo ended during a save)
+                await saving
+                self.index.append(entry)
+                raise
+            self.index.append(entry)
             await asyncio.sleep(self.period)
 
 

@@ -41,3 +41,38 @@ def test_demo_saves_hand_frames(tmp_path):
     assert index["frames_saved"] == len(pngs) >= 5
     assert {f["phase"] for f in index["frames"]} >= {"camera_twist", "move_camera_by", "base_move"}
     assert not [p for p in os.listdir(tmp_path) if p.startswith(".tmp-")]      # atomic writes only
+
+
+async def test_a_demo_stopped_during_a_save_indexes_the_frame_it_wrote(tmp_path, monkeypatch):
+    """The demo's end cancels the recorder; a frame whose PNG was being written then is in the index."""
+    import asyncio
+    import threading
+    import time as _time
+
+    import numpy as np
+
+    from app import demo
+    from drivers.interface import Frame
+
+    started = threading.Event()
+
+    def slow_save(frame, path):
+        started.set()
+        _time.sleep(0.3)
+        open(path, "wb").close()
+
+    class OneCamera:
+        async def latest_frame(self, camera, newer_than=None, timeout=None):
+            return Frame(image=np.zeros((4, 4, 3), np.uint8), stamp=_time.monotonic(), camera_pose=np.eye(4))
+
+    monkeypatch.setattr(demo, "save_frame_png", slow_save)
+    rec = demo._Recorder(OneCamera(), str(tmp_path), period=0.0)
+    task = asyncio.create_task(rec.run())
+    while not started.is_set():
+        await asyncio.sleep(0.01)
+    task.cancel()
+    try:
+        await task
+    except asyncio.CancelledError:
+        pass
+    assert len(rec.index) == len(list(tmp_path.glob("*.png"))) == 1
