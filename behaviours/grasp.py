@@ -81,6 +81,14 @@ def move_along_lowering(before: np.ndarray, now: np.ndarray, along_m: float) -> 
     return relative(now, before @ exp6(np.array([0.0, 0.0, along_m, 0.0, 0.0, 0.0])))
 
 
+def expected_box(box, centre, scale: float) -> tuple[float, float, float, float]:
+    """`box` scaled by `scale` about `centre`: where an object seen in `box` should appear after the
+    camera moved it to `centre` and came nearer by the depth ratio `scale` (the tracker's first gate)."""
+    x1, y1, x2, y2 = box
+    hw, hh = (x2 - x1) * scale / 2.0, (y2 - y1) * scale / 2.0
+    return (centre[0] - hw, centre[1] - hh, centre[0] + hw, centre[1] + hh)
+
+
 class Grasp(AsyncTask):
     task_name = "grasp"
     swap_guard = True
@@ -115,29 +123,62 @@ class Grasp(AsyncTask):
 
         return check
 
-    async def over_located_top(self, label: str, views, view_poses, offset: np.ndarray, d: float) -> float:
-        """Move the gripper over the object's top as the rotation views triangulate it, and return its
-        depth from here; or, when they do not locate it (or grasp.locate_top is off), the depth `d`
-        Depth gave, from where the gripper is (models/grasp.py locate_from_rotation)."""
+    async def rotation_views(self, label: str, s_grip, start_box, offset: np.ndarray, angle: float, sense: int):
+        """Turn the camera through grasp.rotate_rad (sense +1 or -1) about the gripper axis, detecting the
+        object at every step: (views [(angle, box)], their camera poses, the final angle).
+        Failure F: the object is gone grasp.max_missing views in a row."""
+        cfg, driver = self.cfg, self.driver
+        views, poses = [], []
+        step = sense * cfg.grasp.rotate_rad / cfg.grasp.rotate_steps
+        missing = 0
+        for i in range(cfg.grasp.rotate_steps + 1):
+            if i:
+                made = await driver.move_camera_by(rotation_about_axis(step, offset))
+                angle += float(made[5])
+            frame = await driver.latest_frame("hand", newer_than=driver.joint_state().stamp,
+                                              timeout=cfg.robot.frame_timeout_s)
+            near = views[-1][1] if views else start_box
+            dets = await self.services.perception.detect(frame, [label], min_score=cfg.detector.track_confidence,
+                                                         near=near)
+            dets = track_candidates(dets, label, s_grip, cfg.detector.confidence,
+                                    track_gate_px(near, cfg.servo.track_gate_px) if views or start_box is not None
+                                    else cfg.servo.track_gate_px)   # just servoed there: tracked
+            if not dets:
+                missing += 1
+                if missing >= cfg.grasp.max_missing:
+                    raise TaskFailure("grasp", f"{label} not detected while rotating", [failure_image(frame)],
+                                      labels=(label,))
+                continue
+            missing = 0
+            box = nearest_detection(dets, s_grip).box
+            views.append((angle, tuple(float(v) for v in box)))
+            poses.append(np.asarray(frame.camera_pose, dtype=float))
+        log.debug("%s: %s: views (angle, box) %s", self.name, label,
+                  [(round(a, 2), [round(v) for v in b]) for a, b in views])
+        return views, poses, angle
+
+    def located_top(self, label: str, views, view_poses, d: float):
+        """The object's top as the rotation views triangulate it (models/grasp.py locate_from_rotation),
+        or None when they do not locate it, it lies more than grasp.locate_max_shift_m from where
+        Depth's estimate `d` put it, or grasp.locate_top is off (Grasp then goes by Depth's estimate)."""
         cfg = self.cfg.grasp
         if not cfg.locate_top:
-            return d
+            return None
         top = locate_from_rotation([box for _, box in views], view_poses, self.cfg.robot.hand_camera,
                                    cfg.locate_min_baseline_m, cfg.locate_max_rms_px)
         if isinstance(top, str):
             log.info("%s: %s: top not located from the rotation (%s): Depth's %.3f m", self.name, label, top, d)
-            return d
-        sideways, located = gripper_correction(top.point, self.driver.camera_pose("hand"), offset)
+            return None
+        sideways, located = gripper_correction(top.point, self.driver.camera_pose("hand"), grasp_offset_in_camera())
         shift = float(np.hypot(np.linalg.norm(sideways), located - d))
         if shift > cfg.locate_max_shift_m:
             log.info("%s: %s: the rotation put the top %.0f mm from Depth's estimate (over %.0f): Depth's %.3f m",
                      self.name, label, shift * 1000, cfg.locate_max_shift_m * 1000, d)
-            return d
-        made = await self.driver.move_camera_by(np.array([sideways[0], sideways[1], 0.0, 0.0, 0.0, 0.0]))
-        log.info("%s: %s: top located at %.3f m (Depth: %.3f) from views %.0f mm apart (%.1f px rms): moved %.0f mm "
-                 "sideways over it", self.name, label, located, d, top.baseline_m * 1000, top.rms_px,
-                 float(np.linalg.norm(made[:2])) * 1000)
-        return located - float(made[2])
+            return None
+        log.info("%s: %s: top located at %.3f m (Depth: %.3f m), %.0f mm beside the gripper axis, from views %.0f mm "
+                 "apart (%.1f px rms)", self.name, label, located, d, float(np.linalg.norm(sideways)) * 1000,
+                 top.baseline_m * 1000, top.rms_px)
+        return top
 
     async def run(self) -> None:
         target = self.bb.get(keys.TARGET)
@@ -164,43 +205,39 @@ class Grasp(AsyncTask):
             # the fingertips may be down beside the object: undo the descent before the retry's Find
             await driver.move_camera_by(np.array([0, 0, -descended, 0, 0, 0]))
             raise
-        # 3. rotate through pi/2 about the gripper axis, keeping every view's box
-        views, view_poses = [], []
-        step = cfg.grasp.rotate_rad / cfg.grasp.rotate_steps
-        angle, missing, frame = 0.0, 0, None
-        for i in range(cfg.grasp.rotate_steps + 1):
-            if i:
-                made = await driver.move_camera_by(rotation_about_axis(step, offset))
-                angle += float(made[5])
-            frame = await driver.latest_frame("hand", newer_than=driver.joint_state().stamp,
-                                              timeout=cfg.robot.frame_timeout_s)
-            dets = await self.services.perception.detect(frame, [label], min_score=cfg.detector.track_confidence,
-                                                         near=views[-1][1] if views else end.box)
-            dets = track_candidates(dets, label, s_grip, cfg.detector.confidence,
-                                    track_gate_px(views[-1][1], cfg.servo.track_gate_px) if views
-                                    else cfg.servo.track_gate_px)   # just servoed there: tracked
-            if not dets:
-                missing += 1
-                if missing >= cfg.grasp.max_missing:
-                    raise TaskFailure("grasp", f"{label} not detected while rotating", [failure_image(frame)],
-                                      labels=(label,))
-                continue
-            missing = 0
-            box = nearest_detection(dets, s_grip).box
-            views.append((angle, tuple(float(v) for v in box)))
-            view_poses.append(np.asarray(frame.camera_pose, dtype=float))
-        log.debug("%s: %s: views (angle, box) %s", self.name, label,
-                  [(round(a, 2), [round(v) for v in b]) for a, b in views])
+        # 3. rotate through pi/2 about the gripper axis, keeping every view's box; where the views
+        # triangulate the top well below above_m (Depth came out short), go over it at above_m and
+        # look again while turning back
+        views, view_poses, angle = await self.rotation_views(label, s_grip, end.box, offset, 0.0, +1)
+        top = self.located_top(label, views, view_poses, d)
+        if top is not None:
+            sideways, located = gripper_correction(top.point, driver.camera_pose("hand"), offset)
+            if located - cfg.grasp.above_m > cfg.grasp.relocate_beyond_m:
+                made = await driver.move_camera_by(np.array([sideways[0], sideways[1], located - cfg.grasp.above_m,
+                                                             0.0, 0.0, 0.0]))
+                log.info("%s: %s: top located %.0f mm below where Depth put it: moved over it, %.0f mm down, to "
+                         "look again", self.name, label, (located - d) * 1000, float(made[2]) * 1000)
+                d = located - float(made[2])
+                s_grip = gripper_pixel(offset, d, cam)
+                views, view_poses, angle = await self.rotation_views(
+                    label, s_grip, expected_box(views[-1][1], s_grip, located / d), offset, angle, -1)
+                top = self.located_top(label, views, view_poses, d)
         plan = plan_grasp(views, depth_m=d, fx=cam.fx, fy=cam.fy, max_opening_m=cfg.robot.gripper.max_opening_m)
         if isinstance(plan, NotGraspable):
             raise TaskAborted("grasp", f"not graspable: {plan.reason}")
-        # 4. align the open gripper with the narrowest side (over the located top), lower to the depth,
-        # close with force, lift
+        # 4. align the open gripper with the narrowest side, over the located top, lower to its depth
+        # (Depth's where the views did not locate it), close with force, lift
         await driver.move_camera_by(rotation_about_axis(plan.gripper_angle - angle, offset))
-        d = await self.over_located_top(label, views, view_poses, offset, d)
-        # lowered to the estimated depth: the fingertips go grasp.tip_below_top_m past the box plane,
-        # more where the depth rests on a small box (models/grasp.py fingertip_pass_m)
-        reach = fingertip_pass_m(cfg.grasp.tip_below_top_m, depth.depth_m, depth.box_px, cfg.grasp.depth_error_px)
+        if top is None:
+            # lowered to Depth's estimate: the fingertips go grasp.tip_below_top_m past the box plane,
+            # more where the depth rests on a small box (models/grasp.py fingertip_pass_m)
+            reach = fingertip_pass_m(cfg.grasp.tip_below_top_m, depth.depth_m, depth.box_px, cfg.grasp.depth_error_px)
+        else:
+            sideways, d = gripper_correction(top.point, driver.camera_pose("hand"), offset)
+            made = await driver.move_camera_by(np.array([sideways[0], sideways[1], 0.0, 0.0, 0.0, 0.0]))
+            log.info("%s: %s: top at %.3f m: moved %.0f mm sideways over it", self.name, label, d,
+                     float(np.linalg.norm(made[:2])) * 1000)
+            reach = fingertip_pass_m(cfg.grasp.tip_below_top_m, d, box_size_px(views[-1][1]), cfg.grasp.depth_error_px)
         lower = lowering_above_floor(d + reach - tips, driver.camera_pose("hand"), tips,
                                      cfg.grasp.floor_clearance_m)
         log.info("%s: %s: closing across %.0f mm (%d views, %s side at %.2f rad), fingertips %.0f mm past the "

@@ -6,6 +6,7 @@ descent has already put the fingertips beside the object, and the sideways servo
 support. The box's growth over the descent says so; these tests pin that Grasp then goes back up
 without a sideways move and fails with Depth's image and its own, and that a right estimate passes the check.
 """
+import asyncio
 from types import SimpleNamespace
 
 import numpy as np
@@ -16,11 +17,13 @@ from app.config import load_config
 from behaviours import keys
 from behaviours.blackboard import init_blackboard
 from behaviours.depth import DepthResult
-from behaviours.failure import TaskFailure
+from behaviours.failure import TaskAborted, TaskFailure
 from behaviours.grasp import Grasp, fingertip_depth_in_camera, grasp_offset_in_camera
 from behaviours.services import MissionServices
 from behaviours.target import Target
-from drivers.interface import Frame
+from drivers import kinematics
+from drivers.interface import Frame, GraspResult
+from drivers.se3 import exp6
 from models.detector import Detection
 
 CFG = load_config()
@@ -146,57 +149,90 @@ async def test_grasp_measures_its_descent_from_where_the_camera_went_after_depth
     assert world.z == pytest.approx(CFG.grasp.above_m)           # 0.16 m above the top, not 0.136
 
 
-class StillCamera:
-    """A driver whose camera stays at `pose` and records the moves asked of it."""
+class RotatingWorld:
+    """Robot and detector in one: a camera looking straight down (pose in odom, moved as commanded) over
+    a square-topped block standing on the floor; every detection is the box of the block's top face.
+    The gripper holds the block when the fingertips close within its top face and between its top and
+    its bottom."""
 
-    def __init__(self, pose):
-        self.pose, self.moves = pose, []
+    def __init__(self, camera_height_m: float, top_xy=(0.0, 0.06), width_m=0.05, height_m=0.04):
+        self.pose = np.diag([1.0, -1.0, -1.0, 1.0])
+        self.pose[2, 3] = camera_height_m
+        self.top = np.array([top_xy[0], top_xy[1], height_m])
+        self.width, self.height = width_m, height_m
+        self.stamp, self.q, self.closed_at, self.held = 0.0, 0.0, None, False
 
     def camera_pose(self, camera="hand"):
-        return self.pose
+        return self.pose.copy()
 
     async def move_camera_by(self, delta, speed=0.05, timeout=20.0):
-        self.moves.append(np.asarray(delta, dtype=float))
+        self.pose = self.pose @ exp6(np.asarray(delta, dtype=float))
         return np.asarray(delta, dtype=float)
 
+    async def move_camera(self, v):
+        self.pose = self.pose @ exp6(0.5 * np.asarray(v, dtype=float))    # one detector step of 0.5 s
 
-def located_grasp(views_and_poses, pose):
-    init_blackboard()
+    async def stop(self):
+        pass
+
+    async def open_gripper(self, width_m=None):
+        self.q = kinematics.hand_motor_position(0.1)
+
+    def joint_state(self):
+        return SimpleNamespace(stamp=self.stamp, position={"hand_motor_joint": self.q})
+
+    async def latest_frame(self, camera, newer_than=None, timeout=None):
+        self.stamp += 0.04
+        return Frame(image=np.zeros((CAM.height, CAM.width, 3), np.uint8), stamp=self.stamp,
+                     camera_pose=self.camera_pose())
+
+    def box(self, pose):
+        half = self.width / 2
+        corners = [self.top + [sx * half, sy * half, 0.0] for sx in (-1, 1) for sy in (-1, 1)]
+        q = np.array([(np.linalg.inv(pose) @ np.append(c, 1.0))[:3] for c in corners])
+        u, v = CAM.cx + CAM.fx * q[:, 0] / q[:, 2], CAM.cy + CAM.fy * q[:, 1] / q[:, 2]
+        return (u.min(), v.min(), u.max(), v.max())
+
+    async def detect(self, frame, labels=None, min_score=None, near=None):
+        return [Detection(box=self.box(frame.camera_pose), label="block", score=0.95)]
+
+    async def grasp(self, force_n=None):
+        tips = (self.pose @ np.append(grasp_offset_in_camera()[:2].tolist() + [fingertip_depth_in_camera()], 1.0))[:3]
+        self.closed_at = tips - self.top
+        held = self.held = bool(np.all(np.abs(self.closed_at[:2]) < self.width / 2) and -self.height < self.closed_at[2] < 0)
+        self.q = kinematics.hand_motor_position(self.width if held else 0.0)
+        return GraspResult(held=held, opening_m=self.width if held else 0.0)
+
+
+async def grasp_after_a_short_depth(locate_top: bool) -> RotatingWorld:
+    """Depth said 0.20 m for a top 0.26 m below the camera (learned clutter boxes gave Depths 3-24 cm
+    short): run the whole Grasp in the rotating world."""
+    cfg = load_config(overrides=[f"grasp.locate_top={str(locate_top).lower()}"])
+    world = RotatingWorld(camera_height_m=0.30)
+    init_blackboard(lplus=np.vstack([np.diag([-0.7 / CAM.fx, -0.7 / CAM.fy]), np.zeros((4, 2))]))
+    bb = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
+    for key in (keys.TARGET, keys.DEPTH):
+        bb.register_key(key=key, access=py_trees.common.Access.WRITE)
+    frame = await world.latest_frame("hand")
+    box = world.box(frame.camera_pose)
+    bb.set(keys.TARGET, Target("block", box, 0.95, frame.stamp, frame.camera_pose))
+    bb.set(keys.DEPTH, DepthResult(depth_m=0.20, camera_pose=frame.camera_pose, n_estimates=20, box=box, frame=frame))
     leaf = Grasp("Grasp")
-    driver = StillCamera(pose)
-    leaf.setup(services=MissionServices(cfg=CFG, driver=driver, perception=None))
-    views = [(0.0, box) for box in views_and_poses[0]]
-    return leaf, driver, views
+    leaf.setup(services=MissionServices(cfg=cfg, driver=world, perception=world))
+    leaf.emit = lambda stage, label: asyncio.sleep(0)
+    try:
+        await leaf.run()
+    except TaskAborted:
+        pass
+    return world
 
 
-async def test_grasp_moves_the_gripper_over_the_top_the_rotation_located_and_lowers_to_its_depth():
-    """Depth said 0.16 m for a top 0.20 m below: the servo left the object 15 mm off the gripper axis;
-    the rotation views (2 px jitter) locate it and Grasp moves sideways over it before lowering."""
-    from test_grasp_plan import rotation_views
-    from behaviours.grasp import gripper_pixel
-    offset = grasp_offset_in_camera()
-    start = np.diag([1.0, -1.0, -1.0, 1.0])
-    start[2, 3] = 0.5
-    s_grip = gripper_pixel(offset, 0.16, CAM)
-    top = (start @ np.append(np.array([(s_grip[0] - CAM.cx) / CAM.fx, (s_grip[1] - CAM.cy) / CAM.fy, 1.0]) * 0.2,
-                             1.0))[:3]
-    boxes, poses = rotation_views(top, start, CAM, jitter_px=2.0, rng=np.random.default_rng(0))
-    leaf, driver, views = located_grasp((boxes, poses), poses[-1])
-    d = await leaf.over_located_top("marker", views, poses, offset, 0.16)
-    assert d == pytest.approx(0.20, abs=0.01)
-    (move,) = driver.moves
-    after = poses[-1].copy()
-    after[:3, 3] += after[:3, :3] @ move[:3]
-    assert np.linalg.norm((np.linalg.inv(after) @ np.append(top, 1.0))[:2] - offset[:2]) < 0.005
-    assert np.linalg.norm(move[:2]) == pytest.approx(0.015, abs=0.004) and not move[2:].any()
+async def test_the_rotation_views_put_the_fingers_around_an_object_depth_put_6_cm_too_near():
+    world = await grasp_after_a_short_depth(locate_top=True)
+    assert world.held, world.closed_at
+    assert np.linalg.norm(world.closed_at[:2]) < 0.01 and -0.04 < world.closed_at[2] < -0.005
 
 
-async def test_grasp_keeps_depths_estimate_when_the_rotation_views_disagree():
-    from test_grasp_plan import rotation_views
-    start = np.diag([1.0, -1.0, -1.0, 1.0])
-    start[2, 3] = 0.5
-    boxes, poses = rotation_views(np.array([0.0, 0.06, 0.3]), start, CAM)
-    boxes[3] = tuple(v + 40.0 for v in boxes[3])                 # one box on something else
-    leaf, driver, views = located_grasp((boxes, poses), poses[-1])
-    assert await leaf.over_located_top("marker", views, poses, grasp_offset_in_camera(), 0.17) == 0.17
-    assert not driver.moves
+async def test_without_them_the_fingers_close_above_it():
+    world = await grasp_after_a_short_depth(locate_top=False)
+    assert world.closed_at is not None and not world.held and world.closed_at[2] > 0.02, world.closed_at
