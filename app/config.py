@@ -215,7 +215,7 @@ class Grasp(_Section):
                                                        # gripper over it, lowered to its depth (models/grasp.py)
     locate_min_baseline_m: float = Field(0.03, gt=0)   # ... only from views this far apart across the line of sight,
     locate_max_rms_px: float = Field(4.0, gt=0)        # ... whose box centres reproject to one point within this,
-    locate_max_shift_m: float = Field(0.15, gt=0)      # ... and only when the fix moves the gripper less than this
+    locate_max_shift_m: float = Field(0.3, gt=0)       # ... and only when the fix moves the gripper less than this
     relocate_beyond_m: float = Field(0.05, gt=0)       # a top located this much below above_m: go over it and look again
 
 

@@ -175,9 +175,9 @@ class Grasp(AsyncTask):
             log.info("%s: %s: the rotation put the top %.0f mm from Depth's estimate (over %.0f): Depth's %.3f m",
                      self.name, label, shift * 1000, cfg.locate_max_shift_m * 1000, d)
             return None
-        log.info("%s: %s: top located at %.3f m (Depth: %.3f m), %.0f mm beside the gripper axis, from views %.0f mm "
-                 "apart (%.1f px rms)", self.name, label, located, d, float(np.linalg.norm(sideways)) * 1000,
-                 top.baseline_m * 1000, top.rms_px)
+        log.info("%s: %s: top located at %.3f m (Depth: %.3f m), %.0f mm beside the gripper axis, from %d of %d views "
+                 "%.0f mm apart (%.1f px rms)", self.name, label, located, d, float(np.linalg.norm(sideways)) * 1000,
+                 top.views, len(views), top.baseline_m * 1000, top.rms_px)
         return top
 
     async def run(self) -> None:

@@ -212,12 +212,13 @@ def farthest_distance_from_growth(size_before_px: float, size_after_px: float, a
 
 @dataclass(frozen=True)
 class LocatedTop:
-    """Where the rotation views put the object's box centre: `point` (odom, metres), from views
-    `baseline_m` apart across the line of sight, reprojected to `rms_px`."""
+    """Where the rotation views put the object's box centre: `point` (odom, metres), from `views`
+    views `baseline_m` apart across the line of sight, reprojected to `rms_px`."""
 
     point: np.ndarray
     baseline_m: float
     rms_px: float
+    views: int
 
 
 def locate_from_rotation(boxes: Sequence[Sequence[float]], camera_poses: Sequence[np.ndarray], cam,
@@ -228,26 +229,39 @@ def locate_from_rotation(boxes: Sequence[Sequence[float]], camera_poses: Sequenc
     to 8.5 cm apart: a baseline half the 0.16 m depth. An object the servo put under the gripper
     at a wrong depth is not on the gripper axis (the gripper pixel depends on the depth), and its box
     moves as the camera turns; that parallax says where it is. On a learned detector's boxes Depth
-    came out 1-5 cm short, and so the fingers closed above objects and 1.4-4.3 cm beside them.
-    A tall object's box takes in the side face nearest the image centre, so the centre sits a few
-    pixels toward it in every view and the point comes out somewhat deeper than the top (the safe
-    side: the lowering stops on contact). Returns the reason as a string when the views do not
-    locate it (too little baseline, or boxes that do not agree)."""
+    came out 3-24 cm short (`clickbot bench depth-replay`), and the fingers closed above objects and
+    beside them. One view whose box is off (a partial box) is left out when the rest agree: on a
+    clutter mission's logged rotations that took the cracker box from 8.9 to 2.3 px rms, at 0.414 m
+    for a true 0.41. A tall object's box takes in the side face nearest the image centre, so the
+    centre sits a few pixels toward it in every view and the point comes out somewhat deeper than
+    the top (the safe side: the lowering stops on contact). Returns the reason as a string when the
+    views do not locate it (too little baseline, or boxes that do not agree)."""
     from models.depth import CannotEstimate, triangulate_from_motion
 
     centres = [((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0) for b in boxes]
     if len(centres) < 3:
         return f"{len(centres)} rotation views: the top is located from 3 or more"
-    result = triangulate_from_motion(centres, camera_poses, cam.fx, cam.fy, cam.cx, cam.cy)
-    if isinstance(result, CannotEstimate):
-        return result.reason
+    keeps = [list(range(len(centres)))]
+    if len(centres) >= 5:                       # every view but one, for a single off box
+        keeps += [[k for k in range(len(centres)) if k != out] for out in range(len(centres))]
+    fits = [(triangulate_from_motion([centres[k] for k in keep], [camera_poses[k] for k in keep],
+                                     cam.fx, cam.fy, cam.cx, cam.cy), keep) for keep in keeps]
+    whole = fits[0][0]
+    if not isinstance(whole, CannotEstimate) and whole.rms_px <= max_rms_px:
+        result, keep = fits[0]                  # all views agree
+    else:
+        good = [(r, k) for r, k in fits if not isinstance(r, CannotEstimate)]
+        if not good:
+            return whole.reason
+        result, keep = min(good, key=lambda fit: fit[0].rms_px)
+    if result.rms_px > max_rms_px:
+        return f"box centres {result.rms_px:.1f} px rms off one point even without their worst view (over " \
+               f"{max_rms_px:.1f} px: boxes disagree)"
     if result.baseline_m < min_baseline_m:
         return f"views {result.baseline_m * 100:.1f} cm apart, under {min_baseline_m * 100:.1f} cm"
-    if result.rms_px > max_rms_px:
-        return f"box centres {result.rms_px:.1f} px rms off one point (over {max_rms_px:.1f} px: boxes disagree)"
-    last = np.asarray(camera_poses[-1], dtype=float)
+    last = np.asarray(camera_poses[keep[-1]], dtype=float)
     return LocatedTop(point=last[:3, :3] @ result.point + last[:3, 3], baseline_m=result.baseline_m,
-                      rms_px=result.rms_px)
+                      rms_px=result.rms_px, views=len(keep))
 
 
 def gripper_correction(top_odom: np.ndarray, camera_pose: np.ndarray, grasp_offset: np.ndarray) -> tuple[np.ndarray, float]:

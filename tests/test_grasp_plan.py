@@ -176,7 +176,7 @@ def test_the_rotation_views_locate_a_top_the_gripper_is_not_over():
     assert np.linalg.norm(now[:2] - offset[:2]) < 0.005 and depth == pytest.approx(0.20, abs=0.01)
 
 
-def test_views_that_do_not_agree_or_barely_move_locate_nothing():
+def test_one_off_view_is_left_out_but_views_that_disagree_or_barely_move_locate_nothing():
     from app.config import load_config
     from models.grasp import locate_from_rotation
     cam = load_config().robot.hand_camera
@@ -184,7 +184,10 @@ def test_views_that_do_not_agree_or_barely_move_locate_nothing():
     start[2, 3] = 0.5
     top = np.array([0.0, 0.06, 0.3])
     boxes, poses = rotation_views(top, start, cam)
-    boxes[3] = tuple(v + 40.0 for v in boxes[3])              # one box on something else
+    boxes[3] = tuple(v + 40.0 for v in boxes[3])              # one box on something else: left out
+    one_off = locate_from_rotation(boxes, poses, cam, 0.03, 4.0)
+    assert one_off.views == 6 and np.linalg.norm(one_off.point - top) < 1e-6
+    boxes[5] = tuple(v - 30.0 for v in boxes[5])              # two: the views disagree
     assert "px rms" in locate_from_rotation(boxes, poses, cam, 0.03, 4.0)
     boxes, poses = rotation_views(top, start, cam, n=2)       # 2 views
     assert "3 or more" in locate_from_rotation(boxes, poses, cam, 0.03, 4.0)
