@@ -170,6 +170,9 @@ grasp:
                             # boxes came out 3-24 cm short: `clickbot bench depth-replay`, README)
   relocate_beyond_m: 0.05   # a top located this much below grasp.above_m: the camera goes over it, down to above_m,
                             # and turns back through the views once more for the plan and the final fix
+  disagreeing_views_fail: true  # rotation boxes whose centres triangulate to no point (over locate_max_rms_px even
+                            # without the worst view) are a Grasp failure F: the view goes to annotation. Every such
+                            # grasp of two learned clutter runs closed on nothing, which teaches nothing
 
 tfod:
   store_dir: runs/tfod

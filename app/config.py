@@ -217,6 +217,7 @@ class Grasp(_Section):
     locate_max_rms_px: float = Field(4.0, gt=0)        # ... whose box centres reproject to one point within this,
     locate_max_shift_m: float = Field(0.3, gt=0)       # ... and only when the fix moves the gripper less than this
     relocate_beyond_m: float = Field(0.05, gt=0)       # a top located this much below above_m: go over it and look again
+    disagreeing_views_fail: bool = True                # rotation boxes that triangulate to no point: failure F (TFOD)
 
 
 class Place(_Section):

@@ -30,9 +30,9 @@ from behaviours.servo import servo_to
 from behaviours.target import failure_image
 from drivers import kinematics
 from drivers.se3 import exp6, relative
-from models.grasp import (NotGraspable, farthest_distance_from_growth, fingertip_pass_m, gripper_correction,
-                          locate_from_rotation, lowering_above_floor, plan_grasp)
-from models.servo import box_size_px, nearest_detection, track_candidates, track_gate_px
+from models.grasp import (NotGraspable, NotLocated, farthest_distance_from_growth, fingertip_pass_m,
+                          gripper_correction, locate_from_rotation, lowering_above_floor, plan_grasp)
+from models.servo import box_centre, box_size_px, nearest_detection, track_candidates, track_gate_px
 
 log = logging.getLogger(__name__)
 
@@ -125,10 +125,10 @@ class Grasp(AsyncTask):
 
     async def rotation_views(self, label: str, s_grip, start_box, offset: np.ndarray, angle: float, sense: int):
         """Turn the camera through grasp.rotate_rad (sense +1 or -1) about the gripper axis, detecting the
-        object at every step: (views [(angle, box)], their camera poses, the final angle).
+        object at every step: (views [(angle, box)], their frames, the final angle).
         Failure F: the object is gone grasp.max_missing views in a row."""
         cfg, driver = self.cfg, self.driver
-        views, poses = [], []
+        views, frames = [], []
         step = sense * cfg.grasp.rotate_rad / cfg.grasp.rotate_steps
         missing = 0
         for i in range(cfg.grasp.rotate_steps + 1):
@@ -152,22 +152,32 @@ class Grasp(AsyncTask):
             missing = 0
             box = nearest_detection(dets, s_grip).box
             views.append((angle, tuple(float(v) for v in box)))
-            poses.append(np.asarray(frame.camera_pose, dtype=float))
+            frames.append(frame)
         log.debug("%s: %s: views (angle, box) %s", self.name, label,
                   [(round(a, 2), [round(v) for v in b]) for a, b in views])
-        return views, poses, angle
+        return views, frames, angle
 
-    def located_top(self, label: str, views, view_poses, d: float):
+    def located_top(self, label: str, views, frames, d: float):
         """The object's top as the rotation views triangulate it (models/grasp.py locate_from_rotation),
         or None when they do not locate it, it lies more than grasp.locate_max_shift_m from where
-        Depth's estimate `d` put it, or grasp.locate_top is off (Grasp then goes by Depth's estimate)."""
+        Depth's estimate `d` put it, or grasp.locate_top is off (Grasp then goes by Depth's estimate).
+
+        Failure F (ours, grasp.disagreeing_views_fail): the views' box centres do not reproject to one
+        point even without their worst view. The detector's close-up boxes are then off (partial
+        boxes of a cracker box 61-263 px wide at one depth), and every such grasp in two clutter
+        runs closed on nothing, which teaches nothing; the view farthest from the others is saved."""
         cfg = self.cfg.grasp
         if not cfg.locate_top:
             return None
-        top = locate_from_rotation([box for _, box in views], view_poses, self.cfg.robot.hand_camera,
-                                   cfg.locate_min_baseline_m, cfg.locate_max_rms_px)
-        if isinstance(top, str):
-            log.info("%s: %s: top not located from the rotation (%s): Depth's %.3f m", self.name, label, top, d)
+        top = locate_from_rotation([box for _, box in views], [f.camera_pose for f in frames],
+                                   self.cfg.robot.hand_camera, cfg.locate_min_baseline_m, cfg.locate_max_rms_px)
+        if isinstance(top, NotLocated):
+            if top.boxes_disagree and cfg.disagreeing_views_fail:
+                centres = np.array([box_centre(box) for _, box in views])
+                worst = int(np.argmax(np.linalg.norm(centres - np.median(centres, axis=0), axis=1)))
+                raise TaskFailure("grasp", f"{label}'s boxes disagree while rotating: {top.reason}",
+                                  [failure_image(frames[worst])], labels=(label,))
+            log.info("%s: %s: top not located from the rotation (%s): Depth's %.3f m", self.name, label, top.reason, d)
             return None
         sideways, located = gripper_correction(top.point, self.driver.camera_pose("hand"), grasp_offset_in_camera())
         shift = float(np.hypot(np.linalg.norm(sideways), located - d))
@@ -208,8 +218,8 @@ class Grasp(AsyncTask):
         # 3. rotate through pi/2 about the gripper axis, keeping every view's box; where the views
         # triangulate the top well below above_m (Depth came out short), go over it at above_m and
         # look again while turning back
-        views, view_poses, angle = await self.rotation_views(label, s_grip, end.box, offset, 0.0, +1)
-        top = self.located_top(label, views, view_poses, d)
+        views, frames, angle = await self.rotation_views(label, s_grip, end.box, offset, 0.0, +1)
+        top = self.located_top(label, views, frames, d)
         if top is not None:
             sideways, located = gripper_correction(top.point, driver.camera_pose("hand"), offset)
             if located - cfg.grasp.above_m > cfg.grasp.relocate_beyond_m:
@@ -219,9 +229,9 @@ class Grasp(AsyncTask):
                          "look again", self.name, label, (located - d) * 1000, float(made[2]) * 1000)
                 d = located - float(made[2])
                 s_grip = gripper_pixel(offset, d, cam)
-                views, view_poses, angle = await self.rotation_views(
+                views, frames, angle = await self.rotation_views(
                     label, s_grip, expected_box(views[-1][1], s_grip, located / d), offset, angle, -1)
-                top = self.located_top(label, views, view_poses, d)
+                top = self.located_top(label, views, frames, d)
         plan = plan_grasp(views, depth_m=d, fx=cam.fx, fy=cam.fy, max_opening_m=cfg.robot.gripper.max_opening_m)
         if isinstance(plan, NotGraspable):
             raise TaskAborted("grasp", f"not graspable: {plan.reason}")

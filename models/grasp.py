@@ -221,8 +221,17 @@ class LocatedTop:
     views: int
 
 
+@dataclass(frozen=True)
+class NotLocated:
+    """The rotation views do not locate the top: `reason`; `boxes_disagree` when their box centres
+    do not reproject to one point (the detector's boxes are off), not merely too few or too close."""
+
+    reason: str
+    boxes_disagree: bool = False
+
+
 def locate_from_rotation(boxes: Sequence[Sequence[float]], camera_poses: Sequence[np.ndarray], cam,
-                         min_baseline_m: float, max_rms_px: float) -> LocatedTop | str:
+                         min_baseline_m: float, max_rms_px: float) -> LocatedTop | NotLocated:
     """Triangulate the box centre from the rotation views (models/depth.py triangulate_from_motion).
 
     Why: the camera rotates about the gripper's axis, 6 cm beside it, so the rotation's views are up
@@ -234,13 +243,12 @@ def locate_from_rotation(boxes: Sequence[Sequence[float]], camera_poses: Sequenc
     clutter mission's logged rotations that took the cracker box from 8.9 to 2.3 px rms, at 0.414 m
     for a true 0.41. A tall object's box takes in the side face nearest the image centre, so the
     centre sits a few pixels toward it in every view and the point comes out somewhat deeper than
-    the top (the safe side: the lowering stops on contact). Returns the reason as a string when the
-    views do not locate it (too little baseline, or boxes that do not agree)."""
+    the top (the safe side: the lowering stops on contact)."""
     from models.depth import CannotEstimate, triangulate_from_motion
 
     centres = [((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0) for b in boxes]
     if len(centres) < 3:
-        return f"{len(centres)} rotation views: the top is located from 3 or more"
+        return NotLocated(f"{len(centres)} rotation views: the top is located from 3 or more")
     keeps = [list(range(len(centres)))]
     if len(centres) >= 5:                       # every view but one, for a single off box
         keeps += [[k for k in range(len(centres)) if k != out] for out in range(len(centres))]
@@ -252,13 +260,13 @@ def locate_from_rotation(boxes: Sequence[Sequence[float]], camera_poses: Sequenc
     else:
         good = [(r, k) for r, k in fits if not isinstance(r, CannotEstimate)]
         if not good:
-            return whole.reason
+            return NotLocated(whole.reason)
         result, keep = min(good, key=lambda fit: fit[0].rms_px)
     if result.rms_px > max_rms_px:
-        return f"box centres {result.rms_px:.1f} px rms off one point even without their worst view (over " \
-               f"{max_rms_px:.1f} px: boxes disagree)"
+        return NotLocated(f"box centres {result.rms_px:.1f} px rms off one point even without their worst view "
+                          f"(over {max_rms_px:.1f} px)", boxes_disagree=True)
     if result.baseline_m < min_baseline_m:
-        return f"views {result.baseline_m * 100:.1f} cm apart, under {min_baseline_m * 100:.1f} cm"
+        return NotLocated(f"views {result.baseline_m * 100:.1f} cm apart, under {min_baseline_m * 100:.1f} cm")
     last = np.asarray(camera_poses[keep[-1]], dtype=float)
     return LocatedTop(point=last[:3, :3] @ result.point + last[:3, 3], baseline_m=result.baseline_m,
                       rms_px=result.rms_px, views=len(keep))

@@ -161,6 +161,7 @@ class RotatingWorld:
         self.top = np.array([top_xy[0], top_xy[1], height_m])
         self.width, self.height = width_m, height_m
         self.stamp, self.q, self.closed_at, self.held = 0.0, 0.0, None, False
+        self.partial_boxes = False                         # half boxes in 4 of the 7 rotation views
 
     def camera_pose(self, camera="hand"):
         return self.pose.copy()
@@ -194,7 +195,11 @@ class RotatingWorld:
         return (u.min(), v.min(), u.max(), v.max())
 
     async def detect(self, frame, labels=None, min_score=None, near=None):
-        return [Detection(box=self.box(frame.camera_pose), label="block", score=0.95)]
+        x1, y1, x2, y2 = self.box(frame.camera_pose)
+        turned = abs(float(np.arctan2(frame.camera_pose[1, 0], frame.camera_pose[0, 0])))
+        if self.partial_boxes and (0.2 < turned < 0.6 or 1.0 < turned < 1.4):
+            x2 = (x1 + x2) / 2                            # a partial box: the block's left half
+        return [Detection(box=(x1, y1, x2, y2), label="block", score=0.95)]
 
     async def grasp(self, force_n=None):
         tips = (self.pose @ np.append(grasp_offset_in_camera()[:2].tolist() + [fingertip_depth_in_camera()], 1.0))[:3]
@@ -204,11 +209,13 @@ class RotatingWorld:
         return GraspResult(held=held, opening_m=self.width if held else 0.0)
 
 
-async def grasp_after_a_short_depth(locate_top: bool) -> RotatingWorld:
+async def grasp_after_a_short_depth(locate_top: bool, partial_boxes=False, fail_on_disagreement=True):
     """Depth said 0.20 m for a top 0.26 m below the camera (learned clutter boxes gave Depths 3-24 cm
-    short): run the whole Grasp in the rotating world."""
-    cfg = load_config(overrides=[f"grasp.locate_top={str(locate_top).lower()}"])
+    short): run the whole Grasp in the rotating world; (world, the TaskFailure or None)."""
+    cfg = load_config(overrides=[f"grasp.locate_top={str(locate_top).lower()}",
+                                 f"grasp.disagreeing_views_fail={str(fail_on_disagreement).lower()}"])
     world = RotatingWorld(camera_height_m=0.30)
+    world.partial_boxes = partial_boxes
     init_blackboard(lplus=np.vstack([np.diag([-0.7 / CAM.fx, -0.7 / CAM.fy]), np.zeros((4, 2))]))
     bb = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
     for key in (keys.TARGET, keys.DEPTH):
@@ -224,15 +231,25 @@ async def grasp_after_a_short_depth(locate_top: bool) -> RotatingWorld:
         await leaf.run()
     except TaskAborted:
         pass
-    return world
+    except TaskFailure as failure:
+        return world, failure
+    return world, None
 
 
 async def test_the_rotation_views_put_the_fingers_around_an_object_depth_put_6_cm_too_near():
-    world = await grasp_after_a_short_depth(locate_top=True)
+    world, _ = await grasp_after_a_short_depth(locate_top=True)
     assert world.held, world.closed_at
     assert np.linalg.norm(world.closed_at[:2]) < 0.01 and -0.04 < world.closed_at[2] < -0.005
 
 
 async def test_without_them_the_fingers_close_above_it():
-    world = await grasp_after_a_short_depth(locate_top=False)
+    world, _ = await grasp_after_a_short_depth(locate_top=False)
     assert world.closed_at is not None and not world.held and world.closed_at[2] > 0.02, world.closed_at
+
+
+async def test_rotation_boxes_that_disagree_are_a_grasp_failure_with_a_view_to_annotate():
+    world, failure = await grasp_after_a_short_depth(locate_top=True, partial_boxes=True)
+    assert isinstance(failure, TaskFailure) and failure.task == "grasp" and "disagree" in failure.reason
+    assert len(failure.images) == 1 and failure.labels == ("block",) and world.closed_at is None   # never closed
+    world, failure = await grasp_after_a_short_depth(locate_top=True, partial_boxes=True, fail_on_disagreement=False)
+    assert failure is None and world.closed_at is not None                        # closed by Depth's estimate

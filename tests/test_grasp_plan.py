@@ -188,8 +188,11 @@ def test_one_off_view_is_left_out_but_views_that_disagree_or_barely_move_locate_
     one_off = locate_from_rotation(boxes, poses, cam, 0.03, 4.0)
     assert one_off.views == 6 and np.linalg.norm(one_off.point - top) < 1e-6
     boxes[5] = tuple(v - 30.0 for v in boxes[5])              # two: the views disagree
-    assert "px rms" in locate_from_rotation(boxes, poses, cam, 0.03, 4.0)
+    disagree = locate_from_rotation(boxes, poses, cam, 0.03, 4.0)
+    assert disagree.boxes_disagree and "px rms" in disagree.reason
     boxes, poses = rotation_views(top, start, cam, n=2)       # 2 views
-    assert "3 or more" in locate_from_rotation(boxes, poses, cam, 0.03, 4.0)
+    two = locate_from_rotation(boxes, poses, cam, 0.03, 4.0)
+    assert "3 or more" in two.reason and not two.boxes_disagree
     boxes, poses = rotation_views(top, start, cam)
-    assert "apart" in locate_from_rotation(boxes[:3], poses[:3], cam, 0.5, 4.0)
+    near = locate_from_rotation(boxes[:3], poses[:3], cam, 0.5, 4.0)
+    assert "apart" in near.reason and not near.boxes_disagree
