@@ -166,6 +166,8 @@ grasp:
                             # learned-box Depths were 1-5 cm short and the closings 1.4-4.3 cm beside the object
   locate_min_baseline_m: 0.03   # ... only from views this far apart across the line of sight,
   locate_max_rms_px: 4.0    # ... whose box centres reproject to one point within this (else Depth's estimate),
+  locate_max_rms_fraction: 0.04  # ... or within this share of the median box size where that is more (a cracker box's
+                            # consistent 80-190 px rotation boxes were 5.5 px rms: side faces and partial boxes scale)
   locate_max_shift_m: 0.3   # ... and only when the fix moves the gripper less than this (Depths on learned clutter
                             # boxes came out 3-24 cm short: `clickbot bench depth-replay`, README)
   relocate_beyond_m: 0.05   # a top located this much below grasp.above_m: the camera goes over it, down to above_m,

@@ -170,7 +170,8 @@ class Grasp(AsyncTask):
         if not cfg.locate_top:
             return None
         top = locate_from_rotation([box for _, box in views], [f.camera_pose for f in frames],
-                                   self.cfg.robot.hand_camera, cfg.locate_min_baseline_m, cfg.locate_max_rms_px)
+                                   self.cfg.robot.hand_camera, cfg.locate_min_baseline_m, cfg.locate_max_rms_px,
+                                   cfg.locate_max_rms_fraction)
         if isinstance(top, NotLocated):
             if top.boxes_disagree and cfg.disagreeing_views_fail:
                 centres = np.array([box_centre(box) for _, box in views])

@@ -138,6 +138,14 @@ class DepthNet(nn.Module):
         return self.body((x - self.mean) / self.std)[:, 0].clamp(-3.0, 3.0)
 
 
+def checked_movement_input(boxes, movement, who: str):
+    """(boxes (n,4), movement (n,3)) as arrays, or the CannotEstimate that says why `who` cannot use them."""
+    boxes, movement = as_box_array(boxes), np.asarray(movement, dtype=float)
+    if movement.ndim != 2 or movement.shape[1] != 3:
+        return CannotEstimate(f"{who} needs 3-D camera movement (n, 3), got {movement.shape}")
+    return check_observations(boxes, movement[:, 2]) or (boxes, movement)
+
+
 def resample_to_n(boxes: np.ndarray, movement: np.ndarray, n: int = N_OBS) -> tuple[np.ndarray, np.ndarray]:
     """Pick n observations evenly over the sequence (always the last) so any length fits the net."""
     idx = np.round(np.linspace(0, len(boxes) - 1, n)).astype(int)
@@ -188,12 +196,10 @@ class LearnedDepth:
         return z_ref * np.exp(0.5 * (out[:len(x)] + out[len(x):]))
 
     def __call__(self, boxes, movement) -> DepthResult:
-        boxes, movement = as_box_array(boxes), np.asarray(movement, dtype=float)
-        if movement.ndim != 2 or movement.shape[1] != 3:
-            return CannotEstimate(f"the network needs 3-D camera movement (n, 3), got {movement.shape}")
-        problem = check_observations(boxes, movement[:, 2])
-        if problem:
-            return problem
+        checked = checked_movement_input(boxes, movement, "the network")
+        if isinstance(checked, CannotEstimate):
+            return checked
+        boxes, movement = checked
         b, m = resample_to_n(fill_missing_boxes(boxes), movement)
         return DepthEstimate(float(self.predict(b[None], m[None])[0]), self.name, len(boxes))
 
@@ -220,12 +226,10 @@ class PinholeFitsDepth:
         return pinhole_fits_depth(boxes, movement)
 
     def __call__(self, boxes, movement) -> DepthResult:
-        boxes, movement = as_box_array(boxes), np.asarray(movement, dtype=float)
-        if movement.ndim != 2 or movement.shape[1] != 3:
-            return CannotEstimate(f"the fits need 3-D camera movement (n, 3), got {movement.shape}")
-        problem = check_observations(boxes, movement[:, 2])
-        if problem:
-            return problem
+        checked = checked_movement_input(boxes, movement, "the fits")
+        if isinstance(checked, CannotEstimate):
+            return checked
+        boxes, movement = checked
         b, m = fill_missing_boxes(boxes), movement
         if len(b) > self.max_observations:
             b, m = resample_to_n(b, m, self.max_observations)
@@ -246,12 +250,10 @@ class HybridDepth:
         return np.where(res < RESIDUAL_EXACT, z_ls, self.net.predict(boxes, movement))
 
     def __call__(self, boxes, movement) -> DepthResult:
-        boxes, movement = as_box_array(boxes), np.asarray(movement, dtype=float)
-        if movement.ndim != 2 or movement.shape[1] != 3:
-            return CannotEstimate(f"needs 3-D camera movement (n, 3), got {movement.shape}")
-        problem = check_observations(boxes, movement[:, 2])
-        if problem:
-            return problem
+        checked = checked_movement_input(boxes, movement, "the hybrid")
+        if isinstance(checked, CannotEstimate):
+            return checked
+        boxes, movement = checked
         filled = fill_missing_boxes(boxes)
         x = box_ls_solve(filled[:, 2], filled[:, 3], movement[:, 2])
         _, res = box_ls_batch(filled[None], movement[None, :, 2])

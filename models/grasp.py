@@ -231,7 +231,7 @@ class NotLocated:
 
 
 def locate_from_rotation(boxes: Sequence[Sequence[float]], camera_poses: Sequence[np.ndarray], cam,
-                         min_baseline_m: float, max_rms_px: float) -> LocatedTop | NotLocated:
+                         min_baseline_m: float, max_rms_px: float, max_rms_fraction: float = 0.0) -> LocatedTop | NotLocated:
     """Triangulate the box centre from the rotation views (models/depth.py triangulate_from_motion).
 
     Why: the camera rotates about the gripper's axis, 6 cm beside it, so the rotation's views are up
@@ -243,10 +243,15 @@ def locate_from_rotation(boxes: Sequence[Sequence[float]], camera_poses: Sequenc
     clutter mission's logged rotations that took the cracker box from 8.9 to 2.3 px rms, at 0.414 m
     for a true 0.41. A tall object's box takes in the side face nearest the image centre, so the
     centre sits a few pixels toward it in every view and the point comes out somewhat deeper than
-    the top (the safe side: the lowering stops on contact)."""
+    the top (the safe side: the lowering stops on contact). The centres agree when they reproject
+    within max_rms_px, or within max_rms_fraction of the median box size (sqrt(w h)) where that is
+    more: a partial box's error, and the side faces' share of a tall object's box, grow with it (a
+    cracker box's 80-190 px rotation boxes, consistent in size, were 5.5 px rms)."""
     from models.depth import CannotEstimate, triangulate_from_motion
 
     centres = [((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0) for b in boxes]
+    sizes = [math.sqrt(max(b[2] - b[0], 0.0) * max(b[3] - b[1], 0.0)) for b in boxes]
+    max_rms_px = max(max_rms_px, max_rms_fraction * float(np.median(sizes))) if sizes else max_rms_px
     if len(centres) < 3:
         return NotLocated(f"{len(centres)} rotation views: the top is located from 3 or more")
     keeps = [list(range(len(centres)))]

@@ -25,6 +25,7 @@ from drivers import kinematics
 from drivers.interface import Frame, GraspResult
 from drivers.se3 import exp6
 from models.detector import Detection
+from tests.test_grasp_plan import looking_down
 
 CFG = load_config()
 CAM = CFG.robot.hand_camera
@@ -156,8 +157,7 @@ class RotatingWorld:
     its bottom."""
 
     def __init__(self, camera_height_m: float, top_xy=(0.0, 0.06), width_m=0.05, height_m=0.04):
-        self.pose = np.diag([1.0, -1.0, -1.0, 1.0])
-        self.pose[2, 3] = camera_height_m
+        self.pose = looking_down(camera_height_m)
         self.top = np.array([top_xy[0], top_xy[1], height_m])
         self.width, self.height = width_m, height_m
         self.stamp, self.q, self.closed_at, self.held = 0.0, 0.0, None, False

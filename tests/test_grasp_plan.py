@@ -127,6 +127,18 @@ def test_the_growth_over_a_descent_bounds_how_far_the_object_can_be():
         farthest_distance_from_growth(0.0, 30.0, 0.04, 4.0)
 
 
+def looking_down(height_m=0.5):
+    """A camera pose in odom looking straight down from `height_m` (image x along odom x)."""
+    pose = np.diag([1.0, -1.0, -1.0, 1.0])
+    pose[2, 3] = height_m
+    return pose
+
+
+def hand_camera():
+    from app.config import load_config
+    return load_config().robot.hand_camera
+
+
 def rotation_views(top_odom, start_pose, cam, n=7, jitter_px=0.0, rng=None):
     """Boxes (x1, y1, x2, y2) of a 4 cm top and the camera poses while the camera turns through pi/2
     about the gripper axis, as Grasp turns it (behaviours/grasp.py rotation_about_axis)."""
@@ -151,13 +163,9 @@ def test_the_rotation_views_locate_a_top_the_gripper_is_not_over():
     """Depth said 0.16 m but the top is 0.20 m below the camera, so the servo left it 15 mm off the
     gripper axis (the gripper pixel was computed for 0.16 m). The rotation's parallax finds it, with
     2 px of jitter per box centre, and the correction puts the gripper axis through it."""
-    from app.config import load_config
     from behaviours.grasp import grasp_offset_in_camera, gripper_pixel
     from models.grasp import LocatedTop, gripper_correction, locate_from_rotation
-    cam = load_config().robot.hand_camera
-    offset = grasp_offset_in_camera()
-    start = np.diag([1.0, -1.0, -1.0, 1.0])                  # looking straight down from 0.5 m
-    start[2, 3] = 0.5
+    cam, offset, start = hand_camera(), grasp_offset_in_camera(), looking_down(0.5)
     s_grip = gripper_pixel(offset, 0.16, cam)                 # where the servo put the box centre
     ray = np.array([(s_grip[0] - cam.cx) / cam.fx, (s_grip[1] - cam.cy) / cam.fy, 1.0])
     top = (start @ np.append(ray * 0.20, 1.0))[:3]            # ... which is the object's at 0.20 m
@@ -177,12 +185,8 @@ def test_the_rotation_views_locate_a_top_the_gripper_is_not_over():
 
 
 def test_one_off_view_is_left_out_but_views_that_disagree_or_barely_move_locate_nothing():
-    from app.config import load_config
     from models.grasp import locate_from_rotation
-    cam = load_config().robot.hand_camera
-    start = np.diag([1.0, -1.0, -1.0, 1.0])
-    start[2, 3] = 0.5
-    top = np.array([0.0, 0.06, 0.3])
+    cam, start, top = hand_camera(), looking_down(0.5), np.array([0.0, 0.06, 0.3])
     boxes, poses = rotation_views(top, start, cam)
     boxes[3] = tuple(v + 40.0 for v in boxes[3])              # one box on something else: left out
     one_off = locate_from_rotation(boxes, poses, cam, 0.03, 4.0)
@@ -196,3 +200,19 @@ def test_one_off_view_is_left_out_but_views_that_disagree_or_barely_move_locate_
     boxes, poses = rotation_views(top, start, cam)
     near = locate_from_rotation(boxes[:3], poses[:3], cam, 0.5, 4.0)
     assert "apart" in near.reason and not near.boxes_disagree
+
+
+def test_big_boxes_may_disagree_by_a_share_of_their_size():
+    """4 px of jitter per axis on 160 px boxes: refused at a flat 4 px, located at 4 % of the box size (6.4 px)."""
+    from models.grasp import LocatedTop, NotLocated, locate_from_rotation
+    cam, start, top = hand_camera(), looking_down(0.5), np.array([0.0, 0.06, 0.3])
+    boxes, poses = rotation_views(top, start, cam)
+    rng = np.random.default_rng(1)
+    big = []
+    for x1, y1, x2, y2 in boxes:
+        du, dv = rng.choice([-1.0, 1.0], 2) * 4.0
+        cu, cv = (x1 + x2) / 2 + du, (y1 + y2) / 2 + dv
+        big.append((cu - 80, cv - 80, cu + 80, cv + 80))
+    assert isinstance(locate_from_rotation(big, poses, cam, 0.03, 4.0), NotLocated)
+    located = locate_from_rotation(big, poses, cam, 0.03, 4.0, max_rms_fraction=0.04)
+    assert isinstance(located, LocatedTop) and np.linalg.norm(located.point - top) < 0.02
