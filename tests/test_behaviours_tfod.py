@@ -75,7 +75,9 @@ async def test_forced_failure_creates_one_pending_example_of_its_task(robot, tmp
         assert len(pending) == 1, pending
         entry = pending[0]
         assert entry["task"] == task and entry["reason"] == "forced failure 1"
-        assert entry["detector_version"] == 0 and entry["robot_pose"] is not None and entry["stamp"] > 0
+        # the failure frame's stamp (the synthetic robot's first frame is stamped 0.0)
+        assert entry["detector_version"] == 0 and entry["robot_pose"] is not None
+        assert entry["stamp"] == leaf.last_frame.stamp
         assert deco.status == Status.RUNNING and leaf.runs == 1      # waits for annotation, no re-run
         tree.interrupt()
 

@@ -44,11 +44,12 @@ class ScriptedTask(AsyncTask):
         self.seconds = seconds
         self.runs = 0
         self.successes = 0
+        self.last_frame = None
 
     async def run(self) -> None:
         import asyncio
         self.runs += 1
-        frame = await self.driver.latest_frame("hand", timeout=5.0)
+        frame = self.last_frame = await self.driver.latest_frame("hand", timeout=5.0)
         if self.seconds:
             await asyncio.sleep(self.seconds)
         if self.runs <= self.fail_times:
