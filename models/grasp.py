@@ -268,8 +268,9 @@ def locate_from_rotation(boxes: Sequence[Sequence[float]], camera_poses: Sequenc
             return NotLocated(whole.reason)
         result, keep = min(good, key=lambda fit: fit[0].rms_px)
     if result.rms_px > max_rms_px:
-        return NotLocated(f"box centres {result.rms_px:.1f} px rms off one point even without their worst view "
-                          f"(over {max_rms_px:.1f} px)", boxes_disagree=True)
+        without = " even without their worst view" if len(keeps) > 1 else ""
+        return NotLocated(f"box centres {result.rms_px:.1f} px rms off one point{without} (over {max_rms_px:.1f} px)",
+                          boxes_disagree=True)
     if result.baseline_m < min_baseline_m:
         return NotLocated(f"views {result.baseline_m * 100:.1f} cm apart, under {min_baseline_m * 100:.1f} cm")
     last = np.asarray(camera_poses[keep[-1]], dtype=float)
