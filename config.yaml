@@ -169,7 +169,7 @@ grasp:
   locate_max_rms_fraction: 0.04  # ... or within this share of the median box size where that is more (a cracker box's
                             # consistent 80-190 px rotation boxes were 5.5 px rms: side faces and partial boxes scale)
   locate_max_shift_m: 0.3   # ... and only when the fix moves the gripper less than this (Depths on learned clutter
-                            # boxes came out 3-24 cm short: `clickbot bench depth-replay`, README)
+                            # boxes came out up to 26 cm short: `clickbot bench depth-replay`, README)
   relocate_beyond_m: 0.05   # a top located this much below grasp.above_m: the camera goes over it, down to above_m,
                             # and turns back through the views once more for the plan and the final fix
   disagreeing_views_fail: true  # rotation boxes whose centres triangulate to no point (over locate_max_rms_px even

@@ -238,7 +238,7 @@ def locate_from_rotation(boxes: Sequence[Sequence[float]], camera_poses: Sequenc
     to 8.5 cm apart: a baseline half the 0.16 m depth. An object the servo put under the gripper
     at a wrong depth is not on the gripper axis (the gripper pixel depends on the depth), and its box
     moves as the camera turns; that parallax says where it is. On a learned detector's boxes Depth
-    came out 3-24 cm short (`clickbot bench depth-replay`), and the fingers closed above objects and
+    came out up to 26 cm short (`clickbot bench depth-replay`), and the fingers closed above objects and
     beside them. One view whose box is off (a partial box) is left out when the rest agree: on a
     clutter mission's logged rotations that took the cracker box from 8.9 to 2.3 px rms, at 0.414 m
     for a true 0.41. A tall object's box takes in the side face nearest the image centre, so the

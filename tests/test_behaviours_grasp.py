@@ -210,7 +210,7 @@ class RotatingWorld:
 
 
 async def grasp_after_a_short_depth(locate_top: bool, partial_boxes=False, fail_on_disagreement=True):
-    """Depth said 0.20 m for a top 0.26 m below the camera (learned clutter boxes gave Depths 3-24 cm
+    """Depth said 0.20 m for a top 0.26 m below the camera (learned clutter boxes gave Depths up to 26 cm
     short): run the whole Grasp in the rotating world; (world, the TaskFailure or None)."""
     cfg = load_config(overrides=[f"grasp.locate_top={str(locate_top).lower()}",
                                  f"grasp.disagreeing_views_fail={str(fail_on_disagreement).lower()}"])
