@@ -157,9 +157,10 @@ class Grasp(AsyncTask):
                   [(round(a, 2), [round(v) for v in b]) for a, b in views])
         return views, frames, angle
 
-    def located_top(self, label: str, views, frames, d: float):
-        """The object's top as the rotation views triangulate it (models/grasp.py locate_from_rotation),
-        or None when they do not locate it, it lies more than grasp.locate_max_shift_m from where
+    def located_top(self, label: str, views, frames, offset: np.ndarray, d: float):
+        """The object's top as the rotation views triangulate it (models/grasp.py locate_from_rotation)
+        with the gripper's correction to it from here, (top, sideways, its depth); or None when they
+        do not locate it, it lies more than grasp.locate_max_shift_m from where
         Depth's estimate `d` put it, or grasp.locate_top is off (Grasp then goes by Depth's estimate).
 
         Failure F (ours, grasp.disagreeing_views_fail): the views' box centres do not reproject to one
@@ -180,7 +181,7 @@ class Grasp(AsyncTask):
                                   [failure_image(frames[worst])], labels=(label,))
             log.info("%s: %s: top not located from the rotation (%s): Depth's %.3f m", self.name, label, top.reason, d)
             return None
-        sideways, located = gripper_correction(top.point, self.driver.camera_pose("hand"), grasp_offset_in_camera())
+        sideways, located = gripper_correction(top.point, self.driver.camera_pose("hand"), offset)
         shift = float(np.hypot(np.linalg.norm(sideways), located - d))
         if shift > cfg.locate_max_shift_m:
             log.info("%s: %s: the rotation put the top %.0f mm from Depth's estimate (over %.0f): Depth's %.3f m",
@@ -189,7 +190,7 @@ class Grasp(AsyncTask):
         log.info("%s: %s: top located at %.3f m (Depth: %.3f m), %.0f mm beside the gripper axis, from %d of %d views "
                  "%.0f mm apart (%.1f px rms)", self.name, label, located, d, float(np.linalg.norm(sideways)) * 1000,
                  top.views, len(views), top.baseline_m * 1000, top.rms_px)
-        return top
+        return top, sideways, located
 
     async def run(self) -> None:
         target = self.bb.get(keys.TARGET)
@@ -220,9 +221,9 @@ class Grasp(AsyncTask):
         # triangulate the top well below above_m (Depth came out short), go over it at above_m and
         # look again while turning back
         views, frames, angle = await self.rotation_views(label, s_grip, end.box, offset, 0.0, +1)
-        top = self.located_top(label, views, frames, d)
-        if top is not None:
-            sideways, located = gripper_correction(top.point, driver.camera_pose("hand"), offset)
+        fix = self.located_top(label, views, frames, offset, d)
+        if fix is not None:
+            _, sideways, located = fix
             if located - cfg.grasp.above_m > cfg.grasp.relocate_beyond_m:
                 made = await driver.move_camera_by(np.array([sideways[0], sideways[1], located - cfg.grasp.above_m,
                                                              0.0, 0.0, 0.0]))
@@ -232,19 +233,19 @@ class Grasp(AsyncTask):
                 s_grip = gripper_pixel(offset, d, cam)
                 views, frames, angle = await self.rotation_views(
                     label, s_grip, expected_box(views[-1][1], s_grip, located / d), offset, angle, -1)
-                top = self.located_top(label, views, frames, d)
+                fix = self.located_top(label, views, frames, offset, d)
         plan = plan_grasp(views, depth_m=d, fx=cam.fx, fy=cam.fy, max_opening_m=cfg.robot.gripper.max_opening_m)
         if isinstance(plan, NotGraspable):
             raise TaskAborted("grasp", f"not graspable: {plan.reason}")
         # 4. align the open gripper with the narrowest side, over the located top, lower to its depth
         # (Depth's where the views did not locate it), close with force, lift
         await driver.move_camera_by(rotation_about_axis(plan.gripper_angle - angle, offset))
-        if top is None:
+        if fix is None:
             # lowered to Depth's estimate: the fingertips go grasp.tip_below_top_m past the box plane,
             # more where the depth rests on a small box (models/grasp.py fingertip_pass_m)
             reach = fingertip_pass_m(cfg.grasp.tip_below_top_m, depth.depth_m, depth.box_px, cfg.grasp.depth_error_px)
         else:
-            sideways, d = gripper_correction(top.point, driver.camera_pose("hand"), offset)
+            sideways, d = gripper_correction(fix[0].point, driver.camera_pose("hand"), offset)   # turned since
             made = await driver.move_camera_by(np.array([sideways[0], sideways[1], 0.0, 0.0, 0.0, 0.0]))
             log.info("%s: %s: top at %.3f m: moved %.0f mm sideways over it", self.name, label, d,
                      float(np.linalg.norm(made[:2])) * 1000)

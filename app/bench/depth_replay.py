@@ -69,7 +69,7 @@ def main(args, cfg) -> int:
               f"{', '.join(args.reports)} (reports from before depth_runs were recorded have none)", file=sys.stderr)
         return 2
     methods = {name: depth_method(name, cfg.robot.hand_camera) for name in METHODS}
-    rows, errors = [], {name: [] for name in METHODS}
+    rows = []
     for r in runs:
         boxes, movement = np.asarray(r["boxes"], dtype=float), np.asarray(r["movement"], dtype=float)
         row = {"report": r["report"], "label": r["label"], "run": r["run"], "n": len(boxes),
@@ -77,11 +77,7 @@ def main(args, cfg) -> int:
                "mission": {"method": r["method"], "depth_m": r["depth_m"]}}
         for name, method in methods.items():
             result = method(boxes, movement)
-            if isinstance(result, DepthEstimate):
-                row[name] = round(result.depth_m, 4)
-                errors[name].append(result.depth_m - r["truth_m"])
-            else:
-                row[name] = None
+            row[name] = round(result.depth_m, 4) if isinstance(result, DepthEstimate) else None
         rows.append(row)
     # methods scored on the runs every method could estimate, so their numbers compare
     common = [row for row in rows if all(row[m] is not None for m in METHODS)]

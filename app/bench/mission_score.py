@@ -65,8 +65,10 @@ class MissionScorer:
                     if np.linalg.norm(c - s_star) <= 2 * self.cfg.servo.tolerance_depth_px:
                         rec["servoed"] = True
         elif stage == "depth":
-            rec["depth_true_m"] = self._camera_to_top(label)
-            rec.setdefault("depth_tops", []).append(self._top(label))   # `clickbot bench depth-replay` truth
+            poses = self.sim.object_poses()
+            top = _top(poses, label)
+            rec["depth_true_m"] = _camera_to_top(poses, top)
+            rec.setdefault("depth_tops", []).append(top)   # `clickbot bench depth-replay` truth
         elif stage == "closed":
             ids, supports, _ = self._ids(label)
             c = self.sim.contacts()
@@ -95,24 +97,6 @@ class MissionScorer:
                     if bins:                     # diagnosis: where it came to rest, from the nearest bin's centre
                         b = _nearest(bins, o.position)
                         rec["rest_from_bin_m"] = [round(o.position[i] - b.position[i], 3) for i in range(3)]
-
-    def _top(self, label: str) -> list[float] | None:
-        """The centre of the object's top (its bounding box's top face) in the world frame."""
-        obj = _task_object(self.sim.object_poses(), label)
-        if obj is None:
-            return None
-        lo, hi = np.asarray(obj.aabb[0]), np.asarray(obj.aabb[1])
-        return [round(float(v), 4) for v in ((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, hi[2])]
-
-    def _camera_to_top(self, label: str) -> float | None:
-        """Distance from the hand camera to the object's top along the optical axis (what Depth estimates)."""
-        from drivers import kinematics
-        poses = self.sim.object_poses()
-        top = self._top(label)
-        if top is None:
-            return None
-        cam = kinematics.link_pose("hand_camera_frame", poses.joints, kinematics.base_pose_matrix(*poses.base))
-        return round(float((np.asarray(top) - cam[:3, 3]) @ cam[:3, 2]), 4)
 
     def _tips_from_bin(self) -> list[float] | None:
         """Where the fingertips were when the gripper opened, from the nearest bin's centre (x, y, z)."""
@@ -157,6 +141,24 @@ class MissionScorer:
 
 def _task_object(poses, label: str):
     return next((o for o in poses.objects if o.label == label and o.kind != "support"), None)
+
+
+def _top(poses, label: str) -> list[float] | None:
+    """The centre of the object's top (its bounding box's top face) in the world frame."""
+    obj = _task_object(poses, label)
+    if obj is None:
+        return None
+    lo, hi = np.asarray(obj.aabb[0]), np.asarray(obj.aabb[1])
+    return [round(float(v), 4) for v in ((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, hi[2])]
+
+
+def _camera_to_top(poses, top) -> float | None:
+    """Distance from the hand camera to `top` along the optical axis (what Depth estimates)."""
+    from drivers import kinematics
+    if top is None:
+        return None
+    cam = kinematics.link_pose("hand_camera_frame", poses.joints, kinematics.base_pose_matrix(*poses.base))
+    return round(float((np.asarray(top) - cam[:3, 3]) @ cam[:3, 2]), 4)
 
 
 def _fingertips(poses) -> np.ndarray:
