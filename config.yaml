@@ -1,215 +1,180 @@
-# ClickBot configuration. Every tunable lives here; defaults are the paper's.
-# Validated by app/config.py (pydantic); a bad value stops with the file, the field and the reason.
+# ClickBot configuration. Every tunable lives here; defaults are the paper's where it gives one.
+# Each section is validated by the part that reads it (its config.py: drivers/, sim_driver/, models/,
+# behaviours/, app/); app/config.py composes them. A bad value stops with the file, the field and the reason.
 # Any value can be overridden on the command line: clickbot --set servo.alpha=0.3 ...
+# Why a value is what it is (measurements, runs): docs/experiments/config-rationale.md
 
-robot:
-  kind: sim                 # sim (pybullet process, started automatically) | hsr (real robot behind zenoh-bridge-ros2dds)
-  namespace: ""             # optional zenoh key prefix, e.g. "bot1" -> bot1/hsrb/...
-  topics:                   # ROS 2 topic names without the leading "/" (zenoh-bridge-ros2dds keys)
-    hand_image: hsrb/hand_camera/image_raw
-    head_rgb: hsrb/head_rgbd_sensor/rgb/image_rect_color
-    head_depth: hsrb/head_rgbd_sensor/depth_registered/image_raw
-    joint_states: hsrb/joint_states
-    odom: hsrb/odom
-    base_cmd: hsrb/command_velocity
-    arm_cmd: hsrb/arm_trajectory_controller/command
-    head_cmd: hsrb/head_trajectory_controller/command
-    gripper_cmd: hsrb/gripper_controller/command
-    gripper_grasp: hsrb/gripper_controller/grasp
-  hand_camera:              # HSR hand camera intrinsics
-    width: 640
-    height: 480
-    fx: 205.5
-    fy: 205.5
-    cx: 320.5
-    cy: 240.5
-    rate_hz: 25.0
-  head_camera:
-    width: 640
-    height: 480
-    f: 550.0
-    rate_hz: 10.0
-  gripper:
-    max_opening_m: 0.135
-    grasp_force_n: 10.0
-  frame_timeout_s: 5.0      # a missing robot/sim is reported after this long, never a hang
-  control:                  # driver-side whole-body QP (osqp) and closed loops
-    rate_hz: 20.0           # QP solve + command publish rate
-    damping: 0.001          # QP damping on arm joint velocities
-    base_damping: 0.01      # base motion costs more than arm motion
-    twist_hold_s: 0.3       # a move_camera twist lapses after this without a new call
+robot:                      # the robot and its driver (owned by drivers/config.py)
+  kind: sim                 # sim (pybullet process, started automatically) | hsr (real HSR via zenoh-bridge-ros2dds)
+  namespace: ""             # zenoh key prefix, e.g. "bot1" -> bot1/hsrb/... ("" = none)
+  topics:                   # ROS 2 topic names without the leading "/" (= zenoh-bridge-ros2dds keys)
+    hand_image: hsrb/hand_camera/image_raw # hand camera image (sensor_msgs/Image, rgb8)
+    head_rgb: hsrb/head_rgbd_sensor/rgb/image_rect_color # head RGB-D colour image (sensor_msgs/Image)
+    head_depth: hsrb/head_rgbd_sensor/depth_registered/image_raw # head RGB-D depth image (sensor_msgs/Image, 32FC1, m)
+    joint_states: hsrb/joint_states # joint positions, velocities, efforts (sensor_msgs/JointState)
+    odom: hsrb/odom         # base odometry (nav_msgs/Odometry)
+    base_cmd: hsrb/command_velocity # omni base velocity command (geometry_msgs/Twist, m/s, rad/s)
+    arm_cmd: hsrb/arm_trajectory_controller/command # arm command (trajectory_msgs/JointTrajectory)
+    head_cmd: hsrb/head_trajectory_controller/command # head pan/tilt command (trajectory_msgs/JointTrajectory)
+    gripper_cmd: hsrb/gripper_controller/command # gripper opening command (trajectory_msgs/JointTrajectory)
+    gripper_grasp: hsrb/gripper_controller/grasp # force grasp command (force limit, N)
+  hand_camera:              # hand camera intrinsics and rate
+    width: 640              # image width, px
+    height: 480             # image height, px
+    fx: 205.5               # focal length x, px
+    fy: 205.5               # focal length y, px
+    cx: 320.5               # principal point x, px
+    cy: 240.5               # principal point y, px
+    rate_hz: 25.0           # frame rate, Hz
+  head_camera:              # head RGB-D camera (principal point at the image centre)
+    width: 640              # image width, px
+    height: 480             # image height, px
+    f: 550.0                # focal length, px
+    rate_hz: 10.0           # frame rate, Hz
+  gripper:                  # parallel gripper
+    max_opening_m: 0.135    # finger separation fully open, m
+    grasp_force_n: 10.0     # force limit of a force grasp, N
+  frame_timeout_s: 5.0      # s: a missing robot/sim is reported after this long, never a hang
+  control:                  # driver-side whole-body QP (osqp) and closed-loop motions
+    rate_hz: 20.0           # QP solve + command publish rate, Hz
+    damping: 0.001          # QP damping weight on arm joint velocities
+    base_damping: 0.01      # QP damping weight on base velocities (base motion costs more than arm motion)
+    twist_hold_s: 0.3       # s: a move_camera twist lapses after this without a new call
     gain: 2.0               # 1/s, proportional gain of move_camera_by / move_base_relative
-    max_angular_rad_s: 0.3  # camera rotation speed cap for move_camera_by
-    base_speed_m_s: 0.2     # move_base_relative speed cap
-    position_tolerance_m: 0.001
-    angle_tolerance_rad: 0.005
+    max_angular_rad_s: 0.3  # rad/s, camera rotation speed cap of move_camera_by
+    base_speed_m_s: 0.2     # m/s, move_base_relative speed cap
+    position_tolerance_m: 0.001 # m: a closed-loop move is done within this distance ...
+    angle_tolerance_rad: 0.005 # rad: ... and within this angle
     joint_tolerance: 0.01   # rad or m: go_to_pose / set_head reached
-    stall_s: 1.0            # a closed loop without 20 % progress for this long gives up
-    joint_limit_margin: 0.01  # rad or m: the QP keeps joints this far inside their limits
-    held_min_opening_m: 0.004  # grasp: held when the fingers stayed at least this far apart
+    stall_s: 1.0            # s: a closed loop without 20 % progress for this long gives up
+    joint_limit_margin: 0.01 # rad or m: the QP keeps joints this far inside their limits
+    held_min_opening_m: 0.004 # m: the driver reports a force grasp held when the fingers stay this far apart
 
-zenoh:
-  mode: peer                # peer | client
-  endpoint: tcp/127.0.0.1:7447   # the sim listens here; drivers connect here (for a real HSR: the bridge's router)
-  multicast_scouting: false # loopback by default; enable to discover peers on a LAN
+zenoh:                      # zenoh session (owned by drivers/config.py)
+  mode: peer                # zenoh session mode: peer | client
+  endpoint: tcp/127.0.0.1:7447 # the sim listens here; drivers connect here (for a real HSR: the bridge's router)
+  multicast_scouting: false # discover peers by multicast on the LAN (false: loopback endpoint only)
   shared_memory: true       # zenoh shared memory for large payloads between local processes
 
-sim:
+sim:                        # the pybullet simulator (owned by sim_driver/config.py)
   scene: vosvs              # vosvs | clutter | cups | empty | person
-  seed: 0
-  mode: lockstep            # lockstep (deterministic, as fast as rendering allows) | realtime
-  physics_hz: 240.0
-  safety_stop_s: 0.2        # base and arm stop when no command arrived for this long (sim time)
-  startup_timeout_s: 60.0
-  state_rate_hz: 50.0       # joint_states + odom publish rate (sim time)
-  head_camera: true         # render/publish the head RGB-D (off saves CPU)
-  odom_drift: 0.0           # std of odometry's scale error per reset, e.g. 0.01 for wheel-like drift (0 = exact)
-  max_speed: 1.0            # lockstep never faster than this many sim s per wall s (0 = as fast as possible)
-  render_scale: 1.0         # 0.5 rasterises at half size and upsamples: ~2x cheaper frames, softer images
+  seed: 0                   # scene seed (objects, floor texture, lighting)
+  mode: lockstep            # lockstep (deterministic, as fast as rendering allows) | realtime (follows the wall clock)
+  physics_hz: 240.0         # physics steps per sim second, Hz
+  safety_stop_s: 0.2        # s of sim time: base and arm stop when no command arrived for this long
+  startup_timeout_s: 60.0   # s: starting the sim process fails after this long without its ready line
+  state_rate_hz: 50.0       # joint_states + odom publish rate, Hz (sim time)
+  head_camera: true         # render and publish the head RGB-D (false saves CPU)
+  odom_drift: 0.0           # std of odometry's scale error per reset, unitless (0 = exact; 0.01 = wheel-like drift)
+  max_speed: 1.0            # lockstep runs at most this many sim s per wall s (0 = as fast as possible)
+  render_scale: 1.0         # rasterise at this fraction of the camera size, then upsample (1.0 = full size)
 
-detector:
-  confidence: 0.9           # paper: detections below 0.9 are ignored ...
-  track_confidence: 0.35    # ... except that a target being tracked (Servo, Depth, Grasp, Place) is kept on a box of
-                            # its label down to this score near its last box (servo.track_gate_px). Replayed on 4
-                            # missions' 28 lost targets (`clickbot bench lost-targets`): 0.5 keeps 8, 0.35 keeps 17,
-                            # with false boxes in 2 of their gates (1 at 0.5); 0.9 = the paper's rule
-  label_scope: false        # true: a failure image teaches only its task's classes (a Servo view's unboxed bin is not
-                            # "no bin"). Measured in session 9: the bin learned from 1 example instead of 2 (vosvs seed 2,
-                            # 8 clicks for 13), but the pick views no longer teach that support blocks are no bin, and a
-                            # placement Find took one for the bin (0.91): a silent misplacement. Off until Place checks it
-  checkpoint_dir: runs/checkpoints
-  iterations: 600           # box-classifier steps per update on cached RoI features (paper: 1,000 full-model GPU iterations)
-  seed: 0
-  samples: 128              # augmented training images per update (frozen backbone runs once on each; models/detector.py)
-  rpn_iterations: 300       # proposal-net steps per update on the cached feature maps
-  input_long: 640           # long image side fed to the network: 640 = full size. The find views' objects are
-                            # 12-40 px; at 320 the fitted detector missed them even in its own training images (README)
-  zoom: 2.0                 # a tracked target (Servo, Depth, Grasp, Place) whose last box is under zoom_below_px (sqrt(w h))
-  zoom_below_px: 40.0       # and that the full frame missed is looked for again on the 1/zoom crop around it, scaled up to
-                            # full size: twice the resolution. A mission's Servo/Depth failure images of a 10-15 px domino
-                            # scored 0.01-0.02 full frame and 0.999-1.0 zoomed; but an early detector found a 30 px lego
-                            # brick only full frame (0.997), so the crop is a second look; 1.0 = off (models/zoom.py)
+detector:                   # the few-shot detector (owned by models/config.py)
+  confidence: 0.9           # score cut, 0-1: detections below it are ignored (paper: 0.9)
+  track_confidence: 0.35    # score cut, 0-1, for a tracked target near its last box (Servo..Place; 0.9 = the paper's rule)
+  label_scope: false        # true: a failure image teaches only its task's classes, not that other classes are absent
+  checkpoint_dir: runs/checkpoints # checkpoint folder (missions and `clickbot annotate` write <tfod store>/checkpoints)
+  iterations: 600           # box-classifier steps per TFOD update, on cached RoI features
+  seed: 0                   # random seed of a fit (augmentation, initialisation)
+  samples: 128              # augmented training images per update (the frozen backbone runs once on each)
+  rpn_iterations: 300       # proposal-net steps per update, on the cached feature maps
+  input_long: 640           # px, long image side fed to the network (640 = the full hand-camera frame)
+  zoom: 2.0                 # zoom factor of the second look at a small tracked target the frame missed (1.0 = off)
+  zoom_below_px: 40.0       # px, sqrt(w h): a tracked target whose last box is under this gets the zoomed second look
 
-find:
-  n_poses: 8                # n kinematic poses, one image each
-  sentry_period_s: 10.0
-  pose: find_floor          # named pose of the first sweep image
-  yaw_step_rad: 0.7853981633974483   # base turn between sweep images (8 x 45 deg looks all around)
-  home_tolerance_m: 0.05    # pose 0 first drives the base back to the mission's first position when further than this
+find:                       # Find task (owned by behaviours/config.py)
+  n_poses: 8                # Find images, one per base heading; failure F when none has a detection
+  sentry_period_s: 10.0     # s between Finds in sentry mode
+  pose: find_floor          # named arm/head pose of the first sweep image
+  yaw_step_rad: 0.7853981633974483 # rad, base turn between sweep images (8 x 45 deg looks all around)
+  home_tolerance_m: 0.05    # m: pose 0 drives the base back to the mission's first position when farther than this
 
-servo:
-  discontinuity_px: 150.0   # failure: ||s - s_{t-1}||_1 above this
-  max_missing: 20           # failure: no detection for this many consecutive steps
-  track_gate_px: 20.0       # a weaker box (detector.track_confidence) counts within max(this, half the last box) px
-  tolerance_depth_px: 10.0  # ||e|| below this before Depth
-  tolerance_grasp_px: 5.0   # ||e|| below this before Grasp
-  s_star: [320.5, 240.5]    # desired box centre (px)
-  max_steps: 400
-  stall_steps: 60           # give up (no example) when ||e|| has not shrunk by 10 % for this many steps
-  hold_when_missing: true   # a step without detection keeps s_{t-1} (paper) and holds the camera still (no run-away on a stale e)
+servo:                      # visual servo (owned by behaviours/config.py)
+  discontinuity_px: 150.0   # px: failure F when ||s - s_{t-1}||_1 is above this (paper)
+  max_missing: 20           # steps: failure F after this many consecutive steps without detection (paper)
+  track_gate_px: 20.0       # px: a weaker box (detector.track_confidence) counts within max(this, half the last box)
+  tolerance_depth_px: 10.0  # px: ||e|| below this ends Servo before Depth (paper)
+  tolerance_grasp_px: 5.0   # px: ||e|| below this before Grasp (paper)
+  s_star: [320.5, 240.5]    # px, desired box centre s* (x, y)
+  max_steps: 400            # servo steps before giving up (no example)
+  stall_steps: 60           # steps: give up (no example) when ||e|| has not shrunk by 10 % for this many
+  hold_when_missing: true   # a step without detection keeps s_{t-1} (paper) and holds the camera still
 
-vs_learning:
-  alpha: 0.5
-  convergence: 1.0e-6       # ||L+_{t+1} - L+_t||_1 below this ends learning
-  step_m: 0.05              # the 8 motions of {-5, 0, 5} cm in x and y
-  max_updates: 200
-  speed_m_s: 0.05           # camera speed of each learning motion (paper: 13 motions in 13.3 s)
+vs_learning:                # learning L+ (owned by behaviours/config.py)
+  alpha: 0.5                # update rate of the L+ update, 0-1 (paper)
+  convergence: 1.0e-6       # ||L+_{t+1} - L+_t||_1 (entrywise) below this ends learning (paper)
+  step_m: 0.05              # m, size of the 8 motions of {-step, 0, step} in x and y (paper: 5 cm)
+  max_updates: 200          # L+ updates before learning stops unconverged
+  speed_m_s: 0.05           # m/s, camera speed of each learning motion
 
-depth:
-  stop_m: 0.2               # done when the estimate is within this
-  aggregate_every_m: 0.05   # keep the latest estimate every 0.05 m of motion; median for grasping
-  speed_m_s: 0.05
-  max_missing: 3            # failure F: the detection is gone this many frames in a row
-  max_travel_m: 1.0         # give up (no example) after advancing this far
-  min_estimates: 3          # done only with estimates from this many 0.05 m steps of motion
-  min_travel_m: 0.15        # ... and only after advancing this far (noisy boxes of a thin object over a few cm
-                            # gave 0.03 m for a 0.3 m depth)
-  min_growth_fraction: 0.5 # ... and once the boxes grew at least half of what the estimate implies (13 -> 15 px
-                            # over 0.16 m gave 0.14 m for 0.43 m, and the fingers closed above the domino)
-  settle_m: 0.03            # ... and once the estimated object point moved less than this over the last 0.05 m of
-                            # approach: on noisy 11-45 px boxes Box_LS rises toward the truth as the boxes grow, and
-                            # Depths stopped while it still rose 5-17 cm per 5 cm ended with the fingers closing
-                            # above the object (4 of 4 such closings in two missions); every Depth on ground-truth
-                            # boxes had settled within 3 mm (models/depth.py ActiveDepthEstimator.settled; 0 = off)
-  unsettled_stop_m: 0.13    # ... but settled or not, done once the estimate is within this (fingertips are 0.10 m ahead)
-  grasp_estimate: final     # depth for grasping: median (paper: median of the latest estimate per 5 cm) |
-                            # final (the last estimate = Box_LS on the whole approach; measured closer, README)
-  method: box_ls            # box_ls (ODMD's, box sizes only) | fits (median of three pinhole fits that also use the box
-                            # centres and mute a box that does not fit) | hybrid (fits + the ODMD-trained network);
-                            # models/depth_methods.py; compare them on missions' Depths: clickbot bench depth-replay
+depth:                      # Depth task (owned by behaviours/config.py)
+  stop_m: 0.2               # m: done when the estimate is within this (paper)
+  aggregate_every_m: 0.05   # m of approach per kept estimate (the latest in each bin; paper: 0.05)
+  speed_m_s: 0.05           # m/s, camera approach speed
+  max_missing: 3            # frames: failure F when the detection is gone this many in a row
+  max_travel_m: 1.0         # m: give up (no example) after advancing this far
+  min_estimates: 3          # done only with estimates from this many aggregate_every_m steps of motion ...
+  min_travel_m: 0.15        # m: ... and only after advancing this far
+  min_growth_fraction: 0.5  # 0-1: ... and once the boxes grew this share of what the estimate implies (0 = off)
+  settle_m: 0.03            # m: ... and once the estimated point moved less than this over the last 0.05 m (0 = off)
+  unsettled_stop_m: 0.13    # m: ... but, settled or not, done once the estimate is within this
+  grasp_estimate: final     # depth for grasping: median of the kept estimates (paper) | final (the last estimate)
+  method: box_ls            # estimator: box_ls (ODMD's, box sizes only) | fits (pinhole fits) | hybrid (fits + network)
 
-grasp:
-  above_m: 0.16             # camera this far above the estimated depth before grasp planning
-  rotate_rad: 1.5707963267948966
-  lift_m: 0.2
+grasp:                      # Grasp task (owned by behaviours/config.py)
+  above_m: 0.16             # m: camera this far above the estimated depth before grasp planning (paper)
+  rotate_rad: 1.5707963267948966 # rad the camera turns through for the grasp views (pi/2, paper)
+  lift_m: 0.2               # m lifted after closing
   rotate_steps: 6           # views while rotating through rotate_rad
-  max_missing: 3            # failure F: the detection is gone this many frames in a row
-  held_min_opening_m: 0.005 # after the lift, fingers further apart than this = held
-  tip_below_top_m: 0.015    # lowered to the estimated depth: fingertips pass it by this much ...
-  depth_error_px: 4.0       # ... plus depth * this / (box size at the end of Depth, px): Box_LS put a standing domino's
-                            # top 3.7 cm short on 25 px boxes (0.200 m for 0.237) and 1.5 cm left the fingers 4 mm over
-                            # it; big boxes need no deep reach (models/grasp.py fingertip_pass_m). 4 px is the learned
-                            # detector's error: ground-truth-box ablations use 0 (a lying 2 cm marker's reach hit its support)
-  floor_clearance_m: 0.005  # ... but the fingertips stay this far above the floor (odom z = 0): reaching into it beside
-                            # a 2 cm marker stalled the lowering and the fingers closed on nothing
-  contact_tolerance_m: 0.002   # lowering that ends this much short stopped on contact (support or object top) ...
-  contact_backoff_m: 0.005  # ... and backs off this far before closing,
-  contact_clear_m: 0.02     # ... lifting this far clear first (a 5 mm move from the pressed pose stalls)
-  descent_error_px: 6.0     # the descent to above_m is checked by the box's growth, each box this much off at worst:
-                            # a box that grew so much the object must be nearer than the fingertips fails the grasp
-                            # (the boxes are not both the object's) instead of servoing sideways into it.
-                            # 6 px: on 31 grasps of nine missions only the swept-off marker's growth said so (0.064 m);
-                            # every other one allowed at least 0.126 m (models/grasp.py farthest_distance_from_growth)
+  max_missing: 3            # frames: failure F when the detection is gone this many in a row
+  held_min_opening_m: 0.005 # m: after the lift, fingers farther apart than this = held
+  tip_below_top_m: 0.015    # m: lowered to the estimated depth, the fingertips pass it by this ...
+  depth_error_px: 4.0       # px: ... plus depth * this / (box size at the end of Depth, px) (0 = flat tip_below_top_m)
+  floor_clearance_m: 0.005  # m: ... but the fingertips stay this far above the floor (odom z = 0)
+  contact_tolerance_m: 0.002 # m: a lowering that ends this much short stopped on contact (support or object top) ...
+  contact_backoff_m: 0.005  # m: ... and backs off to this above the stop before closing,
+  contact_clear_m: 0.02     # m: ... lifting this far clear first
+  descent_error_px: 6.0     # px: box-size error allowed when the box's growth checks the descent to above_m
 
-  locate_top: true          # move the gripper over the object's top as the rotation views triangulate it (the camera
-                            # turns about the gripper axis 6 cm beside it: views up to 8.5 cm apart) and lower to its depth;
-                            # learned-box Depths were 1-5 cm short and the closings 1.4-4.3 cm beside the object
-  locate_min_baseline_m: 0.03   # ... only from views this far apart across the line of sight,
-  locate_max_rms_px: 4.0    # ... whose box centres reproject to one point within this (else Depth's estimate),
-  locate_max_rms_fraction: 0.04  # ... or within this share of the median box size where that is more (a cracker box's
-                            # consistent 80-190 px rotation boxes were 5.5 px rms: side faces and partial boxes scale)
-  locate_max_shift_m: 0.3   # ... and only when the fix moves the gripper less than this (Depths on learned clutter
-                            # boxes came out up to 26 cm short: `clickbot bench depth-replay`, README)
-  relocate_beyond_m: 0.05   # a top located this much below grasp.above_m: the camera goes over it, down to above_m,
-                            # and turns back through the views once more for the plan and the final fix
-  disagreeing_views_fail: true  # rotation boxes whose centres triangulate to no point (over locate_max_rms_px even
-                            # without the worst view) are a Grasp failure F: the view goes to annotation. Every such
-                            # grasp of two learned clutter runs closed on nothing, which teaches nothing
+  locate_top: true          # triangulate the object's top from the rotation views, go over it and lower to its depth
+  locate_min_baseline_m: 0.03 # m: ... only from views this far apart across the line of sight,
+  locate_max_rms_px: 4.0    # px: ... whose box centres reproject to one point within this (else Depth's estimate),
+  locate_max_rms_fraction: 0.04 # 0-1: ... or within this share of the median box size where that is more,
+  locate_max_shift_m: 0.3   # m: ... and only when the fix moves the gripper less than this
+  relocate_beyond_m: 0.05   # m: a top located this much below above_m: go over it, down to above_m, and look again
+  disagreeing_views_fail: true # rotation boxes that triangulate to no point (even without the worst view): failure F
 
-tfod:
-  store_dir: runs/tfod
-  seconds_per_box: 7.0      # annotation cost booked per box (paper)
-  images_per_update: 1      # one failure image with task objects annotated per update (paper)
-  add_negatives: true
+tfod:                       # TFOD store (owned by app/config.py)
+  store_dir: runs/tfod      # folder of the TFOD store (images/, store.json, checkpoints/)
+  seconds_per_box: 7.0      # s of annotation booked per box when the annotator gives no time (paper)
+  images_per_update: 1      # failure images with task objects annotated per TFOD update (paper)
+  add_negatives: true       # failure images without task objects are added as true negatives
 
-annotation:
-  host: 127.0.0.1
-  port: 8765
-  token: ""                 # required when host is not loopback
-  allow_new_classes: true   # a typed new class name is accepted (the robot meets new objects)
+annotation:                 # annotation page and monitor (owned by app/config.py)
+  host: 127.0.0.1           # address the page binds to
+  port: 8765                # TCP port of the page
+  token: ""                 # access token; required when host is not loopback
+  allow_new_classes: true   # a class name typed on the page is accepted as a new class
 
-place:
+place:                      # Place task (owned by behaviours/config.py)
   variant: bin              # bin | bin-by-colour | moving-bin | person (hot-swappable: clickbot swap place VARIANT)
   bin_prefix: bin           # detector labels starting with this are bins
-  person_label: person
-  tolerance_px: 10.0        # servo the bin under the gripper to this before releasing
-  max_attempts: 3
-  hidden_steps: 3           # the target gone this many frames right next to the gripper = hidden by the held object:
-                            # finish the last few cm open loop (pinhole at the depth guess), then release
-  release_above_rim_m: 0.08 # then lower the fingertips to this above the rim (triangulated from the servo's sideways
-                            # motion: the box centre shifts f dx / Z) before opening: a release from the find pose
-                            # dropped objects 0.5 m and they bounced out
-  min_baseline_m: 0.03      # less sideways motion than this: no rim depth, release where the servo ended
+  person_label: person      # detector label of a person
+  tolerance_px: 10.0        # px: servo the target under the gripper to this before releasing
+  max_attempts: 3           # Place tries per held object (PlaceRetry)
+  hidden_steps: 3           # frames: target gone this many next to the gripper = hidden by the held object
+  release_above_rim_m: 0.08 # m: fingertips lowered to this above the triangulated rim before opening
+  min_baseline_m: 0.03      # m: less sideways motion than this gives no rim depth: release where the servo ended
 
-mission:
+mission:                    # missions (owned by app/config.py)
   max_attempts: 3           # passes in a row without a TFOD update before an object is skipped
-  max_passes_per_object: 12
-  max_errors_in_row: 5      # passes in a row that failed on a robot error (a move timed out) end the mission: stuck
-  lplus_file: runs/lplus.npy            # learned L+ (6x2), learned once and reused
-  swap_file: runs/swap_place.json       # `clickbot swap place` also writes here; the runner watches it
-  oracle_min_visible: 0.3   # the sim oracle boxes objects at least this visible
-  sim_mode: realtime        # the simulator a mission starts runs in real time, like the robot
+  max_passes_per_object: 12 # passes in all before an object is skipped
+  max_errors_in_row: 5      # passes in a row failed on a robot error (a move timed out) end the mission
+  lplus_file: runs/lplus.npy # learned L+ (6x2, .npy), learned once and reused
+  swap_file: runs/swap_place.json # `clickbot swap place` writes here; the runner watches it
+  oracle_min_visible: 0.3   # 0-1: the sim oracle boxes objects at least this visible
+  sim_mode: realtime        # lockstep | realtime: mode of the simulator a mission starts (realtime, like the robot)
   fit_recipe: full          # detector recipe per TFOD update: full (detector section) | fast (CI-sized missions)
-  sim_keep_targets: 0       # sim only: keep this many task objects, move the rest away (0 = all; CI-sized runs)
-  sim_keep_labels: []       # sim only: keep just these task objects, e.g. [domino] (focused runs)
+  sim_keep_targets: 0       # sim only: keep this many task objects, move the rest away (0 = all)
+  sim_keep_labels: []       # sim only: keep just these task objects, e.g. [domino]
   detector: learned         # learned (TFOD) | oracle (sim ground-truth boxes: benchmark ablation of detection)
