@@ -1,23 +1,19 @@
-"""Who draws the boxes for TFOD: the sim oracle (ground truth) or a person on the annotation page.
+"""Who draws the boxes for TFOD: the `Annotator` interface and the person on the annotation page.
 
 `Annotator.annotate(image_ids, failure)` is awaited by the TFOD learner after a failure's images
-are in the store; it returns what was annotated. Both implementations book annotation the way the
-paper counts it: one image with task objects annotated per update, a click (7 s) per box, images
-without any object optionally added as true negatives.
+are in the store; it returns what was annotated, booked the way the paper counts it: one image
+with task objects annotated per update, a click (7 s) per box, images without any object
+optionally added as true negatives.
 
-`OracleAnnotator` plays the person in simulation. It answers from the simulator's ground-truth
-boxes of each image's frame stamp (drivers.sim_services.SimServices: the only door to simulator
-state, which the mission code never sees). The simulator keeps a short frame history, so the app
-lets the oracle `remember(frame)` the ground truth of every frame the detector is run on.
 `HumanAnnotator` waits, without blocking the event loop, until a person has handled the images on
-the annotation page (app/annotation_server.py), which writes the same store.
+the annotation page (app/annotation_server.py), which writes the same store. In simulation the
+person can be played by the oracle (app/evaluation/oracle.py), which answers from ground truth.
 """
 from __future__ import annotations
 
 import abc
 import asyncio
 import logging
-from collections import OrderedDict
 
 from behaviours.placement_labels import is_placement_label
 from behaviours.tfod import AnnotationResult
@@ -69,106 +65,6 @@ def training_examples(coco: dict, cfg) -> dict:
     return with_label_scope(coco, cfg.place) if cfg.detector.label_scope else coco
 
 
-class OracleAnnotator(Annotator):
-    """Annotates from simulator ground truth; books cfg.tfod.seconds_per_box per box."""
-
-    def __init__(self, store, sim_services, cfg, cache_size: int = 3000):
-        self.store = store
-        self.sim = sim_services
-        self.cfg = cfg
-        self.clicks = 0
-        self.seconds = 0.0
-        self._cache: OrderedDict[float, list] = OrderedDict()
-        self._cache_size = cache_size
-        self._pending: set[asyncio.Task] = set()
-        self.misses = 0
-
-    def remember(self, frame) -> None:
-        stamp = float(frame.stamp)
-        if stamp in self._cache:
-            return
-        task = asyncio.get_running_loop().create_task(self._fetch(stamp))
-        self._pending.add(task)
-        task.add_done_callback(self._pending.discard)
-
-    async def _fetch(self, stamp: float) -> list | None:
-        try:
-            result = await asyncio.to_thread(self.sim.boxes, stamp, "hand")
-        except Exception as exc:
-            self.misses += 1
-            log.debug("oracle: no ground truth for stamp %.3f: %s", stamp, exc)
-            return None
-        boxes = list(result.boxes)
-        self._cache[stamp] = boxes
-        while len(self._cache) > self._cache_size:
-            self._cache.popitem(last=False)
-        return boxes
-
-    async def _truth(self, stamp: float) -> list | None:
-        if self._pending:
-            await asyncio.gather(*list(self._pending), return_exceptions=True)
-        if stamp in self._cache:
-            return self._cache[stamp]
-        return await self._fetch(stamp)
-
-    def _task_boxes(self, truth: list, task: str) -> list[tuple]:
-        min_visible = self.cfg.mission.oracle_min_visible
-        out = []
-        for b in truth:
-            if _field(b, "kind", "object") == "support":       # what objects stand on is no task object
-                continue
-            label, box = _field(b, "label"), _field(b, "box")
-            vis = float(_field(b, "visible_fraction", 1.0))
-            if vis < min_visible or not task_labels(task, label, self.cfg.place):
-                continue
-            x1, y1, x2, y2 = (float(v) for v in box)
-            if x2 - x1 < 2 or y2 - y1 < 2:
-                continue
-            out.append((x1, y1, x2, y2, label))
-        return out
-
-    async def annotate(self, image_ids: list[int], failure, done_labels=()) -> AnnotationResult:
-        per_update = self.cfg.tfod.images_per_update
-        annotated, negatives, boxes_drawn = [], [], 0
-        unanswered = 0
-        judged = []                                        # (image id, task boxes)
-        for k, image_id in enumerate(image_ids):
-            stamp = failure.images[k].stamp if k < len(failure.images) else self.store.image(image_id)["stamp"]
-            truth = await self._truth(float(stamp))
-            if truth is None:
-                unanswered += 1                            # stamp too old for the sim's history: left pending
-                continue
-            judged.append((image_id, self._task_boxes(truth, failure.task)))
-        # the person annotates the most informative images (most objects still to do, most task objects,
-        # then most area); a view of only tidied objects first would end the mission with one still out ...
-        done = set(done_labels)
-        ranked = sorted((j for j in judged if j[1]),
-                        key=lambda j: (-sum(b[4] not in done for b in j[1]), -len(j[1]), -_area(j[1])))
-        if failure.task == "find" and done and not any(b[4] not in done for _, boxes in judged for b in boxes):
-            # the Find views show only objects already tidied or given up: nothing new, and the person
-            # says so without drawing a box (the mission then ends 'scene clear')
-            ranked = []
-        for image_id, boxes in ranked[:per_update]:
-            await asyncio.to_thread(self.store.annotate, image_id, boxes, self.cfg.tfod.seconds_per_box * len(boxes))
-            annotated.append(image_id)
-            boxes_drawn += len(boxes)
-        # ... and adds the views without any task object as true negatives
-        if self.cfg.tfod.add_negatives:
-            for image_id, boxes in judged:
-                if not boxes:
-                    await asyncio.to_thread(self.store.mark_negative, image_id, 0.0)
-                    negatives.append(image_id)
-        seconds = self.cfg.tfod.seconds_per_box * boxes_drawn
-        self.clicks += boxes_drawn
-        self.seconds += seconds
-        log.info("oracle: %s failure -> %d annotated (%d boxes), %d negative, %d left pending",
-                 failure.task, len(annotated), boxes_drawn, len(negatives),
-                 len(image_ids) - len(annotated) - len(negatives))
-        labels = [b[4] for image_id, boxes in ranked[:per_update] for b in boxes]
-        return AnnotationResult(annotated=annotated, negatives=negatives, boxes=boxes_drawn, seconds=seconds,
-                                unanswered=unanswered, labels=labels)
-
-
 class HumanAnnotator(Annotator):
     """Waits on the store until a person has judged the failure's images on the annotation page.
 
@@ -214,13 +110,3 @@ class HumanAnnotator(Annotator):
             if deadline is not None and loop.time() > deadline:
                 raise asyncio.TimeoutError(f"no annotation of images {ids} within {self.timeout_s} s")
             await asyncio.sleep(self.poll_s)
-
-
-def _area(boxes) -> float:
-    return float(sum((b[2] - b[0]) * (b[3] - b[1]) for b in boxes))
-
-
-def _field(obj, name, default=None):
-    if isinstance(obj, dict):
-        return obj.get(name, default)
-    return getattr(obj, name, default)

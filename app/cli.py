@@ -3,6 +3,10 @@
 Every subcommand reads config.yaml (or --config), applies --set overrides, then hands
 (args, config) to a handler `main(args, cfg) -> int` in the module that owns the job. Handlers are
 imported lazily so `clickbot sim` does not pay for torch, and `clickbot bench odmd` not for pybullet.
+
+`clickbot run` is composed here: the CLI builds the typed MissionSpec, applies --scene / --seed to
+the simulator's config and, when the robot is simulated, hands the mission its evaluation (the sim
+oracle and the scorer, app/evaluation/), the only code that reads ground truth.
 """
 from __future__ import annotations
 
@@ -17,11 +21,12 @@ from app.config import ConfigError, load_config
 HANDLERS = {
     "sim": "sim_driver.node:main",
     "demo": "app.demo:main",
-    "run tidy-up": "app.missions:tidy_up",
-    "run sentry": "app.missions:sentry",
+    "run tidy-up": "app.cli:run_mission",
+    "run sentry": "app.cli:run_mission",
     "swap place": "app.hot_swap:main",
     "annotate": "app.annotation_server:main",
     "bench transport": "app.bench.transport:main",
+    "bench sim": "app.bench.sim_rates:main",
     "bench tfod": "app.bench.tfod:main",
     "bench store-transfer": "app.bench.store_transfer:main",
     "bench lost-targets": "app.bench.lost_targets:main",
@@ -83,9 +88,17 @@ def build_parser() -> argparse.ArgumentParser:
     p = bench.add_parser("transport", help="zenoh frame transport: rate, latency, drops")
     p.add_argument("--seconds", type=float, default=10.0)
     p.add_argument("--source", choices=["sim", "synthetic"], default="sim",
-                   help="publisher: the simulator (default) or drivers.synthetic_robot (transport alone)")
+                   help="publisher: the simulator (default) or sim_driver.synthetic (transport alone)")
     p.add_argument("--json", default=None, help="also write the JSON here")
     p.set_defaults(handler="bench transport")
+
+    p = bench.add_parser("sim", help="the simulator on the wire: sim speed, frame rates, render time, latency")
+    p.add_argument("--seconds", type=float, default=10.0)
+    p.add_argument("--scene", default=None)
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--mode", choices=["lockstep", "realtime"], default=None)
+    p.add_argument("--json", default=None, help="also write the JSON here")
+    p.set_defaults(handler="bench sim")
 
     p = bench.add_parser("tfod", help="few-shot detection on the TFOD benchmark (COCO AP)")
     p.add_argument("--data", default="../shared/data/tfod")
@@ -135,6 +148,38 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", default=None)
     p.set_defaults(handler="bench depth-replay")
     return parser
+
+
+def mission_config(cfg, scene: str | None, seed: int | None):
+    """cfg with --scene / --seed applied to the simulator's section (an unknown scene stops here)."""
+    update = {}
+    if scene:
+        from sim_driver.scenes import SCENES
+        if scene not in SCENES:
+            raise SystemExit(f"--scene {scene!r}: unknown scene; known: {', '.join(SCENES)}")
+        update["scene"] = scene
+    if seed is not None:
+        update["seed"] = int(seed)
+    return cfg.model_copy(update={"sim": cfg.sim.model_copy(update=update)}) if update else cfg
+
+
+def run_mission(args, cfg) -> int:
+    """`clickbot run tidy-up|sentry`: the mission, with its evaluation when the robot is simulated."""
+    import asyncio
+    from pathlib import Path
+
+    from app import missions
+
+    cfg = mission_config(cfg, args.scene, args.seed)
+    spec = missions.MissionSpec(kind=args.mission, annotator=args.annotator,
+                                report=Path(args.report) if args.report else None,
+                                store=Path(args.store) if args.store else None,
+                                max_seconds=args.max_seconds, record=Path(args.record) if args.record else None)
+    evaluation = None
+    if cfg.robot.kind == "sim":
+        from app.evaluation import SimEvaluation
+        evaluation = SimEvaluation(cfg, oracle_detector=cfg.mission.detector == "oracle")
+    return asyncio.run(missions.run_mission(spec, cfg, evaluation))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -17,7 +17,7 @@ import time
 import cv2
 import numpy as np
 
-from app.atomic_file import write_bytes_atomic
+from drivers.atomic_file import write_bytes_atomic
 from app.config import Config
 from drivers.factory import make_driver
 from drivers.interface import Frame, RobotDriver
@@ -64,7 +64,7 @@ class _Recorder:
 async def run_demo(cfg: Config, out: str, seconds: float, period: float = 0.2) -> dict:
     os.makedirs(out, exist_ok=True)
     t0 = time.monotonic()
-    async with make_driver(cfg) as robot:
+    async with make_driver(cfg.robot, cfg.zenoh, cfg.sim, startup_timeout_s=cfg.sim.startup_timeout_s) as robot:
         rec = _Recorder(robot, out, period)
         task = asyncio.create_task(rec.run())
         steps = []

@@ -18,7 +18,7 @@ import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
-from app.atomic_file import write_text_atomic
+from drivers.atomic_file import write_text_atomic
 from behaviours.placement_labels import VARIANTS
 
 log = logging.getLogger(__name__)
@@ -160,7 +160,7 @@ def main(args, cfg) -> int:
     sent = False
     try:
         from drivers.zenoh_session import open_session
-        session = open_session(cfg)
+        session = open_session(cfg.zenoh)
         try:
             session.put(swap_key(cfg), cmd.to_json().encode())
             sent = True

@@ -1,81 +1,91 @@
-"""`clickbot run tidy-up` and `clickbot run sentry`: the missions, wired to robot, detector and TFOD.
+"""The mission composition root: `clickbot run tidy-up` and `clickbot run sentry`.
 
-tidy-up starts from no annotation at all (a fresh TFOD store unless --store names one with prior
-examples): the robot learns the objects through task-focused failures and picks every object into
-its bin. The report JSON has the columns of the paper's table "Task-Focused Few-Shot Annotation
-Results": objects with their stages, examples per task, clicks, annotation / robot / training /
-wall seconds. With the simulator, a scorer (app/bench/mission_score.py) checks the stages against
-ground truth and adds a `scored` block; the mission itself never sees it.
+A `Mission` wires one robot, its detector, the TFOD store, trainer and annotator and the behaviour
+tree, ticks the tree until it ends and writes the report (app/mission_report.py).
 
-sentry: Find without its failure criterion, repeated every find.sentry_period_s, manipulating what
-it finds; empty views make no examples.
+tidy-up starts from no annotation at all (a fresh TFOD store unless the spec names one with prior
+examples): the robot learns the objects through task-focused failures and picks every object
+into its bin. sentry: Find without its failure criterion, repeated every find.sentry_period_s,
+manipulating what it finds; empty views make no examples.
+
+The mission sees only the robot interface. In simulation the CLI may add an `Evaluation`
+(app/evaluation/): the sim oracle that plays the annotating person, the ground-truth-boxes
+ablation detector and the scorer. It is the one door to simulator ground truth, handed in from
+outside; nothing here imports it.
 """
 from __future__ import annotations
 
 import asyncio
 import json
 import logging
-import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal, Protocol
 
 import numpy as np
+from py_trees.common import Status
 
-from app.atomic_file import write_json_atomic
+from app.annotation_server import Monitor, start_server
+from app.annotators import Annotator, HumanAnnotator
+from app.hot_swap import SwapListener
+from app.mission_detector import MissionDetector
+from app.mission_report import build_report
+from app.recorder import FrameRecorder
+from app.runner import MissionRunner
+from app.tfod_store import TfodStore
+from app.trainer import Trainer
+from behaviours.place import build_place
+from behaviours.services import DetectorSource, MissionServices, Perception
+from behaviours.tfod import TfodLearner
+from behaviours.tree import init_blackboard, sentry_tree, tidy_up_tree
+from drivers.atomic_file import write_json_atomic
+from drivers.factory import make_driver
+from drivers.interface import Frame, RobotDriver
+from drivers.zenoh_session import open_session
 
 log = logging.getLogger(__name__)
 
-
-# -- detector as the mission sees it ------------------------------------------------------------
-class MissionDetector:
-    """The detector D for one mission: starts with no classes, refitted on all of E by the Trainer.
-
-    `fit` is the Trainer's fit function: it fits a fresh detector from the base model on E,
-    saves the next versioned checkpoint (its version is the detector's), and swaps the
-    mission over to it atomically (predictions never see a half-fitted model).
-    """
-
-    def __init__(self, cfg, fit_overrides: dict | None = None):
-        import torch
-
-        from models.detector import detector_from
-
-        torch.set_num_threads(1)                  # 2 cores: the simulator renders on the other (2 threads oversubscribe and collapse)
-        self.cfg = cfg
-        self._det = detector_from(cfg.detector)
-        self._version = 0
-        self._lock = threading.Lock()
-        self.fit_overrides = dict(fit_overrides or {})
-        self.fits: list[dict] = []
-
-    def predict(self, image, threshold: float | None = None):
-        with self._lock:
-            det = self._det
-        return det.predict(image, threshold)
-
-    @property
-    def version(self) -> int:
-        return self._version
-
-    @property
-    def classes(self) -> list[str]:
-        return list(self._det.classes)
-
-    def fit(self, coco: dict, image_root: Path, checkpoint_dir: Path, progress, cancel) -> int:
-        from app.trainer import fit_and_save
-
-        # the checkpoint file's version, so a mission resumed on a store goes on from its checkpoints
-        det, version, report = fit_and_save(self.cfg, coco, image_root, checkpoint_dir, progress, cancel,
-                                            **self.fit_overrides)
-        with self._lock:
-            self._det, self._version = det, version
-        self.fits.append({"version": version, "seconds": round(report.seconds, 2), "images": report.images
-                          if hasattr(report, "images") else None, "classes": list(det.classes)})
-        return version
+MissionKind = Literal["tidy-up", "sentry"]
 
 
-# -- wiring --------------------------------------------------------------------------------------
-def store_saver(store):
+@dataclass(frozen=True)
+class MissionSpec:
+    """What to run, as the CLI parsed it; the robot, scene and tuning come from the config."""
+
+    kind: MissionKind = "tidy-up"
+    annotator: Literal["oracle", "web"] = "oracle"   # oracle: the simulator plays the person
+    report: Path | None = None                       # write the mission report JSON here
+    store: Path | None = None                        # TFOD store folder (default: a new one in tfod.store_dir)
+    max_seconds: float | None = None                 # stop after this much wall time
+    record: Path | None = None                       # save hand-camera frames with their detections here
+
+
+class Evaluation(Protocol):
+    """What the simulator adds to a mission: the only parts that read ground truth (app/evaluation/)."""
+
+    async def start(self, endpoint: str) -> list[str]:
+        """Once the robot is connected on `endpoint`: set up the scene; returns its task objects."""
+
+    def annotator(self, store: TfodStore) -> Annotator:
+        """The annotator that plays the person from ground truth."""
+
+    def detector(self) -> DetectorSource | None:
+        """A detector to use instead of the learned one (a benchmark ablation), or None."""
+
+    def remember(self, frame: Frame, detections: list) -> None:
+        """Every frame the detector ran on (the oracle keeps its ground truth while it lasts)."""
+
+    async def on_event(self, stage: str, label: str) -> None:
+        """A mission stage happened to the object `label` (found, servoed, depth, closed, ...)."""
+
+    def summary(self) -> dict:
+        """The `scored` block of the report."""
+
+    def close(self) -> None: ...
+
+
+def store_saver(store: TfodStore):
     """The TFOD learner's `save`: a failure's images into the store with task, reason, time, pose, version."""
     def save(failure, robot_pose, version):
         return store.add_failure([im.image for im in failure.images], failure.task, failure.reason,
@@ -86,221 +96,158 @@ def store_saver(store):
     return save
 
 
-def _mission_config(args, cfg):
-    """cfg with --scene / --seed applied (the simulator the mission starts)."""
-    update = {}
-    if getattr(args, "scene", None):
-        update["scene"] = args.scene
-    if getattr(args, "seed", None) is not None:
-        update["seed"] = int(args.seed)
-    if update:
-        from sim_driver.scenes import SCENES
-        if update.get("scene", cfg.sim.scene) not in SCENES:
-            raise SystemExit(f"--scene {update['scene']!r}: unknown scene; known: {', '.join(SCENES)}")
-        cfg = cfg.model_copy(update={"sim": cfg.sim.model_copy(update=update)})
-    return cfg
-
-
-def _store_dir(args, cfg, mission: str) -> Path:
-    if getattr(args, "store", None):
-        return Path(args.store)
+def default_store_dir(cfg, kind: MissionKind) -> Path:
+    """A new store folder per mission: `<tfod.store_dir>/<kind>-<scene>-<seed>-<time>`."""
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    return Path(cfg.tfod.store_dir) / f"{mission}-{cfg.sim.scene}-{cfg.sim.seed}-{stamp}"
+    return Path(cfg.tfod.store_dir) / f"{kind}-{cfg.sim.scene}-{cfg.sim.seed}-{stamp}"
 
 
-def build_report(mission_log, store, scorer=None, scene_objects=None, wall_seconds=0.0, runner=None,
-                 extra=None) -> dict:
-    counters = store.counters()
-    annotated_by_task = {t: 0 for t in ("find", "servo", "depth", "grasp", "place")}
-    for image in store.images("annotated"):
-        annotated_by_task[image["task"]] = annotated_by_task.get(image["task"], 0) + 1
-    names = list(scene_objects or []) + [n for n in mission_log.objects if n not in (scene_objects or [])]
-    objects = []
-    for name in names:
-        rec = mission_log.objects.get(name)
-        row = rec.as_report() if rec else {"name": name, "found": False, "servoed": False, "depth": False,
-                                           "grasped": False, "placed": False, "attempts": 0,
-                                           "robot_seconds": 0.0, "wall_seconds": None}
-        objects.append(row)
-    n_obj = max(1, len(names))
-    report = {
-        "objects": objects,
-        "examples": annotated_by_task,
-        "negatives": counters["images"].get("negative", 0),
-        "pending": counters["images"].get("pending", 0),
-        "clicks": counters["clicks"],
-        "annotation_seconds": counters["annotation_seconds"],
-        "robot_seconds": round(mission_log.robot_seconds, 2),
-        "training_seconds": round(mission_log.training_seconds, 2),
-        "wall_seconds": round(wall_seconds, 2),
-        "per_object": {"clicks": round(counters["clicks"] / n_obj, 2),
-                       "annotation_seconds": round(counters["annotation_seconds"] / n_obj, 2),
-                       "robot_seconds": round(mission_log.robot_seconds / n_obj, 2),
-                       "training_seconds": round(mission_log.training_seconds / n_obj, 2),
-                       "wall_seconds": round(wall_seconds / n_obj, 2)},
-        "updates": [vars(u) for u in mission_log.updates],
-        "depth_runs": mission_log.depth_runs,
-        "store": str(store.root),
-    }
-    if runner is not None:
-        report["passes"] = getattr(runner.root, "passes", None)
-        report["ticks"] = runner.ticks
-        report["swaps"] = runner.swaps
-        report["stopped"] = runner.stop_reason
-    if scorer is not None:
-        report["scored"] = scorer.summary()
-    if extra:
-        report.update(extra)
-    return report
+class Mission:
+    """One mission of `spec` on the robot `cfg` describes, optionally evaluated in simulation."""
 
+    def __init__(self, spec: MissionSpec, cfg, evaluation: Evaluation | None = None):
+        if spec.annotator == "oracle" and evaluation is None:
+            raise SystemExit("--annotator oracle needs the simulator (robot.kind: sim)")
+        if cfg.mission.detector == "oracle" and evaluation is None:
+            raise SystemExit("mission.detector: oracle needs the simulator")
+        self.spec, self.cfg, self.evaluation = spec, cfg, evaluation
+        store_dir = spec.store or default_store_dir(cfg, spec.kind)
+        self.store = TfodStore(store_dir, seconds_per_box=cfg.tfod.seconds_per_box,
+                               allow_new_classes=cfg.annotation.allow_new_classes)
+        self.detector = MissionDetector(cfg)
+        self.trainer = Trainer(self.store, store_dir / "checkpoints", self.detector.fit)
+        self.mission_log = init_blackboard()
+        self.perception: Perception | None = None
+        self.runner: MissionRunner | None = None
+        self.server = None
+        self.scene_objects: list[str] = []
 
-async def run_mission(args, cfg, mission: str) -> int:
-    from py_trees.common import Status
-
-    from app.annotators import HumanAnnotator, OracleAnnotator
-    from app.hot_swap import SwapListener
-    from app.runner import MissionRunner
-    from app.tfod_store import TfodStore
-    from app.trainer import Trainer
-    from behaviours.place import build_place
-    from behaviours.services import MissionServices, Perception
-    from behaviours.tfod import TfodLearner
-    from behaviours.tree import init_blackboard, sentry_tree, tidy_up_tree
-    from drivers.factory import make_driver
-
-    cfg = _mission_config(args, cfg)
-    store_dir = _store_dir(args, cfg, mission)
-    store = TfodStore(store_dir, seconds_per_box=cfg.tfod.seconds_per_box,
-                      allow_new_classes=cfg.annotation.allow_new_classes)
-    detector = MissionDetector(cfg)
-    trainer = Trainer(store, store_dir / "checkpoints", detector.fit)
-    if store.examples().coco["annotations"]:
-        log.info("store %s holds prior annotation: fitting on it first", store_dir)
-        trainer.submit("prior annotation")
-        await trainer.wait_async()
-    t_start = time.monotonic()
-    driver = (make_driver(cfg, start_sim=True, mode=cfg.mission.sim_mode) if cfg.robot.kind == "sim"
-              else make_driver(cfg))
-    sim = scorer = server = None
-    report_path = getattr(args, "report", None)
-    mission_log = init_blackboard()
-    runner = None
-    scene_objects: list[str] = []
-    try:
-        await driver.connect()
-        if cfg.robot.kind == "sim":
-            from app.bench.mission_score import MissionScorer
-            from drivers.sim_services import SimServices
-            sim = SimServices(cfg, endpoint=getattr(driver, "endpoint", None))
-            scorer = MissionScorer(sim, cfg)
-            if cfg.mission.sim_keep_targets or cfg.mission.sim_keep_labels:
-                from app.bench.mission_score import prune_scene
-                scene_objects = prune_scene(sim, cfg.mission.sim_keep_targets, cfg.mission.sim_keep_labels)
-            else:
-                scene_objects = [o.label for o in sim.object_poses().objects if o.kind in ("object", "cup")]
-            scorer.remember_start()
-        if args.annotator == "oracle":
-            if sim is None:
-                raise SystemExit("--annotator oracle needs the simulator (robot.kind: sim)")
-            annotator = OracleAnnotator(store, sim, cfg)
-        else:
-            from app.annotation_server import Monitor, start_server
-            monitor = Monitor()
-            server = start_server(store, host=cfg.annotation.host, port=cfg.annotation.port, trainer=trainer,
-                                  monitor=monitor, cfg=cfg)
-            print(f"annotation page: {server.url}", flush=True)
-            annotator = HumanAnnotator(store)
-
-        if cfg.mission.detector == "oracle":
-            if sim is None:
-                raise SystemExit("mission.detector: oracle needs the simulator")
-            from app.bench.mission_score import OracleBoxesDetector
-            log.warning("ABLATION: detections are the simulator's ground-truth boxes (mission.detector=oracle)")
-            perception = Perception(OracleBoxesDetector(sim, cfg, cfg.mission.oracle_min_visible))
-        else:
-            perception = Perception(detector, cfg.detector.confidence, cfg.detector.zoom, cfg.detector.zoom_below_px)
-        original_detect = perception.detect
-        recorder = None
-        if getattr(args, "record", None):
-            from app.recorder import FrameRecorder
-            recorder = FrameRecorder(args.record)
-
-        async def detect_and_remember(frame, labels=None, min_score=None, near=None):
-            annotator.remember(frame)
-            dets = await original_detect(frame, labels, min_score, near)
-            if recorder is not None and runner is not None:
-                tip = runner.root.tip()
-                recorder.record(frame, perception.latest[1], tip.name if tip else None)
-            return dets
-        perception.detect = detect_and_remember
-
-        async def refit() -> tuple[int, float]:
-            t0 = time.monotonic()
-            if cfg.mission.detector == "oracle":       # ablation: the learned detector is not used, don't fit it
-                return perception.version, 0.0
-            if not trainer.busy:
-                trainer.submit("TFOD update")
-            progress = await trainer.wait_async()
-            if progress["state"] == "cancelled":   # the mission is stopping (Ctrl-C): end the TFOD step quietly
-                raise asyncio.CancelledError("detector refit cancelled")
-            if progress["state"] != "done":
-                raise RuntimeError(f"detector refit {progress['state']}: {progress.get('error')}")
-            return detector.version, time.monotonic() - t0
-
-        learner = TfodLearner(save=store_saver(store), annotate=annotator.annotate, refit=refit,
-                              detector_version=lambda: detector.version, robot_pose=driver.base_pose)
-        services = MissionServices(cfg=cfg, driver=driver, perception=perception, learner=learner,
-                                   lplus_path=Path(cfg.mission.lplus_file),
-                                   on_event=scorer.on_event if scorer else None,
-                                   placement_variant=cfg.place.variant)
-        root = tidy_up_tree(cfg) if mission == "tidy-up" else sentry_tree(cfg)
-        from drivers.zenoh_session import open_session
-        swap_session = open_session(cfg, "driver", getattr(driver, "endpoint", None))
-        swap = SwapListener(cfg, session=swap_session)
-
-        def on_tick(r, frame):
-            if server is not None:
-                f, dets = perception.latest
-                server.monitor.update(tree=r.root, frame=f, detections=dets,
-                                      counters={**store.counters(), "picks": sum(
-                                          1 for o in mission_log.objects.values() if o.placed)})
-
-        runner = MissionRunner(root, services, swap_listener=swap, place_factory=lambda v: build_place(v, cfg),
-                               max_seconds=getattr(args, "max_seconds", None), on_tick=on_tick)
+    # -- the run ---------------------------------------------------------------------------------
+    async def run(self) -> int:
+        """Run the mission to its end; 0 when the tree succeeded, 1 when the robot was stuck."""
+        if self.store.examples().coco["annotations"]:
+            log.info("store %s holds prior annotation: fitting on it first", self.store.root)
+            self.trainer.submit("prior annotation")
+            await self.trainer.wait_async()
+        t_start = time.monotonic()
+        driver = self._driver()
         try:
-            status = await runner.run()
+            await driver.connect()
+            if self.evaluation is not None:
+                self.scene_objects = await self.evaluation.start(driver.endpoint)
+            services = self._services(driver, self._annotator())
+            return await self._tick(services, driver)
+        finally:
+            self.trainer.close(cancel=True)
+            self.mission_log.training_seconds = sum(f["seconds"] for f in self.detector.fits)
+            if self.spec.report:
+                self._write_report(time.monotonic() - t_start)
+            try:
+                await driver.close()
+            except Exception as exc:
+                log.warning("driver close: %s", exc)
+            if self.evaluation is not None:
+                self.evaluation.close()
+            if self.server is not None:
+                self.server.stop()
+
+    def _driver(self) -> RobotDriver:
+        cfg = self.cfg
+        if cfg.robot.kind != "sim":
+            return make_driver(cfg.robot, cfg.zenoh)
+        sim = cfg.sim.model_copy(update={"mode": cfg.mission.sim_mode})   # the simulator runs like the robot
+        return make_driver(cfg.robot, cfg.zenoh, sim, start_sim=True, startup_timeout_s=cfg.sim.startup_timeout_s)
+
+    def _annotator(self) -> Annotator:
+        if self.spec.annotator == "oracle":
+            return self.evaluation.annotator(self.store)
+        self.server = start_server(self.store, host=self.cfg.annotation.host, port=self.cfg.annotation.port,
+                                   trainer=self.trainer, monitor=Monitor(), cfg=self.cfg)
+        print(f"annotation page: {self.server.url}", flush=True)
+        return HumanAnnotator(self.store)
+
+    def _perception(self) -> Perception:
+        cfg = self.cfg
+        ablation = self.evaluation.detector() if self.evaluation is not None else None
+        if ablation is not None:
+            log.warning("ABLATION: detections are the simulator's ground-truth boxes (mission.detector=oracle)")
+            perception = Perception(ablation)
+        else:
+            perception = Perception(self.detector, cfg.detector.confidence, cfg.detector.zoom,
+                                    cfg.detector.zoom_below_px)
+        if self.evaluation is not None:
+            perception.observers.append(self.evaluation.remember)
+        if self.spec.record:
+            recorder = FrameRecorder(self.spec.record)
+
+            def record(frame, detections) -> None:
+                if self.runner is not None:
+                    tip = self.runner.root.tip()
+                    recorder.record(frame, detections, tip.name if tip else None)
+            perception.observers.append(record)
+        return perception
+
+    async def _refit(self) -> tuple[int, float]:
+        """The TFOD learner's refit: the detector fitted on all of E; (its version, seconds)."""
+        t0 = time.monotonic()
+        if self.perception.detector is not self.detector:   # the ablation's boxes: the learned detector is unused
+            return self.perception.version, 0.0
+        if not self.trainer.busy:
+            self.trainer.submit("TFOD update")
+        progress = await self.trainer.wait_async()
+        if progress["state"] == "cancelled":   # the mission is stopping (Ctrl-C): end the TFOD step quietly
+            raise asyncio.CancelledError("detector refit cancelled")
+        if progress["state"] != "done":
+            raise RuntimeError(f"detector refit {progress['state']}: {progress.get('error')}")
+        return self.detector.version, time.monotonic() - t0
+
+    def _services(self, driver: RobotDriver, annotator: Annotator) -> MissionServices:
+        self.perception = self._perception()
+        learner = TfodLearner(save=store_saver(self.store), annotate=annotator.annotate, refit=self._refit,
+                              detector_version=lambda: self.detector.version, robot_pose=driver.base_pose)
+        return MissionServices(cfg=self.cfg, driver=driver, perception=self.perception, learner=learner,
+                               lplus_path=Path(self.cfg.mission.lplus_file),
+                               on_event=self.evaluation.on_event if self.evaluation is not None else None,
+                               placement_variant=self.cfg.place.variant)
+
+    async def _tick(self, services: MissionServices, driver: RobotDriver) -> int:
+        """Tick the mission's tree until it ends (hot-swaps of Place applied between ticks)."""
+        cfg = self.cfg
+        root = tidy_up_tree(cfg) if self.spec.kind == "tidy-up" else sentry_tree(cfg)
+        swap_session = open_session(cfg.zenoh, "driver", driver.endpoint)
+        swap = SwapListener(cfg, session=swap_session)
+        self.runner = MissionRunner(root, services, swap_listener=swap, place_factory=lambda v: build_place(v, cfg),
+                                    max_seconds=self.spec.max_seconds, on_tick=self._on_tick)
+        try:
+            status = await self.runner.run()
         finally:
             swap.close()
             swap_session.close()
-        log.info("%s finished: %s", mission, status.name)
+        log.info("%s finished: %s", self.spec.kind, status.name)
         if status == Status.FAILURE:              # the robot is stuck (behaviours/mission_loop.py)
-            runner.request_stop(getattr(root, "stop_reason", None) or "the mission tree failed")
+            self.runner.request_stop(getattr(root, "stop_reason", None) or "the mission tree failed")
             return 1
         return 0
-    finally:
-        trainer.close(cancel=True)
-        mission_log.training_seconds = sum(f["seconds"] for f in detector.fits)
-        if report_path:
-            report = build_report(mission_log, store, scorer, scene_objects, time.monotonic() - t_start, runner,
-                                  extra={"mission": mission, "scene": cfg.sim.scene, "seed": cfg.sim.seed,
-                                         "annotator": args.annotator, "detector": cfg.mission.detector,
-                                         "detector_fits": detector.fits})
-            write_json_atomic(report_path, report)
-            print(json.dumps({k: report[k] for k in ("examples", "clicks", "annotation_seconds", "robot_seconds",
-                                                       "training_seconds", "wall_seconds")}), flush=True)
-        try:
-            await driver.close()
-        except Exception as exc:
-            log.warning("driver close: %s", exc)
-        if sim is not None:
-            sim.close()
-        if server is not None:
-            server.stop()
+
+    def _on_tick(self, runner: MissionRunner, frame) -> None:
+        if self.server is not None:
+            f, dets = self.perception.latest
+            picks = sum(1 for o in self.mission_log.objects.values() if o.placed)
+            self.server.monitor.update(tree=runner.root, frame=f, detections=dets,
+                                       counters={**self.store.counters(), "picks": picks})
+
+    def _write_report(self, wall_seconds: float) -> None:
+        cfg = self.cfg
+        scored = self.evaluation.summary() if self.evaluation is not None else None
+        report = build_report(self.mission_log, self.store, scored, self.scene_objects, wall_seconds, self.runner,
+                              extra={"mission": self.spec.kind, "scene": cfg.sim.scene, "seed": cfg.sim.seed,
+                                     "annotator": self.spec.annotator, "detector": cfg.mission.detector,
+                                     "detector_fits": self.detector.fits})
+        write_json_atomic(self.spec.report, report)
+        print(json.dumps({k: report[k] for k in ("examples", "clicks", "annotation_seconds", "robot_seconds",
+                                                   "training_seconds", "wall_seconds")}), flush=True)
 
 
-def tidy_up(args, cfg) -> int:
-    return asyncio.run(run_mission(args, cfg, "tidy-up"))
-
-
-def sentry(args, cfg) -> int:
-    return asyncio.run(run_mission(args, cfg, "sentry"))
+async def run_mission(spec: MissionSpec, cfg, evaluation: Evaluation | None = None) -> int:
+    """Run one mission (see `Mission`); the CLI's `clickbot run` calls this."""
+    return await Mission(spec, cfg, evaluation).run()

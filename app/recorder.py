@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 
 from app.annotation_server import draw_detections
-from app.atomic_file import write_bytes_atomic
+from drivers.atomic_file import write_bytes_atomic
 
 
 class FrameRecorder:

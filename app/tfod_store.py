@@ -42,7 +42,7 @@ from typing import Any, NamedTuple
 import cv2
 import numpy as np
 
-from app.atomic_file import write_bytes_atomic
+from drivers.atomic_file import write_bytes_atomic
 
 TASKS = ("find", "servo", "depth", "grasp", "place")
 STATES = ("pending", "annotated", "negative")
@@ -94,27 +94,9 @@ class Box:
     seconds: float | None = None
 
 
-# ---------------------------------------------------------------------------------------------
-# atomic file helpers
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write `data` to `path` so that a crash leaves the old file or the new one, never a part;
-    the folder is fsynced too, so the rename itself survives a power cut."""
-    write_bytes_atomic(path, data)
-    _fsync_dir(Path(path).parent)
-
-
-def atomic_write_json(path: Path, obj: Any) -> None:
-    atomic_write_bytes(path, json.dumps(obj, indent=1).encode())
+def _write_store_json(path: Path, obj: Any) -> None:
+    """The store's JSON files: strict (no value silently turned into text), compact indent."""
+    write_bytes_atomic(path, json.dumps(obj, indent=1).encode())
 
 
 def encode_png(image: np.ndarray) -> bytes:
@@ -236,7 +218,7 @@ class TfodStore:
             yield data
             if json.dumps(data, sort_keys=True) != before or not self.path.exists():
                 data["clickbot"]["version"] = int(data["clickbot"].get("version", 0)) + 1
-                atomic_write_json(self.path, data)
+                _write_store_json(self.path, data)
                 self._cache, self._cache_key = data, self._stat_key()
 
     # -- classes ---------------------------------------------------------------------------
@@ -299,7 +281,7 @@ class TfodStore:
                 image_id = int(state["next_image_id"])
                 state["next_image_id"] = image_id + 1
                 file_name = f"{image_id:06d}_{task}.png"
-                atomic_write_bytes(self.image_dir / file_name, png)   # image on disk before the JSON names it
+                write_bytes_atomic(self.image_dir / file_name, png)   # image on disk before the JSON names it
                 data["images"].append({
                     "id": image_id, "file_name": file_name, "width": int(array.shape[1]),
                     "height": int(array.shape[0]), "state": "pending", "task": task, **meta,
@@ -564,7 +546,7 @@ class TfodStore:
         for image in coco["images"]:
             shutil.copyfile(self.image_dir / image["file_name"], folder / "images" / image["file_name"])
             image["file_name"] = f"images/{image['file_name']}"
-        atomic_write_json(folder / "annotations.json", coco)
+        _write_store_json(folder / "annotations.json", coco)
         return folder / "annotations.json"
 
     def import_coco(self, coco: dict | str | os.PathLike, image_root: str | os.PathLike | None = None,
@@ -638,7 +620,7 @@ class TfodStore:
                     new_id = int(data["clickbot"]["next_image_id"])
                     data["clickbot"]["next_image_id"] = new_id + 1
                     name = f"{new_id:06d}_{task}.png"
-                    atomic_write_bytes(self.image_dir / name, encode_png(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)))
+                    write_bytes_atomic(self.image_dir / name, encode_png(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)))
                     existing = {"id": new_id, "file_name": name, "width": w, "height": h, "state": "pending",
                                 "task": task, "reason": f"imported from {Path(file_name).name}", "stamp": 0.0,
                                 "robot_pose": None, "detector_version": None, "camera": "hand", "extra": {},

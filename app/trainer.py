@@ -22,7 +22,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from app.tfod_store import TfodStore, atomic_write_json
+from app.tfod_store import TfodStore
+from drivers.atomic_file import write_json_atomic
 
 log = logging.getLogger(__name__)
 
@@ -52,7 +53,7 @@ def fit_and_save(cfg, coco: dict, image_root: Path, checkpoint_dir: Path, progre
     as app/annotators.training_examples prepares it (detector.label_scope). fit_overrides go to
     models.detector.FitConfig (e.g. samples=48, iterations=120)."""
     from app.annotators import training_examples
-    from models.checkpoint import checkpoint_version
+    from models.checkpoint import checkpoint_version, save_checkpoint
     from models.detector import FitConfig, detector_from, fit_config_from  # lazily: torch
 
     detector = detector_from(cfg.detector)
@@ -62,14 +63,14 @@ def fit_and_save(cfg, coco: dict, image_root: Path, checkpoint_dir: Path, progre
         recipe = fit_config_from(cfg.detector, **fit_overrides)
     report = detector.fit(training_examples(coco, cfg), image_root, config=recipe,
                           progress=progress, cancel=cancel, show_progress=False)
-    path = detector.save(checkpoint_dir)
+    path = save_checkpoint(detector, checkpoint_dir)
     log.info("detector checkpoint %s", path)
     return detector, checkpoint_version(path), report
 
 
 def detector_fit(cfg, **fit_overrides) -> FitFn:
     """`fit_and_save` as a Trainer's fit function (the annotation page's; the mission's is
-    app/missions.py MissionDetector.fit, which also swaps the running detector)."""
+    app/mission_detector.py MissionDetector.fit, which also swaps the running detector)."""
     def fit(coco: dict, image_root: Path, checkpoint_dir: Path, progress, cancel) -> Any:
         return fit_and_save(cfg, coco, image_root, checkpoint_dir, progress, cancel, **fit_overrides)[1]
 
@@ -169,7 +170,7 @@ class Trainer:
     def _write(self) -> None:
         self._progress["updated"] = time.time()
         try:
-            atomic_write_json(self.store.root / PROGRESS_FILE, self._progress)
+            write_json_atomic(self.store.root / PROGRESS_FILE, self._progress, indent=1)
         except OSError as exc:  # progress is advisory; a full disk must not kill the job
             log.warning("cannot write trainer progress: %s", exc)
 

@@ -19,7 +19,8 @@ from behaviours.async_task import AsyncTask
 from behaviours.failure import TaskAborted
 from behaviours.servo import servo_to
 from drivers.interface import Frame
-from models.depth import ActiveDepthEstimator, CannotEstimate, DepthEstimate
+from models.depth import CannotEstimate, DepthEstimate
+from models.depth_methods import active_estimator
 from models.servo import box_size_px
 
 log = logging.getLogger(__name__)
@@ -65,7 +66,7 @@ class Depth(AsyncTask):
         if target is None:
             raise TaskAborted("depth", "no target on the blackboard")
         cfg = self.cfg
-        estimator = ActiveDepthEstimator.from_config(cfg)
+        estimator = active_estimator(cfg.depth, cfg.robot.hand_camera)
         start = {}
         last_pose = {}
 

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.atomic_file import write_bytes_atomic
+from drivers.atomic_file import write_bytes_atomic
 from behaviours import keys
 from behaviours.async_task import AsyncTask
 from behaviours.failure import TaskAborted, TaskFailure

@@ -31,12 +31,16 @@ class DetectorSource(Protocol):
     def classes(self) -> list[str]: ...
 
 
+FrameObserver = Callable[[Frame, list], Any]
+
+
 class Perception:
     """Runs the detector off the event loop and keeps the latest detections for the monitor.
 
     `latest` holds only detections at or above `confidence` (the detector's cut): the weaker ones a
     tracker asks for (min_score) reach that tracker alone, not the monitor, the recorder or Place's
-    look at the held object."""
+    look at the held object. `observers` are called with every frame the detector ran on and those
+    detections (a recorder, the sim oracle that remembers each frame's ground truth)."""
 
     def __init__(self, detector: DetectorSource, confidence: float = 0.0, zoom: float = 1.0,
                  zoom_below_px: float = 0.0):
@@ -45,6 +49,7 @@ class Perception:
         self.zoom = float(zoom)                    # a tracked target smaller than zoom_below_px, missed in the
         self.zoom_below_px = float(zoom_below_px)  # full frame, is looked for on a 1/zoom crop around its last box
         self.latest: tuple[Frame | None, list] = (None, [])
+        self.observers: list[FrameObserver] = []
         self.calls = 0
         self.seconds = 0.0
         self._lock = asyncio.Lock()
@@ -70,6 +75,8 @@ class Perception:
             self.seconds += time.perf_counter() - t0
             self.calls += 1
         self.latest = (frame, [d for d in dets if d.score >= self.confidence])
+        for observe in self.observers:
+            observe(*self.latest)
         if wanted is not None:
             dets = [d for d in dets if d.label in wanted]
         return list(dets)

@@ -2,7 +2,7 @@
 
 Everything here is what a real HSR gives: camera frames with the camera pose from forward
 kinematics of the joint states, odometry, joint states and the gripper's own state. Simulator
-ground truth is *not* part of this interface; it lives in `drivers.sim_services.SimServices`,
+ground truth is *not* part of this interface; it lives in `app.evaluation.sim_services.SimServices`,
 which only the oracle annotator and the benchmark scorers receive.
 
 Conventions

@@ -35,7 +35,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from app.atomic_file import write_text_atomic
+from drivers.atomic_file import write_text_atomic
 
 CameraName = Literal["hand", "head"]
 

@@ -1,80 +1,72 @@
 """The simulated HSR: the zenoh driver on the simulator's wire, optionally starting the simulator.
 
 Same keys and messages as the real robot (sim_driver/README.md), so everything above the driver
-is the same code for both. `start_sim`: True starts `clickbot sim` on a free loopback port with
-this driver's configuration (sim_driver.process.SimProcess) and stops it on close; None starts one
-only when no simulator answers on the endpoint; False never starts one.
+is the same code for both. `start_sim`: True starts the simulator process (drivers/sim_process.py)
+on a free loopback port with this driver's robot and zenoh sections and the given `sim` section,
+and stops it on close; None starts one only when no simulator answers on the endpoint; False
+never starts one.
 
-The simulator's ground-truth services are deliberately not reachable through this driver: they
-are in `drivers.sim_services.SimServices`, built from `driver.endpoint` by the oracle annotator
-and the benchmark scorers only.
+The simulator's ground-truth services are deliberately not reachable through this driver: their
+client is app/evaluation/sim_services.py, which only the oracle annotator and the scorers use.
 """
 from __future__ import annotations
 
 import asyncio
 import logging
-import os
-import tempfile
+from collections.abc import Mapping
+from typing import Any
 
-import yaml
+from pydantic import BaseModel
 
-from app.config import Config
+from drivers.config import RobotConfig, ZenohConfig
+from drivers.sim_process import SimProcess
 from drivers.zenoh_driver import ZenohDriver
+from drivers.zenoh_session import open_session, sim_key
 
 log = logging.getLogger(__name__)
 
 
-def sim_answers(cfg: Config, endpoint: str, timeout_s: float = 1.5) -> bool:
-    """Whether a simulator answers sim/status on `endpoint`."""
-    from drivers.sim_services import SimServiceError, SimServices
-
-    services = SimServices(cfg, endpoint, timeout_s=timeout_s)
+def sim_answers(robot: RobotConfig, zenoh: ZenohConfig, endpoint: str, timeout_s: float = 1.5) -> bool:
+    """Whether a simulator answers its `sim/status` query on `endpoint`."""
+    session = open_session(zenoh, "driver", endpoint)
     try:
-        services.status()
-        return True
-    except SimServiceError:
-        return False
+        return any(reply.ok is not None for reply in session.get(sim_key(robot, "status"), timeout=timeout_s))
     finally:
-        services.close()
+        session.close()
 
 
 class SimDriver(ZenohDriver):
-    """RobotDriver for the pybullet HSR simulation."""
+    """RobotDriver for the pybullet HSR simulation.
 
-    def __init__(self, cfg: Config, endpoint: str | None = None, start_sim: bool | None = None,
-                 scene: str | None = None, seed: int | None = None, mode: str | None = None,
-                 overrides: list[str] | None = None, extra_endpoints: list[str] | None = None):
-        super().__init__(cfg, endpoint, extra_endpoints)
+    sim: the `sim` config section the simulator is started with (scene, seed, mode, ...); needed
+    only when this driver starts one. startup_timeout_s: how long it may take to become ready.
+    """
+
+    def __init__(self, robot: RobotConfig, zenoh: ZenohConfig, sim: BaseModel | Mapping[str, Any] | None = None,
+                 endpoint: str | None = None, start_sim: bool | None = None, startup_timeout_s: float = 60.0,
+                 extra_endpoints: list[str] | None = None):
+        super().__init__(robot, zenoh, endpoint, extra_endpoints)
+        self.sim = sim
         self.start_sim = start_sim
-        self.scene = scene or cfg.sim.scene
-        self.seed = cfg.sim.seed if seed is None else seed
-        self.mode = mode or cfg.sim.mode
-        self.overrides = list(overrides or [])
+        self.startup_timeout_s = startup_timeout_s
         self.started_sim = False
-        self._sim = None
-        self._config_file: str | None = None
+        self.process: SimProcess | None = None
 
     def _start_sim(self) -> None:
-        from sim_driver.process import SimProcess
-
-        # the child runs with exactly this driver's configuration (including --set overrides)
-        fd, self._config_file = tempfile.mkstemp(prefix="clickbot-sim-", suffix=".yaml")
-        with os.fdopen(fd, "w") as fh:
-            yaml.safe_dump(self.cfg.model_dump(mode="json"), fh)
-        self._sim = SimProcess(scene=self.scene, seed=self.seed, mode=self.mode, config=self._config_file,
-                               overrides=self.overrides)
-        self._sim.start()
-        self.endpoint = self._sim.endpoint
-        # the child's configuration (this one + overrides + its port) is the driver's from now on
-        self.cfg = self._sim.cfg
-        self._ctl = self.cfg.robot.control
+        if self.sim is None:
+            raise ValueError("SimDriver: starting a simulator needs its `sim` config section")
+        self.process = SimProcess(self.robot, self.zenoh, self.sim, timeout_s=self.startup_timeout_s)
+        self.process.start()
+        self.endpoint = self.process.endpoint
         self.started_sim = True
-        log.info("started the simulator (%s, seed %d, %s) on %s", self.scene, self.seed, self.mode, self.endpoint)
+        info = self.process.ready_info
+        log.info("started the simulator (%s, seed %s, %s) on %s", info.get("scene"), info.get("seed"), info.get("mode"),
+                 self.endpoint)
 
     async def connect(self) -> None:
         start = self.start_sim
         if start is None:
-            start = not await asyncio.to_thread(sim_answers, self.cfg, self.endpoint)
+            start = not await asyncio.to_thread(sim_answers, self.robot, self.zenoh, self.endpoint)
         if start:
             await asyncio.to_thread(self._start_sim)
         try:
@@ -84,12 +76,9 @@ class SimDriver(ZenohDriver):
             raise
 
     def _stop_sim(self) -> None:
-        if self._sim is not None:
-            self._sim.stop()
-            self._sim = None
-        if self._config_file and os.path.exists(self._config_file):
-            os.unlink(self._config_file)
-            self._config_file = None
+        if self.process is not None:
+            self.process.stop()
+            self.process = None
 
     async def close(self) -> None:
         try:

@@ -3,10 +3,10 @@
 Keys follow zenoh-bridge-ros2dds: the ROS 2 topic name without its leading '/', prefixed by the
 robot namespace when one is set (`bot1/hsrb/odom`), so the same driver talks to the simulator and
 to a real HSR behind the bridge. The robot side (simulator, or the bridge's router) listens on
-`cfg.zenoh.endpoint`; drivers, benchmarks and tests connect to it. Multicast scouting is off
+`zenoh.endpoint`; drivers, benchmarks and tests connect to it. Multicast scouting is off
 unless configured, so tests on loopback ports never see each other. Zenoh's shared-memory
 transport optimisation (large payloads between processes on one host go through shared memory
-instead of the TCP socket) is on when `cfg.zenoh.shared_memory` is set.
+instead of the TCP socket) is on when `zenoh.shared_memory` is set.
 """
 from __future__ import annotations
 
@@ -19,14 +19,14 @@ from typing import Literal
 
 import zenoh
 
-from app.config import Config, Robot
+from drivers.config import RobotConfig, ZenohConfig
 
 log = logging.getLogger(__name__)
 
 Role = Literal["robot", "driver"]
 
 
-def key(robot: Robot, topic: str) -> str:
+def key(robot: RobotConfig, topic: str) -> str:
     """`<namespace>/<topic>` or `<topic>`; `topic` is a ROS 2 name with or without its leading '/'."""
     topic = topic.lstrip("/")
     if not topic:
@@ -34,26 +34,26 @@ def key(robot: Robot, topic: str) -> str:
     return f"{robot.namespace}/{topic}" if robot.namespace else topic
 
 
-def sim_key(robot: Robot, service: str) -> str:
+def sim_key(robot: RobotConfig, service: str) -> str:
     """Key of a simulator-only service queryable: `<namespace>/sim/<service>`."""
     return key(robot, f"sim/{service}")
 
 
-def _endpoints(cfg: Config, endpoint: str | Sequence[str] | None) -> list[str]:
+def _endpoints(zenoh_cfg: ZenohConfig, endpoint: str | Sequence[str] | None) -> list[str]:
     if endpoint is None:
-        return [cfg.zenoh.endpoint]
+        return [zenoh_cfg.endpoint]
     return [endpoint] if isinstance(endpoint, str) else list(endpoint)
 
 
-def zenoh_config(cfg: Config, role: Role, endpoint: str | Sequence[str] | None = None) -> zenoh.Config:
+def zenoh_config(zenoh_cfg: ZenohConfig, role: Role, endpoint: str | Sequence[str] | None = None) -> zenoh.Config:
     """The zenoh configuration for one side: the robot listens on the endpoint(s), a driver connects.
 
     Several endpoints are for a driver that reads from more than one robot-side process (zenoh
     peers do not forward between each other, so a driver connects to each publisher it needs).
     """
-    endpoints = _endpoints(cfg, endpoint)
+    endpoints = _endpoints(zenoh_cfg, endpoint)
     zc = zenoh.Config()
-    zc.insert_json5("mode", json.dumps(cfg.zenoh.mode))
+    zc.insert_json5("mode", json.dumps(zenoh_cfg.mode))
     if role == "robot":
         zc.insert_json5("listen/endpoints", json.dumps(endpoints))
     elif role == "driver":
@@ -61,23 +61,24 @@ def zenoh_config(cfg: Config, role: Role, endpoint: str | Sequence[str] | None =
         zc.insert_json5("listen/endpoints", json.dumps([]))
     else:
         raise ValueError(f"role must be 'robot' or 'driver', got {role!r}")
-    zc.insert_json5("scouting/multicast/enabled", json.dumps(cfg.zenoh.multicast_scouting))
-    zc.insert_json5("transport/shared_memory/enabled", json.dumps(cfg.zenoh.shared_memory))
-    zc.insert_json5("transport/shared_memory/transport_optimization/enabled", json.dumps(cfg.zenoh.shared_memory))
+    zc.insert_json5("scouting/multicast/enabled", json.dumps(zenoh_cfg.multicast_scouting))
+    zc.insert_json5("transport/shared_memory/enabled", json.dumps(zenoh_cfg.shared_memory))
+    zc.insert_json5("transport/shared_memory/transport_optimization/enabled", json.dumps(zenoh_cfg.shared_memory))
     return zc
 
 
-def open_session(cfg: Config, role: Role = "driver", endpoint: str | Sequence[str] | None = None) -> zenoh.Session:
-    """Open a zenoh session for `role` on `endpoint` (default cfg.zenoh.endpoint).
+def open_session(zenoh_cfg: ZenohConfig, role: Role = "driver",
+                 endpoint: str | Sequence[str] | None = None) -> zenoh.Session:
+    """Open a zenoh session for `role` on `endpoint` (default: the config section's endpoint).
 
     A driver session opens even when nothing listens yet (zenoh retries in the background); the
-    driver reports a missing robot when no data arrives within cfg.robot.frame_timeout_s.
+    driver reports a missing robot when no data arrives within robot.frame_timeout_s.
     """
-    zc = zenoh_config(cfg, role, endpoint)
+    zc = zenoh_config(zenoh_cfg, role, endpoint)
     try:
         return zenoh.open(zc)
     except zenoh.ZError as exc:
-        where = endpoint or cfg.zenoh.endpoint
+        where = endpoint or zenoh_cfg.endpoint
         raise ConnectionError(f"zenoh: cannot open a {role} session on {where}: {exc}") from None
 
 

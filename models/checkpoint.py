@@ -14,13 +14,16 @@ import json
 import logging
 import os
 import re
-import tempfile
 import threading
 import time
 from dataclasses import asdict
 from pathlib import Path
 
 import torch
+
+from drivers.atomic_file import write_atomic
+from models.detector import FewShotDetector
+from models.heads import HeadConfig
 
 log = logging.getLogger(__name__)
 
@@ -74,7 +77,7 @@ def _tensors_digest(tensors: dict[str, torch.Tensor]) -> str:
     return h.hexdigest()
 
 
-def save_checkpoint(detector, checkpoint_dir: str | Path) -> Path:
+def save_checkpoint(detector: FewShotDetector, checkpoint_dir: str | Path) -> Path:
     """Write `detector` as the next version in `checkpoint_dir`; returns the new file's path."""
     from safetensors.torch import save_file
 
@@ -93,26 +96,14 @@ def save_checkpoint(detector, checkpoint_dir: str | Path) -> Path:
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "tensors_digest": _tensors_digest(tensors),
     }
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".detector-", suffix=".tmp")
-    os.close(fd)
-    try:
-        save_file(tensors, tmp, metadata=meta)
-        with open(tmp, "rb+") as f:
-            os.fsync(f.fileno())
-        while True:  # link under the next free version: never overwrites, safe against a concurrent saver
-            last = latest_checkpoint(folder)
-            version = (last[0] if last else 0) + 1
-            final = folder / checkpoint_name(version)
-            try:
-                os.link(tmp, final)
-                break
-            except FileExistsError:
-                continue
-    finally:
+    while True:  # the next free version, linked, never overwritten: safe against a concurrent saver
+        last = latest_checkpoint(folder)
+        final = folder / checkpoint_name((last[0] if last else 0) + 1)
         try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
+            write_atomic(final, lambda tmp: save_file(tensors, str(tmp), metadata=meta), overwrite=False)
+            break
+        except FileExistsError:
+            continue
     log.info("saved detector checkpoint %s (classes %s)", final, list(detector.classes))
     return final
 
@@ -134,13 +125,10 @@ def read_metadata(path: str | Path) -> dict:
     return meta
 
 
-def load_checkpoint(path: str | Path, expected_classes=None, confidence: float = 0.9):
+def load_checkpoint(path: str | Path, expected_classes=None, confidence: float = 0.9) -> FewShotDetector:
     """A FewShotDetector from a checkpoint file. Refuses (CheckpointError) a corrupt file, one whose
     tensors do not match their digest, or one trained for classes other than `expected_classes`."""
     from safetensors.torch import load_file
-
-    from models.detector import FewShotDetector
-    from models.heads import HeadConfig
 
     meta = read_metadata(path)
     try:
@@ -181,8 +169,6 @@ class DetectorHandle:
     """
 
     def __init__(self, checkpoint_dir: str | Path, expected_classes=None, confidence: float = 0.9) -> None:
-        from models.detector import FewShotDetector
-
         self.checkpoint_dir = Path(checkpoint_dir)
         self.expected_classes = tuple(expected_classes) if expected_classes is not None else None
         self.confidence = confidence

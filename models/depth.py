@@ -177,14 +177,6 @@ class ActiveDepthEstimator:
         self._history: list[tuple[float, np.ndarray]] = []   # (travel, object point in odom) of every estimate
         self.latest: DepthResult = CannotEstimate("no observation yet")
 
-    @classmethod
-    def from_config(cls, cfg, method: DepthMethod | None = None) -> "ActiveDepthEstimator":
-        """The estimator config.depth describes (its method by depth.method unless `method` is given)."""
-        if method is None:
-            from models.depth_methods import depth_method
-            method = depth_method(cfg.depth.method, cfg.robot.hand_camera)
-        return cls(cfg.depth.stop_m, cfg.depth.aggregate_every_m, method, cfg.depth.grasp_estimate)
-
     def add(self, box: Sequence[float] | None, camera_pose: np.ndarray) -> DepthResult:
         """Add one observation (box [xc, yc, w, h] or None when not detected) and re-estimate."""
         pose = np.asarray(camera_pose, dtype=float)

@@ -18,7 +18,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from models.depth import DepthMethod, box_ls_on_movement
+from models.depth import ActiveDepthEstimator, DepthMethod, box_ls_on_movement
 from models.depth_fit import CX, CY, FX, FY
 
 METHODS = ("box_ls", "fits", "hybrid")
@@ -52,6 +52,12 @@ def depth_method(name: str, cam) -> DepthMethod:
         raise ValueError(f"depth.method: expected one of {METHODS}, got {name!r}")
     check_camera(cam)
     return normalised(_estimator(name), cam.width, cam.height)
+
+
+def active_estimator(depth_cfg, hand_camera) -> ActiveDepthEstimator:
+    """The Depth task's estimator as config `depth` describes it, its method by depth.method."""
+    return ActiveDepthEstimator(depth_cfg.stop_m, depth_cfg.aggregate_every_m,
+                                depth_method(depth_cfg.method, hand_camera), depth_cfg.grasp_estimate)
 
 
 @lru_cache(maxsize=None)

@@ -31,8 +31,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import tempfile
 import time
 from pathlib import Path
 
@@ -40,6 +38,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from drivers.atomic_file import write_atomic
 from models.depth import (
     CannotEstimate,
     DepthEstimate,
@@ -264,11 +263,8 @@ class HybridDepth:
 
 def _save_atomic(state: dict, path: Path, meta: dict) -> None:
     from safetensors.torch import save_file
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    os.close(fd)
-    save_file({k: v.contiguous() for k, v in state.items()}, tmp, metadata={k: str(v) for k, v in meta.items()})
-    os.replace(tmp, path)
+    tensors = {k: v.contiguous() for k, v in state.items()}
+    write_atomic(path, lambda tmp: save_file(tensors, str(tmp), metadata={k: str(v) for k, v in meta.items()}))
 
 
 def _pool(n: int, rng: np.random.Generator, weights: dict[str, float]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

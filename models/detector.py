@@ -321,21 +321,6 @@ class FewShotDetector:
             tick()
         return net, losses
 
-    # -- checkpoints (see models/checkpoint.py) ----------------------------------------------
-    def save(self, checkpoint_dir: str | Path) -> Path:
-        """Write the next checkpoint version into `checkpoint_dir` (atomically); returns its path."""
-        from models.checkpoint import save_checkpoint
-
-        return save_checkpoint(self, checkpoint_dir)
-
-    @classmethod
-    def load(cls, path: str | Path, expected_classes: tuple[str, ...] | list[str] | None = None,
-             confidence: float = 0.9) -> "FewShotDetector":
-        """Load a checkpoint file; refuses a corrupt one or one whose classes differ from expected."""
-        from models.checkpoint import load_checkpoint
-
-        return load_checkpoint(path, expected_classes=expected_classes, confidence=confidence)
-
 
 def known_classes(example, classes: tuple[str, ...]) -> np.ndarray:
     """(C + 1,) bool over [background, *classes]: the classes whose every instance is boxed in the

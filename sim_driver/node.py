@@ -1,4 +1,4 @@
-"""`clickbot sim`: the pybullet HSR as a zenoh node that looks like an HSR behind zenoh-bridge-ros2dds.
+"""The simulator node (`python -m sim_driver`, `clickbot sim`): the pybullet HSR as a zenoh node that looks like an HSR behind zenoh-bridge-ros2dds.
 
 Publishes (CDR, header.stamp = sim time): hand camera rgb8, head rgb8 + depth 32FC1, joint
 states (arm, head, hand_motor_joint), odometry. Subscribes: base Twist, arm/head
@@ -24,7 +24,7 @@ from collections import defaultdict
 
 import numpy as np
 
-from app.config import Config
+from sim_driver.config import SimNodeConfig
 from drivers import kinematics as kin
 from drivers import wire
 from drivers.zenoh_session import key, open_session, publish_time_attachment, sim_key
@@ -54,7 +54,7 @@ def _finite(values, what: str) -> None:
 
 
 class SimNode:
-    def __init__(self, cfg: Config, scene: str, seed: int, mode: str):
+    def __init__(self, cfg: SimNodeConfig, scene: str, seed: int, mode: str):
         from sim_driver.world import SimWorld   # pybullet only when the node really runs
 
         self.cfg = cfg
@@ -62,8 +62,7 @@ class SimNode:
         self.mode = mode
         self.world = SimWorld(cfg, scene, seed)
         # the simulator is the robot side and must listen: a client-mode setting is for drivers only
-        zcfg = cfg if cfg.zenoh.mode != "client" else cfg.model_copy(
-            update={"zenoh": cfg.zenoh.model_copy(update={"mode": "peer"})})
+        zcfg = cfg.zenoh if cfg.zenoh.mode != "client" else cfg.zenoh.model_copy(update={"mode": "peer"})
         self.session = open_session(zcfg, "robot")
         t = cfg.robot.topics
         self.keys = {name: key(self.robot_cfg, getattr(t, name)) for name in
@@ -383,8 +382,9 @@ class SimNode:
             self.world.close()
 
 
-def main(args, cfg: Config) -> int:
-    """Handler of `clickbot sim`."""
+def main(args, cfg: SimNodeConfig) -> int:
+    """Run the node until SIGTERM/SIGINT: `args` has scene, seed, mode and namespace (None: the
+    config's); `cfg` has the robot, zenoh and sim sections (SimNodeConfig or the whole config)."""
     scene = args.scene or cfg.sim.scene
     seed = cfg.sim.seed if args.seed is None else args.seed
     mode = args.mode or cfg.sim.mode

@@ -19,7 +19,7 @@ import numpy as np
 import pybullet as pb
 import pybullet_data
 
-from app.atomic_file import write_bytes_atomic
+from drivers.atomic_file import write_bytes_atomic
 
 DATA = pybullet_data.getDataPath()
 Kind = Literal["object", "bin", "cup", "support", "person"]

@@ -16,7 +16,7 @@ import numpy as np
 import pybullet as pb
 import pybullet_data
 
-from app.config import Config
+from sim_driver.config import SimNodeConfig
 from drivers import kinematics as kin
 from sim_driver import camera as cam
 from sim_driver import scenes
@@ -37,7 +37,7 @@ class Frame:
 
 
 class SimWorld:
-    def __init__(self, cfg: Config, scene: str, seed: int):
+    def __init__(self, cfg: SimNodeConfig, scene: str, seed: int):
         self.cfg = cfg
         self.cid = pb.connect(pb.DIRECT)
         self.dt = 1.0 / cfg.sim.physics_hz

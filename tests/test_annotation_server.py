@@ -19,7 +19,7 @@ from fastapi.testclient import TestClient
 from app.annotation_server import Monitor, create_app, start_server
 from app.tfod_store import TfodStore
 from app.trainer import Trainer
-from tests.test_store_trainer import GatedFit
+from helpers import GatedFit
 
 ROOT = Path(__file__).resolve().parent.parent
 

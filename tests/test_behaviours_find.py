@@ -16,7 +16,7 @@ from behaviours.find import Find
 from behaviours.services import MissionServices, Perception
 from drivers.zenoh_driver import ZenohDriver
 from models.detector import Detection
-from test_mission_support import synthetic_robot
+from helpers import synthetic_robot
 
 
 class OneObject:
@@ -33,7 +33,7 @@ class OneObject:
 async def test_find_drives_the_base_back_to_the_first_position_then_finds_the_object():
     cfg = load_config(None, ["robot.frame_timeout_s=10"])
     with synthetic_robot() as endpoint:
-        async with ZenohDriver(cfg, endpoint) as driver:
+        async with ZenohDriver(cfg.robot, cfg.zenoh, endpoint) as driver:
             init_blackboard()
             services = MissionServices(cfg=cfg, driver=driver, perception=Perception(OneObject()), learner=None)
             services.extra["home_pose"] = np.asarray(driver.base_pose(), dtype=float)     # the mission's start

@@ -25,7 +25,7 @@ from drivers import kinematics
 from drivers.interface import Frame, GraspResult
 from drivers.se3 import exp6
 from models.detector import Detection
-from tests.test_grasp_plan import looking_down
+from helpers import looking_down
 
 CFG = load_config()
 CAM = CFG.robot.hand_camera

@@ -143,11 +143,11 @@ async def test_place_servos_over_the_bin_then_lowers_to_the_triangulated_rim():
     from behaviours.services import Perception
     from behaviours.target import Target
     from drivers.zenoh_driver import ZenohDriver
-    from test_mission_support import synthetic_robot
+    from helpers import synthetic_robot
 
     cfg = load_config(None, ["robot.frame_timeout_s=10"])
     with synthetic_robot(rate=10, width=CAM.width, height=CAM.height) as endpoint:     # boxes in camera pixels
-        async with ZenohDriver(cfg, endpoint) as driver:
+        async with ZenohDriver(cfg.robot, cfg.zenoh, endpoint) as driver:
             await driver.go_to_pose("find_floor")
             start = np.asarray(driver.camera_pose("hand"))
             bin_xy = start[:2, 3] + np.array([0.30, -0.40])               # off to a corner of the view

@@ -22,7 +22,7 @@ from behaviours.tfod import TfodLearner, TfodOnFailure
 from behaviours.async_task import AsyncTask
 from behaviours.blackboard import init_blackboard
 from drivers.zenoh_driver import ZenohDriver
-from test_mission_support import ScriptedTask, synthetic_robot
+from helpers import ScriptedTask, synthetic_robot
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +62,7 @@ async def test_forced_failure_creates_one_pending_example_of_its_task(robot, tmp
     store = TfodStore(tmp_path / "store")
     versions = Versions()
     init_blackboard()
-    async with ZenohDriver(cfg, robot) as driver:
+    async with ZenohDriver(cfg.robot, cfg.zenoh, robot) as driver:
         leaf = ScriptedTask("Forced", task, fail_times=1)
         deco = TfodOnFailure(task, leaf)
         tree = py_trees.trees.BehaviourTree(MissionLoop(py_trees.composites.Sequence(
@@ -87,7 +87,7 @@ async def test_retry_after_annotation_succeeds(robot, tmp_path):
     store = TfodStore(tmp_path / "store")
     versions = Versions()
     mission_log = init_blackboard()
-    async with ZenohDriver(cfg, robot) as driver:
+    async with ZenohDriver(cfg.robot, cfg.zenoh, robot) as driver:
         find = ScriptedTask("Find", "find", fail_times=0)
         depth = ScriptedTask("Depth", "depth", fail_times=1)
         seq = py_trees.composites.Sequence("Pass", memory=True, children=[
@@ -118,7 +118,7 @@ async def test_find_failure_without_task_objects_ends_the_mission(robot, tmp_pat
     store = TfodStore(tmp_path / "store")
     versions = Versions()
     init_blackboard()
-    async with ZenohDriver(cfg, robot) as driver:
+    async with ZenohDriver(cfg.robot, cfg.zenoh, robot) as driver:
         find = ScriptedTask("Find", "find", fail_times=99)
         root = MissionLoop(py_trees.composites.Sequence("Pass", memory=True, children=[
             TfodOnFailure("find", find)]))
@@ -145,7 +145,7 @@ async def test_the_oracle_boxes_the_view_with_an_object_still_to_do(tmp_path):
 
     import numpy as np
 
-    from app.annotators import OracleAnnotator
+    from app.evaluation.oracle import OracleAnnotator
 
     truth = {1.0: [("lego_brick", (10, 10, 60, 50)), ("domino", (100, 10, 140, 60))],    # both in the bin
              2.0: [("marker", (200, 200, 260, 230))]}
@@ -176,7 +176,7 @@ async def test_a_find_view_of_only_tidied_objects_costs_no_click(tmp_path):
 
     import numpy as np
 
-    from app.annotators import OracleAnnotator
+    from app.evaluation.oracle import OracleAnnotator
 
     class Sim:
         def boxes(self, stamp, camera):

@@ -6,8 +6,9 @@ import torch
 from app.bench.lost_targets import BenchError, parse_thresholds, run, summary
 from app.config import load_config
 from app.tfod_store import TfodStore
+from models.checkpoint import save_checkpoint
 from models.detector import FitConfig, detector_from
-from tests.test_bench_store_transfer import FAST, floor_with_square, make_store
+from helpers import FAST, floor_with_square, make_store
 
 
 def test_a_lost_target_still_boxed_where_it_was_is_counted_kept_and_a_view_without_it_is_skipped(tmp_path):
@@ -19,7 +20,7 @@ def test_a_lost_target_still_boxed_where_it_was_is_counted_kept_and_a_view_witho
     detector.fit(taught.examples().coco, taught.image_dir, config=FitConfig(**FAST), show_progress=False)
 
     mission = TfodStore(tmp_path / "mission")
-    detector.save(mission.root / "checkpoints")                              # v1: the detector that lost it
+    save_checkpoint(detector, mission.root / "checkpoints")                              # v1: the detector that lost it
     img, box = floor_with_square(rng, 70, (380, 150))
     (lost,) = mission.add_failure(img, "servo", "block not detected for 20 consecutive steps", 0.0,
                                   detector_version=1, extra={"labels": ["block"]})

@@ -5,30 +5,7 @@ import torch
 
 from app.bench.store_transfer import BenchError, parse_fit_overrides, recall_table, run
 from app.config import load_config
-from app.tfod_store import TfodStore
-
-FAST = {"samples": 32, "rpn_iterations": 120, "iterations": 300, "roi_batch": 256, "cls_lr": 0.05}
-
-
-def floor_with_square(rng, size: int, at: tuple[int, int]) -> tuple[np.ndarray, tuple]:
-    img = rng.integers(70, 110, (480, 640, 3)).astype(np.uint8)        # a textured grey floor
-    x, y = at
-    img[y:y + size, x:x + size] = (200, 30, 30)
-    img[y + size // 3:y + 2 * size // 3, x:x + size] = (240, 240, 240)   # a white stripe: not just "red"
-    return img, (x, y, x + size, y + size)
-
-
-def make_store(root, rng, squares, label="block", extra_label=None) -> TfodStore:
-    store = TfodStore(root)
-    for size, at in squares:
-        img, box = floor_with_square(rng, size, at)
-        (image_id,) = store.add_failure(img, "servo", "test", 0.0)
-        boxes = [(*box, label)]
-        if extra_label:
-            boxes.append((20, 20, 60, 60, extra_label))
-        store.annotate(image_id, boxes)
-    return store
-
+from helpers import FAST, floor_with_square, make_store
 
 def test_a_fitted_object_is_found_in_another_stores_views_and_unknown_labels_are_skipped(tmp_path):
     torch.set_num_threads(1)

@@ -43,7 +43,7 @@ from app.annotation_server import create_app, start_server
 from app.annotators import HumanAnnotator
 from app.tfod_store import TfodStore
 from app.trainer import Trainer
-from tests.test_store_trainer import GatedFit
+from helpers import GatedFit
 
 ROOT = Path(__file__).resolve().parent.parent
 CHROMIUM = "/usr/bin/chromium"
@@ -320,10 +320,10 @@ def test_tidy_up_mission_annotated_by_a_person_in_chromium(tmp_path, browser):
     import re
     import threading
 
-    from app.annotators import OracleAnnotator
+    from app.evaluation.oracle import OracleAnnotator
     from app.config import load_config
-    from drivers.sim_services import SimServices
-    from sim_driver.process import free_port
+    from app.evaluation.sim_services import SimServices
+    from drivers.sim_process import free_port
 
     cfg = load_config()
     port = free_port()
@@ -347,7 +347,7 @@ def test_tidy_up_mission_annotated_by_a_person_in_chromium(tmp_path, browser):
             m = re.search(r"started the simulator \(.*\) on (tcp/\S+)", "".join(lines))
             endpoint = m.group(1) if m else None
             time.sleep(0.2)
-        sim = SimServices(cfg, endpoint=endpoint)
+        sim = SimServices(cfg.robot, cfg.zenoh, endpoint=endpoint)
         truth = GroundTruthCache(sim)
         judge = OracleAnnotator(None, sim, cfg)          # only its rule for which boxes are task objects
         while True:

@@ -9,8 +9,8 @@ from app.bench.depth_replay import main as replay_main
 from app.bench.depth_replay import replay_runs
 from app.config import ConfigError, load_config
 from behaviours.mission_log import MissionLog
-from models.depth import ActiveDepthEstimator, DepthEstimate
-from models.depth_methods import METHODS, depth_method
+from models.depth import DepthEstimate
+from models.depth_methods import METHODS, active_estimator, depth_method
 
 CFG = load_config()
 CAM = CFG.robot.hand_camera
@@ -53,7 +53,8 @@ def test_the_fits_are_dragged_less_than_box_ls_by_partial_boxes():
 
 
 def test_the_estimator_from_config_uses_depth_method():
-    est = ActiveDepthEstimator.from_config(load_config(overrides=["depth.method=fits"]))
+    cfg = load_config(overrides=["depth.method=fits"])
+    est = active_estimator(cfg.depth, cfg.robot.hand_camera)
     boxes, _, cams = approach(np.random.default_rng(2))
     for box, c in zip(boxes, cams):
         pose = np.eye(4)

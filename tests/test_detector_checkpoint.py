@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from models.checkpoint import CheckpointError, DetectorHandle, list_checkpoints, load_checkpoint
+from models.checkpoint import CheckpointError, DetectorHandle, list_checkpoints, load_checkpoint, save_checkpoint
 from models.coco import read_rgb
 from models.detector import FewShotDetector, FitConfig
 
@@ -41,9 +41,9 @@ def _same(a, b, image):
 
 
 def test_round_trip_same_predictions_and_provenance(trained, tmp_path):
-    path = trained.save(tmp_path)
+    path = save_checkpoint(trained, tmp_path)
     assert path.name == "detector-v000001.safetensors"
-    loaded = FewShotDetector.load(path, expected_classes=["power drill"])
+    loaded = load_checkpoint(path, expected_classes=["power drill"])
     assert loaded.classes == ("power drill",)
     assert loaded.examples_digest == trained.examples_digest and loaded.image_ids == [5]
     _same(trained, loaded, read_rgb(IMAGE))
@@ -51,20 +51,20 @@ def test_round_trip_same_predictions_and_provenance(trained, tmp_path):
 
 
 def test_versions_grow(trained, tmp_path):
-    paths = [trained.save(tmp_path) for _ in range(3)]
+    paths = [save_checkpoint(trained, tmp_path) for _ in range(3)]
     assert [v for v, _ in list_checkpoints(tmp_path)] == [1, 2, 3]
     assert paths[-1].name == "detector-v000003.safetensors"
 
 
 def test_wrong_classes_refused(trained, tmp_path):
-    path = trained.save(tmp_path)
+    path = save_checkpoint(trained, tmp_path)
     with pytest.raises(CheckpointError, match=r"checkpoint is for classes \['power drill'\], expected \['mug'\]"):
         load_checkpoint(path, expected_classes=["mug"])
 
 
 @pytest.mark.parametrize("damage", ["flip_data", "truncate", "garbage"])
 def test_corrupt_refused(trained, tmp_path, damage):
-    path = trained.save(tmp_path)
+    path = save_checkpoint(trained, tmp_path)
     raw = bytearray(path.read_bytes())
     if damage == "flip_data":
         raw[-100] ^= 0xFF
@@ -81,22 +81,22 @@ def test_handle_hot_reloads_newer_and_skips_corrupt(trained, tmp_path):
     handle = DetectorHandle(tmp_path / "ckpt")
     image = read_rgb(IMAGE)
     assert handle.detector.predict(image) == [] and handle.version == 0    # nothing trained yet
-    trained.save(tmp_path / "ckpt")
+    save_checkpoint(trained, tmp_path / "ckpt")
     assert handle.detector.classes == ("power drill",) and handle.version == 1
     first = handle.detector
     assert handle.detector is first                                        # no change: no reload
-    bad = trained.save(tmp_path / "ckpt")
+    bad = save_checkpoint(trained, tmp_path / "ckpt")
     bad.write_bytes(b"\0" * 64)
     assert handle.detector is first and handle.version == 1                # corrupt v2 refused, v1 kept
     two = FewShotDetector()
     two.fit(examples(("power drill", "mug")), TFOD, config=TINY, show_progress=False)
-    two.save(tmp_path / "ckpt")
+    save_checkpoint(two, tmp_path / "ckpt")
     assert handle.detector.classes == ("power drill", "mug") and handle.version == 3
 
 
 def test_untrained_detector_cannot_be_saved(tmp_path):
     with pytest.raises(CheckpointError, match="no trained classes"):
-        FewShotDetector().save(tmp_path)
+        save_checkpoint(FewShotDetector(), tmp_path)
 
 
 def test_a_mission_resumed_on_a_store_numbers_its_detector_after_the_stores_checkpoints(tmp_path, monkeypatch,
@@ -106,7 +106,7 @@ def test_a_mission_resumed_on_a_store_numbers_its_detector_after_the_stores_chec
     from types import SimpleNamespace
 
     from app.config import load_config
-    from app.missions import MissionDetector
+    from app.mission_detector import MissionDetector
     from models.checkpoint import checkpoint_version
 
     import models.detector

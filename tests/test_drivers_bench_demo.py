@@ -4,7 +4,7 @@ import os
 import subprocess
 import sys
 
-from tests.test_drivers_sim import SMALL
+from helpers import SMALL
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

@@ -1,6 +1,6 @@
 """The driver against the real simulator subprocess (pybullet, zenoh on a free loopback port).
 
-Small renders (320x240 hand, 160x120 head) keep it fast; the camera model is scaled with them.
+Small renders (helpers.SMALL: 320x240 hand, 160x120 head) keep it fast; the camera model is scaled with them.
 """
 import asyncio
 import time
@@ -10,31 +10,25 @@ import pytest
 
 from drivers import kinematics
 from drivers.sim import SimDriver
-from drivers.sim_services import SimServiceError, SimServices
+from app.evaluation.sim_services import SimServiceError, SimServices
 from drivers.zenoh_session import key, open_session
-from tests.test_drivers_zenoh import free_endpoint
-
-SMALL = ["robot.hand_camera.width=320", "robot.hand_camera.height=240", "robot.hand_camera.fx=102.75",
-         "robot.hand_camera.fy=102.75", "robot.hand_camera.cx=160.5", "robot.hand_camera.cy=120.5",
-         "robot.head_camera.width=160", "robot.head_camera.height=120", "robot.head_camera.f=137.5",
-         "robot.head_camera.rate_hz=5"]
+from helpers import SMALL, free_endpoint, sim_process
 
 
 @pytest.fixture(scope="module")
 def sim():
-    from sim_driver.process import SimProcess
-    with SimProcess(scene="vosvs", seed=0, mode="lockstep", overrides=SMALL) as proc:
+    with sim_process(scene="vosvs", seed=0, mode="lockstep", overrides=SMALL) as proc:
         yield proc
 
 
 @pytest.fixture(scope="module")
 def services(sim):
-    with SimServices(sim.cfg, sim.endpoint) as s:
+    with SimServices(sim.cfg.robot, sim.cfg.zenoh, sim.endpoint) as s:
         yield s
 
 
 async def test_frames_arrive_and_decode(sim):
-    async with SimDriver(sim.cfg, sim.endpoint, start_sim=False) as driver:
+    async with SimDriver(sim.cfg.robot, sim.cfg.zenoh, endpoint=sim.endpoint, start_sim=False) as driver:
         hand = await driver.latest_frame("hand")
         assert hand.image.shape == (240, 320, 3) and hand.image.dtype == np.uint8
         assert hand.image.std() > 5                                   # a rendered scene, not a blank
@@ -56,7 +50,7 @@ def _project(cfg, camera_pose, point_world):
 
 async def test_camera_twist_plus_x_moves_floor_object_to_minus_x_in_image(sim, services):
     cfg = sim.cfg
-    async with SimDriver(cfg, sim.endpoint, start_sim=False) as driver:
+    async with SimDriver(cfg.robot, cfg.zenoh, endpoint=sim.endpoint, start_sim=False) as driver:
         await driver.go_to_pose("find_floor")
         before = await driver.latest_frame("hand", newer_than=driver.robot_time())
         boxes0 = {b.id: b for b in services.boxes(before.stamp).boxes if b.kind == "object"}
@@ -70,7 +64,7 @@ async def test_camera_twist_plus_x_moves_floor_object_to_minus_x_in_image(sim, s
             await driver.move_camera(np.array([0.05, 0.0, 0.0, 0.0, 0.0, 0.0]))
             await asyncio.sleep(0.05)
         await driver.stop()
-        await driver._settle()
+        await driver.motion.settle()
         after = await driver.latest_frame("hand", newer_than=driver.robot_time())
         moved = np.linalg.inv(before.camera_pose) @ after.camera_pose
         assert moved[0, 3] > 0.02 and abs(moved[1, 3]) < 0.01 and abs(moved[2, 3]) < 0.01
@@ -90,9 +84,9 @@ async def test_malformed_payload_is_counted_and_dropped(sim):
     peers do not forward between each other, so the driver connects to it as well as to the sim)."""
     cfg = sim.cfg
     side = free_endpoint()
-    session = open_session(cfg, "robot", side)
+    session = open_session(cfg.zenoh, "robot", side)
     try:
-        async with SimDriver(cfg, sim.endpoint, start_sim=False, extra_endpoints=[side]) as driver:
+        async with SimDriver(cfg.robot, cfg.zenoh, endpoint=sim.endpoint, start_sim=False, extra_endpoints=[side]) as driver:
             pubs = [session.declare_publisher(key(cfg.robot, t))
                     for t in (cfg.robot.topics.hand_image, cfg.robot.topics.odom)]
             deadline = time.monotonic() + 5
@@ -119,7 +113,7 @@ def test_sim_services_typed_and_clear_errors(sim, services):
 
 
 async def test_gripper_head_and_base_commands(sim, services):
-    async with SimDriver(sim.cfg, sim.endpoint, start_sim=False) as driver:
+    async with SimDriver(sim.cfg.robot, sim.cfg.zenoh, endpoint=sim.endpoint, start_sim=False) as driver:
         empty = await driver.grasp(10.0)                  # nothing between the fingers: they close
         assert not empty.held and empty.opening_m < 0.004
         assert services.contacts().held is None
@@ -139,7 +133,7 @@ async def test_gripper_head_and_base_commands(sim, services):
 
 
 async def test_frames_continue_across_a_sim_reset(sim, services):
-    async with SimDriver(sim.cfg, sim.endpoint, start_sim=False) as driver:
+    async with SimDriver(sim.cfg.robot, sim.cfg.zenoh, endpoint=sim.endpoint, start_sim=False) as driver:
         stream = driver.frames("hand")
         first = await stream.__anext__()
         await asyncio.sleep(0.5)

@@ -1,4 +1,4 @@
-"""The zenoh driver against a separate publisher process (drivers.synthetic_robot), real zenoh.
+"""The zenoh driver against a separate publisher process (sim_driver.synthetic), real zenoh.
 
 Covers: frames arrive with a camera pose, latest-frame semantics for a slow consumer,
 malformed payloads are dropped and counted while the driver keeps running, a missing robot is a
@@ -10,13 +10,13 @@ import time
 
 import numpy as np
 import pytest
-from test_mission_support import free_endpoint, synthetic_robot
+from helpers import free_endpoint, synthetic_robot
 
 from app.config import load_config
 from drivers import kinematics, wire
-from drivers.synthetic_robot import SyntheticRobot
 from drivers.zenoh_driver import RobotNotResponding, ZenohDriver
 from drivers.zenoh_session import key
+from sim_driver.synthetic import SyntheticRobot
 
 
 @pytest.fixture(scope="module")
@@ -29,9 +29,15 @@ def _cfg(**over):
     return load_config(None, [f"{k}={v}" for k, v in over.items()])
 
 
+def _sections(**over):
+    """The robot and zenoh sections a driver is built from."""
+    cfg = _cfg(**over)
+    return cfg.robot, cfg.zenoh
+
+
 async def test_frames_arrive_with_camera_pose(robot):
     cfg = _cfg()
-    async with ZenohDriver(cfg, robot) as driver:
+    async with ZenohDriver(cfg.robot, cfg.zenoh, robot) as driver:
         frame = await driver.latest_frame("hand")
         assert frame.image.shape == (120, 160, 3) and frame.image.dtype == np.uint8
         js = driver.joint_state()
@@ -44,11 +50,11 @@ async def test_frames_arrive_with_camera_pose(robot):
 
 
 async def test_slow_consumer_gets_the_newest_frame_never_a_backlog(robot):
-    async with ZenohDriver(_cfg(), robot) as driver:
+    async with ZenohDriver(*_sections(), robot) as driver:
         seqs = []
         async for frame in driver.frames("hand"):
             # at the moment it is handed out, it is the newest frame the driver has
-            assert frame.seq == driver._seq["hand"]
+            assert frame.seq == driver.transport.seq["hand"]
             seqs.append(frame.seq)
             if len(seqs) == 4:
                 break
@@ -68,7 +74,7 @@ async def test_malformed_payloads_are_dropped_and_counted():
     thread = threading.Thread(target=robot.run, args=(30.0, stop), daemon=True)
     thread.start()
     try:
-        async with ZenohDriver(cfg, endpoint) as driver:
+        async with ZenohDriver(cfg.robot, cfg.zenoh, endpoint) as driver:
             for _ in range(3):
                 robot.session.put(key(cfg.robot, cfg.robot.topics.hand_image), b"\x00\x01\x00\x00garbage")
                 robot.session.put(key(cfg.robot, cfg.robot.topics.joint_states), b"not cdr at all")
@@ -96,18 +102,18 @@ async def test_missing_robot_is_a_clear_error_not_a_hang():
     endpoint = free_endpoint()
     t0 = time.monotonic()
     with pytest.raises(RobotNotResponding, match="is the robot or `clickbot sim` running"):
-        await ZenohDriver(cfg, endpoint).connect()
+        await ZenohDriver(cfg.robot, cfg.zenoh, endpoint).connect()
     assert time.monotonic() - t0 < 5.0
 
 
 async def test_closed_loops_reach_their_targets(robot):
-    async with ZenohDriver(_cfg(), robot) as driver:
+    async with ZenohDriver(*_sections(), robot) as driver:
         await driver.go_to_pose("find_floor")
         q = driver.joint_state().position
         for name, value in kinematics.pose_joints("find_floor").items():
             assert abs(q[name] - value) < 0.011, name
         made = await driver.move_camera_by(np.array([0.03, -0.02, 0.0, 0.0, 0.0, 0.1]), speed=0.05)
-        ctl = driver.cfg.robot.control          # done within the loop's tolerances (plus settling)
+        ctl = driver.robot.control          # done within the loop's tolerances (plus settling)
         np.testing.assert_allclose(made[:3], [0.03, -0.02, 0.0], atol=2.5 * ctl.position_tolerance_m)
         np.testing.assert_allclose(made[3:], [0.0, 0.0, 0.1], atol=1.5 * ctl.angle_tolerance_rad)
         before = driver.base_pose()
@@ -124,19 +130,19 @@ async def test_closed_loops_reach_their_targets(robot):
 async def test_a_long_camera_move_at_the_speed_cap_is_not_taken_for_a_stall(robot):
     """0.25 m at 0.05 m/s takes 5 s; each second removes only 20 % of the first error or less, which
     the old stall check (20 % less error per stall_s) called a stall after 5 cm."""
-    async with ZenohDriver(_cfg(), robot) as driver:
+    async with ZenohDriver(*_sections(), robot) as driver:
         await driver.go_to_pose("find_floor")
         made = await driver.move_camera_by(np.array([0.25, 0.0, 0.0, 0.0, 0.0, 0.0]), speed=0.05)
-        np.testing.assert_allclose(made[:3], [0.25, 0.0, 0.0], atol=3 * driver.cfg.robot.control.position_tolerance_m)
+        np.testing.assert_allclose(made[:3], [0.25, 0.0, 0.0], atol=3 * driver.robot.control.position_tolerance_m)
 
 
 def test_factory_picks_the_driver_by_kind():
     from drivers.factory import make_driver
     from drivers.hsr import HSRDriver
     from drivers.sim import SimDriver
-    hsr = make_driver(_cfg(**{"robot.kind": "hsr"}))
+    hsr = make_driver(*_sections(**{"robot.kind": "hsr"}))
     assert isinstance(hsr, HSRDriver) and hsr.velocity_points_with_positions
-    assert isinstance(make_driver(_cfg()), SimDriver)
+    assert isinstance(make_driver(*_sections()), SimDriver)
 
 
 @pytest.mark.parametrize("driver_kind", ["sim", "hsr"])
@@ -157,7 +163,7 @@ async def test_commands_on_the_wire(driver_kind):
     thread.start()
     try:
         cls = HSRDriver if driver_kind == "hsr" else ZenohDriver
-        async with cls(cfg, endpoint) as driver:
+        async with cls(cfg.robot, cfg.zenoh, endpoint) as driver:
             await driver.go_to_pose("find_floor")
             seen["base"].clear(), seen["arm"].clear()
             await driver.move_camera(np.array([0.02, 0.0, 0.0, 0.0, 0.0, 0.0]))

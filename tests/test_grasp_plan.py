@@ -4,6 +4,7 @@ import math
 import numpy as np
 import pytest
 
+from helpers import looking_down
 from models.grasp import GraspPlan, NotGraspable, farthest_distance_from_growth, plan_grasp
 
 F, DEPTH = 205.5, 0.3
@@ -125,13 +126,6 @@ def test_the_growth_over_a_descent_bounds_how_far_the_object_can_be():
     assert farthest_distance_from_growth(25.0, 30.0, 0.04, 4.0) == math.inf
     with pytest.raises(ValueError, match="must be > 0"):
         farthest_distance_from_growth(0.0, 30.0, 0.04, 4.0)
-
-
-def looking_down(height_m=0.5):
-    """A camera pose in odom looking straight down from `height_m` (image x along odom x)."""
-    pose = np.diag([1.0, -1.0, -1.0, 1.0])
-    pose[2, 3] = height_m
-    return pose
 
 
 def hand_camera():

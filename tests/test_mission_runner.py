@@ -26,7 +26,7 @@ from behaviours.mission_loop import MissionLoop
 from behaviours.services import MissionServices
 from drivers.zenoh_driver import ZenohDriver
 from drivers.zenoh_session import open_session
-from test_mission_support import Mover, ScriptedTask, synthetic_robot
+from helpers import Mover, ScriptedTask, synthetic_robot
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -60,8 +60,8 @@ async def test_swap_during_place_takes_effect_on_next_placement(robot, tmp_path)
     cfg = load_config(None, overrides)
     init_blackboard()
     placements: list = []
-    async with ZenohDriver(cfg, robot) as driver:
-        session = open_session(cfg, "driver", robot)
+    async with ZenohDriver(cfg.robot, cfg.zenoh, robot) as driver:
+        session = open_session(cfg.zenoh, "driver", robot)
         listener = SwapListener(cfg, session=session)
         root = MissionLoop(py_trees.composites.Sequence("PickAndPlace", memory=True, children=[
             ScriptedTask("Pick", "grasp", fail_times=0), PlaceVariant("bin", placements)]))
@@ -105,13 +105,13 @@ async def test_malformed_swap_commands_are_dropped_and_counted(tmp_path):
 
 async def test_killing_the_mission_leaves_a_consistent_store_and_a_stopped_robot(robot, tmp_path):
     store_dir = tmp_path / "store"
-    proc = subprocess.Popen([sys.executable, str(ROOT / "tests" / "test_mission_support.py"), "kill-mission",
+    proc = subprocess.Popen([sys.executable, str(ROOT / "tests" / "helpers.py"), "kill-mission",
                              robot, str(store_dir)], cwd=ROOT, stdout=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONPATH": str(ROOT)})
     cfg = load_config()
     try:
         assert proc.stdout.readline().strip() == "running"
-        async with ZenohDriver(cfg, robot) as driver:
+        async with ZenohDriver(cfg.robot, cfg.zenoh, robot) as driver:
             start = driver.base_pose()[:3, 3].copy()
             for _ in range(100):                      # the mission moves the base and writes the store
                 await asyncio.sleep(0.1)
@@ -141,7 +141,7 @@ async def test_a_stopped_mission_leaves_no_leaf_driving_the_robot(robot):
     went on driving the base after the mission had stopped the robot, until the driver closed."""
     cfg = load_config(None, [f"zenoh.endpoint={robot}"])
     init_blackboard()
-    async with ZenohDriver(cfg, robot) as driver:
+    async with ZenohDriver(cfg.robot, cfg.zenoh, robot) as driver:
         mover = Mover(seconds=30.0)
         root = MissionLoop(py_trees.composites.Sequence("Pass", memory=True, children=[mover]))
         services = MissionServices(cfg=cfg, driver=driver, perception=None, learner=None)

@@ -25,14 +25,15 @@ SMALL = ["robot.hand_camera.width=320", "robot.hand_camera.height=240", "robot.h
 ])
 def test_learned_controller_servos_object_to_target_in_sim(updates, checks):
     from drivers.factory import make_driver
-    from drivers.sim_services import SimServices
+    from app.evaluation.sim_services import SimServices
 
     cfg = bench.bench_config(load_config(None, SMALL + [f"vs_learning.max_updates={updates}"]))
 
     async def scenario():
-        driver = make_driver(cfg, start_sim=True, scene="vosvs", seed=0, overrides=["sim.head_camera=false"])
+        sim = cfg.sim.model_copy(update={"scene": "vosvs", "seed": 0, "head_camera": False})
+        driver = make_driver(cfg.robot, cfg.zenoh, sim, start_sim=True)
         async with driver:
-            services = SimServices(cfg, driver.endpoint)
+            services = SimServices(cfg.robot, cfg.zenoh, driver.endpoint)
             try:
                 stage = bench.Stage(cfg, driver, services, seed=0)
                 await stage.setup()

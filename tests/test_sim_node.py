@@ -1,4 +1,4 @@
-"""The simulator node on the wire: real `clickbot sim` subprocess, real zenoh, rosbags decoding."""
+"""The simulator node on the wire: real `python -m sim_driver` subprocess, real zenoh, rosbags decoding."""
 from __future__ import annotations
 
 import json
@@ -11,7 +11,8 @@ import pytest
 from drivers import kinematics as kin
 from drivers import wire
 from drivers.zenoh_session import key, open_session, sim_key
-from sim_driver.process import SimProcess, SimStartError
+from drivers.sim_process import SimProcess, SimStartError
+from helpers import sim_process
 
 TP = wire.TrajectoryPoint
 # small renders keep the tests fast; intrinsics scaled with the image (same 99 deg field of view)
@@ -27,7 +28,7 @@ class Client:
     def __init__(self, sim: SimProcess):
         self.cfg = sim.cfg
         self.robot = sim.cfg.robot
-        self.session = open_session(sim.cfg, "driver")
+        self.session = open_session(sim.cfg.zenoh, "driver")
         self.lock = threading.Lock()
         self.latest: dict[str, object] = {}
         self.count: dict[str, int] = {}
@@ -75,7 +76,7 @@ class Client:
 
 @pytest.fixture(scope="module")
 def sim():
-    with SimProcess(scene="vosvs", seed=1, overrides=SMALL, namespace="bot1") as proc:
+    with sim_process(scene="vosvs", seed=1, overrides=SMALL, namespace="bot1") as proc:
         yield proc
 
 
@@ -231,12 +232,12 @@ def test_spawned_person_is_a_body_with_ground_truth(client):
 
 def test_start_failure_is_reported_not_hung():
     with pytest.raises(SimStartError, match="exited with code 2"):
-        SimProcess(scene="nowhere", timeout_s=30).start()
+        sim_process(scene="nowhere", timeout_s=30).start()
 
 
 @pytest.mark.slow
 def test_realtime_mode_follows_the_wall_clock():
-    with SimProcess(scene="empty", mode="realtime", overrides=SMALL + ["sim.head_camera=false"]) as proc:
+    with sim_process(scene="empty", mode="realtime", overrides=SMALL + ["sim.head_camera=false"]) as proc:
         c = Client(proc)
         try:
             t0, w0 = c.call("status")["sim_time"], time.monotonic()
@@ -254,4 +255,4 @@ def test_a_taken_port_is_reported_clearly():
         s.bind(("127.0.0.1", 0))
         s.listen()
         with pytest.raises(SimStartError, match="Address already in use"):
-            SimProcess(scene="empty", port=s.getsockname()[1], timeout_s=30).start()
+            sim_process(scene="empty", port=s.getsockname()[1], timeout_s=30).start()

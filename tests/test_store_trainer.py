@@ -5,44 +5,15 @@ known moments; it writes a real checkpoint file. The detector's own fit is exerc
 """
 from __future__ import annotations
 
-import json
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from app.tfod_store import TfodStore
 from app.trainer import Trainer, read_progress
-
-
-class GatedFit:
-    """Reports progress, waits for the test to release it, writes checkpoint N as JSON."""
-
-    def __init__(self, fail: bool = False, gate: bool = True):
-        self.gate = gate
-        self.release = threading.Event()
-        self.entered = threading.Event()
-        self.calls: list[int] = []      # number of images in E per call
-        self.fail = fail
-
-    def __call__(self, coco, image_root, checkpoint_dir: Path, progress, cancel):
-        self.calls.append(len(coco["images"]))
-        assert all((image_root / i["file_name"]).is_file() for i in coco["images"])
-        progress(0.5)
-        self.entered.set()
-        while not self.release.wait(0.01):
-            if cancel.is_set():
-                progress(0.5)           # the trainer turns a cancelled progress report into Cancelled
-        if self.gate:
-            self.release.clear()
-        if self.fail:
-            raise RuntimeError("loss is NaN")
-        version = len(self.calls)
-        (checkpoint_dir / f"v{version:04d}.json").write_text(json.dumps({"images": self.calls[-1]}))
-        progress(1.0)
-        return version
+from helpers import GatedFit
 
 
 def _store(tmp_path, n=1):

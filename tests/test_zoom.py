@@ -4,7 +4,6 @@ The stand-in detector finds a dark square only when it covers at least 20 px of 
 fitted detector missed 10-15 px dominoes: a 12 px square is missed in the full frame and found on
 the zoomed crop, in the frame's own pixels.
 """
-import asyncio
 
 import numpy as np
 import pytest

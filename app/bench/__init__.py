@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import json
 
-from app.atomic_file import write_json_atomic
+from drivers.atomic_file import write_json_atomic
 
 
 def print_result(result: dict, json_path: str | None) -> None:

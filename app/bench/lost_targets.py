@@ -60,7 +60,7 @@ def lost_target_scores(cfg, detector, frame, target, boxes) -> dict:
 
 def lost_target_rows(cfg, store) -> list[dict]:
     """One row per annotated tracked-task failure image whose target has an annotated box."""
-    from models.checkpoint import checkpoint_name
+    from models.checkpoint import checkpoint_name, load_checkpoint
     from models.detector import FewShotDetector
 
     detectors: dict[int, FewShotDetector] = {}
@@ -75,7 +75,7 @@ def lost_target_rows(cfg, store) -> list[dict]:
             raise BenchError(f"{store.root}: image {image['id']} was lost by detector v{version}, "
                              f"but {path} is missing")
         if version not in detectors:
-            detectors[version] = FewShotDetector.load(path)
+            detectors[version] = load_checkpoint(path)
         boxes = store.boxes(image["id"])
         target = next((b for b in boxes if b.label == labels[0]), None)
         if target is None:

@@ -7,7 +7,7 @@ that both publishers put on every sample (`drivers.zenoh_session.publish_time_at
 
 - `--source sim` (default): the simulator; one is started (realtime mode) unless one answers on
   cfg.zenoh.endpoint. Its rate is bounded by rendering on this machine.
-- `--source synthetic`: `drivers.synthetic_robot` in its own process, same codec and keys, no
+- `--source synthetic`: `sim_driver.synthetic` in its own process, same codec and keys, no
   rendering: the transport alone at the camera rate.
 
 `latency_ms` is publish -> decoded in the zenoh callback; `delivered_latency_ms` is publish ->
@@ -127,30 +127,31 @@ async def _measure(driver: ZenohDriver, seconds: float, warmup_s: float = 1.0,
 
 async def bench_synthetic(cfg: Config, seconds: float) -> dict:
     endpoint = _free_endpoint()
-    cmd = [sys.executable, "-m", "drivers.synthetic_robot", "--endpoint", endpoint,
+    cmd = [sys.executable, "-m", "sim_driver.synthetic", "--endpoint", endpoint,
            "--seconds", str(seconds + 30.0), "--set", f"zenoh.shared_memory={str(cfg.zenoh.shared_memory).lower()}"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     try:
         line = await asyncio.wait_for(asyncio.to_thread(proc.stdout.readline), 30.0)
         if line.strip() != "ready":
             raise RuntimeError(f"synthetic publisher did not start: {line!r}")
-        async with ZenohDriver(cfg, endpoint) as driver:
+        async with ZenohDriver(cfg.robot, cfg.zenoh, endpoint) as driver:
             result = await _measure(driver, seconds)
     finally:
         proc.terminate()
         proc.wait(10)
     result["source"] = "synthetic"
-    result["publish_time"] = "synthetic publisher attachment (drivers.synthetic_robot, same codec and keys)"
+    result["publish_time"] = "synthetic publisher attachment (sim_driver.synthetic, same codec and keys)"
     return result
 
 
 async def bench_sim(cfg: Config, seconds: float) -> dict:
     from drivers.sim import SimDriver
-    from drivers.sim_services import SimServices
+    from app.evaluation.sim_services import SimServices
 
-    driver = SimDriver(cfg, start_sim=None, mode="realtime")
+    driver = SimDriver(cfg.robot, cfg.zenoh, cfg.sim.model_copy(update={"mode": "realtime"}), start_sim=None,
+                       startup_timeout_s=cfg.sim.startup_timeout_s)
     async with driver:
-        services = SimServices(cfg, driver.endpoint)
+        services = SimServices(cfg.robot, cfg.zenoh, driver.endpoint)
         image_key = key(cfg.robot, cfg.robot.topics.hand_image)
         try:
             def published() -> int:

@@ -12,7 +12,7 @@ object is moved and the learned ClickBot controller must servo it back to s* wit
 through the detector-noise model `ORACLE_NOISE` (each box edge + N(0, sigma_px), a detection
 missed with probability miss_rate), stated in the JSON.
 
-Only this scorer touches ground truth (drivers.sim_services): to stage the scene, to draw the
+Only this scorer touches ground truth (app/evaluation/sim_services.py): to stage the scene, to draw the
 one click, and for --oracle-boxes; the learner sees detections and driver measurements only.
 """
 from __future__ import annotations
@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.atomic_file import write_json_atomic
+from drivers.atomic_file import write_json_atomic
 from app.bench import print_result
 from models.servo import FeatureTracker, control, feature_error
 from models.vs_learning import ENTRY_NAMES, FORMULATIONS, ServoLearner, LearningLost
@@ -247,7 +247,7 @@ def plot_entries(path: str, results: dict[str, list]) -> None:
 
 async def run(args, cfg) -> dict:
     from drivers.factory import make_driver
-    from drivers.sim_services import SimServices
+    from app.evaluation.sim_services import SimServices
 
     cfg = bench_config(cfg)
     trials = int(args.trials)
@@ -257,9 +257,10 @@ async def run(args, cfg) -> dict:
     seed = cfg.sim.seed
     rng = np.random.default_rng(seed)
     t_start = time.perf_counter()
-    driver = make_driver(cfg, start_sim=True, scene="vosvs", seed=seed, overrides=["sim.head_camera=false"])
+    sim = cfg.sim.model_copy(update={"scene": "vosvs", "seed": seed, "head_camera": False})
+    driver = make_driver(cfg.robot, cfg.zenoh, sim, start_sim=True, startup_timeout_s=cfg.sim.startup_timeout_s)
     async with driver:
-        services = SimServices(cfg, driver.endpoint)
+        services = SimServices(cfg.robot, cfg.zenoh, driver.endpoint)
         try:
             stage = Stage(cfg, driver, services, seed)
             await stage.setup()

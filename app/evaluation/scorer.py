@@ -1,7 +1,7 @@
 """Scores a simulated mission's stages against the simulator (the mission itself never sees this).
 
 The mission emits stage events (found, servoed, depth, closed, grasped, placed) with the object's
-label; this scorer, which may read simulator state through drivers.sim_services.SimServices,
+label; this scorer, which reads simulator state through app/evaluation/sim_services.py,
 checks each against ground truth at that moment:
 - servoed: the object's ground-truth box centre is within 2x the servo tolerance of s*;
 - depth (the VOSVS criterion, checked when the gripper closes): the fingers close on the object
@@ -16,6 +16,8 @@ import logging
 import time
 
 import numpy as np
+
+from drivers import kinematics
 
 log = logging.getLogger(__name__)
 
@@ -154,7 +156,6 @@ def _top(poses, label: str) -> list[float] | None:
 
 def _camera_to_top(poses, top) -> float | None:
     """Distance from the hand camera to `top` along the optical axis (what Depth estimates)."""
-    from drivers import kinematics
     if top is None:
         return None
     cam = kinematics.link_pose("hand_camera_frame", poses.joints, kinematics.base_pose_matrix(*poses.base))
@@ -163,7 +164,6 @@ def _camera_to_top(poses, top) -> float | None:
 
 def _fingertips(poses) -> np.ndarray:
     """World position of the fingertips (palm + finger length along the approach axis, palm z)."""
-    from drivers import kinematics
     palm = kinematics.link_pose("hand_palm_link", poses.joints, kinematics.base_pose_matrix(*poses.base))
     return palm[:3, 3] + palm[:3, 2] * kinematics.FINGER_LENGTH
 
@@ -190,34 +190,3 @@ def prune_scene(sim_services, keep: int, labels=()) -> list[str]:
     for i, o in enumerate(o for o in objects if o not in kept):
         sim_services.move_object(o.id, [20.0 + 2.0 * i, 20.0, 0.2])
     return [o.label for o in kept]
-
-
-class OracleBoxesDetector:
-    """Ablation for benchmarks: the simulator's ground-truth boxes of a frame as detections.
-
-    It isolates the manipulation tasks (Servo, Depth, Grasp, Place) from detector quality. Only
-    benchmark runs use it (mission.detector: oracle); the mission sees it as any DetectorSource.
-    """
-
-    def __init__(self, sim_services, cfg, min_visible: float = 0.3):
-        from models.detector import Detection
-
-        self._Detection = Detection
-        self.sim = sim_services
-        self.cfg = cfg
-        self.min_visible = min_visible
-        self.version = 1
-        self.classes: list[str] = sorted({o.label for o in sim_services.object_poses().objects
-                                          if o.kind != "support"})
-
-    def predict(self, image, threshold=None):
-        raise RuntimeError("OracleBoxesDetector needs the frame's stamp: use predict_frame")
-
-    def predict_frame(self, frame) -> list:
-        try:
-            fb = self.sim.boxes(float(frame.stamp), "hand")
-        except Exception:
-            return []
-        return [self._Detection(tuple(float(v) for v in b.box), b.label, 1.0) for b in fb.boxes
-                if b.kind != "support" and b.visible_fraction >= self.min_visible]
-

@@ -1,10 +1,10 @@
 """Client of the simulator's `sim/` zenoh queryables: the ONLY door to simulator ground truth.
 
 Ground-truth boxes, object poses and contact states exist only in simulation; a real HSR has
-none of them. So this client is handed to the oracle annotator (which plays the person who
-clicks boxes) and to the benchmark scorers (app/bench/) and to nothing else: mission code
-(behaviours/, models/) never receives it and must not import it. It opens its own zenoh session
-(the robot driver never hands its session out).
+none of them. So this client lives in app/evaluation/ beside the oracle annotator (which plays the
+person who clicks boxes) and the scorer, and is used by them and the benchmarks (app/bench/) only:
+mission code never imports it (import-linter contract in pyproject.toml). It opens its own zenoh
+session (the robot driver never hands its session out).
 
 Requests and replies are JSON as documented in sim_driver/README.md; replies come back typed.
 The calls are synchronous (a loopback query takes about a millisecond); from asyncio code use
@@ -16,7 +16,7 @@ import json
 from dataclasses import dataclass, field
 from typing import Any
 
-from app.config import Config
+from drivers.config import RobotConfig, ZenohConfig
 from drivers.zenoh_session import open_session, sim_key
 
 
@@ -119,11 +119,11 @@ def _object(d: dict) -> ObjectPose:
 class SimServices:
     """Typed client of `<ns>/sim/*`. Ground truth: for the oracle annotator and scorers only."""
 
-    def __init__(self, cfg: Config, endpoint: str | None = None, timeout_s: float = 5.0):
-        self.cfg = cfg
-        self.endpoint = endpoint or cfg.zenoh.endpoint
+    def __init__(self, robot: RobotConfig, zenoh: ZenohConfig, endpoint: str | None = None, timeout_s: float = 5.0):
+        self.robot = robot
+        self.endpoint = endpoint or zenoh.endpoint
         self.timeout_s = timeout_s
-        self._session = open_session(cfg, "driver", self.endpoint)
+        self._session = open_session(zenoh, "driver", self.endpoint)
 
     def close(self) -> None:
         if self._session is not None:
@@ -140,7 +140,7 @@ class SimServices:
         """One JSON query to `sim/<service>`; raises SimServiceError on error, bad JSON or no reply."""
         if self._session is None:
             raise SimServiceError("SimServices is closed")
-        name = sim_key(self.cfg.robot, service)
+        name = sim_key(self.robot, service)
         timeout = self.timeout_s if timeout_s is None else timeout_s
         replies = self._session.get(name, payload=json.dumps(request or {}).encode(), timeout=timeout)
         for reply in replies:

@@ -1,13 +1,13 @@
-"""Measure the simulator on the wire: sim speed, frame rates, render time, publish->receive latency.
+"""`clickbot bench sim`: the simulator on the wire: sim speed, frame rates, render time, latency.
 
-    python -m sim_driver.measure --seconds 10 --mode lockstep [--scene vosvs] [--json out.json]
+    clickbot bench sim --seconds 10 --mode lockstep [--scene vosvs] [--json out.json]
 
-Starts `clickbot sim` on a free loopback port, listens like a driver does and prints one JSON
+Starts the simulator on a free loopback port, listens like a driver does (hand, head and joint
+state streams, publish -> receive latency from the publish-time attachment) and prints one JSON
 object (and writes it atomically with --json).
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import threading
@@ -15,16 +15,17 @@ import time
 
 import numpy as np
 
-from app.atomic_file import write_text_atomic
+from app.bench import print_result
 from drivers import wire
+from drivers.sim_process import SimProcess
 from drivers.zenoh_session import key, open_session, publish_time_of, sim_key
-from sim_driver.process import SimProcess
 
 
-def measure(seconds: float, mode: str, scene: str, seed: int, overrides: list[str]) -> dict:
-    with SimProcess(scene=scene, seed=seed, mode=mode, overrides=overrides) as sim:
-        robot = sim.cfg.robot
-        session = open_session(sim.cfg, "driver")
+def measure(seconds: float, robot, zenoh, sim) -> dict:
+    """Rates and latencies a listener sees during `seconds` of a simulator started with these sections."""
+    mode, scene = sim.mode, sim.scene
+    with SimProcess(robot, zenoh, sim, timeout_s=sim.startup_timeout_s) as proc:
+        session = open_session(proc.zenoh, "driver")
         lock = threading.Lock()
         rec: dict[str, list[tuple[float, float, float | None]]] = {"hand": [], "head": [], "state": []}
 
@@ -72,22 +73,10 @@ def measure(seconds: float, mode: str, scene: str, seed: int, overrides: list[st
     return out
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--seconds", type=float, default=10.0)
-    p.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
-    p.add_argument("--scene", default="vosvs")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--set", action="append", default=[], help="config override, as for clickbot --set")
-    p.add_argument("--json", default=None)
-    args = p.parse_args(argv)
-    result = measure(args.seconds, args.mode, args.scene, args.seed, args.set)
-    text = json.dumps(result, indent=2)
-    print(text)
-    if args.json:
-        write_text_atomic(args.json, text + "\n")
+def main(args, cfg) -> int:
+    """Handler of `clickbot bench sim`."""
+    sim = cfg.sim.model_copy(update={"scene": args.scene or cfg.sim.scene,
+                                     "seed": cfg.sim.seed if args.seed is None else args.seed,
+                                     "mode": args.mode or cfg.sim.mode})
+    print_result(measure(args.seconds, cfg.robot, cfg.zenoh, sim), args.json)
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

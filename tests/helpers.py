@@ -1,14 +1,23 @@
-"""Shared pieces of the mission tests (no tests here): a synthetic robot process, a driver, small test leaves."""
+"""Shared pieces of the tests (no tests here): robot-side processes on free loopback ports, small
+test leaves, a gated fit function, synthetic TFOD stores and camera poses."""
 from __future__ import annotations
 
+import json
 import socket
 import subprocess
 import sys
+import threading
 from contextlib import contextmanager
+from pathlib import Path
 
+import numpy as np
+
+from app.config import load_config
+from app.tfod_store import TfodStore
 from behaviours.async_task import AsyncTask
 from behaviours.failure import TaskFailure
 from behaviours.target import failure_image
+from drivers.sim_process import SimProcess
 
 
 def free_endpoint() -> str:
@@ -17,11 +26,38 @@ def free_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
+# Small renders (320x240 hand, 160x120 head) keep simulator tests fast; the camera model is scaled with them.
+SMALL = ["robot.hand_camera.width=320", "robot.hand_camera.height=240", "robot.hand_camera.fx=102.75",
+         "robot.hand_camera.fy=102.75", "robot.hand_camera.cx=160.5", "robot.hand_camera.cy=120.5",
+         "robot.head_camera.width=160", "robot.head_camera.height=120", "robot.head_camera.f=137.5",
+         "robot.head_camera.rate_hz=5"]
+
+
+class SimForTest(SimProcess):
+    """The simulator process of a test, with `cfg`: the whole config pointed at its endpoint."""
+
+    def __init__(self, cfg, **kwargs):
+        self.base_cfg = cfg
+        super().__init__(cfg.robot, cfg.zenoh, cfg.sim, **kwargs)
+
+    @property
+    def cfg(self):
+        return self.base_cfg.model_copy(update={"zenoh": self.zenoh})
+
+
+def sim_process(scene: str = "empty", seed: int = 0, mode: str = "lockstep", overrides=(), namespace: str | None = None,
+                port: int | None = None, timeout_s: float | None = None) -> SimForTest:
+    """A (not yet started) simulator process with the project's config and `overrides`."""
+    cfg = load_config(overrides=list(overrides) + ([f"robot.namespace={namespace}"] if namespace else []))
+    cfg = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"scene": scene, "seed": seed, "mode": mode})})
+    return SimForTest(cfg, port=port, timeout_s=timeout_s or cfg.sim.startup_timeout_s)
+
+
 @contextmanager
 def synthetic_robot(seconds: float = 300, rate: float = 25, width: int = 160, height: int = 120):
-    """drivers.synthetic_robot as a real subprocess on a free loopback port (real zenoh, no physics)."""
+    """sim_driver.synthetic as a real subprocess on a free loopback port (real zenoh, no physics)."""
     endpoint = free_endpoint()
-    proc = subprocess.Popen([sys.executable, "-m", "drivers.synthetic_robot", "--endpoint", endpoint,
+    proc = subprocess.Popen([sys.executable, "-m", "sim_driver.synthetic", "--endpoint", endpoint,
                              "--rate", str(rate), "--width", str(width), "--height", str(height),
                              "--seconds", str(seconds)],
                             stdout=subprocess.PIPE, text=True)
@@ -78,6 +114,64 @@ class Mover(AsyncTask):
         raise TaskFailure("servo", "forced after moving", [failure_image(frame)])
 
 
+class GatedFit:
+    """Reports progress, waits for the test to release it, writes checkpoint N as JSON."""
+
+    def __init__(self, fail: bool = False, gate: bool = True):
+        self.gate = gate
+        self.release = threading.Event()
+        self.entered = threading.Event()
+        self.calls: list[int] = []      # number of images in E per call
+        self.fail = fail
+
+    def __call__(self, coco, image_root, checkpoint_dir: Path, progress, cancel):
+        self.calls.append(len(coco["images"]))
+        assert all((image_root / i["file_name"]).is_file() for i in coco["images"])
+        progress(0.5)
+        self.entered.set()
+        while not self.release.wait(0.01):
+            if cancel.is_set():
+                progress(0.5)           # the trainer turns a cancelled progress report into Cancelled
+        if self.gate:
+            self.release.clear()
+        if self.fail:
+            raise RuntimeError("loss is NaN")
+        version = len(self.calls)
+        (checkpoint_dir / f"v{version:04d}.json").write_text(json.dumps({"images": self.calls[-1]}))
+        progress(1.0)
+        return version
+
+
+FAST = {"samples": 32, "rpn_iterations": 120, "iterations": 300, "roi_batch": 256, "cls_lr": 0.05}
+
+
+def floor_with_square(rng, size: int, at: tuple[int, int]) -> tuple[np.ndarray, tuple]:
+    img = rng.integers(70, 110, (480, 640, 3)).astype(np.uint8)        # a textured grey floor
+    x, y = at
+    img[y:y + size, x:x + size] = (200, 30, 30)
+    img[y + size // 3:y + 2 * size // 3, x:x + size] = (240, 240, 240)   # a white stripe: not just "red"
+    return img, (x, y, x + size, y + size)
+
+
+def make_store(root, rng, squares, label="block", extra_label=None) -> TfodStore:
+    store = TfodStore(root)
+    for size, at in squares:
+        img, box = floor_with_square(rng, size, at)
+        (image_id,) = store.add_failure(img, "servo", "test", 0.0)
+        boxes = [(*box, label)]
+        if extra_label:
+            boxes.append((20, 20, 60, 60, extra_label))
+        store.annotate(image_id, boxes)
+    return store
+
+
+def looking_down(height_m=0.5):
+    """A camera pose in odom looking straight down from `height_m` (image x along odom x)."""
+    pose = np.diag([1.0, -1.0, -1.0, 1.0])
+    pose[2, 3] = height_m
+    return pose
+
+
 def kill_mission_main(endpoint: str, store_dir: str) -> None:
     """A mission process for the kill test: moves the base, fails, is annotated (a person thread),
     re-fitted, retried — forever, writing the store all the time — until it is killed."""
@@ -117,7 +211,7 @@ def kill_mission_main(endpoint: str, store_dir: str) -> None:
 
     async def main():
         init_blackboard()
-        async with ZenohDriver(cfg, endpoint) as driver:
+        async with ZenohDriver(cfg.robot, cfg.zenoh, endpoint) as driver:
             learner = TfodLearner(save=store_saver(store), annotate=HumanAnnotator(store, poll_s=0.05).annotate,
                                   refit=refit, detector_version=lambda: version[0], robot_pose=driver.base_pose)
             services = MissionServices(cfg=cfg, driver=driver, perception=None, learner=learner)

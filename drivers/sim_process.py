@@ -1,28 +1,36 @@
-"""Start `clickbot sim` as a subprocess on a free loopback port, wait for its `ready` line, stop it.
+"""Start the simulator (`python -m sim_driver`) as a subprocess on a free loopback port, wait
+for its `ready` line, stop it.
 
-    with sim_process(scene="empty", seed=0) as sim:
-        cfg = sim.cfg            # the config the node runs with (endpoint = the chosen port)
-        ...                      # connect drivers / SimServices to sim.endpoint
+    with SimProcess(robot, zenoh, sim) as proc:   # the robot, zenoh and sim config sections
+        proc.endpoint                             # tcp/127.0.0.1:<port>; proc.zenoh points there
+        ...                                       # connect drivers to proc.endpoint
 
-`SimStartError` (with the node's last output) comes when it exits or says nothing within the
-timeout: a missing simulator never hangs the caller. Stopping sends SIGTERM, then SIGKILL.
+The child is a separate process that reads only its own sections: they are written to a private
+YAML file it is given. The `sim` section is handed over as it is (the simulator validates it;
+the drivers never interpret it). `SimStartError` (with the node's last output) comes when it
+exits or says nothing within the timeout: a missing simulator never hangs the caller. Stopping
+sends SIGTERM, then SIGKILL.
 """
 from __future__ import annotations
 
-import asyncio
-import contextlib
 import json
 import os
 import queue
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections import deque
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
-from app.config import Config, load_config
+import yaml
+from pydantic import BaseModel
+
+from drivers.config import RobotConfig, ZenohConfig
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -37,37 +45,48 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-class SimProcess:
-    """A running `python -m app.cli sim` child; `endpoint`, `cfg`, `ready_info` once started."""
+def _as_data(section: BaseModel | Mapping[str, Any]) -> dict:
+    return section.model_dump(mode="json") if isinstance(section, BaseModel) else dict(section)
 
-    def __init__(self, scene: str = "empty", seed: int = 0, mode: str = "lockstep", namespace: str | None = None,
-                 overrides: list[str] | None = None, config: str | None = None, port: int | None = None,
-                 timeout_s: float | None = None, log_level: str = "WARNING"):
+
+class SimProcess:
+    """A running `python -m sim_driver` child; `endpoint`, `robot`, `zenoh`, `ready_info` once started.
+
+    sim: the `sim` config section (scene, seed, mode, ...), a model or its data.
+    """
+
+    def __init__(self, robot: RobotConfig, zenoh: ZenohConfig, sim: BaseModel | Mapping[str, Any],
+                 port: int | None = None, timeout_s: float = 60.0, log_level: str = "WARNING"):
+        self.robot = robot
+        self._zenoh = zenoh
+        self._sim = _as_data(sim)
         self._auto_port = port is None
-        self._base_overrides = list(overrides or [])
-        if namespace is not None:
-            self._base_overrides.append(f"robot.namespace={namespace}")
-        self.config_path = config
-        self._run_args = ["sim", "--scene", scene, "--seed", str(seed), "--mode", mode]
         self._log_level = log_level
+        self.timeout_s = timeout_s
+        self.config_path: str | None = None
         self._configure(port or free_port())
-        self.timeout_s = timeout_s if timeout_s is not None else self.cfg.sim.startup_timeout_s
         self.proc: subprocess.Popen | None = None
         self.ready_info: dict = {}
         self.output: deque[str] = deque(maxlen=200)
         self._lines: queue.Queue[str | None] = queue.Queue()
 
     def _configure(self, port: int) -> None:
+        """Point the child's zenoh section at `port` and write its private config file."""
         self.port = port
         self.endpoint = f"tcp/127.0.0.1:{port}"
-        self.overrides = self._base_overrides + [f"zenoh.endpoint={self.endpoint}"]
-        self.cfg: Config = load_config(self.config_path, self.overrides)
-        self.argv = [sys.executable, "-m", "app.cli", "--log-level", self._log_level]
-        if self.config_path:
-            self.argv += ["--config", str(self.config_path)]
-        for o in self.overrides:
-            self.argv += ["--set", o]
-        self.argv += self._run_args
+        self.zenoh = self._zenoh.model_copy(update={"endpoint": self.endpoint})
+        self._remove_config()
+        fd, self.config_path = tempfile.mkstemp(prefix="clickbot-sim-", suffix=".yaml")
+        with os.fdopen(fd, "w") as fh:
+            yaml.safe_dump({"robot": self.robot.model_dump(mode="json"), "zenoh": self.zenoh.model_dump(mode="json"),
+                            "sim": self._sim}, fh)
+        self.argv = [sys.executable, "-m", "sim_driver", "--log-level", self._log_level,
+                     "--config", self.config_path]
+
+    def _remove_config(self) -> None:
+        if self.config_path and os.path.exists(self.config_path):
+            os.unlink(self.config_path)
+        self.config_path = None
 
     def _pump(self, stream, lines: queue.Queue) -> None:
         for line in iter(stream.readline, ""):
@@ -115,6 +134,7 @@ class SimProcess:
 
     def stop(self, timeout_s: float = 10.0) -> int | None:
         if self.proc is None:
+            self._remove_config()
             return None
         if self.proc.poll() is None:
             self.proc.terminate()
@@ -123,6 +143,7 @@ class SimProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
+        self._remove_config()
         return self.proc.returncode
 
     def __enter__(self) -> "SimProcess":
@@ -131,24 +152,3 @@ class SimProcess:
     def __exit__(self, *exc) -> None:
         self.stop()
 
-
-@contextlib.contextmanager
-def sim_process(**kwargs):
-    """Context manager: a started SimProcess (see SimProcess for the arguments)."""
-    sim = SimProcess(**kwargs)
-    sim.start()
-    try:
-        yield sim
-    finally:
-        sim.stop()
-
-
-@contextlib.asynccontextmanager
-async def async_sim_process(**kwargs):
-    """The same for asyncio code: starting and stopping run in a worker thread."""
-    sim = SimProcess(**kwargs)
-    await asyncio.to_thread(sim.start)
-    try:
-        yield sim
-    finally:
-        await asyncio.to_thread(sim.stop)

@@ -7,7 +7,7 @@ the base Twist and arm/head velocity commands it receives into its joint states 
 simulator's rendering would otherwise set the pace) and to test the driver's wire handling in a
 separate process without pybullet. The image is a moving test pattern, not a camera view.
 
-    python -m drivers.synthetic_robot --endpoint tcp/127.0.0.1:7448 --rate 25 [--seconds S]
+    python -m sim_driver.synthetic --endpoint tcp/127.0.0.1:7448 --rate 25 [--seconds S]
 
 prints "ready" on stdout once it publishes; stops on SIGTERM/SIGINT or after --seconds.
 """
@@ -21,9 +21,9 @@ import time
 
 import numpy as np
 
-from app.config import Config, load_config
 from drivers import wire
 from drivers.zenoh_session import key, open_session, publish_time_attachment
+from sim_driver.config import SimNodeConfig, load_node_config
 
 JOINTS = ["arm_lift_joint", "arm_flex_joint", "arm_roll_joint", "wrist_flex_joint", "wrist_roll_joint",
           "head_pan_joint", "head_tilt_joint", "hand_motor_joint"]
@@ -32,13 +32,13 @@ JOINTS = ["arm_lift_joint", "arm_flex_joint", "arm_roll_joint", "wrist_flex_join
 class SyntheticRobot:
     """Publishes hand images at `rate_hz`, joint states/odometry at twice that; follows velocity commands."""
 
-    def __init__(self, cfg: Config, endpoint: str | None = None, rate_hz: float | None = None,
+    def __init__(self, cfg: SimNodeConfig, endpoint: str | None = None, rate_hz: float | None = None,
                  width: int | None = None, height: int | None = None):
         self.cfg = cfg
         self.rate_hz = rate_hz or cfg.robot.hand_camera.rate_hz
         self.width = width or cfg.robot.hand_camera.width
         self.height = height or cfg.robot.hand_camera.height
-        self.session = open_session(cfg, "robot", endpoint)
+        self.session = open_session(cfg.zenoh, "robot", endpoint)
         r, t = cfg.robot, cfg.robot.topics
         self._pub_image = self.session.declare_publisher(key(r, t.hand_image))
         self._pub_joints = self.session.declare_publisher(key(r, t.joint_states))
@@ -151,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config", default=None)
     parser.add_argument("--set", action="append", default=[])
     args = parser.parse_args(argv)
-    cfg = load_config(args.config, args.set)
+    cfg = load_node_config(args.config, args.set)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())

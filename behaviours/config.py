@@ -1,0 +1,92 @@
+"""The tasks' config sections: `find`, `servo`, `vs_learning`, `depth`, `grasp` and `place`.
+
+Read by the leaves of the behaviour tree (each leaf reads its own section of the mission config).
+"""
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+from pydantic import Field
+
+from drivers.config import Section
+
+
+class FindConfig(Section):
+    n_poses: int = Field(8, ge=1)
+    sentry_period_s: float = Field(10.0, gt=0)
+    pose: str = "find_floor"                           # named pose of the first sweep image
+    yaw_step_rad: float = Field(math.pi / 4, gt=0)     # base turn between sweep images (8 x 45 deg = all around)
+    home_tolerance_m: float = Field(0.05, gt=0)        # pose 0 drives back to the first base position beyond this
+
+
+class ServoConfig(Section):
+    discontinuity_px: float = Field(150.0, gt=0)
+    max_missing: int = Field(20, ge=1)
+    track_gate_px: float = Field(20.0, gt=0)   # weaker boxes count within max(this, half the last box) of s_{t-1}
+    tolerance_depth_px: float = Field(10.0, gt=0)
+    tolerance_grasp_px: float = Field(5.0, gt=0)
+    s_star: tuple[float, float] = (320.5, 240.5)
+    max_steps: int = Field(400, ge=1)
+    stall_steps: int = Field(60, ge=1)                 # give up (no example) when ||e|| stops shrinking this long
+    hold_when_missing: bool = True                     # no detection this step: s_{t-1} is kept, the camera waits
+
+
+class VsLearningConfig(Section):
+    alpha: float = Field(0.5, gt=0, le=1)
+    convergence: float = Field(1e-6, gt=0)
+    step_m: float = Field(0.05, gt=0)
+    max_updates: int = Field(200, ge=1)
+    speed_m_s: float = Field(0.05, gt=0)               # camera speed of each learning motion
+
+
+class DepthConfig(Section):
+    stop_m: float = Field(0.2, gt=0)
+    aggregate_every_m: float = Field(0.05, gt=0)
+    speed_m_s: float = Field(0.05, gt=0)
+    max_missing: int = Field(3, ge=1)                  # failure F: the detection is gone this many frames in a row
+    max_travel_m: float = Field(1.0, gt=0)             # give up (no example) after advancing this far
+    min_estimates: int = Field(3, ge=1)                # done only with estimates from this many 0.05 m steps
+    min_travel_m: float = Field(0.15, ge=0)            # ... and only after advancing this far
+    min_growth_fraction: float = Field(0.5, ge=0, le=1)   # ... and once the boxes grew this share of what the
+                                                       # estimate implies (0 = off; models/depth.py growth_supports)
+    settle_m: float = Field(0.03, ge=0)                # ... and once the estimate moved less than this over the last
+                                                       # aggregate_every_m of approach (0 = off; ActiveDepthEstimator.settled)
+    unsettled_stop_m: float = Field(0.13, ge=0)        # ... or, settled or not, once it is within this
+    grasp_estimate: Literal["median", "final"] = "final"   # median of the 5 cm estimates (paper) | Box_LS on all
+    method: Literal["box_ls", "fits", "hybrid"] = "box_ls"   # the estimator (models/depth_methods.py)
+
+
+class GraspConfig(Section):
+    above_m: float = Field(0.16, gt=0)
+    rotate_rad: float = Field(math.pi / 2, gt=0, le=math.pi)
+    lift_m: float = Field(0.2, gt=0)
+    rotate_steps: int = Field(6, ge=1)                 # views while rotating through rotate_rad
+    max_missing: int = Field(3, ge=1)                  # failure F: the detection is gone this many frames in a row
+    held_min_opening_m: float = Field(0.005, ge=0)     # after the lift, fingers further apart than this = held
+    tip_below_top_m: float = Field(0.015, ge=0)       # lowered so the fingertips pass the estimated depth by this
+    depth_error_px: float = Field(4.0, ge=0)          # ... plus the depth error this much box size makes (fingertip_pass_m)
+    floor_clearance_m: float = Field(0.005, ge=0)     # ... but the fingertips stay this far above the floor (odom z = 0)
+    contact_tolerance_m: float = Field(0.002, gt=0)    # lowering that ends this much short stopped on contact
+    contact_backoff_m: float = Field(0.005, ge=0)      # ... then the gripper backs off this far before closing,
+    contact_clear_m: float = Field(0.02, gt=0)         # ... lifting this far clear of the contact first
+    descent_error_px: float = Field(6.0, ge=0)         # box size error the descent check allows (farthest_distance_from_growth)
+    locate_top: bool = True                            # triangulate the box centre from the rotation views and move the
+                                                       # gripper over it, lowered to its depth (models/grasp.py)
+    locate_min_baseline_m: float = Field(0.03, gt=0)   # ... only from views this far apart across the line of sight,
+    locate_max_rms_px: float = Field(4.0, gt=0)        # ... whose box centres reproject to one point within this,
+    locate_max_rms_fraction: float = Field(0.04, ge=0)  # ... or within this share of the median box size if more,
+    locate_max_shift_m: float = Field(0.3, gt=0)       # ... and only when the fix moves the gripper less than this
+    relocate_beyond_m: float = Field(0.05, gt=0)       # a top located this much below above_m: go over it and look again
+    disagreeing_views_fail: bool = True                # rotation boxes that triangulate to no point: failure F (TFOD)
+
+
+class PlaceConfig(Section):
+    variant: Literal["bin", "bin-by-colour", "moving-bin", "person"] = "bin"
+    bin_prefix: str = "bin"                            # detector labels starting with this are bins
+    person_label: str = "person"
+    tolerance_px: float = Field(10.0, gt=0)            # servo the bin under the gripper to this before release
+    max_attempts: int = Field(3, ge=1)
+    hidden_steps: int = Field(3, ge=1)                 # target gone this long next to the gripper: hidden by the held object
+    release_above_rim_m: float = Field(0.08, ge=0)     # lower the fingertips to this above the target's rim, then release
+    min_baseline_m: float = Field(0.03, gt=0)          # camera motion across the line of sight that triangulates the rim

@@ -1,0 +1,27 @@
+"""The detector's config section (`detector`): confidence cuts, fit recipe and zoomed second look."""
+from __future__ import annotations
+
+from pydantic import Field, model_validator
+
+from drivers.config import Section
+
+
+class DetectorConfig(Section):
+    confidence: float = Field(0.9, ge=0, le=1)
+    track_confidence: float = Field(0.35, ge=0, le=1)   # a tracked target is kept on weaker boxes near its last one
+    checkpoint_dir: str = "runs/checkpoints"
+    iterations: int = Field(600, gt=0)       # box-classifier steps on cached RoI features (paper: 1,000 full-model)
+    seed: int = 0
+    samples: int = Field(128, gt=0)          # augmented training images per update (one frozen-backbone pass each)
+    rpn_iterations: int = Field(300, gt=0)   # proposal-net steps per update on the cached feature maps
+    input_long: int = Field(640, ge=64)      # long image side fed to the network (640 = the hand camera's full size)
+    zoom: float = Field(2.0, ge=1)           # a tracked target smaller than zoom_below_px that the full frame missed is
+    zoom_below_px: float = Field(40.0, ge=0)  # ... looked for on a 1/zoom crop around its last box (models/zoom.py); 1 = off
+    label_scope: bool = False                # fit each failure image on its task's objects only (annotators.with_label_scope)
+
+    @model_validator(mode="after")
+    def _track_below_confidence(self) -> "DetectorConfig":
+        if self.track_confidence > self.confidence:
+            raise ValueError(f"track_confidence: {self.track_confidence} is above confidence {self.confidence} "
+                             "(it keeps a tracked target on weaker detections; equal to confidence turns that off)")
+        return self
