@@ -37,9 +37,9 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
+from pydantic import BaseModel, ConfigDict, Field
 from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
-from pydantic import BaseModel, ConfigDict, Field
 
 from app.tfod_store import CorruptStore, InvalidBox, StoreError, TfodStore, UnknownClass, UnknownImage
 from app.trainer import Trainer, read_progress
@@ -383,12 +383,14 @@ def create_app(store: TfodStore, trainer: Trainer | None = None, monitor: Monito
     @app.post("/api/annotate/{image_id}")
     def annotate(image_id: int, body: AnnotationIn):
         entry = store.annotate(image_id, [b.model_dump() for b in body.boxes], seconds=body.seconds)
-        return {"image": entry, "trainer": retrain(f"image {image_id} annotated", image_id), "counters": store.counters()}
+        return {"image": entry, "trainer": retrain(f"image {image_id} annotated", image_id),
+                "counters": store.counters()}
 
     @app.post("/api/negative/{image_id}")
     def negative(image_id: int, body: NegativeIn | None = None):
         entry = store.mark_negative(image_id, seconds=(body.seconds if body else 0.0))
-        return {"image": entry, "trainer": retrain(f"image {image_id} negative", image_id), "counters": store.counters()}
+        return {"image": entry, "trainer": retrain(f"image {image_id} negative", image_id),
+                "counters": store.counters()}
 
     @app.get("/api/trainer")
     async def trainer_state():
@@ -467,7 +469,8 @@ def _import_zip(store: TfodStore, raw: bytes, task: str, negatives: bool) -> dic
         for info in archive.infolist():
             name = info.filename
             target = (root / name).resolve()
-            if name.startswith(("/", "\\")) or ".." in Path(name.replace("\\", "/")).parts or not target.is_relative_to(root):
+            escapes = ".." in Path(name.replace("\\", "/")).parts or not target.is_relative_to(root)
+            if name.startswith(("/", "\\")) or escapes:
                 raise StoreError(f"COCO import: unsafe file name {name!r} in the zip")
             total += info.file_size
             if total > 4 * MAX_IMPORT_BODY:
@@ -499,7 +502,7 @@ class AnnotationServer:
         if self._owns_trainer and self.trainer is not None:
             self.trainer.close()
 
-    def __enter__(self) -> "AnnotationServer":
+    def __enter__(self) -> AnnotationServer:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -541,7 +544,8 @@ def start_server(store: TfodStore, *, host: str = "127.0.0.1", port: int = 8765,
     while not server.started:
         if not thread.is_alive() or time.monotonic() > deadline:
             server.should_exit = True
-            raise RuntimeError(f"annotation server did not start on {host}:{port} (port in use? see the uvicorn error above)")
+            raise RuntimeError(f"annotation server did not start on {host}:{port} "
+                               "(port in use? see the uvicorn error above)")
         time.sleep(0.02)
     bound = server.servers[0].sockets[0].getsockname()[1] if port == 0 else port
     shown = f"[{host}]" if ":" in host else host

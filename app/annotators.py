@@ -27,9 +27,6 @@ class Annotator(abc.ABC):
         """Annotate (some of) the failure images `image_ids` already in the store. done_labels: the
         objects the mission has already tidied or given up (a person boxes a view with one still to do)."""
 
-    def remember(self, frame) -> None:
-        """Called for every frame the detector sees (the oracle caches its ground truth)."""
-
 
 def task_labels(task: str, label: str, place_cfg) -> bool:
     """Which objects count as task objects: placement targets for Place, everything else otherwise."""
@@ -108,5 +105,5 @@ class HumanAnnotator(Annotator):
                 return AnnotationResult(annotated=annotated, negatives=negatives, boxes=len(drawn),
                                         seconds=seconds, labels=[b.label for b in drawn])
             if deadline is not None and loop.time() > deadline:
-                raise asyncio.TimeoutError(f"no annotation of images {ids} within {self.timeout_s} s")
+                raise TimeoutError(f"no annotation of images {ids} within {self.timeout_s} s")
             await asyncio.sleep(self.poll_s)

@@ -32,7 +32,7 @@ DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "config.yaml"
 class MissionConfig(Section):
     max_attempts: int = Field(3, ge=1)                 # passes in a row without a TFOD update before skipping an object
     max_passes_per_object: int = Field(12, ge=1)
-    max_errors_in_row: int = Field(5, ge=1)           # passes in a row failed on a robot error (timeout) end the mission
+    max_errors_in_row: int = Field(5, ge=1)           # passes in a row failed on a robot error end the mission
     lplus_file: str = "runs/lplus.npy"                 # learned L+ (6x2); learned once, reused by later missions
     swap_file: str = "runs/swap_place.json"            # `clickbot swap` writes here too; the runner watches it
     oracle_min_visible: float = Field(0.3, ge=0, le=1) # the sim oracle boxes objects at least this visible
@@ -57,7 +57,7 @@ class AnnotationConfig(Section):
     allow_new_classes: bool = True     # the page may add a class by typing its name (TFOD meets new objects)
 
     @model_validator(mode="after")
-    def _token_when_exposed(self) -> "AnnotationConfig":
+    def _token_when_exposed(self) -> AnnotationConfig:
         if self.host not in ("127.0.0.1", "localhost", "::1") and not self.token:
             raise ValueError("token: required when host is not loopback")
         return self
@@ -79,7 +79,7 @@ class Config(Section):
     mission: MissionConfig = MissionConfig()
 
     @model_validator(mode="after")
-    def _depth_method_fits_camera(self) -> "Config":
+    def _depth_method_fits_camera(self) -> Config:
         if self.depth.method != "box_ls":
             try:
                 check_camera(self.robot.hand_camera)

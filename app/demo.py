@@ -17,8 +17,8 @@ import time
 import cv2
 import numpy as np
 
-from drivers.atomic_file import write_bytes_atomic
 from app.config import Config
+from drivers.atomic_file import write_bytes_atomic
 from drivers.factory import make_driver
 from drivers.interface import Frame, RobotDriver
 

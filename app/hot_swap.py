@@ -18,8 +18,8 @@ import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
-from drivers.atomic_file import write_text_atomic
 from behaviours.placement_labels import VARIANTS
+from drivers.atomic_file import write_text_atomic
 
 log = logging.getLogger(__name__)
 
@@ -35,7 +35,7 @@ class SwapCommand:
     time: float
 
     @classmethod
-    def parse(cls, payload: bytes | str) -> "SwapCommand":
+    def parse(cls, payload: bytes | str) -> SwapCommand:
         """Validate a swap message; raises ValueError naming what is wrong."""
         try:
             data = json.loads(payload)

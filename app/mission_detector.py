@@ -19,7 +19,7 @@ class MissionDetector:
     """
 
     def __init__(self, cfg, fit_overrides: dict | None = None):
-        torch.set_num_threads(1)                  # 2 cores: the simulator renders on the other (2 threads oversubscribe and collapse)
+        torch.set_num_threads(1)       # 2 cores: the simulator renders on the other (2 threads oversubscribe, collapse)
         self.cfg = cfg
         self._det = detector_from(cfg.detector)
         self._version = 0

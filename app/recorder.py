@@ -35,7 +35,8 @@ class FrameRecorder:
         if leaf == self._last_leaf and now - self._last < self.period_s:
             return None
         self._last, self._last_leaf = now, leaf
-        img = draw_detections(np.asarray(frame.image), [{"box": d.box, "label": d.label, "score": d.score} for d in detections])
+        img = draw_detections(np.asarray(frame.image),
+                              [{"box": d.box, "label": d.label, "score": d.score} for d in detections])
         cv2.putText(img, leaf, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 0), 2, cv2.LINE_AA)
         ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(img, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, self.quality])
         if not ok:

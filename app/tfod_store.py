@@ -399,10 +399,11 @@ class TfodStore:
             if now != version:
                 return now
             if deadline is not None and time.monotonic() >= deadline:
-                raise asyncio.TimeoutError(f"store {self.root} unchanged for {timeout} s")
+                raise TimeoutError(f"store {self.root} unchanged for {timeout} s")
             await asyncio.sleep(poll_s)
 
-    async def wait_done(self, image_ids: Iterable[int], timeout: float | None = None, poll_s: float = 0.2) -> list[dict]:
+    async def wait_done(self, image_ids: Iterable[int], timeout: float | None = None,
+                        poll_s: float = 0.2) -> list[dict]:
         """Await until none of `image_ids` is pending (annotated or negative); returns their entries."""
         ids = [int(i) for i in image_ids]
         deadline = None if timeout is None else time.monotonic() + timeout
@@ -411,7 +412,7 @@ class TfodStore:
             if all(e["state"] != "pending" for e in entries):
                 return entries
             if deadline is not None and time.monotonic() >= deadline:
-                raise asyncio.TimeoutError(f"images {ids} still pending after {timeout} s")
+                raise TimeoutError(f"images {ids} still pending after {timeout} s")
             await asyncio.sleep(poll_s)
 
     def image(self, image_id: int) -> dict:
@@ -554,10 +555,10 @@ class TfodStore:
         """Take a COCO file (e.g. a Label Studio / CVAT export) into the store.
 
         Images whose base file name (or Label Studio's "<hash>-<name>") is already in the store
-        get their boxes from it (an exported queue annotated elsewhere comes back); other images are copied in from image_root (file
-        names may not leave image_root) as new examples of `task`. An image without boxes becomes
-        negative only when negatives=True (otherwise an existing image keeps its state and a new
-        one is pending). Everything is validated first; on any error nothing changes.
+        get their boxes from it (an exported queue annotated elsewhere comes back); other images are
+        copied in from image_root (file names may not leave image_root) as new examples of `task`.
+        An image without boxes becomes negative only when negatives=True (otherwise an existing
+        image keeps its state and a new one is pending). Everything is validated first; on any error nothing changes.
         Returns {"updated": n, "added": n, "negative": n, "boxes": n}.
         """
         if not isinstance(coco, dict):
@@ -579,7 +580,8 @@ class TfodStore:
                 if int(a["category_id"]) not in cat_names:
                     raise StoreError(f"COCO import: annotation {a.get('id')}: unknown category_id {a['category_id']}")
                 x, y, w, h = (float(v) for v in a["bbox"])
-                boxes_of.setdefault(int(a["image_id"]), []).append((x, y, x + w, y + h, cat_names[int(a["category_id"])]))
+                box = (x, y, x + w, y + h, cat_names[int(a["category_id"])])
+                boxes_of.setdefault(int(a["image_id"]), []).append(box)
             entries = [(int(i["id"]), str(i["file_name"]), int(i["width"]), int(i["height"])) for i in coco["images"]]
         except (KeyError, TypeError, ValueError) as exc:
             if isinstance(exc, StoreError):
@@ -601,7 +603,8 @@ class TfodStore:
                 source = None
                 if existing is None:
                     if root is None:
-                        raise StoreError(f"COCO import: image {file_name!r} is not in the store and no image root given")
+                        raise StoreError(f"COCO import: image {file_name!r} is not in the store "
+                                         "and no image root given")
                     source = (root / file_name).resolve()
                     if not source.is_relative_to(root):
                         raise StoreError(f"COCO import: file name {file_name!r} leaves the image folder")
@@ -616,7 +619,8 @@ class TfodStore:
                     if bgr is None:
                         raise StoreError(f"COCO import: {file_name!r} is not a readable image")
                     if bgr.shape[:2] != (h, w):
-                        raise StoreError(f"COCO import: {file_name!r} is {bgr.shape[1]}x{bgr.shape[0]}, JSON says {w}x{h}")
+                        raise StoreError(f"COCO import: {file_name!r} is {bgr.shape[1]}x{bgr.shape[0]}, "
+                                         f"JSON says {w}x{h}")
                     new_id = int(data["clickbot"]["next_image_id"])
                     data["clickbot"]["next_image_id"] = new_id + 1
                     name = f"{new_id:06d}_{task}.png"

@@ -144,7 +144,7 @@ class Trainer:
         deadline = None if timeout is None else time.monotonic() + timeout
         while self.busy:
             if deadline is not None and time.monotonic() >= deadline:
-                raise asyncio.TimeoutError(f"trainer still busy after {timeout} s")
+                raise TimeoutError(f"trainer still busy after {timeout} s")
             await asyncio.sleep(poll_s)
         return self.progress()
 
@@ -159,7 +159,7 @@ class Trainer:
             self._cond.notify_all()
         self._thread.join(timeout)
 
-    def __enter__(self) -> "Trainer":
+    def __enter__(self) -> Trainer:
         return self
 
     def __exit__(self, *exc) -> None:

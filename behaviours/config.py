@@ -51,7 +51,7 @@ class DepthConfig(Section):
     min_growth_fraction: float = Field(0.5, ge=0, le=1)   # ... and once the boxes grew this share of what the
                                                        # estimate implies (0 = off; models/depth.py growth_supports)
     settle_m: float = Field(0.03, ge=0)                # ... and once the estimate moved less than this over the last
-                                                       # aggregate_every_m of approach (0 = off; ActiveDepthEstimator.settled)
+                                                       # aggregate_every_m of approach (0 = off; depth.py settled)
     unsettled_stop_m: float = Field(0.13, ge=0)        # ... or, settled or not, once it is within this
     grasp_estimate: Literal["median", "final"] = "final"   # median of the 5 cm estimates (paper) | Box_LS on all
     method: Literal["box_ls", "fits", "hybrid"] = "box_ls"   # the estimator (models/depth_methods.py)
@@ -65,19 +65,19 @@ class GraspConfig(Section):
     max_missing: int = Field(3, ge=1)                  # failure F: the detection is gone this many frames in a row
     held_min_opening_m: float = Field(0.005, ge=0)     # after the lift, fingers further apart than this = held
     tip_below_top_m: float = Field(0.015, ge=0)       # lowered so the fingertips pass the estimated depth by this
-    depth_error_px: float = Field(4.0, ge=0)          # ... plus the depth error this much box size makes (fingertip_pass_m)
-    floor_clearance_m: float = Field(0.005, ge=0)     # ... but the fingertips stay this far above the floor (odom z = 0)
+    depth_error_px: float = Field(4.0, ge=0)          # ... plus the depth error this box size error makes
+    floor_clearance_m: float = Field(0.005, ge=0)     # ... but the fingertips stay this far above the floor (odom z 0)
     contact_tolerance_m: float = Field(0.002, gt=0)    # lowering that ends this much short stopped on contact
     contact_backoff_m: float = Field(0.005, ge=0)      # ... then the gripper backs off this far before closing,
     contact_clear_m: float = Field(0.02, gt=0)         # ... lifting this far clear of the contact first
-    descent_error_px: float = Field(6.0, ge=0)         # box size error the descent check allows (farthest_distance_from_growth)
+    descent_error_px: float = Field(6.0, ge=0)         # box size error the descent check allows (models/grasp.py)
     locate_top: bool = True                            # triangulate the box centre from the rotation views and move the
                                                        # gripper over it, lowered to its depth (models/grasp.py)
     locate_min_baseline_m: float = Field(0.03, gt=0)   # ... only from views this far apart across the line of sight,
     locate_max_rms_px: float = Field(4.0, gt=0)        # ... whose box centres reproject to one point within this,
     locate_max_rms_fraction: float = Field(0.04, ge=0)  # ... or within this share of the median box size if more,
     locate_max_shift_m: float = Field(0.3, gt=0)       # ... and only when the fix moves the gripper less than this
-    relocate_beyond_m: float = Field(0.05, gt=0)       # a top located this much below above_m: go over it and look again
+    relocate_beyond_m: float = Field(0.05, gt=0)       # a top located this far below above_m: go over it, look again
     disagreeing_views_fail: bool = True                # rotation boxes that triangulate to no point: failure F (TFOD)
 
 
@@ -87,6 +87,6 @@ class PlaceConfig(Section):
     person_label: str = "person"
     tolerance_px: float = Field(10.0, gt=0)            # servo the bin under the gripper to this before release
     max_attempts: int = Field(3, ge=1)
-    hidden_steps: int = Field(3, ge=1)                 # target gone this long next to the gripper: hidden by the held object
-    release_above_rim_m: float = Field(0.08, ge=0)     # lower the fingertips to this above the target's rim, then release
-    min_baseline_m: float = Field(0.03, gt=0)          # camera motion across the line of sight that triangulates the rim
+    hidden_steps: int = Field(3, ge=1)                 # target gone this long by the gripper: hidden by the held object
+    release_above_rim_m: float = Field(0.08, ge=0)     # lower the fingertips to this above the target's rim, release
+    min_baseline_m: float = Field(0.03, gt=0)          # sideways camera motion that triangulates the rim

@@ -30,8 +30,16 @@ from behaviours.servo import servo_to
 from behaviours.target import failure_image
 from drivers import kinematics
 from drivers.se3 import exp6, relative
-from models.grasp import (NotGraspable, NotLocated, farthest_distance_from_growth, fingertip_pass_m,
-                          gripper_correction, locate_from_rotation, lowering_above_floor, plan_grasp)
+from models.grasp import (
+    NotGraspable,
+    NotLocated,
+    farthest_distance_from_growth,
+    fingertip_pass_m,
+    gripper_correction,
+    locate_from_rotation,
+    lowering_above_floor,
+    plan_grasp,
+)
 from models.servo import box_centre, box_size_px, nearest_detection, track_candidates, track_gate_px
 
 log = logging.getLogger(__name__)

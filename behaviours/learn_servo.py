@@ -13,11 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.atomic_file import write_bytes_atomic
 from behaviours import keys
 from behaviours.async_task import AsyncTask
 from behaviours.failure import TaskAborted, TaskFailure
 from behaviours.target import failure_image
+from drivers.atomic_file import write_bytes_atomic
 
 log = logging.getLogger(__name__)
 

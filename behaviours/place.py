@@ -119,8 +119,8 @@ def rim_depth(seen, cfg) -> float | None:
                                      cam.fx, cam.fy, cam.cx, cam.cy)
     if isinstance(result, CannotEstimate) or result.baseline_m < cfg.place.min_baseline_m:
         return None
-    log.debug("rim triangulated at %s m from %d views, baseline %.2f m, %.1f px rms", np.round(result.point, 3).tolist(),
-              len(same), result.baseline_m, result.rms_px)
+    log.debug("rim triangulated at %s m from %d views, baseline %.2f m, %.1f px rms",
+              np.round(result.point, 3).tolist(), len(same), result.baseline_m, result.rms_px)
     floor = floor_depth(poses[same[-1]])           # the rim is not below the floor
     return float(result.point[2]) if floor is None else min(float(result.point[2]), floor)
 

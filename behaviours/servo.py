@@ -2,8 +2,9 @@
 
 The features s are the box centre of the target label (nearest box to s_{t-1}, s_{t-1} reused
 when the label is missing, while the camera holds still: moving on a stale error runs away; started
-from s*), e = s - s*; the control is the learned L+ (6x2) from the blackboard. Failure F: a discontinuity ||s - s_{t-1}||_1 > 150 px, or no detection for 20
-consecutive steps -> the last image is saved. 10 px before Depth, 5 px before Grasp.
+from s*), e = s - s*; the control is the learned L+ (6x2) from the blackboard. Failure F: a
+discontinuity ||s - s_{t-1}||_1 > 150 px, or no detection for 20 consecutive steps -> the last
+image is saved. 10 px before Depth, 5 px before Grasp.
 
 `servo_to(...)` is the loop itself, shared with Grasp (servo under the gripper) and Place
 (servo over the bin). The feature and control equations are models/servo.py's.

@@ -64,7 +64,7 @@ class RobotDriver(abc.ABC):
     async def close(self) -> None:
         """Stop the robot and release the transport."""
 
-    async def __aenter__(self) -> "RobotDriver":
+    async def __aenter__(self) -> RobotDriver:
         await self.connect()
         return self
 

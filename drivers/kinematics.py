@@ -199,7 +199,8 @@ NAMED_POSES: dict[str, dict[str, float]] = {
     "grasp_view": {"arm_lift_joint": 0.38, **LOOK_DOWN, "head_pan_joint": 0.0, "head_tilt_joint": -0.6},
     # holding an object: hand forward and up, clear of the floor and the base
     "carry": {"arm_lift_joint": 0.15, "arm_flex_joint": 0.0, "arm_roll_joint": 0.0,
-              "wrist_flex_joint": -math.pi / 2, "wrist_roll_joint": 0.0, "head_pan_joint": 0.0, "head_tilt_joint": -0.3},
+              "wrist_flex_joint": -math.pi / 2, "wrist_roll_joint": 0.0, "head_pan_joint": 0.0,
+              "head_tilt_joint": -0.3},
     # hand over a bin in front of the robot, looking down
     "place": {"arm_lift_joint": 0.5, **LOOK_DOWN, "head_pan_joint": 0.0, "head_tilt_joint": -0.6},
 }

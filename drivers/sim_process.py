@@ -94,7 +94,7 @@ class SimProcess:
             lines.put(line)
         lines.put(None)
 
-    def start(self) -> "SimProcess":
+    def start(self) -> SimProcess:
         """Start and wait for ready; a free port taken meanwhile by someone else is retried."""
         for attempt in range(3 if self._auto_port else 1):
             try:
@@ -105,7 +105,7 @@ class SimProcess:
                 self._configure(free_port())
         raise AssertionError("unreachable")
 
-    def _start_once(self) -> "SimProcess":
+    def _start_once(self) -> SimProcess:
         self.output.clear()
         self._lines = queue.Queue()
         env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -146,7 +146,7 @@ class SimProcess:
         self._remove_config()
         return self.proc.returncode
 
-    def __enter__(self) -> "SimProcess":
+    def __enter__(self) -> SimProcess:
         return self.start()
 
     def __exit__(self, *exc) -> None:

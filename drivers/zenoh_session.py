@@ -11,9 +11,9 @@ instead of the TCP socket) is on when `zenoh.shared_memory` is set.
 from __future__ import annotations
 
 import json
+import logging
 import struct
 import time
-import logging
 from collections.abc import Sequence
 from typing import Literal
 

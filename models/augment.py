@@ -22,7 +22,7 @@ class Sample:
     boxes: np.ndarray
     labels: np.ndarray
 
-    def copy(self) -> "Sample":
+    def copy(self) -> Sample:
         return Sample(self.image.copy(), self.boxes.copy(), self.labels.copy())
 
 
@@ -97,8 +97,8 @@ def _clip_boxes(s: Sample, old: np.ndarray, scale: float, min_keep: float) -> Sa
 def _iou_one(box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     if not len(boxes):
         return np.zeros(0)
-    x1 = np.maximum(box[0], boxes[:, 0]); y1 = np.maximum(box[1], boxes[:, 1])
-    x2 = np.minimum(box[2], boxes[:, 2]); y2 = np.minimum(box[3], boxes[:, 3])
+    x1, y1 = np.maximum(box[0], boxes[:, 0]), np.maximum(box[1], boxes[:, 1])
+    x2, y2 = np.minimum(box[2], boxes[:, 2]), np.minimum(box[3], boxes[:, 3])
     inter = (x2 - x1).clip(0) * (y2 - y1).clip(0)
     area = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
     return inter / np.maximum(area, 1e-6)       # fraction of each existing box that `box` covers

@@ -116,7 +116,7 @@ class FrozenBackbone(nn.Module):
             p.requires_grad_(False)
         self.body.eval()
 
-    def train(self, mode: bool = True) -> "FrozenBackbone":  # stays in eval: frozen BN statistics
+    def train(self, mode: bool = True) -> FrozenBackbone:  # stays in eval: frozen BN statistics
         return super().train(False)
 
     @staticmethod

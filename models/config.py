@@ -15,12 +15,12 @@ class DetectorConfig(Section):
     samples: int = Field(128, gt=0)          # augmented training images per update (one frozen-backbone pass each)
     rpn_iterations: int = Field(300, gt=0)   # proposal-net steps per update on the cached feature maps
     input_long: int = Field(640, ge=64)      # long image side fed to the network (640 = the hand camera's full size)
-    zoom: float = Field(2.0, ge=1)           # a tracked target smaller than zoom_below_px that the full frame missed is
-    zoom_below_px: float = Field(40.0, ge=0)  # ... looked for on a 1/zoom crop around its last box (models/zoom.py); 1 = off
-    label_scope: bool = False                # fit each failure image on its task's objects only (annotators.with_label_scope)
+    zoom: float = Field(2.0, ge=1)           # a tracked target smaller than zoom_below_px that the full frame
+    zoom_below_px: float = Field(40.0, ge=0)  # missed is looked for on a 1/zoom crop around it (models/zoom.py)
+    label_scope: bool = False                # fit each failure image on its task's objects only (app/annotators.py)
 
     @model_validator(mode="after")
-    def _track_below_confidence(self) -> "DetectorConfig":
+    def _track_below_confidence(self) -> DetectorConfig:
         if self.track_confidence > self.confidence:
             raise ValueError(f"track_confidence: {self.track_confidence} is above confidence {self.confidence} "
                              "(it keeps a tracked target on weaker detections; equal to confidence turns that off)")

@@ -17,8 +17,8 @@ takes the box of the nearest valid observation (the earlier one on a tie).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Sequence
 
 import numpy as np
 

@@ -94,7 +94,8 @@ def _leave_one_out_start(boxes: np.ndarray, move: np.ndarray) -> np.ndarray:
     return out
 
 
-def fit_boxes(boxes: np.ndarray, move: np.ndarray, iters: int = 4, robust: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def fit_boxes(boxes: np.ndarray, move: np.ndarray, iters: int = 4,
+              robust: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Least squares in box space (noise in the detections, motion exact), batched.
 
     Each pass divides observation i's linear rows by the current z_i, which turns them into box

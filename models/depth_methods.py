@@ -14,7 +14,7 @@ of models/depth_fit.py would be wrong for it).
 """
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 
@@ -60,8 +60,8 @@ def active_estimator(depth_cfg, hand_camera) -> ActiveDepthEstimator:
                                 depth_method(depth_cfg.method, hand_camera), depth_cfg.grasp_estimate)
 
 
-@lru_cache(maxsize=None)
+@cache
 def _estimator(name: str):
     """One estimator per name for the process (the network's weights are read once)."""
-    from models.depth_net import HybridDepth, PinholeFitsDepth   # torch only when these are used
+    from models.depth_net import HybridDepth, PinholeFitsDepth  # torch only when these are used
     return PinholeFitsDepth() if name == "fits" else HybridDepth()

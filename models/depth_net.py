@@ -267,14 +267,16 @@ def _save_atomic(state: dict, path: Path, meta: dict) -> None:
     write_atomic(path, lambda tmp: save_file(tensors, str(tmp), metadata={k: str(v) for k, v in meta.items()}))
 
 
-def _pool(n: int, rng: np.random.Generator, weights: dict[str, float]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def _pool(n: int, rng: np.random.Generator,
+          weights: dict[str, float]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(features, z_ref, depth) tensors for n fresh generated sequences."""
     data = generate_mixture(int(n * 1.01) + 8, rng, weights)
     valid = (data.boxes[..., 2] > 0) & (data.boxes[..., 3] > 0)
     keep = np.flatnonzero(valid.sum(1) >= 2)[:n]             # noise can wipe out a tiny object's boxes
     boxes = np.stack([fill_missing_boxes(b) if not v.all() else b for b, v in zip(data.boxes[keep], valid[keep])])
     x, z_ref = features(boxes, data.camera_movement[keep])
-    return torch.from_numpy(x), torch.from_numpy(z_ref.astype(np.float32)), torch.from_numpy(data.depth[keep].astype(np.float32))
+    depth = data.depth[keep].astype(np.float32)
+    return torch.from_numpy(x), torch.from_numpy(z_ref.astype(np.float32)), torch.from_numpy(depth)
 
 
 MIXTURE = {"none": 0.05, "motion": 1.0, "detection": 1.3, "all": 0.5, "robot": 1.0}

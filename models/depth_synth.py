@@ -157,7 +157,8 @@ def _robot(n: int, rng: np.random.Generator) -> OdmdBatch:
     boxes[..., 2:] *= np.exp(noise)
     boxes[..., 2:] += rng.normal(ROBOT["size_offset"][0], ROBOT["size_offset"][1], (n, 1, 1))   # detector margin
     boxes[..., 2:] = np.maximum(boxes[..., 2:], 0.001)
-    c_sd = np.stack([np.exp(rng.normal(np.log(ROBOT["centre_noise"][0]), 0.6, n)), np.exp(rng.normal(np.log(ROBOT["centre_noise"][1]), 0.5, n))], 1)
+    c_sd = np.stack([np.exp(rng.normal(np.log(ROBOT["centre_noise"][0]), 0.6, n)),
+                     np.exp(rng.normal(np.log(ROBOT["centre_noise"][1]), 0.5, n))], 1)
     boxes[..., :2] += _ar1((n, N_OBS, 2), rng.uniform(0.3, 0.8, n), rng) * c_sd[:, None, :]
     boxes[..., 1] += rng.normal(0, ROBOT["drift"], (n, 1)) * np.linspace(-1, 1, N_OBS)   # slow vertical drift
     drop = rng.uniform(size=(n, N_OBS)) < 0.004

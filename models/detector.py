@@ -23,8 +23,16 @@ import torch.nn.functional as F
 from models import augment
 from models.backbone import FrozenBackbone
 from models.coco import ExampleSet, load_examples, read_rgb
-from models.heads import (BoxClassifier, HeadConfig, Postprocess, ProposalNet, label_rois, pool_roi_features,
-                          refine_boxes, sample_training_rois)
+from models.heads import (
+    BoxClassifier,
+    HeadConfig,
+    Postprocess,
+    ProposalNet,
+    label_rois,
+    pool_roi_features,
+    refine_boxes,
+    sample_training_rois,
+)
 
 log = logging.getLogger(__name__)
 
@@ -73,7 +81,7 @@ class FitConfig:
     seed: int = 0
 
     @classmethod
-    def fast(cls, **kw) -> "FitConfig":
+    def fast(cls, **kw) -> FitConfig:
         """Cheap recipe for tests and CI-sized missions: learns one object from 1-3 images in ~30 s."""
         return cls(**{"samples": 32, "rpn_iterations": 120, "iterations": 300, "roi_batch": 256, "cls_lr": 0.05,
                       **kw})

@@ -12,8 +12,9 @@ explicit NotGraspable instead of an attempt that cannot succeed.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal, Sequence
+from typing import Literal
 
 import numpy as np
 
@@ -231,7 +232,8 @@ class NotLocated:
 
 
 def locate_from_rotation(boxes: Sequence[Sequence[float]], camera_poses: Sequence[np.ndarray], cam,
-                         min_baseline_m: float, max_rms_px: float, max_rms_fraction: float = 0.0) -> LocatedTop | NotLocated:
+                         min_baseline_m: float, max_rms_px: float,
+                         max_rms_fraction: float = 0.0) -> LocatedTop | NotLocated:
     """Triangulate the box centre from the rotation views (models/depth.py triangulate_from_motion).
 
     Why: the camera rotates about the gripper's axis, 6 cm beside it, so the rotation's views are up
@@ -278,7 +280,8 @@ def locate_from_rotation(boxes: Sequence[Sequence[float]], camera_poses: Sequenc
                       rms_px=result.rms_px, views=len(keep))
 
 
-def gripper_correction(top_odom: np.ndarray, camera_pose: np.ndarray, grasp_offset: np.ndarray) -> tuple[np.ndarray, float]:
+def gripper_correction(top_odom: np.ndarray, camera_pose: np.ndarray,
+                       grasp_offset: np.ndarray) -> tuple[np.ndarray, float]:
     """(sideways camera move (x, y) in the camera frame that puts `top_odom` on the gripper's approach
     axis, the top's depth along the optical axis) seen from `camera_pose`; the gripper axis runs
     parallel to the optical axis through `grasp_offset` (camera frame)."""

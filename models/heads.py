@@ -44,7 +44,7 @@ class HeadConfig:
     proposals: int = 300                   # RPN proposals kept per image at inference (a few-shot RPN ranks a
                                            # small object low: 123rd for a 26 px brick in a mission view)
     dropout: float = 0.3
-    refine_steps: int = 2                  # inference: re-pool and re-classify at the regressed boxes this many times ...
+    refine_steps: int = 2                  # inference: re-pool, re-classify at the regressed boxes this many times ...
     refine_top: int = 50                   # ... for the proposals with the highest object score after the first pass
 
 
@@ -134,7 +134,7 @@ class Postprocess(RoIHeads):
 BOX_CODER = det_utils.BoxCoder(BOX_CODER_WEIGHTS)
 
 
-def refine_boxes(classifier: "BoxClassifier", feats: list[torch.Tensor], boxes: torch.Tensor,
+def refine_boxes(classifier: BoxClassifier, feats: list[torch.Tensor], boxes: torch.Tensor,
                  image_size: tuple[int, int], steps: int, top: int | None = None):
     """Iterative box regression: classify `boxes`, keep the `top` most object-like, move them by the
     predicted deltas, classify again, `steps` times. Returns (logits, deltas, the boxes they belong to).

@@ -13,8 +13,9 @@ Pure numpy: detections are any objects with .box = (x1, y1, x2, y2), .label and 
 """
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 
@@ -145,7 +146,7 @@ class FeatureTracker:
             self.s, self.locked = box_centre(self.last_box), True
 
     @classmethod
-    def from_config(cls, cfg, label: str, s_init=None) -> "FeatureTracker":
+    def from_config(cls, cfg, label: str, s_init=None) -> FeatureTracker:
         return cls(label, cfg.servo.s_star if s_init is None else s_init,
                    cfg.servo.discontinuity_px, cfg.servo.max_missing,
                    cfg.detector.confidence, cfg.servo.track_gate_px)

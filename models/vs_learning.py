@@ -26,8 +26,9 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Awaitable, Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any, Awaitable, Callable, Iterable
+from typing import Any
 
 import numpy as np
 
@@ -157,7 +158,7 @@ class ServoLearner:
         self.record = LearningRecord(self.formulation.name, [self.lplus.copy()])
 
     @classmethod
-    def from_config(cls, cfg, formulation: str = "clickbot") -> "ServoLearner":
+    def from_config(cls, cfg, formulation: str = "clickbot") -> ServoLearner:
         v = cfg.vs_learning
         return cls(formulation, v.alpha, v.convergence, v.step_m, v.max_updates,
                    max_missing=cfg.servo.max_missing, speed=getattr(v, "speed_m_s", 0.05))

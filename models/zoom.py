@@ -12,8 +12,8 @@ the crop is searched only where the full frame has no box of the target's label.
 """
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import replace
-from typing import Callable, Sequence
 
 import cv2
 import numpy as np

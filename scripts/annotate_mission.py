@@ -76,7 +76,8 @@ class PagePerson:
                 "trainer": {k: s["trainer"].get(k) for k in ("state", "fraction", "queued", "checkpoint_version",
                                                              "job", "seconds", "examples", "boxes", "error")},
                 "page_boxes": self.page.evaluate("window.annotator.boxes"),
-                "progress_text": self.page.inner_text("#progress-state") + " " + self.page.inner_text("#progress-detail"),
+                "progress_text": (self.page.inner_text("#progress-state") + " "
+                                  + self.page.inner_text("#progress-detail")),
                 "message": self.page.inner_text("#message"), "error": self.page.inner_text("#error"),
                 "js_errors": list(self.errors)}
 

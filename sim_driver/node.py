@@ -1,4 +1,5 @@
-"""The simulator node (`python -m sim_driver`, `clickbot sim`): the pybullet HSR as a zenoh node that looks like an HSR behind zenoh-bridge-ros2dds.
+"""The simulator node (`python -m sim_driver`, `clickbot sim`): the pybullet HSR as a zenoh node
+that looks like an HSR behind zenoh-bridge-ros2dds.
 
 Publishes (CDR, header.stamp = sim time): hand camera rgb8, head rgb8 + depth 32FC1, joint
 states (arm, head, hand_motor_joint), odometry. Subscribes: base Twist, arm/head
@@ -24,10 +25,10 @@ from collections import defaultdict
 
 import numpy as np
 
-from sim_driver.config import SimNodeConfig
 from drivers import kinematics as kin
 from drivers import wire
 from drivers.zenoh_session import key, open_session, publish_time_attachment, sim_key
+from sim_driver.config import SimNodeConfig
 
 log = logging.getLogger("sim_driver.node")
 
@@ -55,7 +56,7 @@ def _finite(values, what: str) -> None:
 
 class SimNode:
     def __init__(self, cfg: SimNodeConfig, scene: str, seed: int, mode: str):
-        from sim_driver.world import SimWorld   # pybullet only when the node really runs
+        from sim_driver.world import SimWorld  # pybullet only when the node really runs
 
         self.cfg = cfg
         self.robot_cfg = cfg.robot
@@ -118,7 +119,8 @@ class SimNode:
         t = self.world.sim_time + 1e-9
         if t >= self.next_due["state"]:
             self.publish_state()
-            self.next_due["state"] += self.period["state"] * max(1, math.floor((t - self.next_due["state"]) / self.period["state"]) + 1)
+            missed = math.floor((t - self.next_due["state"]) / self.period["state"])
+            self.next_due["state"] += self.period["state"] * max(1, missed + 1)
         cams = ("hand", "head") if self.cfg.sim.head_camera else ("hand",)
         due = [c for c in cams if t >= self.next_due[c]]
         if not due:
@@ -191,7 +193,8 @@ class SimNode:
         elif name == "gripper_cmd":
             msg = wire.decode_joint_trajectory(payload)
             if msg.joint_names != ["hand_motor_joint"]:
-                raise BadCommand("joint", f"gripper command needs joint_names ['hand_motor_joint'], got {msg.joint_names}")
+                raise BadCommand("joint", "gripper command needs joint_names ['hand_motor_joint'], "
+                                          f"got {msg.joint_names}")
             pts = [p for p in msg.points if len(p.positions)]
             if not pts:
                 raise BadCommand("empty", "gripper command without a position")

@@ -66,7 +66,8 @@ RED, WHITE, YELLOW, GREEN, BLUE, ORANGE, BROWN, BLACK = (
 OBJECTS: tuple[ObjectSpec, ...] = (
     # tool-like
     ObjectSpec("marker", "tool", "cylinder", (0.01, 0.125), 0.02, texture=_t("band", BLACK, WHITE, 24), lying=True),
-    ObjectSpec("wood_block", "tool", "box", (0.085, 0.085, 0.10), 0.2, texture=_t("stripes", BROWN, (0.75, 0.55, 0.3), 10)),
+    ObjectSpec("wood_block", "tool", "box", (0.085, 0.085, 0.10), 0.2,
+               texture=_t("stripes", BROWN, (0.75, 0.55, 0.3), 10)),
     ObjectSpec("lego_brick", "tool", "urdf", (0.07,), 0.05, path="lego/lego.urdf", rgba=(0.9, 0.15, 0.1, 1)),
     ObjectSpec("jenga_block", "tool", "urdf", (0.11,), 0.05, path="jenga/jenga.urdf"),
     ObjectSpec("domino", "tool", "urdf", (0.07,), 0.03, path="domino/domino.urdf"),
@@ -76,7 +77,8 @@ OBJECTS: tuple[ObjectSpec, ...] = (
     ObjectSpec("apple", "food", "sphere", (0.037,), 0.15, texture=_t("noise", (0.75, 0.05, 0.05), (0.9, 0.3, 0.1))),
     ObjectSpec("orange", "food", "sphere", (0.036,), 0.15, texture=_t("dots", ORANGE, (0.85, 0.4, 0.05), 6)),
     ObjectSpec("sugar_box", "food", "box", (0.04, 0.09, 0.175), 0.15, texture=_t("stripes", WHITE, BLUE, 20)),
-    ObjectSpec("gelatin_box", "food", "box", (0.028, 0.085, 0.073), 0.1, texture=_t("checker", (0.8, 0.1, 0.5), WHITE, 12)),
+    ObjectSpec("gelatin_box", "food", "box", (0.028, 0.085, 0.073), 0.1,
+               texture=_t("checker", (0.8, 0.1, 0.5), WHITE, 12)),
     # kitchen-like
     ObjectSpec("mug", "kitchen", "urdf", (0.11,), 0.15, path="objects/mug.urdf", rgba=(0.2, 0.45, 0.85, 1)),
     ObjectSpec("sponge", "kitchen", "box", (0.11, 0.07, 0.03), 0.03, texture=_t("dots", YELLOW, GREEN, 8)),
@@ -89,8 +91,10 @@ OBJECTS: tuple[ObjectSpec, ...] = (
     ObjectSpec("teddy", "shape", "urdf", (0.12,), 0.1, path="teddy_vhacd.urdf", rgba=(0.6, 0.4, 0.2, 1)),
     ObjectSpec("soccer_ball", "shape", "urdf", (0.10,), 0.1, path="soccerball.urdf"),
     ObjectSpec("toy_cube", "shape", "box", (0.06, 0.06, 0.06), 0.05, texture=_t("checker", BLUE, YELLOW, 16)),
-    ObjectSpec("blob", "shape", "urdf", (0.09,), 0.1, path="random_urdfs/017/017.urdf", texture=_t("noise", (0.3, 0.3, 0.9), WHITE)),
-    ObjectSpec("rock", "shape", "urdf", (0.09,), 0.1, path="random_urdfs/250/250.urdf", texture=_t("stripes", ORANGE, BLACK, 8)),
+    ObjectSpec("blob", "shape", "urdf", (0.09,), 0.1, path="random_urdfs/017/017.urdf",
+               texture=_t("noise", (0.3, 0.3, 0.9), WHITE)),
+    ObjectSpec("rock", "shape", "urdf", (0.09,), 0.1, path="random_urdfs/250/250.urdf",
+               texture=_t("stripes", ORANGE, BLACK, 8)),
 )
 
 SETS = ("tool", "food", "kitchen", "shape")

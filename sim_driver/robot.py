@@ -128,8 +128,8 @@ class SimRobot:
     def set_base_velocity(self, vx: float, vy: float, wz: float) -> None:
         lin = math.hypot(vx, vy)
         scale = min(1.0, kin.BASE_LIMITS.linear_m_s / lin) if lin > 0 else 1.0
-        self.base_velocity = np.array([vx * scale, vy * scale,
-                                       float(np.clip(wz, -kin.BASE_LIMITS.angular_rad_s, kin.BASE_LIMITS.angular_rad_s))])
+        wmax = kin.BASE_LIMITS.angular_rad_s
+        self.base_velocity = np.array([vx * scale, vy * scale, float(np.clip(wz, -wmax, wmax))])
 
     def set_joint_velocities(self, velocities: dict[str, float]) -> None:
         for name, v in velocities.items():

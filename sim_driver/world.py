@@ -16,10 +16,10 @@ import numpy as np
 import pybullet as pb
 import pybullet_data
 
-from sim_driver.config import SimNodeConfig
 from drivers import kinematics as kin
 from sim_driver import camera as cam
 from sim_driver import scenes
+from sim_driver.config import SimNodeConfig
 from sim_driver.robot import SimRobot
 
 SETTLE_S = 0.5

@@ -104,6 +104,7 @@ class Mover(AsyncTask):
 
     async def run(self) -> None:
         import asyncio
+
         import numpy as np
         loop = asyncio.get_running_loop()
         end = loop.time() + self.seconds
@@ -181,8 +182,8 @@ def kill_mission_main(endpoint: str, store_dir: str) -> None:
 
     import py_trees
 
-    from app.config import load_config
     from app.annotators import HumanAnnotator
+    from app.config import load_config
     from app.missions import store_saver
     from app.runner import MissionRunner
     from app.tfod_store import TfodStore

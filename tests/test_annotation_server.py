@@ -15,11 +15,11 @@ import numpy as np
 import py_trees
 import pytest
 from fastapi.testclient import TestClient
+from helpers import GatedFit
 
 from app.annotation_server import Monitor, create_app, start_server
 from app.tfod_store import TfodStore
 from app.trainer import Trainer
-from helpers import GatedFit
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -193,7 +193,7 @@ def test_cli_server_in_its_own_process_sees_the_missions_store(tmp_path):
                             env=dict(os.environ, PYTHONPATH=str(ROOT)))
     try:
         line = proc.stdout.readline()
-        assert line.startswith("annotation page: http://127.0.0.1:%d/" % port), line
+        assert line.startswith(f"annotation page: http://127.0.0.1:{port}/"), line
         mission = TfodStore(folder)
         (i,) = mission.add_failure(np.full((48, 64, 3), 50, np.uint8), "depth", "box vanished", 7.0)
         url = f"http://127.0.0.1:{port}/api/"

@@ -8,6 +8,7 @@ import asyncio
 
 import numpy as np
 import py_trees
+from helpers import synthetic_robot
 
 from app.config import load_config
 from behaviours import keys
@@ -16,7 +17,6 @@ from behaviours.find import Find
 from behaviours.services import MissionServices, Perception
 from drivers.zenoh_driver import ZenohDriver
 from models.detector import Detection
-from helpers import synthetic_robot
 
 
 class OneObject:

@@ -12,6 +12,7 @@ from types import SimpleNamespace
 import numpy as np
 import py_trees
 import pytest
+from helpers import looking_down
 
 from app.config import load_config
 from behaviours import keys
@@ -25,7 +26,6 @@ from drivers import kinematics
 from drivers.interface import Frame, GraspResult
 from drivers.se3 import exp6
 from models.detector import Detection
-from helpers import looking_down
 
 CFG = load_config()
 CAM = CFG.robot.hand_camera
@@ -204,7 +204,8 @@ class RotatingWorld:
     async def grasp(self, force_n=None):
         tips = (self.pose @ np.append(grasp_offset_in_camera()[:2].tolist() + [fingertip_depth_in_camera()], 1.0))[:3]
         self.closed_at = tips - self.top
-        held = self.held = bool(np.all(np.abs(self.closed_at[:2]) < self.width / 2) and -self.height < self.closed_at[2] < 0)
+        between = np.all(np.abs(self.closed_at[:2]) < self.width / 2)
+        held = self.held = bool(between and -self.height < self.closed_at[2] < 0)
         self.q = kinematics.hand_motor_position(self.width if held else 0.0)
         return GraspResult(held=held, opening_m=self.width if held else 0.0)
 

@@ -14,9 +14,9 @@ import pytest
 from py_trees.common import Status
 
 from app.config import load_config
+from behaviours import keys
 from behaviours.async_task import AsyncTask
 from behaviours.blackboard import init_blackboard
-from behaviours import keys
 from behaviours.place import PutDownHeld, final_approach, hidden_by_held_object
 from behaviours.services import MissionServices
 from models.servo import control
@@ -52,7 +52,7 @@ class Broken(AsyncTask):
     task_name = "servo"
 
     async def run(self) -> None:
-        None.box                                    # a defect in the leaf's code
+        _ = None.box                                # a defect in the leaf's code
 
 
 class NullDriver:
@@ -138,12 +138,13 @@ class VirtualBin:
 
 
 async def test_place_servos_over_the_bin_then_lowers_to_the_triangulated_rim():
+    from helpers import synthetic_robot
+
     from behaviours.grasp import grasp_offset_in_camera, gripper_pixel
     from behaviours.place import GoToPlacement
     from behaviours.services import Perception
     from behaviours.target import Target
     from drivers.zenoh_driver import ZenohDriver
-    from helpers import synthetic_robot
 
     cfg = load_config(None, ["robot.frame_timeout_s=10"])
     with synthetic_robot(rate=10, width=CAM.width, height=CAM.height) as endpoint:     # boxes in camera pixels

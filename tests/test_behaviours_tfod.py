@@ -8,6 +8,7 @@ import asyncio
 
 import py_trees
 import pytest
+from helpers import ScriptedTask, synthetic_robot
 from py_trees.common import Status
 
 from app.annotators import HumanAnnotator
@@ -15,14 +16,13 @@ from app.config import load_config
 from app.missions import store_saver
 from app.tfod_store import TfodStore
 from behaviours import keys
+from behaviours.async_task import AsyncTask
+from behaviours.blackboard import init_blackboard
 from behaviours.failure import TASKS
 from behaviours.mission_loop import MissionLoop
 from behaviours.services import MissionServices
 from behaviours.tfod import TfodLearner, TfodOnFailure
-from behaviours.async_task import AsyncTask
-from behaviours.blackboard import init_blackboard
 from drivers.zenoh_driver import ZenohDriver
-from helpers import ScriptedTask, synthetic_robot
 
 
 @pytest.fixture(scope="module")

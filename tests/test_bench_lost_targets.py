@@ -2,13 +2,13 @@
 import numpy as np
 import pytest
 import torch
+from helpers import FAST, floor_with_square, make_store
 
 from app.bench.lost_targets import BenchError, parse_thresholds, run, summary
 from app.config import load_config
 from app.tfod_store import TfodStore
 from models.checkpoint import save_checkpoint
 from models.detector import FitConfig, detector_from
-from helpers import FAST, floor_with_square, make_store
 
 
 def test_a_lost_target_still_boxed_where_it_was_is_counted_kept_and_a_view_without_it_is_skipped(tmp_path):

@@ -2,10 +2,11 @@
 import numpy as np
 import pytest
 import torch
+from helpers import FAST, floor_with_square, make_store
 
 from app.bench.store_transfer import BenchError, parse_fit_overrides, recall_table, run
 from app.config import load_config
-from helpers import FAST, floor_with_square, make_store
+
 
 def test_a_fitted_object_is_found_in_another_stores_views_and_unknown_labels_are_skipped(tmp_path):
     torch.set_num_threads(1)

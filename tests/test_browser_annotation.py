@@ -15,11 +15,11 @@ import cv2
 import numpy as np
 import py_trees
 import pytest
+from helpers import GatedFit
 
 from app.annotation_server import start_server
 from app.tfod_store import TfodStore
 from app.trainer import Trainer
-from helpers import GatedFit
 
 ROOT = Path(__file__).resolve().parent.parent
 CHROMIUM = "/usr/bin/chromium"
@@ -104,8 +104,8 @@ def test_draw_submit_negative_and_monitor_in_chromium(tmp_path, browser_page):
     shots.mkdir(parents=True, exist_ok=True)
     try:
         page.goto(server.url)
-        page.wait_for_selector("#queue li[data-id='%d']" % ids[1])
-        page.wait_for_function("document.getElementById('image-info').dataset.imageId === '%d'" % ids[0])
+        page.wait_for_selector(f"#queue li[data-id='{ids[1]}']")
+        page.wait_for_function(f"document.getElementById('image-info').dataset.imageId === '{ids[0]}'")
         assert "no detection in 8 poses" in page.inner_text("#queue")
         scale = page.evaluate("window.annotator.scale")
         box = page.locator("#canvas").bounding_box()
@@ -150,7 +150,7 @@ def test_draw_submit_negative_and_monitor_in_chromium(tmp_path, browser_page):
         assert trainer.progress()["checkpoint_version"] == 1 and fit.calls == [1]
         assert page.evaluate("document.getElementById('progress').value") == 1
 
-        page.wait_for_function("document.getElementById('image-info').dataset.imageId === '%d'" % ids[1])
+        page.wait_for_function(f"document.getElementById('image-info').dataset.imageId === '{ids[1]}'")
         page.locator("#canvas").focus()
         page.keyboard.press("n")                      # true negative
         _wait(lambda: store.image(ids[1])["state"] == "negative", what="the negative")
@@ -193,13 +193,13 @@ def test_queue_and_class_keys_stay_put_between_polls_so_clicks_land(tmp_path, br
     server = start_server(store, port=0)
     try:
         page.goto(server.url)
-        page.wait_for_function("document.getElementById('image-info').dataset.imageId === '%d'" % ids[0])
+        page.wait_for_function(f"document.getElementById('image-info').dataset.imageId === '{ids[0]}'")
         item, key = page.locator(f"#queue li[data-id='{ids[2]}']"), page.locator(".class-key").first
         handles = [item.element_handle(), key.element_handle()]
         page.wait_for_timeout(2500)                                # two polls of an unchanged state
         assert [h.evaluate("e => e.isConnected") for h in handles] == [True, True]
         item.click(timeout=3000)                                   # Playwright waits for a stable element
-        page.wait_for_function("document.getElementById('image-info').dataset.imageId === '%d'" % ids[2])
+        page.wait_for_function(f"document.getElementById('image-info').dataset.imageId === '{ids[2]}'")
         assert "current" in item.get_attribute("class")
     finally:
         server.stop()

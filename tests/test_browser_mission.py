@@ -38,12 +38,12 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
+from helpers import GatedFit
 
 from app.annotation_server import create_app, start_server
 from app.annotators import HumanAnnotator
 from app.tfod_store import TfodStore
 from app.trainer import Trainer
-from helpers import GatedFit
 
 ROOT = Path(__file__).resolve().parent.parent
 CHROMIUM = "/usr/bin/chromium"
@@ -320,8 +320,8 @@ def test_tidy_up_mission_annotated_by_a_person_in_chromium(tmp_path, browser):
     import re
     import threading
 
-    from app.evaluation.oracle import OracleAnnotator
     from app.config import load_config
+    from app.evaluation.oracle import OracleAnnotator
     from app.evaluation.sim_services import SimServices
     from drivers.sim_process import free_port
 
@@ -407,7 +407,8 @@ def test_tidy_up_mission_annotated_by_a_person_in_chromium(tmp_path, browser):
     first = seen[0]                                      # the queue item came from the mission's first failure
     assert first["task"] == "find" and first["reason"].startswith("no detection") and first["detector_version"] == 0
     update = report["updates"][0]
-    assert first["id"] in update["image_ids"] and update["task"] == first["task"] and update["reason"] == first["reason"]
+    assert first["id"] in update["image_ids"]
+    assert update["task"] == first["task"] and update["reason"] == first["reason"]
     assert drawn, f"no task object in any failure image: {seen}"
     for image_id, boxes in drawn.items():                # the store holds what was drawn, to the pixel
         saved = store.boxes(image_id)

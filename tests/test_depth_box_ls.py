@@ -3,8 +3,7 @@ degenerate input."""
 import numpy as np
 import pytest
 
-from models.depth import (ActiveDepthEstimator, CannotEstimate, DepthEstimate, box_ls, fill_missing_boxes,
-                          relative_dz)
+from models.depth import ActiveDepthEstimator, CannotEstimate, DepthEstimate, box_ls, fill_missing_boxes, relative_dz
 
 
 def sequence(z_final=0.6, size=(0.05, 0.08), f=205.5, n=10, travel=0.3):

@@ -60,7 +60,9 @@ def test_generator_keeps_odmd_geometry():
     b = generate(3000, rng, "none")
     assert np.all((b.boxes[..., :2] > 0) & (b.boxes[..., :2] < 1))         # objects stay in view
     start = b.depth - b.camera_movement[:, 0, 2]
-    in_range = lambda z: np.mean((z >= 0.55) & (z <= 1.0))
+
+    def in_range(z):
+        return np.mean((z >= 0.55) & (z <= 1.0))
     assert 0.7 < in_range(start) < 0.9 and 0.7 < in_range(b.depth) < 0.9  # start and end swapped in half
     assert np.all(np.abs(b.camera_movement[:, 0, 2]) >= 0.05 - 1e-12)
     both = generate(500, rng, "all")

@@ -105,11 +105,10 @@ def test_a_mission_resumed_on_a_store_numbers_its_detector_after_the_stores_chec
     image records) beside the earlier run's detector-v000001..3; the version is now the file's."""
     from types import SimpleNamespace
 
+    import models.detector
     from app.config import load_config
     from app.mission_detector import MissionDetector
     from models.checkpoint import checkpoint_version
-
-    import models.detector
     monkeypatch.setattr(models.detector, "detector_from", lambda cfg: trained)     # fitted once, for this module
     monkeypatch.setattr(FewShotDetector, "fit", lambda self, *a, **k: SimpleNamespace(seconds=0.1, images=1))
     checkpoints = tmp_path / "checkpoints"

@@ -7,12 +7,12 @@ import time
 
 import numpy as np
 import pytest
+from helpers import SMALL, free_endpoint, sim_process
 
+from app.evaluation.sim_services import SimServiceError, SimServices
 from drivers import kinematics
 from drivers.sim import SimDriver
-from app.evaluation.sim_services import SimServiceError, SimServices
 from drivers.zenoh_session import key, open_session
-from helpers import SMALL, free_endpoint, sim_process
 
 
 @pytest.fixture(scope="module")
@@ -86,7 +86,8 @@ async def test_malformed_payload_is_counted_and_dropped(sim):
     side = free_endpoint()
     session = open_session(cfg.zenoh, "robot", side)
     try:
-        async with SimDriver(cfg.robot, cfg.zenoh, endpoint=sim.endpoint, start_sim=False, extra_endpoints=[side]) as driver:
+        async with SimDriver(cfg.robot, cfg.zenoh, endpoint=sim.endpoint, start_sim=False,
+                             extra_endpoints=[side]) as driver:
             pubs = [session.declare_publisher(key(cfg.robot, t))
                     for t in (cfg.robot.topics.hand_image, cfg.robot.topics.odom)]
             deadline = time.monotonic() + 5

@@ -3,8 +3,8 @@ import math
 
 import numpy as np
 import pytest
-
 from helpers import looking_down
+
 from models.grasp import GraspPlan, NotGraspable, farthest_distance_from_growth, plan_grasp
 
 F, DEPTH = 205.5, 0.3

@@ -15,10 +15,11 @@ from pathlib import Path
 import numpy as np
 import py_trees
 import pytest
+from helpers import Mover, ScriptedTask, synthetic_robot
 
 from app.config import load_config
-from app.runner import MissionRunner
 from app.hot_swap import SwapListener
+from app.runner import MissionRunner
 from app.tfod_store import TfodStore
 from behaviours.async_task import AsyncTask
 from behaviours.blackboard import init_blackboard
@@ -26,7 +27,6 @@ from behaviours.mission_loop import MissionLoop
 from behaviours.services import MissionServices
 from drivers.zenoh_driver import ZenohDriver
 from drivers.zenoh_session import open_session
-from helpers import Mover, ScriptedTask, synthetic_robot
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -1,5 +1,6 @@
-"""In the simulator (a real `clickbot sim` process on loopback): learn L+ with the paper's update from
-the 8-motion cycle (half of it by default, all of it in the slow variant), then the learned controller servos a pushed object back to s* within 5 px.
+"""In the simulator (a real simulator process on loopback): learn L+ with the paper's update from
+the 8-motion cycle (half of it by default, all of it in the slow variant), then the learned
+controller servos a pushed object back to s* within 5 px.
 
 Boxes are the simulator's ground truth through the bench's detector-noise model (the scorer's door
 to ground truth, drivers.sim_services); the learner and the servo loop see only detections and
@@ -24,8 +25,8 @@ SMALL = ["robot.hand_camera.width=320", "robot.hand_camera.height=240", "robot.h
     pytest.param(8, 2, id="full-cycle", marks=pytest.mark.slow),
 ])
 def test_learned_controller_servos_object_to_target_in_sim(updates, checks):
-    from drivers.factory import make_driver
     from app.evaluation.sim_services import SimServices
+    from drivers.factory import make_driver
 
     cfg = bench.bench_config(load_config(None, SMALL + [f"vs_learning.max_updates={updates}"]))
 

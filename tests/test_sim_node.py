@@ -7,12 +7,12 @@ import time
 
 import numpy as np
 import pytest
+from helpers import sim_process
 
 from drivers import kinematics as kin
 from drivers import wire
-from drivers.zenoh_session import key, open_session, sim_key
 from drivers.sim_process import SimProcess, SimStartError
-from helpers import sim_process
+from drivers.zenoh_session import key, open_session, sim_key
 
 TP = wire.TrajectoryPoint
 # small renders keep the tests fast; intrinsics scaled with the image (same 99 deg field of view)
@@ -125,7 +125,8 @@ def test_arm_velocity_stream_and_position_trajectory_move_joints(client):
     start = client.wait_for(t.joint_states).position
     # velocity streaming: arm_lift down at 0.1 m/s, streamed faster than the safety stop
     for _ in range(15):
-        client.put(t.arm_cmd, wire.encode_joint_trajectory(["arm_lift_joint"], [TP(np.zeros(0), np.array([-0.1]), 0.05)]))
+        down = TP(np.zeros(0), np.array([-0.1]), 0.05)
+        client.put(t.arm_cmd, wire.encode_joint_trajectory(["arm_lift_joint"], [down]))
         time.sleep(0.05)
     js = client.wait_for(t.joint_states, lambda m: m.position["arm_lift_joint"] < start["arm_lift_joint"] - 0.02)
     assert js.position["arm_flex_joint"] == pytest.approx(start["arm_flex_joint"], abs=0.01)
@@ -222,7 +223,8 @@ def test_spawned_person_is_a_body_with_ground_truth(client):
     rec = client.call("spawn", {"label": "person", "position": [1.0, 0.4], "yaw": 3.1, "role": "placement"})["object"]
     assert rec["kind"] == "person" and rec["role"] == "placement"
     poses = {o["id"]: o for o in client.call("object_poses")["objects"]}
-    assert poses[rec["id"]]["label"] == "person" and poses[rec["id"]]["position"][:2] == pytest.approx([1.0, 0.4], abs=0.05)
+    assert poses[rec["id"]]["label"] == "person"
+    assert poses[rec["id"]]["position"][:2] == pytest.approx([1.0, 0.4], abs=0.05)
     # the world goes on with the new body: frames keep coming (and see it)
     t_spawn = client.call("status")["sim_time"]
     frame = client.wait_for(client.robot.topics.hand_image, lambda m: m.stamp > t_spawn + 0.1)

@@ -170,7 +170,8 @@ def test_coco_export_import_round_trip(tmp_path):
     coco["annotations"].append({"id": 9, "image_id": i2, "category_id": 1, "bbox": [1, 1, 10, 10],
                                 "area": 100, "iscrowd": 0})
     coco["images"][1]["file_name"] = "images/default/" + Path(coco["images"][1]["file_name"]).name   # CVAT
-    coco["images"][0]["file_name"] = "/data/upload/1/3f2a1b4c-" + Path(coco["images"][0]["file_name"]).name  # Label Studio
+    name = Path(coco["images"][0]["file_name"]).name
+    coco["images"][0]["file_name"] = "/data/upload/1/3f2a1b4c-" + name  # Label Studio
     assert store.import_coco(coco) == {"updated": 2, "added": 0, "negative": 0, "boxes": 2}
     assert store.image(i2)["state"] == "annotated"
     # a fresh store imports the export with its images

@@ -10,10 +10,10 @@ import time
 
 import numpy as np
 import pytest
+from helpers import GatedFit
 
 from app.tfod_store import TfodStore
 from app.trainer import Trainer, read_progress
-from helpers import GatedFit
 
 
 def _store(tmp_path, n=1):

@@ -36,7 +36,8 @@ def load_set(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         raise ValueError(f"{path}: missing array {exc} (need boxes, camera_movement, depth)") from None
     except (OSError, ValueError) as exc:
         raise ValueError(f"{path}: not a readable .npz: {exc}") from None
-    if boxes.ndim != 3 or boxes.shape[2] != 4 or movement.shape != boxes.shape[:2] + (3,) or depth.shape != boxes.shape[:1]:
+    if (boxes.ndim != 3 or boxes.shape[2] != 4 or movement.shape != boxes.shape[:2] + (3,)
+            or depth.shape != boxes.shape[:1]):
         raise ValueError(f"{path}: shapes boxes {boxes.shape}, camera_movement {movement.shape}, depth {depth.shape} "
                          "do not match (N,n,4), (N,n,3), (N,)")
     if not np.all(depth > 0):

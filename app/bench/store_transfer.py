@@ -62,7 +62,8 @@ def best_scores(detector, store) -> list[dict]:
             gt = (b.x1, b.y1, b.x2, b.y2)
             score = max((d.score for d in dets if d.label == b.label and iou(d.box, gt) > MATCH_IOU), default=0.0)
             rows.append({"store": str(store.root), "image": image["id"], "task": image.get("task"),
-                         "label": b.label, "size_px": round(((b.x2 - b.x1) * (b.y2 - b.y1)) ** 0.5, 1), "score": round(score, 3)})
+                         "label": b.label, "size_px": round(((b.x2 - b.x1) * (b.y2 - b.y1)) ** 0.5, 1),
+                         "score": round(score, 3)})
     return rows
 
 

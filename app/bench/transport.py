@@ -66,7 +66,7 @@ class _WakeupProbe:
             time.sleep(0.01)
             self.late_ms.append((time.perf_counter() - t - 0.01) * 1e3)
 
-    def __enter__(self) -> "_WakeupProbe":
+    def __enter__(self) -> _WakeupProbe:
         self._thread.start()
         return self
 
@@ -145,8 +145,8 @@ async def bench_synthetic(cfg: Config, seconds: float) -> dict:
 
 
 async def bench_sim(cfg: Config, seconds: float) -> dict:
-    from drivers.sim import SimDriver
     from app.evaluation.sim_services import SimServices
+    from drivers.sim import SimDriver
 
     driver = SimDriver(cfg.robot, cfg.zenoh, cfg.sim.model_copy(update={"mode": "realtime"}), start_sim=None,
                        startup_timeout_s=cfg.sim.startup_timeout_s)
@@ -185,7 +185,7 @@ def main(args, cfg: Config) -> int:
         "target_rate_hz": cfg.robot.hand_camera.rate_hz,
         "shared_memory": cfg.zenoh.shared_memory,
         "machine": f"{platform.machine()} {os.cpu_count()} cores",
-        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
     })
     print_result(result, args.json)
     return 0

@@ -27,10 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.atomic_file import write_json_atomic
 from app.bench import print_result
+from drivers.atomic_file import write_json_atomic
 from models.servo import FeatureTracker, control, feature_error
-from models.vs_learning import ENTRY_NAMES, FORMULATIONS, ServoLearner, LearningLost
+from models.vs_learning import ENTRY_NAMES, FORMULATIONS, LearningLost, ServoLearner
 
 log = logging.getLogger(__name__)
 
@@ -246,8 +246,8 @@ def plot_entries(path: str, results: dict[str, list]) -> None:
 
 
 async def run(args, cfg) -> dict:
-    from drivers.factory import make_driver
     from app.evaluation.sim_services import SimServices
+    from drivers.factory import make_driver
 
     cfg = bench_config(cfg)
     trials = int(args.trials)
@@ -296,7 +296,8 @@ async def run(args, cfg) -> dict:
                 else:
                     ce = stats.get("centre_error_px") or [float("nan")]
                     out["detector"] = {"fit_seconds": round(fit_s, 1), "clicks": 1,
-                                       "detect_ms_median": round(float(np.median(stats.get("detect_ms") or [np.nan])), 1),
+                                       "detect_ms_median": round(float(np.median(stats.get("detect_ms")
+                                                                                 or [np.nan])), 1),
                                        "centre_error_px_vs_truth": {"mean": round(float(np.mean(ce)), 2),
                                                                     "p90": round(float(np.percentile(ce, 90)), 2)}}
                 return out

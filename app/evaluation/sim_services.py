@@ -130,7 +130,7 @@ class SimServices:
             self._session.close()
             self._session = None
 
-    def __enter__(self) -> "SimServices":
+    def __enter__(self) -> SimServices:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -192,7 +192,8 @@ class SimServices:
     def run(self) -> StepResult:
         """Resume free running after `step`."""
         d = self.call("step", {"run": True})
-        return StepResult(sim_time=float(d.get("sim_time", 0.0)), step=d.get("step"), paused=bool(d.get("paused", False)))
+        return StepResult(sim_time=float(d.get("sim_time", 0.0)), step=d.get("step"),
+                          paused=bool(d.get("paused", False)))
 
     def boxes(self, stamp: float | None = None, camera: str = "hand", min_pixels: int = 1) -> FrameBoxes:
         """Ground-truth boxes of the frame published with `stamp` (default: the latest frame)."""
