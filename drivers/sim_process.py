@@ -71,17 +71,19 @@ class SimProcess:
         self._lines: queue.Queue[str | None] = queue.Queue()
 
     def _configure(self, port: int) -> None:
-        """Point the child's zenoh section at `port` and write its private config file."""
+        """Point the child's zenoh section at `port`."""
         self.port = port
         self.endpoint = f"tcp/127.0.0.1:{port}"
         self.zenoh = self._zenoh.model_copy(update={"endpoint": self.endpoint})
+
+    def _write_config(self) -> list[str]:
+        """The child's private config file (its three sections); returns its command line."""
         self._remove_config()
         fd, self.config_path = tempfile.mkstemp(prefix="clickbot-sim-", suffix=".yaml")
         with os.fdopen(fd, "w") as fh:
             yaml.safe_dump({"robot": self.robot.model_dump(mode="json"), "zenoh": self.zenoh.model_dump(mode="json"),
                             "sim": self._sim}, fh)
-        self.argv = [sys.executable, "-m", "sim_driver", "--log-level", self._log_level,
-                     "--config", self.config_path]
+        return [sys.executable, "-m", "sim_driver", "--log-level", self._log_level, "--config", self.config_path]
 
     def _remove_config(self) -> None:
         if self.config_path and os.path.exists(self.config_path):
@@ -110,7 +112,7 @@ class SimProcess:
         self._lines = queue.Queue()
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         env.setdefault("OMP_NUM_THREADS", "1")
-        self.proc = subprocess.Popen(self.argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        self.proc = subprocess.Popen(self._write_config(), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                      text=True, env=env)
         threading.Thread(target=self._pump, args=(self.proc.stdout, self._lines), daemon=True).start()
         deadline = time.monotonic() + self.timeout_s
@@ -126,6 +128,7 @@ class SimProcess:
                 continue
             if line is None:
                 code = self.proc.wait()
+                self._remove_config()
                 raise SimStartError(f"simulator exited with code {code} before ready; output:\n"
                                     + "\n".join(list(self.output)[-20:]))
             if line.startswith("ready "):

@@ -231,10 +231,9 @@ class ActiveDepthEstimator:
         """True when the estimated object point moved less than tolerance_m along the optical axis
         since the latest estimate made at least window_m of camera travel ago.
 
-        Why: on a learned detector's noisy 11-45 px boxes, Box_LS rises toward the truth as the boxes
-        grow. Four Depths of two missions stopped while it still rose 8-17 cm per 5 cm of approach, and
-        each time the fingers closed above the object, on nothing. Replayed, every Depth on ground-truth
-        boxes had settled within 3 mm, and 6 of 7 that ended in a held object within 3 cm (README)."""
+        Why: on a learned detector's noisy small boxes, Box_LS still rises toward the truth while the
+        boxes grow; a Depth that stops then puts the fingers above the object, closing on nothing
+        (the runs: docs/experiments/config-rationale.md, depth.settle_m)."""
         if not self._history:
             return False
         travel, point = self._history[-1]

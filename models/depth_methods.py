@@ -6,8 +6,9 @@
 - `hybrid`: HybridDepth, Box_LS when the boxes fit the pinhole model exactly, else the learned
   correction on top of the fits (trained on ODMD-recipe sequences only).
 
-Why a choice: on ODMD's real-HSR validation set Box_LS is 22.1 % off, the fits 9.2 % and the hybrid
-9.6 % (README, `clickbot bench odmd`); the mission's learned boxes are noisy in the same way.
+Why a choice: on ODMD's real-HSR validation set the fits and the hybrid are much closer than Box_LS
+(`clickbot bench odmd`, docs/experiments/odmd-depth.md); the mission's learned boxes are noisy in the
+same way.
 The fits and the network work in ODMD-normalised boxes of the HSR hand camera: pixel boxes are
 divided by the image size, and a camera with other intrinsics is refused (the normalised constants
 of models/depth_fit.py would be wrong for it).

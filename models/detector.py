@@ -52,7 +52,7 @@ class Detection:
 
 @dataclass(frozen=True)
 class FitConfig:
-    """Recipe of one fine-tuning update (chosen by measurement on tfod_dev.json, see README)."""
+    """Recipe of one fine-tuning update (chosen on tfod_dev.json: docs/experiments/tfod-detector.md)."""
 
     samples: int = 128                     # augmented training images (one backbone pass each)
     rpn_iterations: int = 300              # proposal-net steps over the cached maps
@@ -67,9 +67,8 @@ class FitConfig:
     copy_paste_p: float = 0.7
     paste_max: int = 4
     paste_scale: tuple[float, float] = (0.6, 1.8)
-    paste_size_p: float = 0.5              # this share of pastes sized by paste_size_px instead (augment.paste_scale):
-                                           # fitted on one mission's store, scored on two others' failure images,
-                                           # recall at 0.9 went 80 -> 87 of 143 boxes over four training sets (README)
+    paste_size_p: float = 0.5              # this share of pastes sized by paste_size_px instead (augment.paste_scale),
+                                           # the hand camera's object sizes (bench store-transfer; tfod-detector.md)
     paste_size_px: tuple[float, float] = (10.0, 160.0)
     zoom_p: float = 0.5
     max_zoom: float = 2.0

@@ -172,9 +172,9 @@ def fingertip_pass_m(base_m: float, depth_m: float, box_px: float, error_px: flo
     """How far past the estimated top the fingertips go: base_m plus the depth error that
     error_px of box size means at the end of Depth (pinhole: d = f W / s, so dd = d ds / s).
 
-    Why: Box_LS on 25 px boxes of a standing domino put its top 3.7 cm short (0.200 m for 0.237),
-    about 4 px of box size; on 100+ px boxes the same error is under a centimetre, and there a
-    flat 3.5 cm reach only goes deeper into a cluttered pile."""
+    Why: a few pixels of box size error put a small object's top centimetres off, while on large
+    boxes the same error is under a centimetre and a flat deep reach only goes further into a
+    cluttered pile (the runs: docs/experiments/config-rationale.md, grasp.depth_error_px)."""
     if box_px <= 0:
         return base_m + depth_m * error_px            # no box size known: as if the box were 1 px
     return base_m + depth_m * error_px / box_px
@@ -239,16 +239,14 @@ def locate_from_rotation(boxes: Sequence[Sequence[float]], camera_poses: Sequenc
     Why: the camera rotates about the gripper's axis, 6 cm beside it, so the rotation's views are up
     to 8.5 cm apart: a baseline half the 0.16 m depth. An object the servo put under the gripper
     at a wrong depth is not on the gripper axis (the gripper pixel depends on the depth), and its box
-    moves as the camera turns; that parallax says where it is. On a learned detector's boxes Depth
-    came out up to 26 cm short (`clickbot bench depth-replay`), and the fingers closed above objects and
-    beside them. One view whose box is off (a partial box) is left out when the rest agree: on a
-    clutter mission's logged rotations that took the cracker box from 8.9 to 2.3 px rms, at 0.414 m
-    for a true 0.41. A tall object's box takes in the side face nearest the image centre, so the
+    moves as the camera turns; that parallax says where it is, where Depth on a learned detector's
+    boxes can be far off (`clickbot bench depth-replay`). One view whose box is off (a partial box)
+    is left out when the rest agree. A tall object's box takes in the side face nearest the image centre, so the
     centre sits a few pixels toward it in every view and the point comes out somewhat deeper than
     the top (the safe side: the lowering stops on contact). The centres agree when they reproject
     within max_rms_px, or within max_rms_fraction of the median box size (sqrt(w h)) where that is
-    more: a partial box's error, and the side faces' share of a tall object's box, grow with it (a
-    cracker box's 80-190 px rotation boxes, consistent in size, were 5.5 px rms)."""
+    more: a partial box's error, and the side faces' share of a tall object's box, grow with it
+    (the runs: docs/experiments/config-rationale.md, grasp.locate_*)."""
     from models.depth import CannotEstimate, triangulate_from_motion
 
     centres = [((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0) for b in boxes]

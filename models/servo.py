@@ -51,10 +51,10 @@ def track_candidates(detections: Iterable[Any], label: str, s_prev: np.ndarray, 
     weaker ones, e.g. before the first lock). The nearest of them is s_t (image_features), so a
     weak box where the target was beats a confident one across the image, which would be a jump.
 
-    Why: on the learned detector's failure images about half of the lost targets still had a
-    box of their label at 0.5-0.9 where they had been (0.57-0.90 on 9 of 19 misses, two missions);
-    each loss was one more example, a click and a 2-3 min refit. With that 0.5 cut, the targets
-    four later missions lost had one at 0.35-0.5 in 9 of 28 (`clickbot bench lost-targets`)."""
+    Why: on the learned detector's failure images many lost targets still had a weaker box of
+    their label where they had been, and each loss costs one more example, a click and a refit
+    (`clickbot bench lost-targets`; the runs: docs/experiments/config-rationale.md,
+    detector.track_confidence)."""
     s_prev = np.asarray(s_prev, dtype=float)
     return [d for d in label_boxes(detections, label) if d.score >= confidence
             or (gate_px is not None and float(np.abs(box_centre(d.box) - s_prev).max()) <= gate_px)]

@@ -33,6 +33,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from drivers.atomic_file import write_json_atomic, write_text_atomic
+
 CHROMIUM = "/usr/bin/chromium"
 LAUNCH_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                "--disable-background-networking", "--disable-component-update", "--disable-sync"]
@@ -181,9 +183,7 @@ def serve(url: str, folder: Path, timeout_s: float) -> int:
             except Exception as exc:
                 result = {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
             result["t"] = round(t0, 3)
-            tmp = folder / f".result-{n}.json"
-            tmp.write_text(json.dumps(result, indent=1, default=str))
-            tmp.replace(folder / f"result-{n}.json")
+            write_json_atomic(folder / f"result-{n}.json", result, indent=1)
             with log.open("a") as f:
                 f.write(json.dumps({"t": round(t0, 3), "cmd": words, "ok": result["ok"]}) + "\n")
             n += 1
@@ -196,9 +196,7 @@ def send(folder: Path, words: list[str], timeout_s: float) -> int:
     n = 0
     while (folder / f"cmd-{n}.txt").exists():
         n += 1
-    tmp = folder / f".cmd-{n}.txt"
-    tmp.write_text(shlex.join(words))
-    tmp.replace(folder / f"cmd-{n}.txt")
+    write_text_atomic(folder / f"cmd-{n}.txt", shlex.join(words))
     result = folder / f"result-{n}.json"
     deadline = time.monotonic() + timeout_s
     while not result.exists():

@@ -52,3 +52,20 @@ def test_cli_bad_config_exits_with_message(tmp_path):
                           capture_output=True, text=True)
     assert proc.returncode == 2
     assert "sim.mode" in proc.stderr and "bad.yaml" in proc.stderr
+
+
+def test_the_simulator_reads_only_its_own_sections(tmp_path):
+    """The simulator process validates robot, zenoh and sim, and nothing of the application's schema."""
+    from sim_driver.config import load_node_config
+
+    app_typo = tmp_path / "app_typo.yaml"
+    app_typo.write_text("servo:\n  typo_field: 3\nsim:\n  seed: 4\n")
+    assert load_node_config(app_typo).sim.seed == 4
+    with pytest.raises(ConfigError, match="servo.typo_field"):
+        load_config(app_typo)
+    bad_sim = tmp_path / "bad_sim.yaml"
+    bad_sim.write_text("servo:\n  typo_field: 3\nsim:\n  physics_hz: -1\n")
+    proc = subprocess.run([sys.executable, "-m", "sim_driver", "--config", str(bad_sim)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert "sim.physics_hz" in proc.stderr and "bad_sim.yaml" in proc.stderr and "servo" not in proc.stderr

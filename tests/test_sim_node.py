@@ -233,8 +233,10 @@ def test_spawned_person_is_a_body_with_ground_truth(client):
 
 
 def test_start_failure_is_reported_not_hung():
+    proc = sim_process(scene="nowhere", timeout_s=30)
     with pytest.raises(SimStartError, match="exited with code 2"):
-        sim_process(scene="nowhere", timeout_s=30).start()
+        proc.start()
+    assert proc.config_path is None                  # its private config file is gone
 
 
 @pytest.mark.slow

@@ -123,7 +123,7 @@ def run(cfg, stores: list[Path], thresholds=THRESHOLDS) -> dict:
 def main(args, cfg) -> int:
     import torch
 
-    torch.set_num_threads(1)   # see README: two threads on the loaded 2-core box run far slower
+    torch.set_num_threads(1)   # two threads on a loaded 2-core box run far slower (tfod-detector.md)
     try:
         out = run(cfg, [Path(p) for p in args.stores], parse_thresholds(args.thresholds))
     except BenchError as exc:

@@ -127,7 +127,7 @@ def run(cfg, train: Path, evals: list[Path], upto: int | None = None, fit_overri
 def main(args, cfg) -> int:
     import torch
 
-    torch.set_num_threads(1)   # see README: two threads on the loaded 2-core box run far slower
+    torch.set_num_threads(1)   # two threads on a loaded 2-core box run far slower (tfod-detector.md)
     try:
         out = run(cfg, Path(args.train), [Path(p) for p in args.eval], args.upto, parse_fit_overrides(args.fit))
     except BenchError as exc:
