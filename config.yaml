@@ -89,7 +89,7 @@ find:                       # Find task (owned by behaviours/config.py)
   yaw_step_rad: 0.7853981633974483 # rad, base turn between sweep images (8 x 45 deg looks all around)
   home_tolerance_m: 0.05    # m: pose 0 drives the base back to the mission's first position when farther than this
 
-servo:                      # visual servo (owned by behaviours/config.py)
+servo:                      # visual servo (owned by models/config.py)
   discontinuity_px: 150.0   # px: failure F when ||s - s_{t-1}||_1 is above this (paper)
   max_missing: 20           # steps: failure F after this many consecutive steps without detection (paper)
   track_gate_px: 20.0       # px: a weaker box (detector.track_confidence) counts within max(this, half the last box)
@@ -100,7 +100,7 @@ servo:                      # visual servo (owned by behaviours/config.py)
   stall_steps: 60           # steps: give up (no example) when ||e|| has not shrunk by 10 % for this many
   hold_when_missing: true   # a step without detection keeps s_{t-1} (paper) and holds the camera still
 
-vs_learning:                # learning L+ (owned by behaviours/config.py)
+vs_learning:                # learning L+ (owned by models/config.py)
   alpha: 0.5                # update rate of the L+ update, 0-1 (paper)
   convergence: 1.0e-6       # ||L+_{t+1} - L+_t||_1 (entrywise) below this ends learning (paper)
   step_m: 0.05              # m, size of the 8 motions of {-step, 0, step} in x and y (paper: 5 cm)

@@ -4,8 +4,8 @@
 |---|---|---|
 | robot, zenoh | drivers/config.py | RobotConfig, ZenohConfig |
 | sim | sim_driver/config.py | SimConfig |
-| detector | models/config.py | DetectorConfig |
-| find, servo, vs_learning, depth, grasp, place | behaviours/config.py | FindConfig ... PlaceConfig |
+| detector, servo, vs_learning | models/config.py | DetectorConfig, ServoConfig, VsLearningConfig |
+| find, depth, grasp, place | behaviours/config.py | FindConfig, DepthConfig, GraspConfig, PlaceConfig |
 | tfod, annotation, mission | here | TfodConfig, AnnotationConfig, MissionConfig |
 
 `load_config` turns any validation problem into a `ConfigError` that names the file, the dotted
@@ -18,9 +18,9 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from behaviours.config import DepthConfig, FindConfig, GraspConfig, PlaceConfig, ServoConfig, VsLearningConfig
+from behaviours.config import DepthConfig, FindConfig, GraspConfig, PlaceConfig
 from drivers.config import ConfigError, RobotConfig, Section, ZenohConfig, load_sections
-from models.config import DetectorConfig
+from models.config import DetectorConfig, ServoConfig, VsLearningConfig
 from models.depth_methods import check_camera
 from sim_driver.config import SimConfig
 

@@ -35,6 +35,7 @@ from app.recorder import FrameRecorder
 from app.runner import MissionRunner
 from app.tfod_store import TfodStore
 from app.trainer import Trainer
+from behaviours.mission_loop import LoopLimits
 from behaviours.place import build_place
 from behaviours.services import DetectorSource, MissionServices, Perception
 from behaviours.tfod import TfodLearner
@@ -213,7 +214,8 @@ class Mission:
     async def _tick(self, services: MissionServices, driver: RobotDriver) -> int:
         """Tick the mission's tree until it ends (hot-swaps of Place applied between ticks)."""
         cfg = self.cfg
-        root = tidy_up_tree(cfg) if self.spec.kind == "tidy-up" else sentry_tree(cfg)
+        limits = LoopLimits(cfg.mission.max_attempts, cfg.mission.max_passes_per_object, cfg.mission.max_errors_in_row)
+        root = (tidy_up_tree if self.spec.kind == "tidy-up" else sentry_tree)(cfg, limits)
         swap_session = open_session(cfg.zenoh, "driver", driver.endpoint)
         swap = SwapListener(cfg, session=swap_session)
         self.runner = MissionRunner(root, services, swap_listener=swap, place_factory=lambda v: build_place(v, cfg),

@@ -1,6 +1,7 @@
-"""The tasks' config sections: `find`, `servo`, `vs_learning`, `depth`, `grasp` and `place`.
+"""The tasks' config sections: `find`, `depth`, `grasp` and `place`.
 
-Read by the leaves of the behaviour tree (each leaf reads its own section of the mission config).
+Read by the leaves of the behaviour tree (each leaf reads its own section of the mission config);
+the servo sections belong to the servo model (models/config.py).
 """
 from __future__ import annotations
 
@@ -18,26 +19,6 @@ class FindConfig(Section):
     pose: str = "find_floor"                           # named pose of the first sweep image
     yaw_step_rad: float = Field(math.pi / 4, gt=0)     # base turn between sweep images (8 x 45 deg = all around)
     home_tolerance_m: float = Field(0.05, gt=0)        # pose 0 drives back to the first base position beyond this
-
-
-class ServoConfig(Section):
-    discontinuity_px: float = Field(150.0, gt=0)
-    max_missing: int = Field(20, ge=1)
-    track_gate_px: float = Field(20.0, gt=0)   # weaker boxes count within max(this, half the last box) of s_{t-1}
-    tolerance_depth_px: float = Field(10.0, gt=0)
-    tolerance_grasp_px: float = Field(5.0, gt=0)
-    s_star: tuple[float, float] = (320.5, 240.5)
-    max_steps: int = Field(400, ge=1)
-    stall_steps: int = Field(60, ge=1)                 # give up (no example) when ||e|| stops shrinking this long
-    hold_when_missing: bool = True                     # no detection this step: s_{t-1} is kept, the camera waits
-
-
-class VsLearningConfig(Section):
-    alpha: float = Field(0.5, gt=0, le=1)
-    convergence: float = Field(1e-6, gt=0)
-    step_m: float = Field(0.05, gt=0)
-    max_updates: int = Field(200, ge=1)
-    speed_m_s: float = Field(0.05, gt=0)               # camera speed of each learning motion
 
 
 class DepthConfig(Section):

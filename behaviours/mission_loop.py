@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import dataclass
 
 import py_trees
 from py_trees.common import Access, Status
@@ -25,6 +26,15 @@ from behaviours import keys
 from behaviours.failure import TaskAborted
 
 log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class LoopLimits:
+    """When the loop gives an object up, or the mission: the app's `mission` config section sets them."""
+
+    max_attempts: int = 3              # passes in a row without a TFOD update before an object is skipped
+    max_passes_per_object: int = 12
+    max_errors_in_row: int = 5         # passes in a row that failed on a robot error end the mission
 
 
 class MissionLoop(py_trees.decorators.Decorator):

@@ -21,7 +21,7 @@ from behaviours.depth import Depth
 from behaviours.find import Find
 from behaviours.grasp import Grasp
 from behaviours.learn_servo import LearnServo
-from behaviours.mission_loop import MissionLoop
+from behaviours.mission_loop import LoopLimits, MissionLoop
 from behaviours.place import PutDownHeld, build_place
 from behaviours.servo import Servo
 from behaviours.tfod import TfodOnFailure
@@ -40,16 +40,14 @@ def pick_and_place(cfg, variant: str, sentry: bool = False) -> py_trees.behaviou
     ])
 
 
-def tidy_up_tree(cfg, variant: str | None = None) -> MissionLoop:
+def tidy_up_tree(cfg, limits: LoopLimits, variant: str | None = None) -> MissionLoop:
     return MissionLoop(pick_and_place(cfg, variant or cfg.place.variant),
-                       max_attempts=cfg.mission.max_attempts,
-                       max_passes_per_object=cfg.mission.max_passes_per_object,
-                       max_errors_in_row=cfg.mission.max_errors_in_row, name="TidyUp")
+                       max_attempts=limits.max_attempts, max_passes_per_object=limits.max_passes_per_object,
+                       max_errors_in_row=limits.max_errors_in_row, name="TidyUp")
 
 
-def sentry_tree(cfg, variant: str | None = None) -> MissionLoop:
+def sentry_tree(cfg, limits: LoopLimits, variant: str | None = None) -> MissionLoop:
     return MissionLoop(pick_and_place(cfg, variant or cfg.place.variant, sentry=True),
-                       max_attempts=cfg.mission.max_attempts,
-                       max_passes_per_object=cfg.mission.max_passes_per_object,
-                       max_errors_in_row=cfg.mission.max_errors_in_row,
+                       max_attempts=limits.max_attempts, max_passes_per_object=limits.max_passes_per_object,
+                       max_errors_in_row=limits.max_errors_in_row,
                        sentry_period_s=cfg.find.sentry_period_s, name="Sentry")

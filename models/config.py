@@ -1,4 +1,5 @@
-"""The detector's config section (`detector`): confidence cuts, fit recipe and zoomed second look."""
+"""The models' config sections: `detector` (confidence cuts, fit recipe, zoomed second look), `servo`
+(features, failure criteria, tolerances) and `vs_learning` (learning L+)."""
 from __future__ import annotations
 
 from pydantic import Field, model_validator
@@ -25,3 +26,23 @@ class DetectorConfig(Section):
             raise ValueError(f"track_confidence: {self.track_confidence} is above confidence {self.confidence} "
                              "(it keeps a tracked target on weaker detections; equal to confidence turns that off)")
         return self
+
+
+class ServoConfig(Section):
+    discontinuity_px: float = Field(150.0, gt=0)
+    max_missing: int = Field(20, ge=1)
+    track_gate_px: float = Field(20.0, gt=0)   # weaker boxes count within max(this, half the last box) of s_{t-1}
+    tolerance_depth_px: float = Field(10.0, gt=0)
+    tolerance_grasp_px: float = Field(5.0, gt=0)
+    s_star: tuple[float, float] = (320.5, 240.5)
+    max_steps: int = Field(400, ge=1)
+    stall_steps: int = Field(60, ge=1)                 # give up (no example) when ||e|| stops shrinking this long
+    hold_when_missing: bool = True                     # no detection this step: s_{t-1} is kept, the camera waits
+
+
+class VsLearningConfig(Section):
+    alpha: float = Field(0.5, gt=0, le=1)
+    convergence: float = Field(1e-6, gt=0)
+    step_m: float = Field(0.05, gt=0)
+    max_updates: int = Field(200, ge=1)
+    speed_m_s: float = Field(0.05, gt=0)               # camera speed of each learning motion
