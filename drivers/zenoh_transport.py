@@ -3,7 +3,9 @@
 Data in: subscribers on the hand image, head RGB and depth, joint states and odometry (CDR,
 `drivers.wire`). Zenoh calls them on its own threads; they decode (a malformed payload is dropped,
 counted per topic in `stats` and logged once per topic and reason) and keep the newest sample,
-then hand over to asyncio with `loop.call_soon_threadsafe`. Frames have latest-frame semantics:
+then hand over to asyncio with `loop.call_soon_threadsafe`. The head RGB-D streams are subscribed
+only once someone asks for a head frame: a simulator renders only the cameras someone subscribes
+to, and rendering is its main cost. Frames have latest-frame semantics:
 `latest_frame()` and `frames()` give the newest frame, never a backlog, each with the camera pose
 from the kinematics of the joint state and odometry nearest the image stamp (`RobotState`).
 
@@ -82,6 +84,7 @@ class ZenohTransport:
         self._lock = threading.Lock()
         self._session = None
         self._subs: list = []
+        self._head_subscribed = False
         self._pubs: dict = {}
         self._loop: asyncio.AbstractEventLoop | None = None
         self._warned: set[tuple[str, str]] = set()
@@ -107,16 +110,25 @@ class ZenohTransport:
         self._session = await self._loop.run_in_executor(None, open_session, self.zenoh_cfg, "driver",
                                                          [self.endpoint, *self.extra_endpoints])
         r, t = self.robot, self.robot.topics
-        subs = {t.hand_image: lambda s: self._on_image("hand", "hand_image", s),
-                t.head_rgb: lambda s: self._on_image("head", "head_rgb", s),
-                t.head_depth: lambda s: self._on_image("depth", "head_depth", s),
-                t.joint_states: self._on_joint_state,
-                t.odom: self._on_odom}
-        self._subs = [self._session.declare_subscriber(key(r, topic), cb) for topic, cb in subs.items()]
+        self._subscribe({t.hand_image: lambda s: self._on_image("hand", "hand_image", s),
+                         t.joint_states: self._on_joint_state,
+                         t.odom: self._on_odom})
         # commands: small, latency-critical: sent at once (express), ahead of bulk traffic
         self._pubs = {name: self._session.declare_publisher(key(r, getattr(t, name)), express=True,
                                                             priority=zenoh.Priority.INTERACTIVE_HIGH)
                       for name in COMMANDS}
+
+    def _subscribe(self, callbacks: dict) -> None:
+        self._subs += [self._session.declare_subscriber(key(self.robot, topic), cb) for topic, cb in callbacks.items()]
+
+    def _subscribe_head(self) -> None:
+        """The head RGB-D streams, from the first call that wants a head frame on."""
+        if self._head_subscribed:
+            return
+        t = self.robot.topics
+        self._subscribe({t.head_rgb: lambda s: self._on_image("head", "head_rgb", s),
+                         t.head_depth: lambda s: self._on_image("depth", "head_depth", s)})
+        self._head_subscribed = True
 
     async def wait_for_robot(self, timeout: float) -> None:
         """Until joint states, odometry and a hand frame arrived; RobotNotResponding naming what did not."""
@@ -148,6 +160,7 @@ class ZenohTransport:
             except Exception:
                 pass
         self._subs = []
+        self._head_subscribed = False
         await asyncio.get_running_loop().run_in_executor(None, session.close)
 
     def put(self, name: str, payload: bytes) -> None:
@@ -288,6 +301,8 @@ class ZenohTransport:
                           timeout: float | None) -> Frame:
         check_camera(camera)
         self.require_connected()
+        if camera == "head":
+            self._subscribe_head()
         timeout = self.robot.frame_timeout_s if timeout is None else timeout
         deadline = time.monotonic() + timeout
         while True:

@@ -122,7 +122,7 @@ class SimNode:
             missed = math.floor((t - self.next_due["state"]) / self.period["state"])
             self.next_due["state"] += self.period["state"] * max(1, missed + 1)
         cams = ("hand", "head") if self.cfg.sim.head_camera else ("hand",)
-        due = [c for c in cams if t >= self.next_due[c]]
+        due = [c for c in cams if t >= self.next_due[c] and self.listened(c)]
         if not due:
             return
         if self.mode == "realtime":
@@ -135,6 +135,13 @@ class SimNode:
             self.publish_frame(camera)
             missed = math.floor((t - self.next_due[camera]) / self.period[camera])
             self.next_due[camera] += self.period[camera] * (missed + 1)
+
+    def listened(self, camera: str) -> bool:
+        """Whether anyone subscribes to the camera's images: a camera nobody watches is not rendered
+        (rendering is most of the simulator's CPU; a mission that never reads the head RGB-D leaves
+        the hand camera the whole renderer)."""
+        names = ("hand_image",) if camera == "hand" else ("head_rgb", "head_depth")
+        return any(self.pubs[name].matching_status.matching for name in names)
 
     def _wall_sim(self) -> float:
         return self.sim0 + (time.monotonic() - self.wall0)

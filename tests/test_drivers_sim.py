@@ -149,3 +149,14 @@ async def test_frames_continue_across_a_sim_reset(sim, services):
         np.testing.assert_allclose(after.camera_pose[:3, 3],
                                    kinematics.camera_pose(kinematics.pose_joints("find_floor"),
                                                           np.eye(4))[:3, 3], atol=0.02)
+
+
+async def test_the_head_streams_are_subscribed_on_demand(sim):
+    """A driver takes the head RGB-D only once asked for a head frame (the simulator renders only
+    what someone subscribes to)."""
+    async with SimDriver(sim.cfg.robot, sim.cfg.zenoh, endpoint=sim.endpoint, start_sim=False) as driver:
+        await driver.latest_frame("hand")
+        await asyncio.sleep(1.0)
+        assert driver.stats.received["head_rgb"] == 0
+        head = await driver.latest_frame("head", timeout=30)
+        assert head.depth is not None and driver.stats.received["head_rgb"] > 0

@@ -260,3 +260,35 @@ def test_a_taken_port_is_reported_clearly():
         s.listen()
         with pytest.raises(SimStartError, match="Address already in use"):
             sim_process(scene="empty", port=s.getsockname()[1], timeout_s=30).start()
+
+
+def test_a_camera_nobody_subscribes_to_is_not_rendered():
+    """Rendering is the simulator's main cost: the head RGB-D is rendered only while someone listens."""
+    with sim_process(scene="empty", overrides=SMALL) as proc:
+        cfg = proc.cfg
+        session = open_session(cfg.zenoh, "driver")
+        topics, robot = cfg.robot.topics, cfg.robot
+        try:
+            got: dict[str, int] = {"hand": 0, "head": 0}
+
+            def count(name):
+                def cb(_sample):
+                    got[name] += 1
+                return cb
+
+            session.declare_subscriber(key(robot, topics.hand_image), count("hand"))
+
+            def published() -> dict:
+                for reply in session.get(sim_key(robot, "status"), timeout=10):
+                    return json.loads(reply.ok.payload.to_bytes())["published"]
+                raise AssertionError("no status reply")
+
+            time.sleep(3.0)
+            assert got["hand"] > 10 and published().get(key(robot, topics.head_rgb), 0) == 0
+            session.declare_subscriber(key(robot, topics.head_rgb), count("head"))
+            deadline = time.monotonic() + 20
+            while got["head"] < 3 and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert got["head"] >= 3                         # someone listens now: it is rendered
+        finally:
+            session.close()
