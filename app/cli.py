@@ -89,6 +89,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seconds", type=float, default=10.0)
     p.add_argument("--source", choices=["sim", "synthetic"], default="sim",
                    help="publisher: the simulator (default) or sim_driver.synthetic (transport alone)")
+    p.add_argument("--moving", action="store_true",
+                   help="sim: the camera sways to and fro, so every frame is rendered anew (as in a mission)")
     p.add_argument("--json", default=None, help="also write the JSON here")
     p.set_defaults(handler="bench transport")
 

@@ -122,6 +122,8 @@ class Mission:
         self.runner: MissionRunner | None = None
         self.server = None
         self.scene_objects: list[str] = []
+        self.driver: RobotDriver | None = None
+        self.connected_at: float | None = None      # monotonic time the robot answered
 
     # -- the run ---------------------------------------------------------------------------------
     async def run(self) -> int:
@@ -131,9 +133,10 @@ class Mission:
             self.trainer.submit("prior annotation")
             await self.trainer.wait_async()
         t_start = time.monotonic()
-        driver = self._driver()
+        driver = self.driver = self._driver()
         try:
             await driver.connect()
+            self.connected_at = time.monotonic()
             if self.evaluation is not None:
                 self.scene_objects = await self.evaluation.start(driver.endpoint)
             services = self._services(driver, self._annotator())
@@ -238,13 +241,22 @@ class Mission:
             self.server.monitor.update(tree=runner.root, frame=f, detections=dets,
                                        counters={**self.store.counters(), "picks": picks})
 
+    def _link(self) -> dict | None:
+        """What arrived from the robot (drivers/zenoh_transport.py DriverStats) and the hand-camera rate."""
+        stats = getattr(self.driver, "stats", None)
+        if stats is None or self.connected_at is None:
+            return None
+        seconds = time.monotonic() - self.connected_at
+        return {**stats.as_dict(), "seconds": round(seconds, 1),
+                "hand_rate_hz": round(stats.received["hand_image"] / max(seconds, 1e-9), 2)}
+
     def _write_report(self, wall_seconds: float) -> None:
         cfg = self.cfg
         scored = self.evaluation.summary() if self.evaluation is not None else None
         report = build_report(self.mission_log, self.store, scored, self.scene_objects, wall_seconds, self.runner,
                               extra={"mission": self.spec.kind, "scene": cfg.sim.scene, "seed": cfg.sim.seed,
                                      "annotator": self.spec.annotator, "detector": cfg.mission.detector,
-                                     "detector_fits": self.detector.fits})
+                                     "detector_fits": self.detector.fits, "link": self._link()})
         write_json_atomic(self.spec.report, report)
         print(json.dumps({k: report[k] for k in ("examples", "clicks", "annotation_seconds", "robot_seconds",
                                                    "training_seconds", "wall_seconds")}), flush=True)

@@ -50,6 +50,9 @@ def test_tidy_up_learns_from_zero_annotation_with_the_oracle(tmp_path):
     assert data["training_seconds"] > 0 and data["detector_fits"]
     assert store.verify() == []
     assert "TidyUp" in proc.stdout and "PlaceRetry[bin]" in proc.stdout      # the tree printed at start
+    link = data["link"]                   # what the robot sent: hand frames, and no head RGB-D (never asked for)
+    assert link["received"]["hand_image"] > 0 and link["hand_rate_hz"] > 0
+    assert link["received"].get("head_rgb", 0) == 0
 
 
 @pytest.mark.slow

@@ -144,7 +144,17 @@ async def bench_synthetic(cfg: Config, seconds: float) -> dict:
     return result
 
 
-async def bench_sim(cfg: Config, seconds: float) -> dict:
+async def _sway(driver, speed_m_s: float = 0.02, period_s: float = 2.0) -> None:
+    """Move the hand camera to and fro along its x axis, streaming the twist at 10 Hz: every frame
+    shows a new view, so the simulator renders each one as it must during a mission."""
+    t0 = time.monotonic()
+    while True:
+        sign = 1.0 if int((time.monotonic() - t0) / period_s) % 2 == 0 else -1.0
+        await driver.move_camera(np.array([sign * speed_m_s, 0.0, 0.0, 0.0, 0.0, 0.0]))
+        await asyncio.sleep(0.1)
+
+
+async def bench_sim(cfg: Config, seconds: float, moving: bool = False) -> dict:
     from app.evaluation.sim_services import SimServices
     from drivers.sim import SimDriver
 
@@ -156,7 +166,14 @@ async def bench_sim(cfg: Config, seconds: float) -> dict:
         try:
             def published() -> int:
                 return int(services.status().published.get(image_key, 0))
-            result = await _measure(driver, seconds, published_count=published)
+            sway = asyncio.create_task(_sway(driver)) if moving else None
+            try:
+                result = await _measure(driver, seconds, published_count=published)
+            finally:
+                if sway is not None:
+                    sway.cancel()
+                    await asyncio.gather(sway, return_exceptions=True)
+                    await driver.stop()
             status = services.status()
         finally:
             services.close()
@@ -165,6 +182,7 @@ async def bench_sim(cfg: Config, seconds: float) -> dict:
     result["sim_mode"] = status.mode
     result["sim_render_ms"] = status.render_ms
     result["sim_started_here"] = driver.started_sim
+    result["moving"] = moving
     return result
 
 
@@ -174,9 +192,11 @@ def main(args, cfg: Config) -> int:
         print("bench transport: --seconds must be > 0", file=sys.stderr)
         return 2
     source = getattr(args, "source", "sim")
-    run = bench_sim if source == "sim" else bench_synthetic
     try:
-        result = asyncio.run(run(cfg, seconds))
+        if source == "sim":
+            result = asyncio.run(bench_sim(cfg, seconds, moving=bool(getattr(args, "moving", False))))
+        else:
+            result = asyncio.run(bench_synthetic(cfg, seconds))
     except (TimeoutError, ConnectionError, RuntimeError) as exc:   # no robot/sim, sim failed to start
         print(f"bench transport: {exc}", file=sys.stderr)
         return 1
