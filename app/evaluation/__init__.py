@@ -13,10 +13,8 @@ pyproject.toml keeps it so), which is what "the mission never sees ground truth"
 from __future__ import annotations
 
 from app.evaluation.oracle import OracleAnnotator, OracleBoxesDetector
-from app.evaluation.scorer import MissionScorer, prune_scene
+from app.evaluation.scorer import TASK_OBJECT_KINDS, MissionScorer, prune_scene
 from app.evaluation.sim_services import SimServices
-
-TASK_OBJECT_KINDS = ("object", "cup")
 
 
 class SimEvaluation:

@@ -21,6 +21,8 @@ from drivers import kinematics
 
 log = logging.getLogger(__name__)
 
+TASK_OBJECT_KINDS = ("object", "cup")      # what a mission tidies (bins and supports are not)
+
 
 class MissionScorer:
     def __init__(self, sim_services, cfg):
@@ -34,7 +36,7 @@ class MissionScorer:
         """Where every task object is when the mission starts: the summary says where each ended and
         how far it moved (an object pushed out of every Find view is otherwise just never seen)."""
         self.start = {o.label: list(o.position) for o in self.sim.object_poses().objects
-                      if o.kind in ("object", "cup")}
+                      if o.kind in TASK_OBJECT_KINDS}
 
     def _rec(self, label: str) -> dict:
         return self.scores.setdefault(label, {"found": False, "servoed": False, "depth": False,
@@ -178,7 +180,7 @@ def prune_scene(sim_services, keep: int, labels=()) -> list[str]:
 
     Returns the labels of the objects left in the scene. Scene setup only; the mission never calls it.
     """
-    objects = [o for o in sim_services.object_poses().objects if o.kind in ("object", "cup")]
+    objects = [o for o in sim_services.object_poses().objects if o.kind in TASK_OBJECT_KINDS]
     if labels:
         unknown = set(labels) - {o.label for o in objects}
         if unknown:
