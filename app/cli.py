@@ -33,6 +33,7 @@ HANDLERS = {
     "bench vs-learning": "app.bench.vs_learning:main",
     "bench odmd": "app.bench.odmd:main",
     "bench depth-replay": "app.bench.depth_replay:main",
+    "bench missions": "app.bench.missions:main",
 }
 
 
@@ -144,6 +145,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--weights", default=None, help="depth network safetensors (default: models/weights/)")
     p.add_argument("--json", default=None)
     p.set_defaults(handler="bench odmd")
+
+    p = bench.add_parser("missions", help="one simulated tidy-up per seed from zero annotation, scored and summed up")
+    p.add_argument("--scene", default="vosvs")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--detector", choices=["learned", "oracle"], default=None, help="default: mission.detector")
+    p.add_argument("--out", default="runs/bench-missions", help="a folder per run: its TFOD store and report")
+    p.add_argument("--max-seconds", type=float, default=None, help="stop each mission after this much wall time")
+    p.add_argument("--json", default=None)
+    p.set_defaults(handler="bench missions")
 
     p = bench.add_parser("depth-replay", help="every depth method on the Depths of simulated missions' reports")
     p.add_argument("reports", nargs="+", help="mission report JSON files (clickbot run tidy-up --report)")
