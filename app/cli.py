@@ -162,35 +162,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def mission_config(cfg, scene: str | None, seed: int | None):
-    """cfg with --scene / --seed applied to the simulator's section (an unknown scene stops here)."""
-    update = {}
-    if scene:
-        from sim_driver.scenes import SCENES
-        if scene not in SCENES:
-            raise SystemExit(f"--scene {scene!r}: unknown scene; known: {', '.join(SCENES)}")
-        update["scene"] = scene
-    if seed is not None:
-        update["seed"] = int(seed)
-    return cfg.model_copy(update={"sim": cfg.sim.model_copy(update=update)}) if update else cfg
-
-
 def run_mission(args, cfg) -> int:
     """`clickbot run tidy-up|sentry`: the mission, with its evaluation when the robot is simulated."""
     import asyncio
     from pathlib import Path
 
     from app import missions
+    from app.evaluation import SimEvaluation, with_scene
 
-    cfg = mission_config(cfg, args.scene, args.seed)
+    try:
+        cfg = with_scene(cfg, args.scene, args.seed)
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from None
     spec = missions.MissionSpec(kind=args.mission, annotator=args.annotator,
                                 report=Path(args.report) if args.report else None,
                                 store=Path(args.store) if args.store else None,
                                 max_seconds=args.max_seconds, record=Path(args.record) if args.record else None)
-    evaluation = None
-    if cfg.robot.kind == "sim":
-        from app.evaluation import SimEvaluation
-        evaluation = SimEvaluation(cfg, oracle_detector=cfg.mission.detector == "oracle")
+    evaluation = SimEvaluation(cfg) if cfg.robot.kind == "sim" else None
     return asyncio.run(missions.run_mission(spec, cfg, evaluation))
 
 

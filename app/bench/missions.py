@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from app.bench import print_result
-from app.evaluation import SimEvaluation
+from app.evaluation import SimEvaluation, with_scene
 from app.missions import MissionSpec, run_mission
 
 STAGES = ("found", "servoed", "depth", "grasped", "placed")
@@ -52,13 +52,12 @@ async def run_missions(cfg, scene: str, seeds: list[int], out: Path, max_seconds
     reports = []
     stamp = time.strftime("%Y%m%d-%H%M%S")
     for seed in seeds:
-        run_cfg = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"scene": scene, "seed": int(seed)})})
+        run_cfg = with_scene(cfg, scene, seed)
         folder = out / f"{scene}-{seed}-{stamp}"
         spec = MissionSpec(kind="tidy-up", annotator="oracle", report=folder / "report.json", store=folder / "store",
                            max_seconds=max_seconds)
         t0 = time.monotonic()
-        evaluation = SimEvaluation(run_cfg, oracle_detector=run_cfg.mission.detector == "oracle")
-        code = await run_mission(spec, run_cfg, evaluation)
+        code = await run_mission(spec, run_cfg, SimEvaluation(run_cfg))
         report = json.loads(spec.report.read_text())
         report["exit_code"] = code
         reports.append(report)
@@ -73,9 +72,10 @@ def main(args, cfg) -> int:
     if cfg.robot.kind != "sim":
         print("bench missions: needs the simulator (robot.kind: sim)", file=sys.stderr)
         return 2
-    from sim_driver.scenes import SCENES
-    if args.scene not in SCENES:
-        print(f"bench missions: unknown scene {args.scene!r}; known: {', '.join(SCENES)}", file=sys.stderr)
+    try:
+        with_scene(cfg, args.scene)
+    except ValueError as exc:
+        print(f"bench missions: {exc}", file=sys.stderr)
         return 2
     if args.detector:
         cfg = cfg.model_copy(update={"mission": cfg.mission.model_copy(update={"detector": args.detector})})

@@ -17,15 +17,25 @@ from app.evaluation.scorer import TASK_OBJECT_KINDS, MissionScorer, prune_scene
 from app.evaluation.sim_services import SimServices
 
 
+def with_scene(cfg, scene: str | None = None, seed: int | None = None):
+    """cfg with the simulator's scene and seed set (None keeps the config's); ValueError names an
+    unknown scene and the known ones."""
+    update = {}
+    if scene:
+        from sim_driver.scenes import SCENES  # pybullet: only when a scene is named
+        if scene not in SCENES:
+            raise ValueError(f"--scene {scene!r}: unknown scene; known: {', '.join(SCENES)}")
+        update["scene"] = scene
+    if seed is not None:
+        update["seed"] = int(seed)
+    return cfg.model_copy(update={"sim": cfg.sim.model_copy(update=update)}) if update else cfg
+
+
 class SimEvaluation:
-    """Oracle annotator, ablation detector and scorer of one simulated mission.
+    """Oracle annotator, ablation detector (mission.detector: oracle) and scorer of one simulated mission."""
 
-    oracle_detector: detections are the simulator's ground-truth boxes (mission.detector: oracle).
-    """
-
-    def __init__(self, cfg, oracle_detector: bool = False):
+    def __init__(self, cfg):
         self.cfg = cfg
-        self.oracle_detector = oracle_detector
         self.sim: SimServices | None = None
         self.scorer: MissionScorer | None = None
         self._annotator: OracleAnnotator | None = None
@@ -46,7 +56,7 @@ class SimEvaluation:
         return self._annotator
 
     def detector(self) -> OracleBoxesDetector | None:
-        if not self.oracle_detector:
+        if self.cfg.mission.detector != "oracle":
             return None
         return OracleBoxesDetector(self.sim, self.cfg.mission.oracle_min_visible)
 
