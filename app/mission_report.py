@@ -30,6 +30,7 @@ def build_report(mission_log, store, scored: dict | None = None, scene_objects=N
         "clicks": counters["clicks"],
         "annotation_seconds": counters["annotation_seconds"],
         "robot_seconds": round(mission_log.robot_seconds, 2),
+        "robot_seconds_by_task": {k: round(v, 2) for k, v in sorted(mission_log.task_seconds.items())},
         "training_seconds": round(mission_log.training_seconds, 2),
         "wall_seconds": round(wall_seconds, 2),
         "per_object": {"clicks": round(counters["clicks"] / n_obj, 2),

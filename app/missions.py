@@ -250,13 +250,22 @@ class Mission:
         return {**stats.as_dict(), "seconds": round(seconds, 1),
                 "hand_rate_hz": round(stats.received["hand_image"] / max(seconds, 1e-9), 2)}
 
+    def _perception_stats(self) -> dict | None:
+        """Detector calls and the wall time they took (the zoomed second looks included)."""
+        p = self.perception
+        if p is None:
+            return None
+        return {"calls": p.calls, "seconds": round(p.seconds, 2),
+                "ms_per_call": round(1000 * p.seconds / max(p.calls, 1), 1)}
+
     def _write_report(self, wall_seconds: float) -> None:
         cfg = self.cfg
         scored = self.evaluation.summary() if self.evaluation is not None else None
         report = build_report(self.mission_log, self.store, scored, self.scene_objects, wall_seconds, self.runner,
                               extra={"mission": self.spec.kind, "scene": cfg.sim.scene, "seed": cfg.sim.seed,
                                      "annotator": self.spec.annotator, "detector": cfg.mission.detector,
-                                     "detector_fits": self.detector.fits, "link": self._link()})
+                                     "detector_fits": self.detector.fits, "link": self._link(),
+                                     "perception": self._perception_stats()})
         write_json_atomic(self.spec.report, report)
         print(json.dumps({k: report[k] for k in ("examples", "clicks", "annotation_seconds", "robot_seconds",
                                                    "training_seconds", "wall_seconds")}), flush=True)

@@ -121,7 +121,7 @@ class AsyncTask(py_trees.behaviour.Behaviour):
         if self._started:
             mission_log = self.bb.get(keys.LOG) if self.bb.exists(keys.LOG) else None
             if mission_log is not None:
-                mission_log.add_robot_time(time.monotonic() - self._started)
+                mission_log.add_robot_time(time.monotonic() - self._started, self.name)
             self._started = 0.0
 
     async def emit(self, stage: str, label: str) -> None:

@@ -37,6 +37,7 @@ class ObjectRecord:
 class MissionLog:
     objects: dict[str, ObjectRecord] = field(default_factory=dict)
     robot_seconds: float = 0.0
+    task_seconds: dict[str, float] = field(default_factory=dict)   # robot seconds per leaf (Find, Servo, ...)
     training_seconds: float = 0.0
     updates: list = field(default_factory=list)      # LearningOutcome per TFOD update
     events: list = field(default_factory=list)       # (wall time, event, label) for scorers and the monitor
@@ -63,7 +64,9 @@ class MissionLog:
                                 "camera_pose": [[round(float(v), 6) for v in r] for r in camera_pose],
                                 "depth_m": round(float(depth_m), 4), "method": method})
 
-    def add_robot_time(self, seconds: float) -> None:
+    def add_robot_time(self, seconds: float, task: str = "other") -> None:
+        """Book `seconds` of robot time to the mission, the current object and leaf `task`."""
         self.robot_seconds += seconds
+        self.task_seconds[task] = self.task_seconds.get(task, 0.0) + seconds
         if self.current is not None:
             self.obj(self.current).robot_seconds += seconds

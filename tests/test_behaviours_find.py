@@ -34,7 +34,7 @@ async def test_find_drives_the_base_back_to_the_first_position_then_finds_the_ob
     cfg = load_config(None, ["robot.frame_timeout_s=10"])
     with synthetic_robot() as endpoint:
         async with ZenohDriver(cfg.robot, cfg.zenoh, endpoint) as driver:
-            init_blackboard()
+            mission_log = init_blackboard()
             services = MissionServices(cfg=cfg, driver=driver, perception=Perception(OneObject()), learner=None)
             services.extra["home_pose"] = np.asarray(driver.base_pose(), dtype=float)     # the mission's start
             home = services.extra["home_pose"][:2, 3].copy()
@@ -53,6 +53,7 @@ async def test_find_drives_the_base_back_to_the_first_position_then_finds_the_ob
             reader = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
             reader.register_key(key=keys.TARGET, access=py_trees.common.Access.READ)
             assert reader.get(keys.TARGET).label == "cube"
+            assert mission_log.task_seconds["Find"] == mission_log.robot_seconds > 0.3   # the drive home: Find's
 
 
 async def test_weak_detections_reach_the_tracker_that_asked_but_not_the_monitor():

@@ -14,7 +14,7 @@ ROOT = Path(__file__).resolve().parent.parent
 def _report(objects: dict, scored: dict, clicks=0, robot=0.0, wall=0.0, fits=0) -> dict:
     return {"objects": [{"name": n, "placed": p} for n, p in objects.items()], "scored": {"objects": scored},
             "clicks": clicks, "robot_seconds": robot, "wall_seconds": wall, "training_seconds": 10.0 * fits,
-            "detector_fits": [{}] * fits}
+            "robot_seconds_by_task": {"Find": 0.25 * robot, "Servo": 0.75 * robot}, "detector_fits": [{}] * fits}
 
 
 def test_an_object_never_found_counts_as_failed_at_every_stage():
@@ -28,6 +28,7 @@ def test_an_object_never_found_counts_as_failed_at_every_stage():
     assert summary["clicks_per_object"] == 3.0 and summary["robot_s_per_object"] == 50.0
     assert summary["wall_s_per_object"] == 150.0 and summary["training_s_per_object"] == 10.0
     assert summary["fits"] == 3
+    assert summary["robot_s_per_object_by_task"] == {"Find": 12.5, "Servo": 37.5}   # where the robot's 50 s went
 
 
 @pytest.mark.slow

@@ -28,7 +28,10 @@ def summarise(reports: list[dict]) -> dict:
     objects, fits = 0, 0
     stages = dict.fromkeys(STAGES, 0)
     totals = dict.fromkeys(("clicks", "robot_seconds", "wall_seconds", "training_seconds"), 0.0)
+    by_task: dict[str, float] = {}
     for report in reports:
+        for task, seconds in (report.get("robot_seconds_by_task") or {}).items():
+            by_task[task] = by_task.get(task, 0.0) + float(seconds)
         scored = (report.get("scored") or {}).get("objects", {})
         for row in report["objects"]:
             objects += 1
@@ -42,6 +45,7 @@ def summarise(reports: list[dict]) -> dict:
             **{stage: round(stages[stage] / n, 4) for stage in STAGES},
             "clicks_per_object": round(totals["clicks"] / n, 2),
             "robot_s_per_object": round(totals["robot_seconds"] / n, 1),
+            "robot_s_per_object_by_task": {task: round(s / n, 1) for task, s in sorted(by_task.items())},
             "wall_s_per_object": round(totals["wall_seconds"] / n, 1),
             "training_s_per_object": round(totals["training_seconds"] / n, 1),
             "fits": fits}
