@@ -134,6 +134,7 @@ def load_checkpoint(path: str | Path, expected_classes=None, confidence: float =
     try:
         classes = tuple(json.loads(meta["classes"]))
         arch_d = json.loads(meta["arch"])
+        arch_d.setdefault("roi_sampling", 2)       # checkpoints written before the field pooled with 2
         arch = HeadConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in arch_d.items()})
         image_ids = json.loads(meta["image_ids"])
     except (KeyError, TypeError, ValueError) as exc:

@@ -256,7 +256,7 @@ class FewShotDetector:
             rois = torch.from_numpy(sample_training_rois(s.boxes, s.image.shape[:2], rng, cfg.rois_per_gt,
                                                          cfg.background_rois))
             labels, targets = label_rois(rois, gt_boxes, gt_labels)
-            xs.append(pool_roi_features(feats, [rois]).half())
+            xs.append(pool_roi_features(feats, [rois], self.arch.roi_sampling).half())
             ys.append(labels)
             ts.append(targets)
             ms.append(unknown_logits(labels, known))
@@ -295,7 +295,7 @@ class FewShotDetector:
                     f = [m[None].float() for m in feats]
                     props = proposer(f, size)[0][: cfg.proposal_rois]
                     labels, targets = label_rois(props, target["boxes"], gt_labels)
-                    xs.append(pool_roi_features(f, [props]).half())
+                    xs.append(pool_roi_features(f, [props], self.arch.roi_sampling).half())
                     ys.append(labels)
                     ts.append(targets)
                     ms.append(unknown_logits(labels, known))

@@ -46,18 +46,19 @@ class HeadConfig:
     dropout: float = 0.3
     refine_steps: int = 2                  # inference: re-pool, re-classify at the regressed boxes this many times ...
     refine_top: int = 50                   # ... for the proposals with the highest object score after the first pass
+    roi_sampling: int = 1                  # RoIAlign samples per bin side (2 until 2026-12-17: 2.4x the pooling time)
 
 
 def roi_feature_dim() -> int:
     return sum(c * p * p for c, p in zip(FrozenBackbone.channels, POOL_SIZES))
 
 
-def pool_roi_features(feats: list[torch.Tensor], boxes: list[torch.Tensor]) -> torch.Tensor:
-    """RoIAlign every box (network-input pixels, one tensor per image) on the three frozen maps and
-    concatenate: (sum boxes, roi_feature_dim())."""
+def pool_roi_features(feats: list[torch.Tensor], boxes: list[torch.Tensor], sampling: int) -> torch.Tensor:
+    """RoIAlign every box (network-input pixels, one tensor per image) on the three frozen maps,
+    `sampling` x `sampling` points per bin, and concatenate: (sum boxes, roi_feature_dim())."""
     out = []
     for f, stride, size in zip(feats, FrozenBackbone.strides, POOL_SIZES):
-        pooled = roi_align(f, boxes, output_size=size, spatial_scale=1.0 / stride, sampling_ratio=2,
+        pooled = roi_align(f, boxes, output_size=size, spatial_scale=1.0 / stride, sampling_ratio=sampling,
                            aligned=True)
         out.append(pooled.flatten(1))
     return torch.cat(out, dim=1)
@@ -105,6 +106,7 @@ class BoxClassifier(nn.Module):
     def __init__(self, num_classes: int, arch: HeadConfig) -> None:
         super().__init__()
         self.num_classes = num_classes
+        self.roi_sampling = arch.roi_sampling      # how its input features are pooled (pool_roi_features)
         self.mlp = nn.Sequential(
             nn.Linear(roi_feature_dim(), arch.hidden), nn.ReLU(), nn.Dropout(arch.dropout),
             nn.Linear(arch.hidden, arch.hidden), nn.ReLU())
@@ -142,7 +144,7 @@ def refine_boxes(classifier: BoxClassifier, feats: list[torch.Tensor], boxes: to
     Why: on 20-40 px objects the stride-16 proposals overlap the object by IoU 0.5-0.6 only, where
     the classifier (which scores its own ground-truth box at 0.95-1.00) stays below the 0.9 cut."""
     h, w = image_size
-    logits, deltas = classifier(pool_roi_features(feats, [boxes]))
+    logits, deltas = classifier(pool_roi_features(feats, [boxes], classifier.roi_sampling))
     if steps and top is not None and len(boxes) > top:
         keep = logits.softmax(1)[:, 1:].max(1).values.topk(top).indices
         logits, deltas, boxes = logits[keep], deltas[keep], boxes[keep]
@@ -150,7 +152,7 @@ def refine_boxes(classifier: BoxClassifier, feats: list[torch.Tensor], boxes: to
         boxes = BOX_CODER.decode_single(deltas, boxes)
         boxes = torch.stack([boxes[:, 0].clamp(0, w), boxes[:, 1].clamp(0, h),
                              boxes[:, 2].clamp(0, w), boxes[:, 3].clamp(0, h)], dim=1)
-        logits, deltas = classifier(pool_roi_features(feats, [boxes]))
+        logits, deltas = classifier(pool_roi_features(feats, [boxes], classifier.roi_sampling))
     return logits, deltas, boxes
 
 

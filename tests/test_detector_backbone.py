@@ -40,3 +40,16 @@ def test_frozen_backbone_maps_and_no_gradients():
     assert all(not p.requires_grad for p in bb.parameters())
     feats = bb(FrozenBackbone.to_tensor(np.zeros((288, 384, 3), np.uint8)))
     assert [tuple(f.shape[1:]) for f in feats] == [(40, 36, 48), (112, 18, 24), (320, 9, 12)]
+
+
+@pytest.mark.parametrize("shape", [(480, 640), (240, 320), (250, 333)])   # odd sizes: "same" padding per shape
+def test_onnx_runtime_gives_the_torch_backbones_maps(shape):
+    image = read_rgb(TFOD / "images/fewshot/powerdrillmp/00000.png")
+    import cv2
+
+    x = FrozenBackbone.to_tensor(cv2.resize(image, shape[::-1]))
+    fast = FrozenBackbone()
+    reference = FrozenBackbone(runtime="torch")
+    for a, b in zip(fast(x), reference(x)):
+        assert a.shape == b.shape
+        assert float((a - b).abs().max()) < 1e-3 * float(b.abs().max())

@@ -50,6 +50,22 @@ def test_round_trip_same_predictions_and_provenance(trained, tmp_path):
     assert not [p for p in tmp_path.iterdir() if p.suffix == ".tmp"]   # no temp file left behind
 
 
+def test_a_checkpoint_from_before_roi_sampling_pools_as_it_was_trained(trained, tmp_path):
+    import json
+
+    from safetensors.torch import load_file, save_file
+
+    from models.checkpoint import read_metadata
+
+    path = save_checkpoint(trained, tmp_path)
+    meta = read_metadata(path)
+    arch = json.loads(meta["arch"])
+    del arch["roi_sampling"]                                   # as written before the field existed
+    save_file(load_file(str(path)), str(path), metadata={**meta, "arch": json.dumps(arch)})
+    assert load_checkpoint(path).classifier.roi_sampling == 2
+    assert trained.classifier.roi_sampling == 1                # today's fits pool with 1 sample per bin
+
+
 def test_versions_grow(trained, tmp_path):
     paths = [save_checkpoint(trained, tmp_path) for _ in range(3)]
     assert [v for v, _ in list_checkpoints(tmp_path)] == [1, 2, 3]
