@@ -40,9 +40,10 @@ robot:                      # the robot and its driver (owned by drivers/config.
     damping: 0.001          # QP damping weight on arm joint velocities
     base_damping: 0.01      # QP damping weight on base velocities (base motion costs more than arm motion)
     twist_hold_s: 0.3       # s: a move_camera twist lapses after this without a new call
-    gain: 2.0               # 1/s, proportional gain of move_camera_by / move_base_relative
-    max_angular_rad_s: 0.3  # rad/s, camera rotation speed cap of move_camera_by
-    base_speed_m_s: 0.2     # m/s, move_base_relative speed cap
+    gain: 4.0               # 1/s, proportional gain of move_camera_by / move_base_relative
+    camera_speed_m_s: 0.1   # m/s, move_camera_by speed cap where the caller gives none
+    max_angular_rad_s: 0.6  # rad/s, camera rotation speed cap of move_camera_by
+    base_speed_m_s: 0.25    # m/s, move_base_relative speed cap (the base does 0.3)
     position_tolerance_m: 0.001 # m: a closed-loop move is done within this distance ...
     angle_tolerance_rad: 0.005 # rad: ... and within this angle
     joint_tolerance: 0.01   # rad or m: go_to_pose / set_head reached
@@ -96,6 +97,7 @@ servo:                      # visual servo (owned by models/config.py)
   tolerance_depth_px: 10.0  # px: ||e|| below this ends Servo before Depth (paper)
   tolerance_grasp_px: 5.0   # px: ||e|| below this before Grasp (paper)
   s_star: [320.5, 240.5]    # px, desired box centre s* (x, y)
+  max_speed_m_s: 0.15       # m/s, camera speed cap of -L+ e (Servo, Grasp's and Place's servos)
   max_steps: 400            # servo steps before giving up (no example)
   stall_steps: 60           # steps: give up (no example) when ||e|| has not shrunk by 10 % for this many
   hold_when_missing: true   # a step without detection keeps s_{t-1} (paper) and holds the camera still
@@ -110,7 +112,7 @@ vs_learning:                # learning L+ (owned by models/config.py)
 depth:                      # Depth task (owned by behaviours/config.py)
   stop_m: 0.2               # m: done when the estimate is within this (paper)
   aggregate_every_m: 0.05   # m of approach per kept estimate (the latest in each bin; paper: 0.05)
-  speed_m_s: 0.05           # m/s, camera approach speed
+  speed_m_s: 0.08           # m/s, camera approach speed
   max_missing: 3            # frames: failure F when the detection is gone this many in a row
   max_travel_m: 1.0         # m: give up (no example) after advancing this far
   min_estimates: 3          # done only with estimates from this many aggregate_every_m steps of motion ...
@@ -125,7 +127,8 @@ grasp:                      # Grasp task (owned by behaviours/config.py)
   above_m: 0.16             # m: camera this far above the estimated depth before grasp planning (paper)
   rotate_rad: 1.5707963267948966 # rad the camera turns through for the grasp views (pi/2, paper)
   lift_m: 0.2               # m lifted after closing
-  rotate_steps: 6           # views while rotating through rotate_rad
+  rotate_steps: 6           # views kept while rotating through rotate_rad (the frames nearest evenly spaced angles)
+  rotate_speed_rad_s: 0.4   # rad/s: the camera turns through rotate_rad in one motion at this speed
   max_missing: 3            # frames: failure F when the detection is gone this many in a row
   held_min_opening_m: 0.005 # m: after the lift, fingers farther apart than this = held
   tip_below_top_m: 0.015    # m: lowered to the estimated depth, the fingertips pass it by this ...

@@ -24,7 +24,7 @@ class FindConfig(Section):
 class DepthConfig(Section):
     stop_m: float = Field(0.2, gt=0)
     aggregate_every_m: float = Field(0.05, gt=0)
-    speed_m_s: float = Field(0.05, gt=0)
+    speed_m_s: float = Field(0.08, gt=0)
     max_missing: int = Field(3, ge=1)                  # failure F: the detection is gone this many frames in a row
     max_travel_m: float = Field(1.0, gt=0)             # give up (no example) after advancing this far
     min_estimates: int = Field(3, ge=1)                # done only with estimates from this many 0.05 m steps
@@ -43,6 +43,7 @@ class GraspConfig(Section):
     rotate_rad: float = Field(math.pi / 2, gt=0, le=math.pi)
     lift_m: float = Field(0.2, gt=0)
     rotate_steps: int = Field(6, ge=1)                 # views while rotating through rotate_rad
+    rotate_speed_rad_s: float = Field(0.4, gt=0)       # the camera turns through rotate_rad at this speed, not stopping
     max_missing: int = Field(3, ge=1)                  # failure F: the detection is gone this many frames in a row
     held_min_opening_m: float = Field(0.005, ge=0)     # after the lift, fingers further apart than this = held
     tip_below_top_m: float = Field(0.015, ge=0)       # lowered so the fingertips pass the estimated depth by this

@@ -80,6 +80,12 @@ def rotation_about_axis(angle: float, axis_point: np.ndarray) -> np.ndarray:
     return np.concatenate([t, [0.0, 0.0, angle]])
 
 
+def turning_twist(rate: float, axis_point: np.ndarray) -> np.ndarray:
+    """Camera twist (v, w) that turns it at `rate` rad/s about the optical-axis-parallel line through
+    `axis_point`: the velocity form of rotation_about_axis."""
+    return np.array([rate * axis_point[1], -rate * axis_point[0], 0.0, 0.0, 0.0, rate])
+
+
 def move_along_lowering(before: np.ndarray, now: np.ndarray, along_m: float) -> np.ndarray:
     """The camera move (t, rotvec from `now`) to `along_m` down the optical axis of `before`, the
     pose a lowering started from, in that pose's orientation.
@@ -132,38 +138,61 @@ class Grasp(AsyncTask):
         return check
 
     async def rotation_views(self, label: str, s_grip, start_box, offset: np.ndarray, angle: float, sense: int):
-        """Turn the camera through grasp.rotate_rad (sense +1 or -1) about the gripper axis, detecting the
-        object at every step: (views [(angle, box)], their frames, the final angle).
-        Failure F: the object is gone grasp.max_missing views in a row."""
+        """Turn the camera through grasp.rotate_rad (sense +1 or -1) about the gripper axis in one
+        continuous motion at grasp.rotate_speed_rad_s, detecting the object in every frame on the way:
+        (views [(angle, box)], their frames, the final angle). The views kept are the frames nearest
+        the grasp.rotate_steps + 1 evenly spaced angles. Failure F: the object is gone
+        grasp.max_missing frames in a row.
+
+        Why continuous: stopping for each view (a closed-loop move, settling, a fresh frame) took
+        1.5-3 s per view, 10-20 s per grasp (docs/experiments/2026-12-17-speed.md)."""
         cfg, driver = self.cfg, self.driver
-        views, frames = [], []
-        step = sense * cfg.grasp.rotate_rad / cfg.grasp.rotate_steps
-        missing = 0
-        for i in range(cfg.grasp.rotate_steps + 1):
-            if i:
-                made = await driver.move_camera_by(rotation_about_axis(step, offset))
-                angle += float(made[5])
-            frame = await driver.latest_frame("hand", newer_than=driver.joint_state().stamp,
-                                              timeout=cfg.robot.frame_timeout_s)
-            near = views[-1][1] if views else start_box
+        total = cfg.grasp.rotate_rad
+        start = np.asarray(driver.camera_pose("hand"), dtype=float)
+        budget = total / cfg.grasp.rotate_speed_rad_s * 3.0 + 2.0          # s of robot time before giving up
+        t0 = driver.joint_state().stamp
+        seen, missing, near, stamp = [], 0, start_box, t0
+        while True:
+            frame = await driver.latest_frame("hand", newer_than=stamp, timeout=cfg.robot.frame_timeout_s)
+            stamp = frame.stamp
+            turned = sense * float(relative(start, np.asarray(frame.camera_pose, dtype=float))[5])
             dets = await self.services.perception.detect(frame, [label], min_score=cfg.detector.track_confidence,
                                                          near=near)
             dets = track_candidates(dets, label, s_grip, cfg.detector.confidence,
-                                    track_gate_px(near, cfg.servo.track_gate_px) if views or start_box is not None
+                                    track_gate_px(near, cfg.servo.track_gate_px) if near is not None
                                     else cfg.servo.track_gate_px)   # just servoed there: tracked
-            if not dets:
+            if dets:
+                missing = 0
+                near = tuple(float(v) for v in nearest_detection(dets, s_grip).box)
+                seen.append((turned, near, frame))
+            else:
                 missing += 1
                 if missing >= cfg.grasp.max_missing:
+                    await driver.stop()
                     raise TaskFailure("grasp", f"{label} not detected while rotating", [failure_image(frame)],
                                       labels=(label,))
-                continue
-            missing = 0
-            box = nearest_detection(dets, s_grip).box
-            views.append((angle, tuple(float(v) for v in box)))
-            frames.append(frame)
+            remaining = total - turned
+            if remaining <= cfg.robot.control.angle_tolerance_rad or stamp - t0 > budget:
+                break
+            rate = sense * min(cfg.grasp.rotate_speed_rad_s, max(cfg.robot.control.gain * remaining, 0.05))
+            await driver.move_camera(turning_twist(rate, offset))
+        await driver.stop()
+        if stamp - t0 > budget:
+            log.warning("%s: %s: the camera turned %.2f of %.2f rad in %.0f s", self.name, label, turned, total, budget)
+        step = total / cfg.grasp.rotate_steps
+        picked = {}
+        for turned_i, box, frame in seen:       # the frame nearest each nominal angle, within half a step
+            k = int(round(turned_i / step))
+            if 0 <= k <= cfg.grasp.rotate_steps and abs(turned_i - k * step) <= step / 2:
+                if k not in picked or abs(turned_i - k * step) < abs(picked[k][0] - k * step):
+                    picked[k] = (turned_i, box, frame)
+        chosen = [picked[k] for k in sorted(picked)]
+        views = [(angle + sense * t, box) for t, box, _ in chosen]
+        frames = [f for _, _, f in chosen]
+        final = angle + float(relative(start, np.asarray(driver.camera_pose("hand"), dtype=float))[5])
         log.debug("%s: %s: views (angle, box) %s", self.name, label,
                   [(round(a, 2), [round(v) for v in b]) for a, b in views])
-        return views, frames, angle
+        return views, frames, final
 
     def located_top(self, label: str, views, frames, offset: np.ndarray, d: float):
         """The object's top as the rotation views triangulate it (models/grasp.py locate_from_rotation)

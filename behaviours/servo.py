@@ -36,7 +36,7 @@ class ServoEnd:
 
 
 async def servo_to(leaf: AsyncTask, label: str, s_star, tolerance_px: float, task: str,
-                   start_box=None, max_speed: float = 0.08, extra_twist=None,
+                   start_box=None, extra_twist=None,
                    on_detection=None, max_missing: int | None = None, done_when=None,
                    depth_m: float | None = None) -> ServoEnd:
     """Servo `label` to pixel `s_star` until ||e|| < tolerance.
@@ -102,8 +102,8 @@ async def servo_to(leaf: AsyncTask, label: str, s_star, tolerance_px: float, tas
             log.info("%s: %s step %d: e = %s px, box %s, v = %s", leaf.name, label, _step + 1,
                      np.round(e, 1).tolist(), obs.box and [round(b) for b in obs.box], np.round(v[:3], 3).tolist())
         speed = float(np.linalg.norm(v[:3]))
-        if speed > max_speed:
-            v = v * (max_speed / speed)
+        if speed > cfg.servo.max_speed_m_s:
+            v = v * (cfg.servo.max_speed_m_s / speed)
         if extra_twist is not None:
             v = v + np.asarray(extra_twist, dtype=float)
         await driver.move_camera(v)

@@ -80,9 +80,10 @@ class Control(Section):
     damping: float = Field(1e-3, ge=0)              # QP damping on arm joint velocities
     base_damping: float = Field(1e-2, ge=0)         # base motion costs more than arm motion
     twist_hold_s: float = Field(0.3, gt=0)          # a move_camera twist lapses after this without a new call
-    gain: float = Field(2.0, gt=0)                  # 1/s, proportional gain of move_camera_by / move_base_relative
-    max_angular_rad_s: float = Field(0.3, gt=0)     # camera rotation speed cap for move_camera_by
-    base_speed_m_s: float = Field(0.2, gt=0)        # move_base_relative speed cap
+    gain: float = Field(4.0, gt=0)                  # 1/s, proportional gain of move_camera_by / move_base_relative
+    camera_speed_m_s: float = Field(0.1, gt=0)      # move_camera_by speed cap where the caller gives none
+    max_angular_rad_s: float = Field(0.6, gt=0)     # camera rotation speed cap for move_camera_by
+    base_speed_m_s: float = Field(0.25, gt=0)       # move_base_relative speed cap
     position_tolerance_m: float = Field(0.001, gt=0)
     angle_tolerance_rad: float = Field(0.005, gt=0)
     joint_tolerance: float = Field(0.01, gt=0)      # rad or m, go_to_pose / set_head reached

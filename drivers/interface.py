@@ -105,9 +105,10 @@ class RobotDriver(abc.ABC):
         """
 
     @abc.abstractmethod
-    async def move_camera_by(self, delta: np.ndarray, speed: float = 0.05, timeout: float = 20.0) -> np.ndarray:
+    async def move_camera_by(self, delta: np.ndarray, speed: float | None = None, timeout: float = 20.0) -> np.ndarray:
         """Move the hand camera by a relative 6-DoF displacement in its current frame; returns
-        the displacement actually made, measured from kinematics and odometry."""
+        the displacement actually made, measured from kinematics and odometry. speed: m/s cap
+        (None: the driver's robot.control.camera_speed_m_s)."""
 
     @abc.abstractmethod
     async def stop(self) -> None:

@@ -193,7 +193,7 @@ class MotionControl:
                 return
 
     # -- closed loops ------------------------------------------------------------------------------
-    async def move_camera_by(self, delta: np.ndarray, speed: float = 0.05, timeout: float = 20.0) -> np.ndarray:
+    async def move_camera_by(self, delta: np.ndarray, speed: float | None = None, timeout: float = 20.0) -> np.ndarray:
         """Closed loop on FK (joint states + odometry) until the camera made `delta`.
 
         Returns the displacement actually made (t, rotvec) in the starting camera frame; when the
@@ -201,10 +201,11 @@ class MotionControl:
         control.stall_s) it stops and returns what was made, with a warning.
         """
         d = check_twist(delta)
-        if speed <= 0:
+        ctl = self.ctl
+        speed = ctl.camera_speed_m_s if speed is None else float(speed)
+        if not speed > 0:
             raise ValueError("speed must be > 0")
         self.require_connected()
-        ctl = self.ctl
         self._release_twist()
         start = self.state.camera_pose("hand")
         goal = start @ exp6(d)

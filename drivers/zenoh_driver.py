@@ -97,7 +97,7 @@ class ZenohDriver(RobotDriver):
     async def move_camera(self, twist: np.ndarray) -> None:
         await self.motion.move_camera(twist)
 
-    async def move_camera_by(self, delta: np.ndarray, speed: float = 0.05, timeout: float = 20.0) -> np.ndarray:
+    async def move_camera_by(self, delta: np.ndarray, speed: float | None = None, timeout: float = 20.0) -> np.ndarray:
         return await self.motion.move_camera_by(delta, speed, timeout)
 
     async def stop(self) -> None:

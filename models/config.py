@@ -35,6 +35,7 @@ class ServoConfig(Section):
     tolerance_depth_px: float = Field(10.0, gt=0)
     tolerance_grasp_px: float = Field(5.0, gt=0)
     s_star: tuple[float, float] = (320.5, 240.5)
+    max_speed_m_s: float = Field(0.15, gt=0)           # camera speed cap of the servo law
     max_steps: int = Field(400, ge=1)
     stall_steps: int = Field(60, ge=1)                 # give up (no example) when ||e|| stops shrinking this long
     hold_when_missing: bool = True                     # no detection this step: s_{t-1} is kept, the camera waits

@@ -70,7 +70,7 @@ class PinholeWorld:
     async def stop(self):
         pass
 
-    async def move_camera_by(self, delta, speed=0.05, timeout=20.0):
+    async def move_camera_by(self, delta, speed=None, timeout=20.0):
         delta = np.asarray(delta, dtype=float)
         if delta[5]:
             raise Rotated()
@@ -79,6 +79,8 @@ class PinholeWorld:
         return delta
 
     async def move_camera(self, v):
+        if v[5]:
+            raise Rotated()                  # the turn for the grasp views: where these tests stop
         self.twists.append(np.asarray(v, dtype=float))
 
     def joint_state(self):
@@ -166,12 +168,12 @@ class RotatingWorld:
     def camera_pose(self, camera="hand"):
         return self.pose.copy()
 
-    async def move_camera_by(self, delta, speed=0.05, timeout=20.0):
+    async def move_camera_by(self, delta, speed=None, timeout=20.0):
         self.pose = self.pose @ exp6(np.asarray(delta, dtype=float))
         return np.asarray(delta, dtype=float)
 
     async def move_camera(self, v):
-        self.pose = self.pose @ exp6(0.5 * np.asarray(v, dtype=float))    # one detector step of 0.5 s
+        self.pose = self.pose @ exp6(0.04 * np.asarray(v, dtype=float))   # held for one frame period (25 Hz)
 
     async def stop(self):
         pass

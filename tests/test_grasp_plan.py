@@ -210,3 +210,18 @@ def test_big_boxes_may_disagree_by_a_share_of_their_size():
     assert isinstance(locate_from_rotation(big, poses, cam, 0.03, 4.0), NotLocated)
     located = locate_from_rotation(big, poses, cam, 0.03, 4.0, max_rms_fraction=0.04)
     assert isinstance(located, LocatedTop) and np.linalg.norm(located.point - top) < 0.02
+
+
+def test_the_turning_twist_keeps_the_gripper_axis_fixed_while_the_camera_turns():
+    """Grasp streams this twist while it collects rotation views: a point on the gripper axis must
+    stay put (the object stays under the gripper), and the camera must turn by rate * time."""
+    from behaviours.grasp import grasp_offset_in_camera, turning_twist
+    from drivers.se3 import exp6, relative
+    offset = grasp_offset_in_camera()
+    below = np.array([offset[0], offset[1], 0.2, 1.0])          # 0.2 m down the gripper axis, camera frame
+    pose = start = np.eye(4)
+    for _ in range(2000):                                       # 0.4 rad/s for 4 s, integrated in 2 ms steps
+        pose = pose @ exp6(turning_twist(0.4, offset) * 0.002)
+    assert np.allclose(pose @ below, start @ below, atol=1e-4)
+    assert relative(start, pose)[5] == pytest.approx(1.6, abs=1e-4)
+    assert np.linalg.norm(pose[:3, 3] - start[:3, 3]) > 0.05    # the camera itself swung round the axis

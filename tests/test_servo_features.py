@@ -2,6 +2,7 @@
 import numpy as np
 import pytest
 
+from models.config import ServoConfig
 from models.servo import FeatureTracker, control, feature_error, image_features
 
 
@@ -99,14 +100,16 @@ def test_lplus_learned_far_is_rescaled_to_the_grasp_depth_so_the_close_servo_doe
     scaled = lplus_at_depth(lplus, z, f)
     assert scaled[0, 0] == pytest.approx(lplus[0, 0] * z / z_learn) and scaled[3, 1] == 0.5
 
+    cap = ServoConfig().max_speed_m_s
+
     def run(lp):
         """The image error of a point, de = -(f/Z) v dt, v from the frame one step older (the
-        detector's latency) and capped at servo_to's 0.08 m/s."""
+        detector's latency) and capped at servo.max_speed_m_s."""
         e_prev = e = np.array([0.0, 77.0])
         errors = []
         for _ in range(12):
             v = control(lp, e_prev)[:2]
-            v = v * min(1.0, 0.08 / max(float(np.linalg.norm(v)), 1e-12))
+            v = v * min(1.0, cap / max(float(np.linalg.norm(v)), 1e-12))
             e_prev, e = e, e - (f / z) * v * dt
             errors.append(float(e[1]))
         return np.array(errors)
