@@ -58,7 +58,7 @@ def fit_and_save(cfg, coco: dict, image_root: Path, checkpoint_dir: Path, progre
 
     detector = detector_from(cfg.detector)
     if cfg.mission.fit_recipe == "fast":
-        recipe = FitConfig.fast(seed=cfg.detector.seed, **fit_overrides)
+        recipe = FitConfig.fast(seed=cfg.detector.seed, threads=cfg.detector.fit_threads, **fit_overrides)
     else:
         recipe = fit_config_from(cfg.detector, **fit_overrides)
     report = detector.fit(training_examples(coco, cfg), image_root, config=recipe,

@@ -125,7 +125,7 @@ class FrozenBackbone(nn.Module):
         for p in self.body.parameters():
             p.requires_grad_(False)
         self.body.eval()
-        self._sessions: dict[tuple[int, ...], object] = {}
+        self._sessions: dict[tuple[tuple[int, ...], int], object] = {}
         self._lock = threading.Lock()
 
     def train(self, mode: bool = True) -> FrozenBackbone:  # stays in eval: frozen BN statistics
@@ -143,14 +143,15 @@ class FrozenBackbone(nn.Module):
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
         if self.runtime == "torch":
             return list(self.body(x))
-        outputs = self._session(tuple(x.shape)).run(None, {"image": x.detach().contiguous().numpy()})
+        session = self._session(tuple(x.shape), torch.get_num_threads())
+        outputs = session.run(None, {"image": x.detach().contiguous().numpy()})
         return [torch.from_numpy(o) for o in outputs]
 
-    def _session(self, shape: tuple[int, ...]):
-        """The ONNX Runtime session for inputs of `shape`, exported on first use. Its thread count is
-        torch's at that moment (1 in missions and benchmarks: the 2 cores are shared)."""
+    def _session(self, shape: tuple[int, ...], threads: int):
+        """The ONNX Runtime session for inputs of `shape` run on `threads` threads (torch's count at the
+        call: 1 for inference, detector.fit_threads while fitting), exported on first use."""
         with self._lock:
-            session = self._sessions.get(shape)
+            session = self._sessions.get((shape, threads))
             if session is None:
                 import onnxruntime as ort
 
@@ -161,9 +162,9 @@ class FrozenBackbone(nn.Module):
                                       output_names=[f"stride{s}" for s in self.strides], opset_version=17,
                                       dynamo=False)
                 options = ort.SessionOptions()
-                options.intra_op_num_threads = torch.get_num_threads()
+                options.intra_op_num_threads = threads
                 options.inter_op_num_threads = 1
                 options.log_severity_level = 3          # warnings about unused initialisers are not ours
                 session = ort.InferenceSession(buf.getvalue(), options, providers=["CPUExecutionProvider"])
-                self._sessions[shape] = session
+                self._sessions[(shape, threads)] = session
             return session

@@ -15,6 +15,7 @@ class DetectorConfig(Section):
     seed: int = 0
     samples: int = Field(128, gt=0)          # augmented training images per update (one frozen-backbone pass each)
     rpn_iterations: int = Field(300, gt=0)   # proposal-net steps per update on the cached feature maps
+    fit_threads: int = Field(2, ge=1)        # CPU threads of an update (the robot waits, the still sim renders nothing)
     input_long: int = Field(640, ge=64)      # long image side fed to the network (640 = the hand camera's full size)
     zoom: float = Field(2.0, ge=1)           # a tracked target smaller than zoom_below_px that the full frame
     zoom_below_px: float = Field(40.0, ge=0)  # missed is looked for on a 1/zoom crop around it (models/zoom.py)

@@ -78,6 +78,7 @@ class FitConfig:
     background_rois: int = 40
     proposal_rois: int = 48                # + this many of the trained RPN's proposals per image
     seed: int = 0
+    threads: int = 1                       # torch (and backbone) threads while fitting; inference keeps its own
 
     @classmethod
     def fast(cls, **kw) -> FitConfig:
@@ -189,6 +190,8 @@ class FewShotDetector:
             if progress is not None:
                 progress(done[0] / total)
 
+        previous_threads = torch.get_num_threads()
+        torch.set_num_threads(cfg.threads)
         try:
             with torch.random.fork_rng(devices=[]):
                 torch.manual_seed(cfg.seed)
@@ -198,6 +201,7 @@ class FewShotDetector:
                     rois = self._add_proposal_rois(proposer, maps, rois, cfg)
                 classifier, losses = self._train_classifier(len(es.classes), rois, cfg, tick)
         finally:
+            torch.set_num_threads(previous_threads)
             bar.close()
         self.classes, self.proposer, self.classifier = es.classes, proposer.eval(), classifier.eval()
         self.examples_digest, self.image_ids = es.digest, es.image_ids
@@ -385,6 +389,8 @@ def fit_config_from(cfg_detector, **overrides) -> FitConfig:
     for name in ("samples", "rpn_iterations", "iterations", "seed"):
         if hasattr(cfg_detector, name):
             kw[name] = getattr(cfg_detector, name)
+    if hasattr(cfg_detector, "fit_threads"):
+        kw["threads"] = cfg_detector.fit_threads
     return replace(FitConfig(**kw), **overrides)
 
 
