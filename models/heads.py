@@ -46,7 +46,8 @@ class HeadConfig:
     dropout: float = 0.3
     refine_steps: int = 2                  # inference: re-pool, re-classify at the regressed boxes this many times ...
     refine_top: int = 50                   # ... for the proposals with the highest object score after the first pass
-    roi_sampling: int = 1                  # RoIAlign samples per bin side (2 until 2026-12-17: 2.4x the pooling time)
+    roi_sampling: int = 2                  # RoIAlign samples per bin side (1 pools 2.4x faster, but an unboxed
+                                           # view then taught less: docs/experiments/2026-12-17-speed.md)
 
 
 def roi_feature_dim() -> int:

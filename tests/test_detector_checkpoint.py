@@ -51,19 +51,24 @@ def test_round_trip_same_predictions_and_provenance(trained, tmp_path):
 
 
 def test_a_checkpoint_from_before_roi_sampling_pools_as_it_was_trained(trained, tmp_path):
+    """A checkpoint keeps how its classifier's features were pooled; one written before the field
+    existed pooled with 2 samples per bin, whatever HeadConfig's default is now."""
     import json
+    from dataclasses import replace
 
     from safetensors.torch import load_file, save_file
 
     from models.checkpoint import read_metadata
 
-    path = save_checkpoint(trained, tmp_path)
+    one = FewShotDetector(trained.classes, arch=replace(trained.arch, roi_sampling=1))
+    one.proposer, one.classifier = trained.proposer, trained.classifier
+    path = save_checkpoint(one, tmp_path)
+    assert load_checkpoint(path).classifier.roi_sampling == 1            # kept through the round trip
     meta = read_metadata(path)
     arch = json.loads(meta["arch"])
-    del arch["roi_sampling"]                                   # as written before the field existed
+    del arch["roi_sampling"]                                              # as written before the field existed
     save_file(load_file(str(path)), str(path), metadata={**meta, "arch": json.dumps(arch)})
     assert load_checkpoint(path).classifier.roi_sampling == 2
-    assert trained.classifier.roi_sampling == 1                # today's fits pool with 1 sample per bin
 
 
 def test_versions_grow(trained, tmp_path):
