@@ -24,6 +24,7 @@ ARCH = "tf_efficientnet_lite0"
 FEATURE_STAGES = (2, 3, 4)
 MEAN = 0.5
 STD = 0.5
+MAX_SESSIONS = 8     # ONNX Runtime sessions kept (one per input shape and thread count, ~12 MB each)
 
 
 class BackboneWeightsError(RuntimeError):
@@ -166,5 +167,7 @@ class FrozenBackbone(nn.Module):
                 options.inter_op_num_threads = 1
                 options.log_severity_level = 3          # warnings about unused initialisers are not ours
                 session = ort.InferenceSession(buf.getvalue(), options, providers=["CPUExecutionProvider"])
+                if len(self._sessions) >= MAX_SESSIONS:          # images of many sizes: forget the oldest
+                    self._sessions.pop(next(iter(self._sessions)))
                 self._sessions[(shape, threads)] = session
             return session

@@ -53,3 +53,13 @@ def test_onnx_runtime_gives_the_torch_backbones_maps(shape):
     for a, b in zip(fast(x), reference(x)):
         assert a.shape == b.shape
         assert float((a - b).abs().max()) < 1e-3 * float(b.abs().max())
+
+
+def test_images_of_many_sizes_keep_a_bounded_number_of_sessions():
+    from models.backbone import MAX_SESSIONS
+
+    bb = FrozenBackbone()
+    for h in range(64, 64 + 8 * (MAX_SESSIONS + 2), 8):
+        feats = bb(FrozenBackbone.to_tensor(np.zeros((h, 96, 3), np.uint8)))
+        assert feats[0].shape[2] == -(-h // 8)                  # each size still gets its own padding
+    assert len(bb._sessions) == MAX_SESSIONS
