@@ -8,7 +8,9 @@ TFOD update (or `max_passes_per_object` passes in all) is skipped, so one unreac
 stall the mission. A pass that fails on a robot error (a move that timed out, a lost link) is
 retried without counting against an object, but `max_errors_in_row` such passes in a row, with
 nothing learned or done between them, end the mission: the robot is stuck, and retrying forever
-would hide that.
+would hide that. Find failures whose annotations box the same objects `max_attempts` times in a row
+give those objects up: annotated again and again, they are never found (an object lying against the
+bin is taken as already tidied), and each update would annotate the same view for ever.
 
 In sentry mode (`sentry_period_s` set) nothing ever ends the loop: when Find sees nothing the loop
 waits the sentry period (RUNNING, without ticking the child) before looking again.
@@ -54,6 +56,7 @@ class MissionLoop(py_trees.decorators.Decorator):
         self.passes = 0
         self.picked = 0
         self._failures_in_row: dict[str, int] = {}
+        self._find_repeats: tuple[frozenset, int] = (frozenset(), 0)   # labels boxed by the last Find failures
         self._wait_until = 0.0
 
     def tick(self):
@@ -83,6 +86,7 @@ class MissionLoop(py_trees.decorators.Decorator):
                 self._failures_in_row.pop(label, None)
             mission_log.current = None
             self.bb.set(keys.TARGET, None)
+            self._find_repeats = (frozenset(), 0)
             return Status.RUNNING
         # FAILURE
         if self.bb.get(keys.SCENE_CLEAR):
@@ -90,7 +94,9 @@ class MissionLoop(py_trees.decorators.Decorator):
                 log.info("%s: scene clear after %d passes, %d objects", self.name, self.passes, self.picked)
                 return Status.SUCCESS
             self.bb.set(keys.SCENE_CLEAR, False)
-        learned = self._learned_last_pass()
+        outcome = self._learned_last_pass()
+        learned = outcome is not None
+        self._count_find_repeats(outcome)
         error = None if learned else self._robot_error_last_pass()
         self.errors_in_row = self.errors_in_row + 1 if error is not None else 0
         if self.errors_in_row >= self.max_errors_in_row:
@@ -129,14 +135,31 @@ class MissionLoop(py_trees.decorators.Decorator):
                 return f"{node.name}: {type(exc).__name__}: {exc}"
         return None
 
-    def _learned_last_pass(self) -> bool:
-        """A pass that ended in a TFOD update is progress, not a failed attempt."""
+    def _learned_last_pass(self):
+        """The LearningOutcome of the TFOD update the pass ended in (progress, not a failed attempt), or None."""
         for node in self.decorated.iterate():
             outcome = getattr(node, "last_outcome", None)
             if outcome is not None and getattr(node, "_consumed", None) is not outcome:
                 node._consumed = outcome
-                return True
-        return False
+                return outcome
+        return None
+
+    def _count_find_repeats(self, outcome) -> None:
+        """After a failed pass: give up the objects its Find update boxed when the last `max_attempts`
+        failed passes all ended in Find updates boxing the very same ones."""
+        if outcome is None or outcome.task != "find":
+            self._find_repeats = (frozenset(), 0)
+            return
+        todo = frozenset(outcome.labels) - set(self.bb.get(keys.SKIP_LABELS) or {})
+        last, n = self._find_repeats
+        n = n + 1 if todo and todo == last else (1 if todo else 0)
+        self._find_repeats = (todo, n)
+        if n >= self.max_attempts:
+            log.warning("%s: %d Find failures in a row boxed %s and Find never found them; giving them up",
+                        self.name, n, sorted(todo))
+            for label in sorted(todo):
+                self._skip(label, "never found")
+            self._find_repeats = (frozenset(), 0)
 
     def _skip(self, label: str, why: str) -> None:
         skip = dict(self.bb.get(keys.SKIP_LABELS) or {})

@@ -255,3 +255,37 @@ async def test_a_robot_stuck_on_the_same_error_ends_the_mission_and_a_done_pass_
     tree.setup(services=MissionServices(cfg=load_config(), driver=StoppedDriver(), perception=None, learner=None))
     await tick_until(tree, lambda: root.status == Status.FAILURE, timeout=10.0, period=0.005)
     assert find.runs == 10 and root.picked == 1 and root.errors_in_row == 5   # 4 errors, a done pass, 5 errors
+
+
+class SameBoxesLearner:
+    """Every Find failure is annotated with the same boxes, and nothing it learns makes Find find them
+    (an object lying against the bin, which Find takes as tidied)."""
+
+    training_seconds = 0.0
+
+    def __init__(self, labels):
+        self.labels, self.updates = list(labels), 0
+
+    async def learn(self, failure, done_labels=()):
+        from behaviours.failure import LearningOutcome
+
+        self.updates += 1
+        return LearningOutcome(task=failure.task, reason=failure.reason, annotated=1, boxes=len(self.labels),
+                               labels=self.labels, nothing_new=not set(self.labels) - set(done_labels))
+
+
+async def test_find_failing_on_the_same_boxes_gives_them_up_and_the_mission_ends(robot):
+    """A clutter run annotated one view of a toy cube against the bin every 19 s for ever."""
+    cfg = load_config()
+    init_blackboard()
+    async with ZenohDriver(cfg.robot, cfg.zenoh, robot) as driver:
+        find = ScriptedTask("Find", "find", fail_times=99)
+        root = MissionLoop(py_trees.composites.Sequence("Pass", memory=True, children=[
+            TfodOnFailure("find", find)]), max_attempts=3)
+        learner = SameBoxesLearner(["toy_cube"])
+        tree = py_trees.trees.BehaviourTree(root)
+        tree.setup(services=MissionServices(cfg=cfg, driver=driver, perception=None, learner=learner))
+        await tick_until(tree, lambda: root.status == Status.SUCCESS, timeout=20.0, period=0.01)
+        skip = py_trees.blackboard.Blackboard.storage[f"{keys.NAMESPACE}/{keys.SKIP_LABELS}"]
+        assert skip == {"toy_cube": "never found"}
+        assert learner.updates == 4 and find.runs == 4     # 3 alike, given up; the 4th boxes only that: clear
