@@ -64,7 +64,7 @@ class MissionLog:
                                 "camera_pose": [[round(float(v), 6) for v in r] for r in camera_pose],
                                 "depth_m": round(float(depth_m), 4), "method": method})
 
-    def add_robot_time(self, seconds: float, task: str = "other") -> None:
+    def add_robot_time(self, seconds: float, task: str) -> None:
         """Book `seconds` of robot time to the mission, the current object and leaf `task`."""
         self.robot_seconds += seconds
         self.task_seconds[task] = self.task_seconds.get(task, 0.0) + seconds
