@@ -177,7 +177,9 @@ mission:                    # missions (owned by app/config.py)
   lplus_file: runs/lplus.npy # learned L+ (6x2, .npy), learned once and reused
   swap_file: runs/swap_place.json # `clickbot swap place` writes here; the runner watches it
   oracle_min_visible: 0.3   # 0-1: the sim oracle boxes objects at least this visible
-  sim_mode: realtime        # lockstep | realtime: mode of the simulator a mission starts (realtime, like the robot)
+  sim_mode: realtime        # lockstep | realtime | stepped: mode of the simulator a mission starts (realtime, like
+                            # the robot; stepped: time moves only when the mission is done reacting, so a run
+                            # does not depend on the machine's load - `bench missions --stepped`)
   fit_recipe: full          # detector recipe per TFOD update: full (detector section) | fast (CI-sized missions)
   sim_keep_targets: 0       # sim only: keep this many task objects, move the rest away (0 = all)
   sim_keep_labels: []       # sim only: keep just these task objects, e.g. [domino]

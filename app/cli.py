@@ -48,7 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sim", help="run the pybullet HSR simulation as a zenoh node (headless)")
     p.add_argument("--scene", default=None, help="scene name (config sim.scene)")
     p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--mode", choices=["lockstep", "realtime"], default=None)
+    p.add_argument("--mode", choices=["lockstep", "realtime", "stepped"], default=None)
     p.add_argument("--namespace", default=None, help="zenoh key prefix, e.g. bot1")
     p.set_defaults(handler="sim")
 
@@ -99,7 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seconds", type=float, default=10.0)
     p.add_argument("--scene", default=None)
     p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--mode", choices=["lockstep", "realtime"], default=None)
+    p.add_argument("--mode", choices=["lockstep", "realtime", "stepped"], default=None)
     p.add_argument("--json", default=None, help="also write the JSON here")
     p.set_defaults(handler="bench sim")
 
@@ -152,6 +152,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--detector", choices=["learned", "oracle"], default=None, help="default: mission.detector")
     p.add_argument("--out", default="runs/bench-missions", help="a folder per run: its TFOD store and report")
     p.add_argument("--max-seconds", type=float, default=None, help="stop each mission after this much wall time")
+    p.add_argument("--stepped", action="store_true",
+                   help="a stepped simulator (mission.sim_mode=stepped): runs that do not depend on the machine's load")
     p.add_argument("--json", default=None)
     p.set_defaults(handler="bench missions")
 

@@ -36,7 +36,8 @@ class MissionConfig(Section):
     lplus_file: str = "runs/lplus.npy"                 # learned L+ (6x2); learned once, reused by later missions
     swap_file: str = "runs/swap_place.json"            # `clickbot swap` writes here too; the runner watches it
     oracle_min_visible: float = Field(0.3, ge=0, le=1) # the sim oracle boxes objects at least this visible
-    sim_mode: Literal["lockstep", "realtime"] = "realtime"   # the simulator a mission starts runs like the robot
+    # the simulator a mission starts: realtime, like the robot; stepped: the same run however busy the machine
+    sim_mode: Literal["lockstep", "realtime", "stepped"] = "realtime"
     fit_recipe: Literal["full", "fast"] = "full"       # detector recipe per TFOD update; fast = CI-sized missions
     sim_keep_targets: int = Field(0, ge=0)             # sim only: keep this many task objects (0 = all), for CI
     sim_keep_labels: list[str] = []                    # sim only: keep just these task objects (focused runs)

@@ -207,7 +207,9 @@ class Mission:
 
     def _services(self, driver: RobotDriver, annotator: Annotator) -> MissionServices:
         self.perception = self._perception()
-        learner = TfodLearner(save=store_saver(self.store), annotate=annotator.annotate, refit=self._refit,
+        # the robot waits for the person and the fit: in a stepped simulation that takes no robot time
+        learner = TfodLearner(save=store_saver(self.store), annotate=_holding_time(driver, annotator.annotate),
+                              refit=_holding_time(driver, self._refit),
                               detector_version=lambda: self.detector.version, robot_pose=driver.base_pose)
         return MissionServices(cfg=self.cfg, driver=driver, perception=self.perception, learner=learner,
                                lplus_path=Path(self.cfg.mission.lplus_file),
@@ -274,3 +276,11 @@ class Mission:
 async def run_mission(spec: MissionSpec, cfg, evaluation: Evaluation | None = None) -> int:
     """Run one mission (see `Mission`); the CLI's `clickbot run` calls this."""
     return await Mission(spec, cfg, evaluation).run()
+
+
+def _holding_time(driver: RobotDriver, step):
+    """The coroutine function `step`, run with robot time held (`RobotDriver.hold_time`)."""
+    async def held(*args, **kwargs):
+        async with driver.hold_time():
+            return await step(*args, **kwargs)
+    return held

@@ -134,11 +134,15 @@ class MissionRunner:
                         break
                     # no frame (robot busy or CPU starved by a refit): tick anyway, the leaves have their
                     # own frame timeouts; a robot gone for good ends the mission below
-                    self.frame_gaps += 1
-                    if time.monotonic() - self.last_frame > self.robot_gone_s:
-                        raise TimeoutError(f"no hand-camera frame for {self.robot_gone_s:g} s: is the robot running?")
-                    log.warning("no hand-camera frame for %.0f s; ticking without one",
-                                time.monotonic() - self.last_frame)
+                    if driver.clock_held:      # robot time stands still while the robot waits (a stepped sim)
+                        self.last_frame = time.monotonic()
+                    else:
+                        self.frame_gaps += 1
+                        if time.monotonic() - self.last_frame > self.robot_gone_s:
+                            raise TimeoutError(f"no hand-camera frame for {self.robot_gone_s:g} s: "
+                                               "is the robot running?")
+                        log.warning("no hand-camera frame for %.0f s; ticking without one",
+                                    time.monotonic() - self.last_frame)
                     frame = None
                 else:
                     frame = next_frame.result()

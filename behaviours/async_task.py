@@ -42,7 +42,7 @@ class AsyncTask(py_trees.behaviour.Behaviour):
         self.failure: TaskFailure | None = None
         self.error: BaseException | None = None
         self._task: asyncio.Task | None = None
-        self._started = 0.0
+        self._started: tuple[float, float | None] | None = None
 
     # -- py_trees lifecycle ----------------------------------------------------------------
     def setup(self, **kwargs) -> None:
@@ -56,7 +56,7 @@ class AsyncTask(py_trees.behaviour.Behaviour):
             raise RuntimeError(f"{self.name}: initialise before setup (call tree.setup(services=...))")
         self.failure = None
         self.error = None
-        self._started = time.monotonic()
+        self._started = self._now()
         self._task = asyncio.get_running_loop().create_task(self._guarded(), name=self.name)
 
     def update(self) -> Status:
@@ -117,12 +117,25 @@ class AsyncTask(py_trees.behaviour.Behaviour):
         except Exception as exc:  # the robot may be gone; the original error matters more
             log.warning("%s: stop after failure failed: %s", self.name, exc)
 
+    def _now(self) -> tuple[float, float | None]:
+        """(wall time, robot time or None when the robot has not reported one)."""
+        try:
+            robot = self.services.driver.robot_time()
+        except Exception:
+            robot = None
+        return time.monotonic(), robot
+
     def _book_time(self) -> None:
-        if self._started:
-            mission_log = self.bb.get(keys.LOG) if self.bb.exists(keys.LOG) else None
-            if mission_log is not None:
-                mission_log.add_robot_time(time.monotonic() - self._started, self.name)
-            self._started = 0.0
+        """Book the leaf's robot seconds: robot time where the robot reported it at both ends (a
+        stepped simulator's clock stands still while the application computes), else wall time."""
+        if self._started is None:
+            return
+        (wall0, robot0), (wall1, robot1) = self._started, self._now()
+        self._started = None
+        seconds = robot1 - robot0 if robot0 is not None and robot1 is not None and robot1 >= robot0 else wall1 - wall0
+        mission_log = self.bb.get(keys.LOG) if self.bb.exists(keys.LOG) else None
+        if mission_log is not None:
+            mission_log.add_robot_time(seconds, self.name)
 
     async def emit(self, stage: str, label: str) -> None:
         """Tell the mission's observers (scorer, monitor) that `stage` happened to `label`."""

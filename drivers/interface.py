@@ -16,6 +16,7 @@ Conventions
 from __future__ import annotations
 
 import abc
+import contextlib
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
 from typing import Literal
@@ -94,6 +95,22 @@ class RobotDriver(abc.ABC):
         from drivers import kinematics
 
         return kinematics.camera_pose(self.joint_state().position, self.base_pose(), camera)
+
+    # -- time --------------------------------------------------------------------------------
+    def robot_time(self) -> float:
+        """Robot time now (s): the stamp of the latest joint state."""
+        return self.joint_state().stamp
+
+    @property
+    def clock_held(self) -> bool:
+        """Whether robot time stands still because the application holds it (`hold_time`)."""
+        return False
+
+    def hold_time(self) -> contextlib.AbstractAsyncContextManager:
+        """`async with driver.hold_time():` work that the robot waits for (a TFOD update) takes no
+        robot time. Only a stepped simulator's clock can stand still; a real robot's goes on, so
+        by default this does nothing."""
+        return contextlib.nullcontext()
 
     # -- motion ----------------------------------------------------------------------------
     @abc.abstractmethod

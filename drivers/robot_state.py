@@ -125,6 +125,14 @@ class RobotState:
                 raise RobotNotResponding("no joint state received yet")
             return self._joints[-1].stamp
 
+    def state_stamp(self) -> float | None:
+        """The older of the latest joint-state and odometry stamps: the instant up to which the robot's
+        whole state has arrived (None before both)."""
+        with self._lock:
+            if not self._joints or not self._odom:
+                return None
+            return min(self._joints[-1].stamp, self._odom[-1].stamp)
+
     # -- waiting (asyncio) ---------------------------------------------------------------------------
     async def next_state(self, timeout: float | None = None) -> None:
         """Wait for the next joint state or odometry sample; RobotNotResponding after the timeout."""

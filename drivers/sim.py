@@ -6,19 +6,25 @@ on a free loopback port with this driver's robot and zenoh sections and the give
 and stops it on close; None starts one only when no simulator answers on the endpoint; False
 never starts one.
 
-The simulator's ground-truth services are deliberately not reachable through this driver: their
-client is app/evaluation/sim_services.py, which only the oracle annotator and the scorers use.
+A `stepped` simulator (sim.mode) moves only when this driver steps it: the driver then runs its
+clock (drivers/sim_clock.py) with `sim/status` and `sim/step`, the only simulator services it uses.
+The ground-truth services are deliberately not reachable through this driver: their client is
+app/evaluation/sim_services.py, which only the oracle annotator and the scorers use.
 """
 from __future__ import annotations
 
 import asyncio
 import logging
+import math
+import time
 from collections.abc import Mapping
 from typing import Any
 
 from pydantic import BaseModel
 
 from drivers.config import RobotConfig, ZenohConfig
+from drivers.robot_state import RobotNotResponding
+from drivers.sim_clock import SimClock
 from drivers.sim_process import SimProcess
 from drivers.zenoh_driver import ZenohDriver
 from drivers.zenoh_session import open_session, sim_key
@@ -51,6 +57,7 @@ class SimDriver(ZenohDriver):
         self.startup_timeout_s = startup_timeout_s
         self.started_sim = False
         self.process: SimProcess | None = None
+        self.clock: SimClock | None = None        # a stepped simulator's clock, run from this driver
 
     def _start_sim(self) -> None:
         if self.sim is None:
@@ -74,6 +81,44 @@ class SimDriver(ZenohDriver):
         except BaseException:
             await asyncio.to_thread(self._stop_sim)
             raise
+
+    async def _opened(self) -> None:
+        status = await asyncio.to_thread(self._status)
+        if status.get("mode") != "stepped":
+            return
+        tick = max(1, math.ceil(float(status["physics_hz"]) / float(status["state_rate_hz"])))
+        self.clock = SimClock(lambda n, republish=False: self._service("step", {"n": n, "republish": republish,
+                                                                                "until_published": True}),
+                              self.transport.delivered, tick, self.robot.frame_timeout_s)
+        await self.clock.start(lambda: not self.transport.missing_streams(), self.robot.frame_timeout_s)
+        log.info("stepping the simulator (at most %d physics steps a tick)", tick)
+
+    async def _closing(self) -> None:
+        clock, self.clock = self.clock, None
+        if clock is not None:
+            await clock.stop()
+
+    def _status(self) -> dict:
+        """`sim/status`, asked again until the session has found the simulator (RobotNotResponding
+        after robot.frame_timeout_s)."""
+        deadline = time.monotonic() + self.robot.frame_timeout_s
+        while True:
+            try:
+                return self._service("status", {})
+            except RobotNotResponding:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.05)
+
+    def _service(self, name: str, request: dict) -> dict:
+        return self.transport.query(sim_key(self.robot, name), request, self.robot.frame_timeout_s)
+
+    @property
+    def clock_held(self) -> bool:
+        return self.clock is not None and self.clock.held
+
+    def hold_time(self):
+        return self.clock.hold() if self.clock is not None else super().hold_time()
 
     def _stop_sim(self) -> None:
         if self.process is not None:

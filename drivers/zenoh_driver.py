@@ -57,8 +57,10 @@ class ZenohDriver(RobotDriver):
     async def connect(self) -> None:
         await self.transport.open()
         try:
+            await self._opened()
             await self.transport.wait_for_robot(self.robot.frame_timeout_s)
         except BaseException:
+            await self._closing()
             await self.transport.close()
             raise
         self.motion.start()
@@ -69,7 +71,16 @@ class ZenohDriver(RobotDriver):
         try:
             await self.motion.shutdown()
         finally:
-            await self.transport.close()
+            try:
+                await self._closing()
+            finally:
+                await self.transport.close()
+
+    async def _opened(self) -> None:
+        """Hook: the transport is open, nothing has been waited for yet."""
+
+    async def _closing(self) -> None:
+        """Hook: the transport is about to close."""
 
     # -- perception ------------------------------------------------------------------------
     async def latest_frame(self, camera: Camera = "hand", newer_than: float | None = None,

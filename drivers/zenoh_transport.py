@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import json
 import logging
 import threading
 import time
@@ -134,17 +135,17 @@ class ZenohTransport:
         """Until joint states, odometry and a hand frame arrived; RobotNotResponding naming what did not."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            if not self._missing_streams():
+            if not self.missing_streams():
                 return
             await asyncio.sleep(0.02)
-        missing = self._missing_streams()
+        missing = self.missing_streams()
         if missing:
             raise RobotNotResponding(
                 f"no data from the robot on {', '.join(missing)} within {timeout:g} s "
                 f"(zenoh endpoint {self.endpoint}, namespace {self.robot.namespace!r}): "
                 f"is the robot or `clickbot sim` running there?")
 
-    def _missing_streams(self) -> list[str]:
+    def missing_streams(self) -> list[str]:
         missing = [key(self.robot, getattr(self.robot.topics, name)) for name in self.state.missing()]
         if self._latest["hand"] is None:
             missing.append(key(self.robot, self.robot.topics.hand_image))
@@ -167,6 +168,29 @@ class ZenohTransport:
         """Publish a command (`name` one of COMMANDS)."""
         self.require_connected()
         self._pubs[name].put(payload)
+
+    def query(self, key_expr: str, request: dict, timeout_s: float) -> dict:
+        """One blocking JSON query (a robot-side service such as the simulator's `sim/step`); raises
+        RobotNotResponding when nobody answers and RuntimeError when the service refuses."""
+        self.require_connected()
+        for reply in self._session.get(key_expr, payload=json.dumps(request).encode(), timeout=timeout_s):
+            if reply.ok is None:
+                raise RuntimeError(f"{key_expr} refused {request}: {reply.err.payload.to_bytes()[:200]!r}")
+            data = json.loads(reply.ok.payload.to_bytes())
+            if not isinstance(data, dict):
+                raise RuntimeError(f"{key_expr}: reply is not a JSON object")
+            return data
+        raise RobotNotResponding(f"no answer to {key_expr} within {timeout_s:g} s from {self.endpoint}")
+
+    def delivered(self, stream: str) -> float | None:
+        """The stamp of the newest sample delivered on 'state' (joint states and odometry), 'hand' or 'head' (frames
+        on the asyncio side); None before the first, and for the head while it is not subscribed."""
+        if stream == "state":
+            return self.state.state_stamp()
+        frame = self._latest.get(stream)
+        if stream == "head" and not self._head_subscribed:
+            return None
+        return None if frame is None else frame.stamp
 
     def require_connected(self) -> None:
         if self._session is None:

@@ -24,7 +24,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--log-level", default="INFO")
     parser.add_argument("--scene", default=None)
     parser.add_argument("--seed", type=int, default=None)
-    parser.add_argument("--mode", choices=["lockstep", "realtime"], default=None)
+    parser.add_argument("--mode", choices=["lockstep", "realtime", "stepped"], default=None)
     parser.add_argument("--namespace", default=None)
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")

@@ -21,7 +21,9 @@ class SimConfig(Section):
 
     scene: str = "vosvs"
     seed: int = 0
-    mode: Literal["lockstep", "realtime"] = "lockstep"
+    # lockstep: as fast as rendering allows (capped by max_speed); realtime: follows the wall clock;
+    # stepped: advances only when its driver steps it (sim/step), so a run does not depend on the load
+    mode: Literal["lockstep", "realtime", "stepped"] = "lockstep"
     physics_hz: float = Field(240.0, gt=0)
     safety_stop_s: float = Field(0.2, gt=0)
     startup_timeout_s: float = Field(60.0, gt=0)

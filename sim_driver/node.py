@@ -77,9 +77,12 @@ class SimNode:
         self.malformed: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
         self._logged: set[tuple[str, str]] = set()
         self.safety_stops = 0
-        self.paused = False
+        self.paused = mode == "stepped"          # a stepped simulator moves only when its driver steps it
+        self.last_published: dict[str, float | None] = {"state": None, "hand": None, "head": None}
         self.pending_steps = 0
+        self.step_until_published = False
         self.step_queries: list = []
+        self.publications = 0
         self.running = True
         self._pace = time.monotonic()
         self._reset_clock()
@@ -98,6 +101,7 @@ class SimNode:
     def _put(self, name: str, payload: bytes) -> None:
         self.pubs[name].put(payload, attachment=publish_time_attachment())
         self.published[self.keys[name]] += 1
+        self.publications += 1
 
     def publish_state(self) -> None:
         st = self.world.robot.state()
@@ -105,6 +109,7 @@ class SimNode:
         self._put("joint_states", wire.encode_joint_state(t, {n: st.positions[n] for n in kin.REPORTED_JOINTS},
                                                           st.velocities, st.efforts))
         self._put("odom", wire.encode_odometry(t, kin.base_pose_matrix(*self.world.odometry()), st.base_twist))
+        self.last_published["state"] = t
 
     def publish_frame(self, camera: str) -> None:
         frame = self.world.render(camera)
@@ -114,6 +119,14 @@ class SimNode:
         else:
             self._put("head_rgb", wire.encode_image(frame.rgb, t, "rgb8", kin.CAMERA_LINKS["head"]))
             self._put("head_depth", wire.encode_image(frame.depth, t, "32FC1", kin.CAMERA_LINKS["head"]))
+        self.last_published[camera] = t
+
+    def publish_now(self) -> None:
+        """The joint state, odometry and every watched camera's frame of the current instant."""
+        self.publish_state()
+        for camera in ("hand", "head") if self.cfg.sim.head_camera else ("hand",):
+            if self.listened(camera):
+                self.publish_frame(camera)
 
     def publish_due(self) -> None:
         t = self.world.sim_time + 1e-9
@@ -258,6 +271,8 @@ class SimNode:
                 raise BadRequest("request must be a JSON object")
             if name == "step":
                 if req.get("run"):
+                    if self.mode == "stepped":
+                        raise BadRequest("a stepped simulator runs only when its driver steps it")
                     self.paused, self.pending_steps = False, 0
                     self._reset_clock_keep_due()
                     self._reply(query, {"sim_time": self.world.sim_time, "step": self.world.steps, "paused": False})
@@ -265,10 +280,13 @@ class SimNode:
                 n = req.get("n", 1)
                 if not isinstance(n, int) or isinstance(n, bool) or n < 0:
                     raise BadRequest(f"n must be an integer >= 0, got {n!r}")
+                if req.get("republish"):        # a driver that just subscribed: state and frames of now again
+                    self.publish_now()
                 self.paused = True
                 self.pending_steps += n
+                self.step_until_published = bool(req.get("until_published"))
                 if self.pending_steps == 0:
-                    self._reply(query, {"sim_time": self.world.sim_time, "step": self.world.steps, "paused": True})
+                    self._reply(query, self._step_reply())
                 else:
                     self.step_queries.append(query)
                 return
@@ -278,6 +296,12 @@ class SimNode:
         except Exception as exc:        # a service must never take the simulator down
             log.exception("sim/%s failed", name)
             self._reply_err(query, f"{type(exc).__name__}: {exc}")
+
+    def _step_reply(self) -> dict:
+        """What a step answers: the clock, and the stamps of the last state and frames published
+        (a driver that steps the simulator waits until those have arrived)."""
+        return {"sim_time": self.world.sim_time, "step": self.world.steps, "paused": True,
+                "published": dict(self.last_published)}
 
     def _reset_clock_keep_due(self) -> None:
         self.wall0 = time.monotonic()
@@ -296,7 +320,8 @@ class SimNode:
             for q in self.step_queries:
                 self._reply_err(q, "interrupted by sim/reset")
             self.step_queries.clear()
-            self.paused, self.pending_steps = False, 0
+            self.paused, self.pending_steps = self.mode == "stepped", 0
+            self.last_published = dict.fromkeys(self.last_published)
             self._reset_clock()
             self.publish_due()              # state and frames at t = 0 before the reply
             return {"ok": True, "scene": w.scene.name, "seed": w.scene.seed, "sim_time": w.sim_time,
@@ -329,7 +354,8 @@ class SimNode:
         w = self.world
         sim_elapsed = max(w.sim_time - self.sim0, 1e-9)
         return {"sim_time": w.sim_time, "step": w.steps, "scene": w.scene.name, "seed": w.scene.seed,
-                "mode": self.mode, "paused": self.paused, "published": dict(self.published),
+                "mode": self.mode, "paused": self.paused, "physics_hz": self.cfg.sim.physics_hz,
+                "state_rate_hz": self.cfg.sim.state_rate_hz, "published": dict(self.published),
                 "received": dict(self.received),
                 "malformed": {k: dict(v) for k, v in self.malformed.items()},
                 "malformed_total": sum(sum(v.values()) for v in self.malformed.values()),
@@ -344,6 +370,22 @@ class SimNode:
         self.safety_stop()
         self.publish_due()
 
+    def run_steps(self) -> None:
+        """The pending steps of `sim/step` in one go, then its replies. The commands sent before the
+        request apply from its first step; ones arriving meanwhile wait for the next request, so a
+        stepped run does not depend on when they arrive. `until_published` stops after the first
+        step that published something, so whoever steps sees nothing from the middle of a step."""
+        self.drain_commands()
+        while self.pending_steps > 0:
+            before = self.publications
+            self.step_once()
+            self.pending_steps -= 1
+            if self.step_until_published and self.publications > before:
+                self.pending_steps = 0
+        for q in self.step_queries:
+            self._reply(q, self._step_reply())
+        self.step_queries.clear()
+
     def run(self, on_ready=None) -> None:
         self.publish_due()            # the first state and frames at t = 0
         if on_ready:
@@ -353,12 +395,7 @@ class SimNode:
             self.drain_queries()
             if self.paused:
                 if self.pending_steps > 0:
-                    self.step_once()
-                    self.pending_steps -= 1
-                    if self.pending_steps == 0:
-                        for q in self.step_queries:
-                            self._reply(q, {"sim_time": self.world.sim_time, "step": self.world.steps, "paused": True})
-                        self.step_queries.clear()
+                    self.run_steps()
                 else:
                     time.sleep(0.001)
                 continue

@@ -1,12 +1,14 @@
 """`clickbot bench missions`: one simulated tidy-up per seed from zero annotation, scored, summed up.
 
-    clickbot bench missions --scene vosvs --seeds 0 1 2 3 --json runs/missions.json [--detector oracle]
+    clickbot bench missions --scene vosvs --seeds 0 1 2 3 --json runs/missions.json [--detector oracle] [--stepped]
 
 Each run is the main job (`clickbot run tidy-up`) with the oracle annotator, a new TFOD store and
 its own report under --out; the learned L+ is the config's mission.lplus_file, shared by the runs
 as by a user's missions. The summary rates are fractions of all the scenes' task objects, an object
 never found counting as failed at every stage (the scorer alone knows only the objects it saw).
-A progress line per run goes to stderr.
+A progress line per run goes to stderr. `--stepped` runs the simulator stepped by the mission's
+driver (drivers/sim_clock.py): the same seed gives the same mission however busy the machine is,
+and the robot sees every frame (no perception latency in robot time).
 """
 from __future__ import annotations
 
@@ -81,9 +83,11 @@ def main(args, cfg) -> int:
     except ValueError as exc:
         print(f"bench missions: {exc}", file=sys.stderr)
         return 2
-    if args.detector:
-        cfg = cfg.model_copy(update={"mission": cfg.mission.model_copy(update={"detector": args.detector})})
+    mission = {"detector": args.detector} if args.detector else {}
+    if args.stepped:
+        mission["sim_mode"] = "stepped"
+    cfg = cfg.model_copy(update={"mission": cfg.mission.model_copy(update=mission)})
     reports = asyncio.run(run_missions(cfg, args.scene, list(args.seeds), Path(args.out), args.max_seconds))
-    print_result({"scene": args.scene, "detector": cfg.mission.detector, "runs": reports,
-                  "summary": summarise(reports)}, args.json)
+    print_result({"scene": args.scene, "detector": cfg.mission.detector, "sim_mode": cfg.mission.sim_mode,
+                  "runs": reports, "summary": summarise(reports)}, args.json)
     return 0
