@@ -27,6 +27,7 @@ import tempfile
 import threading
 import time
 import zipfile
+import zlib
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -41,13 +42,13 @@ from pydantic import BaseModel, ConfigDict, Field
 from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from app.tfod_store import CorruptStore, InvalidBox, StoreError, TfodStore, UnknownClass, UnknownImage
+from app.config import LOOPBACK, token_problem
+from app.tfod_store import CorruptStore, InvalidBox, StoreError, TfodStore, UnknownClass, UnknownImage, refuse_constant
 from app.trainer import Trainer, read_progress
 
 log = logging.getLogger(__name__)
 
 WEB_DIR = Path(__file__).resolve().parent / "web"
-LOOPBACK = ("127.0.0.1", "localhost", "::1")
 MAX_BODY = 1 << 20            # 1 MiB: plenty for the boxes of one image
 MAX_IMPORT_BODY = 64 << 20    # 64 MiB: a zipped COCO export with its images
 POST_TYPES = ("application/json", "application/zip", "application/x-zip-compressed")
@@ -265,10 +266,12 @@ def create_app(store: TfodStore, trainer: Trainer | None = None, monitor: Monito
     """The FastAPI app of the page, the monitor and the JSON API for one store.
 
     trainer: started (submit) after every annotation that leaves E with boxes; None = no retrain.
-    token: when non-empty every /api/ request must carry it.
+    token: when non-empty every /api/ request must carry it (at least 16 random characters).
     allowed_hosts: Host header values accepted (None: any); a loopback server accepts only
     loopback names, which stops DNS-rebinding pages from reaching the API.
     """
+    if token and token_problem("127.0.0.1", token):
+        raise ValueError(f"annotation token: {token_problem('127.0.0.1', token)}")
     monitor = monitor or Monitor()
     app = FastAPI(title="ClickBot annotation", docs_url=None, redoc_url=None, openapi_url=None)
     app.state.store, app.state.trainer, app.state.monitor = store, trainer, monitor
@@ -424,9 +427,12 @@ def create_app(store: TfodStore, trainer: Trainer | None = None, monitor: Monito
         kind = request.headers.get("content-type", "").split(";")[0].strip()
         if kind == "application/json":
             try:
-                coco = json.loads(raw)
-            except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+                coco = json.loads(raw, parse_constant=refuse_constant)
+            except (ValueError, UnicodeDecodeError) as exc:
                 return _error(400, f"COCO import: body is not JSON: {exc}")
+            if not isinstance(coco, dict):      # never a path: an import reads only what was uploaded
+                return _error(400, "COCO import: the body must be a COCO JSON object, "
+                                   f"got a JSON {type(coco).__name__}")
             counts = await run_in_threadpool(store.import_coco, coco, None, task=task, negatives=negatives)
         elif kind in ("application/zip", "application/x-zip-compressed"):
             counts = await run_in_threadpool(_import_zip, store, raw, task, negatives)
@@ -468,6 +474,8 @@ def _import_zip(store: TfodStore, raw: bytes, task: str, negatives: bool) -> dic
         json_names = []
         for info in archive.infolist():
             name = info.filename
+            if any(ord(ch) < 32 for ch in name):
+                raise StoreError(f"COCO import: control character in the file name {name!r} in the zip")
             target = (root / name).resolve()
             escapes = ".." in Path(name.replace("\\", "/")).parts or not target.is_relative_to(root)
             if name.startswith(("/", "\\")) or escapes:
@@ -479,9 +487,11 @@ def _import_zip(store: TfodStore, raw: bytes, task: str, negatives: bool) -> dic
                 json_names.append(name)
         if len(json_names) != 1:
             raise StoreError(f"COCO import: the zip must hold exactly one .json COCO file, found {len(json_names)}")
-        archive.extractall(root)
-        coco_path = root / json_names[0]
-        return store.import_coco(coco_path, coco_path.parent, task=task, negatives=negatives)
+        try:
+            archive.extractall(root)
+        except (zipfile.BadZipFile, zlib.error, EOFError, NotImplementedError) as exc:
+            raise StoreError(f"COCO import: a damaged zip: {exc}") from None
+        return store.import_coco_file(root / json_names[0], task=task, negatives=negatives)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -510,8 +520,9 @@ class AnnotationServer:
 
 
 def _check_exposure(host: str, token: str) -> None:
-    if host not in LOOPBACK and not token:
-        raise ValueError(f"annotation server on {host!r} (not loopback) needs a token: set annotation.token")
+    problem = token_problem(host, token)
+    if problem:
+        raise ValueError(f"annotation server on {host!r}: the token (annotation.token): {problem}")
 
 
 def start_server(store: TfodStore, *, host: str = "127.0.0.1", port: int = 8765, token: str = "",

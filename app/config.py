@@ -16,7 +16,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from behaviours.config import DepthConfig, FindConfig, GraspConfig, PlaceConfig
 from drivers.config import ConfigError, RobotConfig, Section, ZenohConfig, load_sections
@@ -51,16 +51,41 @@ class TfodConfig(Section):
     add_negatives: bool = True
 
 
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
+MIN_TOKEN_CHARS = 16
+
+
+def token_problem(host: str, token: str) -> str | None:
+    """Why `token` cannot guard an annotation page on `host` (None: it can). Beyond loopback a token
+    is required; any token is at least MIN_TOKEN_CHARS characters, at least half of them different
+    (`python -c "import secrets; print(secrets.token_urlsafe(24))"` makes one)."""
+    if not token:
+        return None if host in LOOPBACK else f"required when host ({host!r}) is not loopback"
+    if len(token) < MIN_TOKEN_CHARS or len(set(token)) < MIN_TOKEN_CHARS // 2:
+        return (f"at least {MIN_TOKEN_CHARS} random characters (got {len(token)}, {len(set(token))} different); "
+                "make one with: python -c 'import secrets; print(secrets.token_urlsafe(24))'")
+    return None
+
+
 class AnnotationConfig(Section):
     host: str = "127.0.0.1"
     port: int = Field(8765, ge=1, le=65535)
-    token: str = ""
+    token: str = ""                    # needed beyond loopback: at least 16 random characters
     allow_new_classes: bool = True     # the page may add a class by typing its name (TFOD meets new objects)
+
+    @field_validator("token")
+    @classmethod
+    def _strong_token(cls, v: str) -> str:
+        problem = token_problem("127.0.0.1", v)
+        if problem:
+            raise ValueError(problem)
+        return v
 
     @model_validator(mode="after")
     def _token_when_exposed(self) -> AnnotationConfig:
-        if self.host not in ("127.0.0.1", "localhost", "::1") and not self.token:
-            raise ValueError("token: required when host is not loopback")
+        problem = token_problem(self.host, self.token)
+        if problem:
+            raise ValueError(f"token: {problem}")
         return self
 
 

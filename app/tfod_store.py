@@ -30,6 +30,7 @@ import contextlib
 import copy
 import fcntl
 import json
+import math
 import os
 import shutil
 import threading
@@ -95,8 +96,59 @@ class Box:
 
 
 def _write_store_json(path: Path, obj: Any) -> None:
-    """The store's JSON files: strict (no value silently turned into text), compact indent."""
-    write_bytes_atomic(path, json.dumps(obj, indent=1).encode())
+    """The store's JSON files: strict (no value silently turned into text, no NaN or infinity, which
+    JSON does not have), compact indent. A value that is not valid JSON raises before anything is
+    written."""
+    try:
+        text = json.dumps(obj, indent=1, allow_nan=False)
+    except ValueError as exc:
+        raise StoreError(f"refusing to write {path.name}: {exc}") from None
+    write_bytes_atomic(path, text.encode())
+
+
+def refuse_constant(name: str):
+    """json.loads' parse_constant: JSON has no NaN or Infinity."""
+    raise ValueError(f"{name} is not a JSON number")
+
+
+def _coco_int(value: Any, what: str, minimum: int | None = None) -> int:
+    """A COCO id or size: an integer (not a boolean, not a fraction), else StoreError naming `what`."""
+    integral = isinstance(value, (int, float)) and math.isfinite(value) and value == int(value)
+    if isinstance(value, bool) or not integral:
+        raise StoreError(f"COCO import: {what} must be an integer, got {value!r}")
+    if minimum is not None and value < minimum:
+        raise StoreError(f"COCO import: {what} must be >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def _file_name(value: Any) -> str:
+    """A COCO image file name: a non-empty string without control characters (NUL included)."""
+    if not isinstance(value, str) or not value or any(ord(ch) < 32 for ch in value):
+        raise StoreError(f"COCO import: file_name must be a non-empty printable string, got {value!r:.80}")
+    return value
+
+
+def _non_finite(value: Any, where: str = "") -> list[str]:
+    """Where in a JSON-like value a number is NaN or infinite (dotted paths; empty when none)."""
+    if isinstance(value, float):
+        return [] if math.isfinite(value) else [where or "(value)"]
+    if isinstance(value, dict):
+        return [p for k, v in value.items() for p in _non_finite(v, f"{where}.{k}" if where else str(k))]
+    if isinstance(value, list):
+        return [p for i, v in enumerate(value) for p in _non_finite(v, f"{where}[{i}]")]
+    return []
+
+
+def _finite_number(value: Any, what: str, minimum: float | None = None) -> float:
+    """`value` as a finite float (at least `minimum`), else StoreError naming `what`."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise StoreError(f"{what} must be a number, got {value!r}") from None
+    if isinstance(value, bool) or not math.isfinite(number) or (minimum is not None and number < minimum):
+        bound = "" if minimum is None else f" >= {minimum:g}"
+        raise StoreError(f"{what} must be a finite number{bound}, got {value!r}")
+    return number
 
 
 def encode_png(image: np.ndarray) -> bytes:
@@ -114,6 +166,9 @@ def encode_png(image: np.ndarray) -> bytes:
 
 def _jsonable(value: Any) -> Any:
     """Robot poses and the like -> plain JSON (numpy arrays become nested lists)."""
+    array = isinstance(value, (np.ndarray, np.generic))
+    if (isinstance(value, float) or (array and np.asarray(value).dtype.kind == "f")) and not np.all(np.isfinite(value)):
+        raise StoreError(f"cannot store a NaN or infinite number (robot_pose/extra): {value!r:.80}")
     if value is None or isinstance(value, (bool, int, float, str)):
         return value
     if isinstance(value, np.ndarray) or isinstance(value, np.generic):
@@ -151,7 +206,7 @@ class TfodStore:
         self.root = Path(root).resolve()
         self.image_dir = self.root / IMAGE_DIR
         self.path = self.root / STORE_FILE
-        self.seconds_per_box = float(seconds_per_box)
+        self.seconds_per_box = _finite_number(seconds_per_box, "seconds_per_box", 0.0)
         self.allow_new_classes = bool(allow_new_classes)
         self.image_dir.mkdir(parents=True, exist_ok=True)
         self._thread_lock = threading.RLock()
@@ -271,7 +326,7 @@ class TfodStore:
         if task not in TASKS:
             raise StoreError(f"task {task!r}: expected one of {', '.join(TASKS)}")
         pngs = [encode_png(a) for a in arrays]            # validates every image before touching disk
-        meta = {"reason": str(reason), "stamp": float(stamp), "robot_pose": _jsonable(robot_pose),
+        meta = {"reason": str(reason), "stamp": _finite_number(stamp, "stamp"), "robot_pose": _jsonable(robot_pose),
                 "detector_version": _jsonable(detector_version), "camera": str(camera),
                 "extra": _jsonable(extra or {})}
         with self._transaction() as data:
@@ -347,8 +402,8 @@ class TfodStore:
         boxes = list(boxes)
         if not boxes:
             raise InvalidBox("no boxes given: use mark_negative for an image without task objects")
-        if seconds is not None and not (np.isfinite(seconds) and seconds >= 0):
-            raise StoreError(f"seconds must be a non-negative number, got {seconds!r}")
+        if seconds is not None:
+            seconds = _finite_number(seconds, "seconds", 0.0)
         with self._transaction() as data:
             image = self._image(data, image_id)
             checked = self._validate_boxes(data, image, boxes)
@@ -370,12 +425,11 @@ class TfodStore:
 
     def mark_negative(self, image_id: int, seconds: float = 0.0) -> dict:
         """Declare that an image holds no task object (a true negative example); removes its boxes."""
-        if not (np.isfinite(seconds) and seconds >= 0):
-            raise StoreError(f"seconds must be a non-negative number, got {seconds!r}")
+        seconds = _finite_number(seconds, "seconds", 0.0)
         with self._transaction() as data:
             image = self._image(data, image_id)
             data["annotations"] = [a for a in data["annotations"] if a["image_id"] != image["id"]]
-            image.update(state="negative", seconds=float(seconds), annotated_at=time.time())
+            image.update(state="negative", seconds=seconds, annotated_at=time.time())
             return dict(image)
 
     # -- reading ---------------------------------------------------------------------------
@@ -496,7 +550,8 @@ class TfodStore:
                 "version": int(data["clickbot"].get("version", 0))}
 
     def verify(self) -> list[str]:
-        """Problems found in the store (empty when consistent): missing/undecodable images, dangling boxes."""
+        """Problems found in the store (empty when consistent): missing/undecodable images, dangling boxes,
+        numbers that are NaN or infinite (JSON has neither; a store written elsewhere may hold them)."""
         data = self._load()
         problems = []
         ids = set()
@@ -516,6 +571,7 @@ class TfodStore:
                 problems.append(f"annotation {a['id']}: image {a['image_id']} not in the store")
             if a["category_id"] not in cats:
                 problems.append(f"annotation {a['id']}: category {a['category_id']} unknown")
+        problems += [f"{where}: not a finite number" for where in _non_finite(data)]
         return problems
 
     def orphans(self) -> list[str]:
@@ -550,7 +606,18 @@ class TfodStore:
         _write_store_json(folder / "annotations.json", coco)
         return folder / "annotations.json"
 
-    def import_coco(self, coco: dict | str | os.PathLike, image_root: str | os.PathLike | None = None,
+    def import_coco_file(self, path: str | os.PathLike, image_root: str | os.PathLike | None = None,
+                         task: str = "find", negatives: bool = False) -> dict:
+        """`import_coco` of a COCO JSON file, its images under `image_root` (default: the file's folder)."""
+        path = Path(path)
+        try:
+            coco = json.loads(path.read_text(encoding="utf-8"), parse_constant=refuse_constant)
+        except (OSError, UnicodeDecodeError, ValueError) as exc:
+            raise StoreError(f"{path.name}: cannot read COCO JSON: {exc}") from None
+        root = path.parent if image_root is None else image_root
+        return self.import_coco(coco, root, task=task, negatives=negatives)
+
+    def import_coco(self, coco: dict, image_root: str | os.PathLike | None = None,
                     task: str = "find", negatives: bool = False) -> dict:
         """Take a COCO file (e.g. a Label Studio / CVAT export) into the store.
 
@@ -561,29 +628,25 @@ class TfodStore:
         image keeps its state and a new one is pending). Everything is validated first; on any error nothing changes.
         Returns {"updated": n, "added": n, "negative": n, "boxes": n}.
         """
-        if not isinstance(coco, dict):
-            path = Path(coco)
-            try:
-                coco = json.loads(path.read_text())
-            except (OSError, json.JSONDecodeError) as exc:
-                raise StoreError(f"{path}: cannot read COCO JSON: {exc}") from None
-            image_root = path.parent if image_root is None else image_root
         if not isinstance(coco, dict) or not isinstance(coco.get("images"), list) or not isinstance(
                 coco.get("categories", []), list) or not isinstance(coco.get("annotations", []), list):
             raise StoreError("COCO import: expected a dict with lists 'images', 'annotations', 'categories'")
         if task not in TASKS:
             raise StoreError(f"task {task!r}: expected one of {', '.join(TASKS)}")
         try:
-            cat_names = {int(c["id"]): self._clean_label(c["name"]) for c in coco.get("categories", [])}
+            cat_names = {_coco_int(c["id"], "category id"): self._clean_label(c["name"])
+                         for c in coco.get("categories", [])}
             boxes_of: dict[int, list[tuple]] = {}
             for a in coco.get("annotations", []):
-                if int(a["category_id"]) not in cat_names:
+                if _coco_int(a["category_id"], "annotation category_id") not in cat_names:
                     raise StoreError(f"COCO import: annotation {a.get('id')}: unknown category_id {a['category_id']}")
-                x, y, w, h = (float(v) for v in a["bbox"])
+                x, y, w, h = (_finite_number(v, f"annotation {a.get('id')} bbox") for v in a["bbox"])
                 box = (x, y, x + w, y + h, cat_names[int(a["category_id"])])
-                boxes_of.setdefault(int(a["image_id"]), []).append(box)
-            entries = [(int(i["id"]), str(i["file_name"]), int(i["width"]), int(i["height"])) for i in coco["images"]]
-        except (KeyError, TypeError, ValueError) as exc:
+                boxes_of.setdefault(_coco_int(a["image_id"], "annotation image_id"), []).append(box)
+            entries = [(_coco_int(i["id"], "image id"), _file_name(i["file_name"]),
+                        _coco_int(i["width"], "image width", 1), _coco_int(i["height"], "image height", 1))
+                       for i in coco["images"]]
+        except (KeyError, TypeError, ValueError, OverflowError) as exc:
             if isinstance(exc, StoreError):
                 raise
             raise StoreError(f"COCO import: malformed entry: {exc!r}") from None

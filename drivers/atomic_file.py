@@ -13,12 +13,16 @@ models their checkpoints, the app its store and reports) and drivers/ is the bot
 from __future__ import annotations
 
 import json
+import logging
+import math
 import os
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+
+log = logging.getLogger(__name__)
 
 
 def _fsync_dir(folder: Path) -> None:
@@ -77,6 +81,33 @@ def _json_default(o):
     return str(o)
 
 
+def finite_json(obj, where: str = "") -> tuple[object, list[str]]:
+    """`obj` as plain JSON values (numpy converted) with every NaN or infinity replaced by null, and
+    the dotted paths where that happened: JSON has no such numbers, and strict readers refuse them."""
+    if isinstance(obj, (np.ndarray, np.generic)):
+        obj = _json_default(obj)
+    if isinstance(obj, float):
+        return (obj, []) if math.isfinite(obj) else (None, [where or "(value)"])
+    if isinstance(obj, dict):
+        out, bad = {}, []
+        for k, v in obj.items():
+            out[k], b = finite_json(v, f"{where}.{k}" if where else str(k))
+            bad += b
+        return out, bad
+    if isinstance(obj, (list, tuple)):
+        out, bad = [], []
+        for i, v in enumerate(obj):
+            value, b = finite_json(v, f"{where}[{i}]")
+            out.append(value)
+            bad += b
+        return out, bad
+    return obj, []
+
+
 def write_json_atomic(path: str | os.PathLike, obj, indent: int = 2) -> Path:
-    """Write `obj` as indented JSON (numpy values converted) atomically."""
-    return write_text_atomic(path, json.dumps(obj, indent=indent, default=_json_default) + "\n")
+    """Write `obj` as indented JSON (numpy values converted) atomically. A NaN or infinite number is
+    written as null and logged with where it was (a report keeps every other figure)."""
+    obj, bad = finite_json(obj)
+    if bad:
+        log.warning("%s: not finite, written as null: %s", Path(path).name, ", ".join(bad[:10]))
+    return write_text_atomic(path, json.dumps(obj, indent=indent, default=_json_default, allow_nan=False) + "\n")

@@ -12,6 +12,8 @@ it (`ignore_other_sections=True`), the application the whole file.
 """
 from __future__ import annotations
 
+import ipaddress
+import re
 from pathlib import Path
 from typing import Literal, TypeVar
 
@@ -23,10 +25,31 @@ class ConfigError(ValueError):
     """A configuration value is missing, unknown or invalid."""
 
 
-class Section(BaseModel):
-    """A config section: frozen, unknown keys refused."""
+_NUMBERS = (int, float, int | None, float | None)
+# a ROS 2 name without its leading '/': tokens of letters, digits and '_' not starting with a digit
+# (no wildcards, no empty tokens); as a zenoh key it must match one topic and nothing else
+_ROS2_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*")
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+
+def ros2_name(value: str, what: str = "topic") -> str:
+    """`value` if it is a valid ROS 2 name without the leading '/', else ValueError saying why."""
+    if not isinstance(value, str) or not _ROS2_NAME.fullmatch(value):
+        raise ValueError(f"a ROS 2 {what} name without the leading '/' (letters, digits, '_' and '/'-separated "
+                         f"tokens not starting with a digit; no wildcards), got {value!r}")
+    return value
+
+
+class Section(BaseModel):
+    """A config section: frozen, unknown keys refused, numbers finite, a boolean never a number."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_bool_as_number(cls, v, info):
+        if isinstance(v, bool) and cls.model_fields[info.field_name].annotation in _NUMBERS:
+            raise ValueError(f"a number, not the boolean {str(v).lower()}")
+        return v
 
 
 class Topics(Section):
@@ -45,10 +68,8 @@ class Topics(Section):
 
     @field_validator("*")
     @classmethod
-    def _no_leading_slash(cls, v: str) -> str:
-        if not v or v.startswith("/") or " " in v:
-            raise ValueError("a zenoh key: non-empty, no leading '/', no spaces")
-        return v
+    def _topic_name(cls, v: str) -> str:
+        return ros2_name(v)
 
 
 class HandCamera(Section):
@@ -107,9 +128,7 @@ class RobotConfig(Section):
     @field_validator("namespace")
     @classmethod
     def _namespace(cls, v: str) -> str:
-        if v.startswith("/") or v.endswith("/") or " " in v:
-            raise ValueError("a key prefix such as 'bot1': no leading/trailing '/', no spaces")
-        return v
+        return v and ros2_name(v, "namespace")
 
 
 class ZenohConfig(Section):
@@ -123,10 +142,34 @@ class ZenohConfig(Section):
     @field_validator("endpoint")
     @classmethod
     def _endpoint(cls, v: str) -> str:
-        proto, sep, rest = v.partition("/")
-        if not sep or proto not in ("tcp", "udp", "unixsock-stream", "quic", "tls") or not rest:
-            raise ValueError("a zenoh locator such as tcp/127.0.0.1:7447")
-        return v
+        return zenoh_locator(v)
+
+
+def zenoh_locator(value: str) -> str:
+    """`value` if it is a zenoh locator (`tcp/127.0.0.1:7447`, `tcp/[::1]:7447`, `tcp/robot.local:7447`,
+    `unixsock-stream/PATH`), else ValueError saying what is wrong with it."""
+    example = "a zenoh locator such as tcp/127.0.0.1:7447"
+    proto, sep, rest = str(value).partition("/")
+    if not sep or proto not in ("tcp", "udp", "unixsock-stream", "quic", "tls") or not rest:
+        raise ValueError(f"{example}, got {value!r}")
+    if proto == "unixsock-stream":
+        return value
+    address = rest.split("#", 1)[0]
+    host, colon, port = address.rpartition(":")
+    if not colon or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise ValueError(f"{example}: {value!r} has no port (0-65535) after the host")
+    if host.startswith("[") and host.endswith("]"):
+        try:
+            ipaddress.IPv6Address(host[1:-1])
+        except ValueError:
+            raise ValueError(f"{example}: {host!r} is not an IPv6 address") from None
+    elif not _HOST.fullmatch(host):
+        raise ValueError(f"{example}: {host!r} is neither an IP address nor a host name")
+    return value
+
+
+_LABEL = r"[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?"       # one dot-separated part of a host name
+_HOST = re.compile(rf"(?=.{{1,253}}$){_LABEL}(\.{_LABEL})*")
 
 
 # -- the config file -----------------------------------------------------------------------------
@@ -142,7 +185,17 @@ def _apply_override(data: dict, dotted: str, raw: str, source: str) -> None:
         if not isinstance(child, dict):
             raise ConfigError(f"{source}: {dotted}: '{key}' is not a section")
         node = child
-    node[keys[-1]] = yaml.safe_load(raw)
+    try:
+        node[keys[-1]] = yaml.safe_load(raw)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{source}: {dotted}: the value is not valid YAML: {_yaml_problem(exc)}") from None
+
+
+def _yaml_problem(exc: yaml.YAMLError) -> str:
+    """A YAML error in one line: what is wrong and where."""
+    problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+    mark = getattr(exc, "problem_mark", None)
+    return f"{problem} (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else problem
 
 
 def load_sections(schema: type[Schema], path: str | Path, overrides: list[str] | None = None,
@@ -154,11 +207,17 @@ def load_sections(schema: type[Schema], path: str | Path, overrides: list[str] |
     """
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text()) or {}
+        data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
     except FileNotFoundError:
         raise ConfigError(f"{path}: file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a directory, not a config file") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {exc.start})") from None
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+        raise ConfigError(f"{path}: not valid YAML: {_yaml_problem(exc)}") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: top level must be a mapping of sections")
     for item in overrides or []:

@@ -49,7 +49,7 @@ IMAGE_ENCODINGS: dict[str, tuple[np.dtype, int]] = {
 
 
 class MalformedMessage(ValueError):
-    """A payload that cannot be decoded; `kind` says why (cdr, encoding, size, type, field)."""
+    """A payload that cannot be decoded; `kind` says why (cdr, encoding, size, type, field, stamp)."""
 
     def __init__(self, kind: str, detail: str):
         super().__init__(f"malformed message ({kind}): {detail}")
@@ -73,7 +73,22 @@ def _header(stamp: float, frame_id: str = ""):
 
 
 def _stamp_of(header) -> float:
-    return header.stamp.sec + header.stamp.nanosec * 1e-9
+    return _seconds(header.stamp, "header.stamp")
+
+
+def _seconds(t, what: str) -> float:
+    """A builtin_interfaces Time or Duration as seconds; MalformedMessage when it is not a valid time
+    (nanoseconds outside 0..999999999, a stamp before 0)."""
+    if not 0 <= t.nanosec < 1_000_000_000:
+        raise MalformedMessage("stamp", f"{what}: nanosec {t.nanosec} outside 0..999999999")
+    if t.sec < 0:
+        raise MalformedMessage("stamp", f"{what}: negative time {t.sec} s")
+    return t.sec + t.nanosec * 1e-9
+
+
+def _all_finite(values, what: str) -> None:
+    if not np.all(np.isfinite(values)):
+        raise MalformedMessage("field", f"{what} not finite")
 
 
 def _duration(seconds: float):
@@ -181,8 +196,8 @@ def decode_joint_state(payload: bytes | bytearray | memoryview) -> JointStateMsg
         size = len(getattr(msg, field_name))
         if size not in (0, n) or (field_name == "position" and size != n):
             raise MalformedMessage("size", f"JointState.{field_name} has {size} entries for {n} names")
-    if not np.all(np.isfinite(msg.position)):
-        raise MalformedMessage("field", "JointState.position not finite")
+    for field_name in ("position", "velocity", "effort"):
+        _all_finite(getattr(msg, field_name), f"JointState.{field_name}")
 
     def as_dict(values) -> dict[str, float]:
         return {name: float(v) for name, v in zip(msg.name, values)} if len(values) else {}
@@ -253,9 +268,10 @@ def decode_odometry(payload: bytes | bytearray | memoryview) -> OdometryMsg:
     pose = np.eye(4)
     pose[:3, :3] = rot
     pose[:3, 3] = (p.x, p.y, p.z)
-    if not np.all(np.isfinite(pose)):
-        raise MalformedMessage("field", "Odometry position not finite")
-    return OdometryMsg(stamp=_stamp_of(msg.header), pose=pose, twist=_twist_array(msg.twist.twist))
+    _all_finite(pose, "Odometry position")
+    twist = _twist_array(msg.twist.twist)
+    _all_finite(twist, "Odometry twist")
+    return OdometryMsg(stamp=_stamp_of(msg.header), pose=pose, twist=twist)
 
 
 # -- geometry_msgs/Twist ---------------------------------------------------------------------
@@ -278,8 +294,7 @@ def encode_twist(v: np.ndarray) -> bytes:
 
 def decode_twist(payload: bytes | bytearray | memoryview) -> np.ndarray:
     v = _twist_array(_deserialize(payload, TWIST))
-    if not np.all(np.isfinite(v)):
-        raise MalformedMessage("field", "Twist not finite")
+    _all_finite(v, "Twist")
     return v
 
 
@@ -319,9 +334,11 @@ def decode_joint_trajectory(payload: bytes | bytearray | memoryview) -> JointTra
         if len(pt.positions) not in (0, n) or len(pt.velocities) not in (0, n):
             raise MalformedMessage("size", f"JointTrajectory point {i}: {len(pt.positions)} positions / "
                                            f"{len(pt.velocities)} velocities for {n} joints")
+        _all_finite(pt.positions, f"JointTrajectory point {i} positions")
+        _all_finite(pt.velocities, f"JointTrajectory point {i} velocities")
         points.append(TrajectoryPoint(positions=np.asarray(pt.positions, float),
                                       velocities=np.asarray(pt.velocities, float),
-                                      time_from_start=pt.time_from_start.sec + pt.time_from_start.nanosec * 1e-9))
+                                      time_from_start=_seconds(pt.time_from_start, f"point {i} time_from_start")))
     return JointTrajectoryMsg(joint_names=list(msg.joint_names), points=points, stamp=_stamp_of(msg.header))
 
 
@@ -332,6 +349,5 @@ def encode_float64(value: float) -> bytes:
 
 def decode_float64(payload: bytes | bytearray | memoryview) -> float:
     value = float(_deserialize(payload, FLOAT64).data)
-    if not np.isfinite(value):
-        raise MalformedMessage("field", "Float64 not finite")
+    _all_finite(value, "Float64")
     return value

@@ -77,6 +77,13 @@ def _tensors_digest(tensors: dict[str, torch.Tensor]) -> str:
     return h.hexdigest()
 
 
+def _check_finite(tensors: dict[str, torch.Tensor], what: str) -> None:
+    """CheckpointError naming the tensors that hold NaN or infinity (a diverged fit is not a detector)."""
+    bad = [name for name, t in tensors.items() if t.is_floating_point() and not bool(torch.isfinite(t).all())]
+    if bad:
+        raise CheckpointError(f"{what}: NaN or infinite weights in {', '.join(sorted(bad)[:5])}")
+
+
 def save_checkpoint(detector: FewShotDetector, checkpoint_dir: str | Path) -> Path:
     """Write `detector` as the next version in `checkpoint_dir`; returns the new file's path."""
     from safetensors.torch import save_file
@@ -87,6 +94,7 @@ def save_checkpoint(detector: FewShotDetector, checkpoint_dir: str | Path) -> Pa
     folder.mkdir(parents=True, exist_ok=True)
     tensors = {f"proposer.{k}": v.detach().contiguous() for k, v in detector.proposer.state_dict().items()}
     tensors |= {f"classifier.{k}": v.detach().contiguous() for k, v in detector.classifier.state_dict().items()}
+    _check_finite(tensors, "save")
     meta = {
         "format": FORMAT,
         "classes": json.dumps(list(detector.classes)),
@@ -148,6 +156,7 @@ def load_checkpoint(path: str | Path, expected_classes=None, confidence: float =
         raise CheckpointError(f"{path}: corrupt checkpoint data: {exc}") from None
     if _tensors_digest(tensors) != meta.get("tensors_digest"):
         raise CheckpointError(f"{path}: corrupt checkpoint: tensor data does not match its digest")
+    _check_finite(tensors, str(path))
     det = FewShotDetector(classes, confidence=confidence, arch=arch)
     try:
         det.proposer.load_state_dict({k[9:]: v for k, v in tensors.items() if k.startswith("proposer.")})

@@ -49,11 +49,6 @@ class BadRequest(ValueError):
     """A sim service request that cannot be served."""
 
 
-def _finite(values, what: str) -> None:
-    if not all(math.isfinite(float(v)) for v in values):
-        raise BadCommand("value", f"{what} not finite")
-
-
 class SimNode:
     def __init__(self, cfg: SimNodeConfig, scene: str, seed: int, mode: str):
         from sim_driver.world import SimWorld  # pybullet only when the node really runs
@@ -200,8 +195,6 @@ class SimNode:
                 raise BadCommand("joint", f"repeated joint names {msg.joint_names}")
             if not msg.points:
                 raise BadCommand("empty", "JointTrajectory without points")
-            for p in msg.points:
-                _finite(list(p.positions) + list(p.velocities) + [p.time_from_start], "trajectory point")
             if all(len(p.positions) == 0 for p in msg.points):
                 if len(msg.points[0].velocities) == 0:
                     raise BadCommand("empty", "trajectory point with neither positions nor velocities")
@@ -218,7 +211,6 @@ class SimNode:
             pts = [p for p in msg.points if len(p.positions)]
             if not pts:
                 raise BadCommand("empty", "gripper command without a position")
-            _finite(pts[-1].positions, "gripper position")
             robot.set_gripper_opening(kin.gripper_opening_m(float(pts[-1].positions[0])))
         elif name == "gripper_grasp":
             force = wire.decode_float64(payload)

@@ -110,15 +110,26 @@ def test_oversized_bodies_bad_json_and_file_names(store):
     assert refused["413"] == 2 and refused["404"] == 4 and refused["415"] == 1
 
 
+TOKEN = "Xq3v9LrT2mKp7WzA"
+
+
 def test_token_is_required_for_the_api_when_set(store):
-    client = TestClient(create_app(store, token="s3cret"))
+    client = TestClient(create_app(store, token=TOKEN))
     assert client.get("/").status_code == 200                    # the page itself holds no data
     assert client.get("/api/state").status_code == 401
     assert client.get("/api/state", headers={"Authorization": "Bearer wrong"}).status_code == 401
-    assert client.get("/api/state", headers={"Authorization": "Bearer s3cret"}).status_code == 200
-    assert client.get("/api/images/1/png?token=s3cret").status_code == 200
+    assert client.get("/api/state", headers={"Authorization": f"Bearer {TOKEN}"}).status_code == 200
+    assert client.get(f"/api/images/1/png?token={TOKEN}").status_code == 200
     with pytest.raises(ValueError, match="token"):
         start_server(store, host="0.0.0.0", port=0)
+
+
+@pytest.mark.parametrize("weak", ["x", "s3cret", "a" * 40, "abcdefgabcdefgab"])
+def test_a_weak_token_is_refused(store, weak):
+    with pytest.raises(ValueError, match="16 random characters"):
+        start_server(store, host="0.0.0.0", port=0, token=weak)
+    with pytest.raises(ValueError, match="16 random characters"):
+        create_app(store, token=weak)
 
 
 def test_coco_zip_export_imports_into_another_store(store, tmp_path):
@@ -205,3 +216,63 @@ def test_cli_server_in_its_own_process_sees_the_missions_store(tmp_path):
         proc.terminate()
         assert proc.wait(10) == 0
         proc.stdout.close()
+
+
+def _zip(entries: dict[str, bytes]) -> bytes:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        for name, data in entries.items():
+            z.writestr(name, data)
+    return buf.getvalue()
+
+
+def test_import_never_reads_a_server_path(store, tmp_path):
+    """A JSON string body used to be taken as a path on the server: its folder's images were imported."""
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    cv2.imwrite(str(outside / "secret.png"), np.full((48, 64, 3), 200, np.uint8))
+    (outside / "annotations.json").write_text(json.dumps({
+        "images": [{"id": 1, "file_name": "secret.png", "width": 64, "height": 48}],
+        "annotations": [], "categories": []}))
+    client = TestClient(create_app(store))
+    before = store.path.read_bytes()
+    for body in (json.dumps(str(outside / "annotations.json")), json.dumps(str(tmp_path / "missing.json")), "[1]"):
+        r = client.post("/api/import", content=body.encode(), headers={"content-type": "application/json"})
+        assert r.status_code == 400 and "COCO JSON object" in r.json()["error"], r.text
+        assert "exist" not in r.json()["error"] and "not found" not in r.json()["error"]   # no path oracle
+    assert store.path.read_bytes() == before and len(store.images()) == 2
+
+
+def _coco(**image):
+    return {"images": [dict({"id": 1, "file_name": "a.png", "width": 64, "height": 48}, **image)],
+            "annotations": [], "categories": [{"id": 1, "name": "mug"}]}
+
+
+@pytest.mark.parametrize("body, text", [
+    (json.dumps(_coco(id=1)).replace('"id": 1, "file', '"id": Infinity, "file'), "Infinity"),
+    (json.dumps(_coco(id=1)).replace('"id": 1, "name"', '"id": NaN, "name"'), "NaN"),
+    (json.dumps(_coco(id=1.5)), "integer"),
+    (json.dumps(_coco(id=True)), "integer"),
+    (json.dumps(_coco(width=0)), "width"),
+    (json.dumps(_coco(file_name="a\u0000.png")), "file_name"),
+])
+def test_malformed_coco_json_is_a_4xx_naming_the_problem(store, body, text):
+    client = TestClient(create_app(store))
+    before = store.path.read_bytes()
+    r = client.post("/api/import", content=body.encode(), headers={"content-type": "application/json"})
+    assert r.status_code == 400 and text in r.json()["error"], r.text
+    assert store.path.read_bytes() == before
+
+
+def test_malformed_zips_are_a_4xx_naming_the_problem(store):
+    client = TestClient(create_app(store))
+    before = store.path.read_bytes()
+    coco = json.dumps({"images": [], "annotations": [], "categories": []}).encode()
+    nul = _zip({"annotations.json": json.dumps(_coco(file_name="images/a\u0000.png")).encode(), "images/a.png": b"x"})
+    damaged = bytearray(_zip({"annotations.json": coco, "images/a.png": b"x" * 1000}))
+    at = damaged.index(b"x" * 1000)
+    damaged[at:at + 10] = b"y" * 10          # the data no longer match the CRC the entry declares
+    for raw, text in ((nul, "file_name"), (bytes(damaged), "damaged zip"), (b"PK\x03\x04junk", "not a zip")):
+        r = client.post("/api/import", content=raw, headers={"content-type": "application/zip"})
+        assert r.status_code == 400 and text in r.json()["error"], r.text
+    assert store.path.read_bytes() == before

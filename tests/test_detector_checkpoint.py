@@ -115,6 +115,20 @@ def test_handle_hot_reloads_newer_and_skips_corrupt(trained, tmp_path):
     assert handle.detector.classes == ("power drill", "mug") and handle.version == 3
 
 
+def test_a_diverged_detector_is_not_saved(trained, tmp_path):
+    weight = next(trained.classifier.parameters())
+    kept = weight.detach().clone()
+    with torch.no_grad():
+        weight.fill_(float("nan"))
+    try:
+        with pytest.raises(CheckpointError, match="NaN or infinite weights in classifier"):
+            save_checkpoint(trained, tmp_path)
+    finally:
+        with torch.no_grad():
+            weight.copy_(kept)
+    assert list_checkpoints(tmp_path) == []
+
+
 def test_untrained_detector_cannot_be_saved(tmp_path):
     with pytest.raises(CheckpointError, match="no trained classes"):
         save_checkpoint(FewShotDetector(), tmp_path)

@@ -109,3 +109,33 @@ def test_odometry_twist_trajectory_float_round_trip():
     assert wire.decode_float64(wire.encode_float64(12.5)) == 12.5
     with pytest.raises(ValueError):
         wire.encode_twist(np.array([0, 0, np.nan, 0, 0, 0]))
+
+
+def _joint_state_with(stamp_ns: int = 0, **arrays) -> bytes:
+    T = wire.TYPESTORE.types
+    fields = {"position": np.zeros(2), "velocity": np.zeros(2), "effort": np.zeros(2), **arrays}
+    msg = T["sensor_msgs/msg/JointState"](
+        header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=1, nanosec=stamp_ns), frame_id=""),
+        name=["a", "b"], **fields)
+    return bytes(wire.TYPESTORE.serialize_cdr(msg, wire.JOINT_STATE))
+
+
+NAN = np.array([0.0, np.nan])
+INF = np.array([np.inf, 0.0])
+
+
+@pytest.mark.parametrize("payload, decode, kind", [
+    (_joint_state_with(velocity=NAN), wire.decode_joint_state, "field"),
+    (_joint_state_with(effort=INF), wire.decode_joint_state, "field"),
+    (_joint_state_with(position=INF), wire.decode_joint_state, "field"),
+    (_joint_state_with(stamp_ns=2_000_000_000), wire.decode_joint_state, "stamp"),
+    (wire.encode_odometry(1.0, np.eye(4), np.array([0, np.nan, 0, 0, 0, 0])), wire.decode_odometry, "field"),
+    (wire.encode_joint_trajectory(["j1", "j2"], [wire.TrajectoryPoint([], NAN, 0.05)]),
+     wire.decode_joint_trajectory, "field"),
+    (wire.encode_joint_trajectory(["j1", "j2"], [wire.TrajectoryPoint(INF, [], 1.0)]),
+     wire.decode_joint_trajectory, "field"),
+])
+def test_non_finite_values_and_impossible_stamps_are_malformed(payload, decode, kind):
+    with pytest.raises(MalformedMessage) as err:
+        decode(payload)
+    assert err.value.kind == kind

@@ -137,21 +137,37 @@ def test_arm_velocity_stream_and_position_trajectory_move_joints(client):
 
 
 def test_safety_stop_halts_base_without_commands(client):
-    t = client.robot.topics
-    for _ in range(20):
+    """sim.safety_stop_s after the last base command the base stands still: not before, and at the latest
+    one physics step and one control period later (the test steps the simulator, so it knows when)."""
+    t, sim = client.robot.topics, client.cfg.sim
+    dt, period, limit = 1.0 / sim.physics_hz, 1.0 / client.cfg.robot.control.rate_hz, sim.safety_stop_s
+    base_key = key(client.robot, t.base_cmd)
+    client.call("step", {"n": 0})                                   # paused: the test owns time
+    try:
+        received = client.call("status")["received"].get(base_key, 0)
+        stops_before = client.call("status")["safety_stops"]
         client.put(t.base_cmd, wire.encode_twist(np.array([0.2, 0, 0, 0, 0, 0])))
-        time.sleep(0.03)
-    moving = client.wait_for(t.odom, lambda m: m.twist[0] > 0.1)
-    stops_before = client.call("status")["safety_stops"]
-    # no more commands: after safety_stop_s (0.2 s sim) the base must be still
-    t_last = moving.stamp
-    stopped = client.wait_for(t.odom, lambda m: m.stamp > t_last + 0.6)
-    assert abs(stopped.twist[0]) < 1e-3
-    later = client.wait_for(t.odom, lambda m: m.stamp > stopped.stamp + 0.3)
-    assert later.pose[0, 3] == pytest.approx(stopped.pose[0, 3], abs=1e-4)
-    # it stopped within ~0.2 s of the last command: travelled at most 0.2 m/s * (0.2 s + stream gap)
-    assert client.call("status")["safety_stops"] > stops_before
-    assert stopped.pose[0, 3] - moving.pose[0, 3] < 0.2 * 0.45
+        deadline = time.monotonic() + 10
+        while client.call("status")["received"].get(base_key, 0) <= received:
+            assert time.monotonic() < deadline, "the simulator never received the command"
+            time.sleep(0.01)
+        t_cmd = client.call("status")["sim_time"]                   # applied from the next step on
+
+        def state_after(seconds):
+            reply = client.call("step", {"n": round((t_cmd + seconds - client.call("status")["sim_time"]) / dt)})
+            return client.wait_for(t.odom, lambda m: m.stamp >= reply["published"]["state"] - 1e-9)
+
+        start = state_after(0.0)
+        still_moving = state_after(limit - 0.03)
+        assert still_moving.twist[0] > 0.1 and still_moving.stamp < t_cmd + limit
+        stopped = state_after(limit + dt + period)
+        assert stopped.stamp >= t_cmd + limit + dt and abs(stopped.twist[0]) < 1e-3
+        assert client.call("status")["safety_stops"] > stops_before
+        later = state_after(limit + dt + period + 0.3)
+        assert later.pose[0, 3] == pytest.approx(stopped.pose[0, 3], abs=1e-4)
+        assert stopped.pose[0, 3] - start.pose[0, 3] <= 0.2 * (limit + dt + period)
+    finally:
+        client.call("step", {"run": True})
 
 
 def test_malformed_commands_are_counted_and_dropped(client):

@@ -129,6 +129,33 @@ WRITER = textwrap.dedent("""
 """)
 
 
+@pytest.mark.parametrize("call", [
+    lambda st: st.add_failure([_image()], "find", "lost", float("nan")),
+    lambda st: st.add_failure([_image()], "find", "lost", 1.0, robot_pose=np.full((4, 4), np.inf)),
+    lambda st: st.add_failure([_image()], "find", "lost", 1.0, extra={"score": float("nan")}),
+    lambda st: st.annotate(1, [(1, 1, 9, 9, "mug")], seconds=float("inf")),
+    lambda st: st.mark_negative(1, seconds=float("nan")),
+])
+def test_a_non_finite_number_never_enters_the_store(tmp_path, call):
+    store = TfodStore(tmp_path / "s")
+    store.add_failure([_image()], "find", "lost", 1.0)
+    before = store.path.read_bytes()
+    with pytest.raises(StoreError, match="finite|NaN"):
+        call(store)
+    assert store.path.read_bytes() == before and store.verify() == []
+    with pytest.raises(StoreError, match="finite"):
+        TfodStore(tmp_path / "t", seconds_per_box=float("inf"))
+
+
+def test_verify_flags_a_non_finite_number_written_elsewhere(tmp_path):
+    store = TfodStore(tmp_path / "s")
+    store.add_failure([_image()], "find", "lost", 1.0)
+    data = json.loads(store.path.read_text())
+    data["images"][0]["seconds"] = float("inf")          # json writes Infinity, which JSON does not have
+    store.path.write_text(json.dumps(data))
+    assert store.verify() == ["images[0].seconds: not a finite number"]
+
+
 def test_kill_minus_nine_mid_writes_leaves_a_consistent_store(tmp_path):
     """Two writer processes share the store; each is SIGKILLed at a random moment, repeatedly."""
     folder = tmp_path / "store"
@@ -176,7 +203,7 @@ def test_coco_export_import_round_trip(tmp_path):
     assert store.image(i2)["state"] == "annotated"
     # a fresh store imports the export with its images
     other = TfodStore(tmp_path / "b")
-    counts = other.import_coco(out)
+    counts = other.import_coco_file(out)
     assert counts["added"] == 2 and other.counters()["clicks"] == 1
     assert np.array_equal(other.read_image(1), store.read_image(i1))
     # refused: traversal, unknown category, bad box -> nothing changes

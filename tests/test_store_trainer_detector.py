@@ -24,7 +24,7 @@ def test_trainer_fits_the_detector_on_store_examples(tmp_path):
     if not (TFOD / "tfod_1shot.json").is_file():
         pytest.skip(f"{TFOD}/tfod_1shot.json not available")
     store = TfodStore(tmp_path / "store")
-    counts = store.import_coco(TFOD / "tfod_1shot.json", TFOD, task="find")
+    counts = store.import_coco_file(TFOD / "tfod_1shot.json", TFOD, task="find")
     assert counts["added"] > 0 and counts["boxes"] >= 12
     cfg = load_config()
     fractions = []
