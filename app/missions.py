@@ -48,6 +48,7 @@ from drivers.zenoh_session import open_session
 log = logging.getLogger(__name__)
 
 MissionKind = Literal["tidy-up", "sentry"]
+REFIT_ATTEMPTS = 2          # a TFOD update whose fit fails is tried once more before the mission stops
 
 
 @dataclass(frozen=True)
@@ -196,14 +197,19 @@ class Mission:
         t0 = time.monotonic()
         if self.perception.detector is not self.detector:   # the ablation's boxes: the learned detector is unused
             return self.perception.version, 0.0
-        if not self.trainer.busy:
-            self.trainer.submit("TFOD update")
-        progress = await self.trainer.wait_async()
-        if progress["state"] == "cancelled":   # the mission is stopping (Ctrl-C): end the TFOD step quietly
-            raise asyncio.CancelledError("detector refit cancelled")
-        if progress["state"] != "done":
-            raise RuntimeError(f"detector refit {progress['state']}: {progress.get('error')}")
-        return self.detector.version, time.monotonic() - t0
+        errors = []
+        for attempt in range(REFIT_ATTEMPTS):   # a failed fit leaves the last checkpoint; it is tried once more
+            if attempt or not self.trainer.busy:
+                self.trainer.submit("TFOD update" if not attempt else "TFOD update (retry after a failed fit)")
+            progress = await self.trainer.wait_async()
+            if progress["state"] == "cancelled":   # the mission is stopping (Ctrl-C): end the TFOD step quietly
+                raise asyncio.CancelledError("detector refit cancelled")
+            if progress["state"] == "done":
+                return self.detector.version, time.monotonic() - t0
+            errors.append(f"{progress['state']}: {progress.get('error')}")
+            log.warning("detector refit %s (%s); the detector stays at version %s", progress["state"],
+                        progress.get("error"), self.detector.version)
+        raise RuntimeError(f"detector refit failed {len(errors)} times: {'; '.join(errors)}")
 
     def _services(self, driver: RobotDriver, annotator: Annotator) -> MissionServices:
         self.perception = self._perception()

@@ -266,15 +266,20 @@ class TfodStore:
 
     @contextlib.contextmanager
     def _transaction(self) -> Iterator[dict]:
-        """Lock, hand out a private copy of the store, write it back atomically if the block succeeds."""
+        """Lock, hand out a private copy of the store, write it back atomically if the block succeeds.
+        A file that cannot be written (a full disk, a read-only folder) is a StoreError and changes
+        nothing: store.json is replaced only once the new one is completely on disk."""
         with self._locked():
             data = copy.deepcopy(self._load())
             before = json.dumps(data, sort_keys=True)
-            yield data
-            if json.dumps(data, sort_keys=True) != before or not self.path.exists():
-                data["clickbot"]["version"] = int(data["clickbot"].get("version", 0)) + 1
-                _write_store_json(self.path, data)
-                self._cache, self._cache_key = data, self._stat_key()
+            try:
+                yield data
+                if json.dumps(data, sort_keys=True) != before or not self.path.exists():
+                    data["clickbot"]["version"] = int(data["clickbot"].get("version", 0)) + 1
+                    _write_store_json(self.path, data)
+                    self._cache, self._cache_key = data, self._stat_key()
+            except OSError as exc:
+                raise StoreError(f"cannot write the TFOD store {self.root}: {exc.strerror or exc}") from exc
 
     # -- classes ---------------------------------------------------------------------------
 

@@ -2,8 +2,11 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,6 +17,7 @@ from drivers import wire
 from drivers.sim_process import SimProcess, SimStartError
 from drivers.zenoh_session import key, open_session, sim_key
 
+ROOT = Path(__file__).resolve().parent.parent
 TP = wire.TrajectoryPoint
 # small renders keep the tests fast; intrinsics scaled with the image (same 99 deg field of view)
 SMALL = ["robot.hand_camera.width=160", "robot.hand_camera.height=120", "robot.hand_camera.fx=51.375",
@@ -168,6 +172,45 @@ def test_safety_stop_halts_base_without_commands(client):
         assert stopped.pose[0, 3] - start.pose[0, 3] <= 0.2 * (limit + dt + period)
     finally:
         client.call("step", {"run": True})
+
+
+APP_DRIVING = """
+import asyncio, sys
+from app.config import load_config
+from drivers.sim import SimDriver
+cfg = load_config(overrides=sys.argv[2:])
+async def main():
+    async with SimDriver(cfg.robot, cfg.zenoh, endpoint=sys.argv[1], start_sim=False) as robot:
+        print("driving", flush=True)
+        await robot.move_base_relative(5.0, 0.0, 0.0, timeout=120)
+asyncio.run(main())
+"""
+
+
+def test_sigkill_of_the_app_stops_the_robot_within_the_safety_stop_time(sim, client):
+    """An application killed mid-move sends nothing more: the simulator's safety stop halts the base
+    within sim.safety_stop_s (plus one physics step and one control period) of the kill."""
+    t, cfg = client.robot.topics, client.cfg
+    odom: list = []
+    sub = client.session.declare_subscriber(key(client.robot, t.odom),
+                                            lambda sample: odom.append(wire.decode_odometry(sample.payload.to_bytes())))
+    overrides = SMALL + ["robot.namespace=bot1"]
+    app = subprocess.Popen([sys.executable, "-c", APP_DRIVING, sim.endpoint, *overrides], stdout=subprocess.PIPE,
+                           text=True, cwd=ROOT)
+    try:
+        assert app.stdout.readline().strip() == "driving"
+        client.wait_for(t.odom, lambda m: m.twist[0] > 0.1, timeout=30)     # the app drives the base
+        app.kill()                                                   # SIGKILL: no goodbye, no stop command
+        app.wait(10)
+        killed_at = client.call("status")["sim_time"]
+        client.wait_for(t.odom, lambda m: m.stamp > killed_at + 1.0, timeout=30)
+    finally:
+        if app.poll() is None:
+            app.kill()
+        sub.undeclare()
+    bound = cfg.sim.safety_stop_s + 1.0 / cfg.sim.physics_hz + 1.0 / cfg.robot.control.rate_hz
+    still = [m for m in odom if m.stamp > killed_at + bound]
+    assert still and all(abs(m.twist[0]) < 1e-3 for m in still), [(m.stamp, m.twist[0]) for m in odom[-40:]]
 
 
 def test_malformed_commands_are_counted_and_dropped(client):

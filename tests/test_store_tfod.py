@@ -156,6 +156,30 @@ def test_verify_flags_a_non_finite_number_written_elsewhere(tmp_path):
     assert store.verify() == ["images[0].seconds: not a finite number"]
 
 
+@pytest.mark.parametrize("fail_on", ["png", "json"])
+def test_a_full_disk_while_saving_a_failure_is_a_clear_error_and_changes_nothing(tmp_path, monkeypatch, fail_on):
+    import errno
+
+    import drivers.atomic_file
+
+    store = TfodStore(tmp_path / "s")
+    store.add_failure([_image()], "find", "lost", 1.0)
+    before = store.path.read_bytes()
+    real = drivers.atomic_file.write_atomic
+
+    def full_disk(path, data, **kw):
+        if str(path).endswith(fail_on):
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(path, data, **kw)
+
+    monkeypatch.setattr(drivers.atomic_file, "write_atomic", full_disk)
+    with pytest.raises(StoreError, match="No space left on device"):
+        store.add_failure([_image(1)], "servo", "lost", 2.0)
+    assert store.path.read_bytes() == before and [i["id"] for i in store.images()] == [1]
+    monkeypatch.undo()
+    assert store.add_failure([_image(1)], "servo", "lost", 2.0) == [2] and store.verify() == []
+
+
 def test_kill_minus_nine_mid_writes_leaves_a_consistent_store(tmp_path):
     """Two writer processes share the store; each is SIGKILLed at a random moment, repeatedly."""
     folder = tmp_path / "store"

@@ -123,3 +123,51 @@ def test_a_fit_that_stops_on_its_cancel_event_with_its_own_exception_is_cancelle
         time.sleep(0.01)
     trainer.close(cancel=True, timeout=5)
     assert read_progress(store.root)["state"] == "cancelled"
+
+
+class FailingFit(GatedFit):
+    """A GatedFit whose first `failures` calls fail (a fit that diverged or whose process died)."""
+
+    def __init__(self, failures: int):
+        super().__init__(gate=False)
+        self.release.set()
+        self.failures = failures
+
+    def __call__(self, coco, image_root, checkpoint_dir, progress, cancel):
+        self.fail = len(self.calls) < self.failures
+        return super().__call__(coco, image_root, checkpoint_dir, progress, cancel)
+
+
+def _mission_with_fit(tmp_path, fit):
+    import types
+
+    from app.config import load_config
+    from app.missions import Mission, MissionSpec
+
+    mission = Mission(MissionSpec(annotator="web", store=tmp_path / "store"), load_config())
+    _store(tmp_path)                                        # the store of the mission's folder, with E
+    mission.trainer.close()
+    mission.trainer = Trainer(mission.store, tmp_path / "ckpt", fit)
+    mission.perception = types.SimpleNamespace(detector=mission.detector)
+    return mission
+
+
+async def test_a_failed_tfod_fit_is_tried_once_more(tmp_path):
+    fit = FailingFit(failures=1)
+    mission = _mission_with_fit(tmp_path, fit)
+    try:
+        await mission._refit()
+    finally:
+        mission.trainer.close()
+    assert len(fit.calls) == 2 and read_progress(mission.store.root)["state"] == "done"
+
+
+async def test_a_tfod_fit_failing_twice_stops_the_mission_saying_why(tmp_path):
+    fit = FailingFit(failures=2)
+    mission = _mission_with_fit(tmp_path, fit)
+    try:
+        with pytest.raises(RuntimeError, match="refit failed 2 times: failed: RuntimeError: loss is NaN"):
+            await mission._refit()
+    finally:
+        mission.trainer.close()
+    assert len(fit.calls) == 2 and not list((tmp_path / "ckpt").glob("v*.json"))
