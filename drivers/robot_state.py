@@ -47,6 +47,10 @@ class RobotState:
         self._odom: collections.deque[wire.OdometryMsg] = collections.deque(maxlen=HISTORY)
         self._loop: asyncio.AbstractEventLoop | None = None
         self._new_state: asyncio.Event | None = None
+        # a stepped simulator's samples wait here until its clock commits the whole instant at once
+        # (drivers/sim_clock.py): whoever wakes then sees joints and odometry of the same instant
+        self.gated = False
+        self._held: list[tuple[str, object]] = []
 
     def bind(self, loop: asyncio.AbstractEventLoop) -> None:
         """Wake waiters on `loop` when a sample arrives."""
@@ -56,26 +60,55 @@ class RobotState:
     # -- written from the transport's threads ----------------------------------------------------
     def add_joint_state(self, msg: wire.JointStateMsg) -> bool:
         """Keep a joint state (a partial one updates the last full one); True when the clock went back."""
-        with self._lock:
-            reset = bool(self._joints) and msg.stamp < self._joints[-1].stamp - 1e-9
-            if reset:
-                self._reset()
-            if self._joints:
-                last = self._joints[-1]
-                msg = wire.JointStateMsg(msg.stamp, {**last.position, **msg.position},
-                                         {**last.velocity, **msg.velocity}, msg.effort)
-            self._joints.append(msg)
-        self._notify()
-        return reset
+        return self._take("joints", msg)
 
     def add_odometry(self, msg: wire.OdometryMsg) -> bool:
         """Keep an odometry sample; True when the clock went back."""
+        return self._take("odom", msg)
+
+    def _take(self, kind: str, msg) -> bool:
+        if self.gated:
+            with self._lock:
+                self._held.append((kind, msg))
+            return False
         with self._lock:
-            reset = bool(self._odom) and msg.stamp < self._odom[-1].stamp - 1e-9
-            if reset:
-                self._reset()
-            self._odom.append(msg)
+            reset = self._keep(kind, msg)
         self._notify()
+        return reset
+
+    def _keep(self, kind: str, msg) -> bool:
+        """Append a sample to its history (under _lock); True when the clock went back."""
+        history = self._joints if kind == "joints" else self._odom
+        reset = bool(history) and msg.stamp < history[-1].stamp - 1e-9
+        if reset:
+            self._reset()
+        if kind == "joints" and self._joints:
+            last = self._joints[-1]
+            msg = wire.JointStateMsg(msg.stamp, {**last.position, **msg.position},
+                                     {**last.velocity, **msg.velocity}, msg.effort)
+        history.append(msg)
+        return reset
+
+    def arrived_stamp(self) -> float | None:
+        """The older of the newest joint-state and odometry stamps that arrived, those held for commit()
+        included: the instant up to which the robot's whole state is here (None before both)."""
+        with self._lock:
+            newest = {"joints": self._joints[-1].stamp if self._joints else None,
+                      "odom": self._odom[-1].stamp if self._odom else None}
+            for kind, msg in self._held:
+                newest[kind] = msg.stamp
+        return None if None in newest.values() else min(newest.values())
+
+    def commit(self) -> bool:
+        """Make the held samples the robot's state, all at once, and wake the waiters; True when the
+        robot's clock went back among them."""
+        with self._lock:
+            held, self._held = self._held, []
+            reset = False
+            for kind, msg in held:
+                reset = self._keep(kind, msg) or reset
+        if held:
+            self._notify()
         return reset
 
     def _reset(self) -> None:
@@ -124,14 +157,6 @@ class RobotState:
             if not self._joints:
                 raise RobotNotResponding("no joint state received yet")
             return self._joints[-1].stamp
-
-    def state_stamp(self) -> float | None:
-        """The older of the latest joint-state and odometry stamps: the instant up to which the robot's
-        whole state has arrived (None before both)."""
-        with self._lock:
-            if not self._joints or not self._odom:
-                return None
-            return min(self._joints[-1].stamp, self._odom[-1].stamp)
 
     # -- waiting (asyncio) ---------------------------------------------------------------------------
     async def next_state(self, timeout: float | None = None) -> None:

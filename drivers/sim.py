@@ -14,6 +14,7 @@ app/evaluation/sim_services.py, which only the oracle annotator and the scorers 
 from __future__ import annotations
 
 import asyncio
+import collections
 import logging
 import math
 import time
@@ -58,6 +59,7 @@ class SimDriver(ZenohDriver):
         self.started_sim = False
         self.process: SimProcess | None = None
         self.clock: SimClock | None = None        # a stepped simulator's clock, run from this driver
+        self._announced: collections.Counter = collections.Counter()   # commands a step request announced
 
     def _start_sim(self) -> None:
         if self.sim is None:
@@ -86,10 +88,10 @@ class SimDriver(ZenohDriver):
         status = await asyncio.to_thread(self._status)
         if status.get("mode") != "stepped":
             return
+        self.state.gated = self.transport.gated = True
         tick = max(1, math.ceil(float(status["physics_hz"]) / float(status["state_rate_hz"])))
-        self.clock = SimClock(lambda n, republish=False: self._service("step", {"n": n, "republish": republish,
-                                                                                "until_published": True}),
-                              self.transport.delivered, tick, self.robot.frame_timeout_s)
+        self.clock = SimClock(self._step, self.transport.arrived, self.transport.release, tick,
+                              self.robot.frame_timeout_s)
         await self.clock.start(lambda: not self.transport.missing_streams(), self.robot.frame_timeout_s)
         log.info("stepping the simulator (at most %d physics steps a tick)", tick)
 
@@ -97,6 +99,14 @@ class SimDriver(ZenohDriver):
         clock, self.clock = self.clock, None
         if clock is not None:
             await clock.stop()
+
+    def _step(self, n: int, republish: bool = False) -> dict:
+        """One `sim/step` of at most n physics steps, ending at the first publication; the simulator
+        first waits for the commands this driver sent since its last request (they travel apart)."""
+        sent = collections.Counter(self.transport.sent)
+        new, self._announced = sent - self._announced, sent
+        return self._service("step", {"n": n, "republish": republish, "until_published": True,
+                                      "after_commands": dict(new)})
 
     def _status(self) -> dict:
         """`sim/status`, asked again until the session has found the simulator (RobotNotResponding

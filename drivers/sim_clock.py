@@ -7,7 +7,9 @@ the next step only when the application has finished reacting to what arrived:
 
 1. step the simulator until it publishes (the next joint state or frame; at most `tick_steps`
    physics steps), so the application never sees the world in the middle of a step;
-2. wait until what the step published has arrived (the step's reply names the stamps);
+2. wait until what the step published has arrived (the step's reply names the stamps), then hand
+   it to the application all at once (the driver holds joint states, odometry and images until then:
+   whoever wakes sees one whole instant, never new joints with the last odometry or frame);
 3. wait until the application is quiescent: no job in the event loop's default executor (the
    detector, the scorer and the store run there through `asyncio.to_thread`), nothing held, and
    `settle_yields` passes of the event loop in which nothing new was submitted; then go to 1.
@@ -78,16 +80,18 @@ class SimClock:
 
     step: blocking call that sends one `sim/step` request (n physics steps; republish: the state and
     frames of now again) and returns its reply (a dict);
-    delivered: the stamp that arrived last on a stream ('state', 'hand', 'head'), None for none or
-    for a stream this driver does not read; timeout_s: how long a step and its data may take.
+    arrived: the stamp that arrived last on a stream ('state', 'hand', 'head'), None for none or for
+    a stream this driver does not read; release: hands what arrived to the application, all at once
+    (the driver holds it until then); timeout_s: how long a step and its data may take.
     """
 
-    def __init__(self, step: Callable[..., dict], delivered: Callable[[str], float | None], tick_steps: int,
-                 timeout_s: float, settle_yields: int = SETTLE_YIELDS):
+    def __init__(self, step: Callable[..., dict], arrived: Callable[[str], float | None], release: Callable[[], None],
+                 tick_steps: int, timeout_s: float, settle_yields: int = SETTLE_YIELDS):
         if tick_steps < 1:
             raise ValueError(f"tick_steps must be >= 1, got {tick_steps}")
         self.step = step
-        self.delivered = delivered
+        self.arrived = arrived
+        self.release = release
         self.tick_steps = tick_steps
         self.timeout_s = timeout_s
         self.settle_yields = settle_yields
@@ -118,6 +122,7 @@ class SimClock:
                 raise TimeoutError(f"no state and frames from the stepped simulator within {timeout_s:g} s")
             await loop.run_in_executor(self._stepper, lambda: self.step(0, republish=True))
             await asyncio.sleep(0.05)
+            self.release()
         self._task = loop.create_task(self._run(), name="sim-clock")
 
     async def stop(self) -> None:
@@ -153,19 +158,20 @@ class SimClock:
                 await self._quiescent()
                 reply = await loop.run_in_executor(self._stepper, self.step, self.tick_steps)
                 self.ticks += 1
-                await self._arrived(reply.get("published") or {})
+                await self._arrival(reply.get("published") or {})
+                self.release()
         except asyncio.CancelledError:
             raise
         except BaseException as exc:      # the application's own waits then time out and say so
             self.error = exc
             log.error("the simulator's clock stopped: %s", exc)
 
-    async def _arrived(self, published: dict) -> None:
-        """Until every stream the driver reads has delivered the stamp the step published last."""
+    async def _arrival(self, published: dict) -> None:
+        """Until every stream the driver reads has brought the stamp the step published last."""
         deadline = time.monotonic() + self.timeout_s
         for stream, stamp in published.items():
             while stamp is not None:
-                got = self.delivered(stream)
+                got = self.arrived(stream)
                 if got is None or got >= stamp - 1e-9:
                     break
                 if time.monotonic() > deadline:

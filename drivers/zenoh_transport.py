@@ -87,6 +87,8 @@ class ZenohTransport:
         self._subs: list = []
         self._head_subscribed = False
         self._pubs: dict = {}
+        self.sent: collections.Counter = collections.Counter()   # commands published, per zenoh key
+        self.gated = False          # images wait for release() (a stepped simulator's clock), state likewise
         self._loop: asyncio.AbstractEventLoop | None = None
         self._warned: set[tuple[str, str]] = set()
         # newest raw images (written on zenoh threads under _lock)
@@ -168,6 +170,7 @@ class ZenohTransport:
         """Publish a command (`name` one of COMMANDS)."""
         self.require_connected()
         self._pubs[name].put(payload)
+        self.sent[key(self.robot, getattr(self.robot.topics, name))] += 1
 
     def query(self, key_expr: str, request: dict, timeout_s: float) -> dict:
         """One blocking JSON query (a robot-side service such as the simulator's `sim/step`); raises
@@ -182,15 +185,30 @@ class ZenohTransport:
             return data
         raise RobotNotResponding(f"no answer to {key_expr} within {timeout_s:g} s from {self.endpoint}")
 
-    def delivered(self, stream: str) -> float | None:
-        """The stamp of the newest sample delivered on 'state' (joint states and odometry), 'hand' or 'head' (frames
-        on the asyncio side); None before the first, and for the head while it is not subscribed."""
+    def arrived(self, stream: str) -> float | None:
+        """The stamp of the newest sample that arrived on 'state' (joint states and odometry), 'hand' or
+        'head' (an image, with its depth for the head), delivered or held; None before the first, and
+        for the head while it is not subscribed."""
         if stream == "state":
-            return self.state.state_stamp()
-        frame = self._latest.get(stream)
+            return self.state.arrived_stamp()
         if stream == "head" and not self._head_subscribed:
             return None
-        return None if frame is None else frame.stamp
+        with self._lock:
+            raws = [self._raw[stream]] + ([self._raw["depth"]] if stream == "head" else [])
+        stamps = [r.msg.stamp for r in raws if r is not None]
+        latest = self._latest.get(stream)
+        if len(stamps) == len(raws):
+            return min(stamps)
+        return None if latest is None else latest.stamp
+
+    def release(self) -> None:
+        """Gated delivery (a stepped simulator): commit the held state, then turn the images that came
+        with it into frames, in one go: whoever wakes sees the whole instant."""
+        if self.state.commit():
+            with self._lock:
+                self._last_stamp.clear()
+        for camera in ("hand", "head") if self._head_subscribed else ("hand",):
+            self._frame_ready(camera)
 
     def require_connected(self) -> None:
         if self._session is None:
@@ -233,7 +251,7 @@ class ZenohTransport:
             self._last_stamp[kind] = msg.stamp
             self._raw[slot] = _RawImage(msg, received, published)
         loop = self._loop
-        if loop is not None and not loop.is_closed():
+        if loop is not None and not loop.is_closed() and not self.gated:
             loop.call_soon_threadsafe(self._frame_ready, "hand" if slot == "hand" else "head")
 
     def _on_state(self, kind: str, decode, add, sample) -> None:

@@ -21,7 +21,7 @@ import math
 import signal
 import sys
 import time
-from collections import defaultdict
+from collections import Counter, defaultdict
 
 import numpy as np
 
@@ -76,6 +76,9 @@ class SimNode:
         self.last_published: dict[str, float | None] = {"state": None, "hand": None, "head": None}
         self.pending_steps = 0
         self.step_until_published = False
+        self.step_after_commands: dict[str, int] = {}
+        self.arrived: Counter = Counter()   # commands not yet announced by a step
+        self.commands_late = 0
         self.step_queries: list = []
         self.publications = 0
         self.running = True
@@ -169,6 +172,7 @@ class SimNode:
                 if sample is None:
                     break
                 self.received[self.keys[name]] += 1
+                self.arrived[self.keys[name]] += 1
                 try:
                     self.apply_command(name, sample.payload.to_bytes())
                 except wire.MalformedMessage as exc:
@@ -274,9 +278,13 @@ class SimNode:
                     raise BadRequest(f"n must be an integer >= 0, got {n!r}")
                 if req.get("republish"):        # a driver that just subscribed: state and frames of now again
                     self.publish_now()
+                after = req.get("after_commands") or {}
+                if not isinstance(after, dict) or not all(isinstance(v, int) for v in after.values()):
+                    raise BadRequest(f"after_commands must map command keys to counts, got {after!r}")
                 self.paused = True
                 self.pending_steps += n
                 self.step_until_published = bool(req.get("until_published"))
+                self.step_after_commands = after
                 if self.pending_steps == 0:
                     self._reply(query, self._step_reply())
                 else:
@@ -314,6 +322,7 @@ class SimNode:
             self.step_queries.clear()
             self.paused, self.pending_steps = self.mode == "stepped", 0
             self.last_published = dict.fromkeys(self.last_published)
+            self.arrived.clear()
             self._reset_clock()
             self.publish_due()              # state and frames at t = 0 before the reply
             return {"ok": True, "scene": w.scene.name, "seed": w.scene.seed, "sim_time": w.sim_time,
@@ -351,7 +360,7 @@ class SimNode:
                 "received": dict(self.received),
                 "malformed": {k: dict(v) for k, v in self.malformed.items()},
                 "malformed_total": sum(sum(v.values()) for v in self.malformed.values()),
-                "safety_stops": self.safety_stops,
+                "safety_stops": self.safety_stops, "commands_late": self.commands_late,
                 "render_ms": {c: round(float(np.mean(v)), 2) if v else 0.0 for c, v in w.render_ms.items()},
                 "frames_reused": dict(w.frames_reused),
                 "wall_per_sim": round((time.monotonic() - self.wall0) / sim_elapsed, 3)}
@@ -362,12 +371,30 @@ class SimNode:
         self.safety_stop()
         self.publish_due()
 
+    def wait_for_commands(self, timeout_s: float = 2.0) -> None:
+        """Apply the commands that have arrived, and wait for those the step request says were sent
+        since the previous one (`after_commands`: counts per key): commands and requests travel apart."""
+        want = Counter(self.step_after_commands)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self.drain_commands()
+            if all(self.arrived[k] >= n for k, n in want.items()):
+                break
+            if time.monotonic() > deadline:
+                self.commands_late += 1
+                log.warning("stepping without commands announced but not received: %s",
+                            {k: (self.arrived[k], n) for k, n in want.items() if self.arrived[k] < n})
+                break
+            time.sleep(0.0002)
+        self.arrived -= want
+        self.step_after_commands = {}
+
     def run_steps(self) -> None:
         """The pending steps of `sim/step` in one go, then its replies. The commands sent before the
         request apply from its first step; ones arriving meanwhile wait for the next request, so a
         stepped run does not depend on when they arrive. `until_published` stops after the first
         step that published something, so whoever steps sees nothing from the middle of a step."""
-        self.drain_commands()
+        self.wait_for_commands()
         while self.pending_steps > 0:
             before = self.publications
             self.step_once()
