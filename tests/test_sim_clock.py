@@ -25,22 +25,25 @@ def _spin(seconds: float) -> None:
         pass
 
 
-async def _servo_like_run(sim, think_s: float) -> list[tuple[float, float]]:
-    """A closed loop that 'thinks' for `think_s` wall seconds on every frame (in the default executor,
-    as the detector does) and commands a base velocity from what it saw: (stamp, base x) per frame."""
+async def _scripted_run(sim, think_s: float) -> list:
+    """A named pose, a closed-loop camera move, then a loop that 'thinks' for `think_s` wall seconds on
+    every frame (in the default executor, as the detector does) and commands from what it saw: the
+    robot times, poses and frame stamps on the way."""
     async with SimDriver(sim.cfg.robot, sim.cfg.zenoh, endpoint=sim.endpoint, start_sim=False) as driver:
         assert driver.clock is not None, "the driver did not notice the stepped simulator"
-        await driver.stop()
-        t0 = driver.robot_time()
         seen = []
+        await driver.go_to_pose("find_floor")
+        seen.append(("pose", driver.robot_time(), driver.camera_pose("hand").round(9).tolist()))
+        moved = await driver.move_camera_by(np.array([0.05, 0.02, 0.1, 0.0, 0.0, 0.3]))
+        seen.append(("moved", driver.robot_time(), moved.round(9).tolist()))
         last = None
-        while len(seen) < 12:
+        for _ in range(12):
             frame = await driver.latest_frame("hand", newer_than=last)
             last = frame.stamp
             await asyncio.to_thread(_spin, think_s)
             x = float(driver.base_pose()[0, 3])
-            seen.append((round(frame.stamp - t0, 6), x))
-            driver.motion._publish_base(0.2 if x < 0.05 else 0.0, 0.0, 0.0)   # a command from what was seen
+            seen.append(("frame", frame.stamp, x))
+            await driver.move_camera(np.array([0.02, 0.0, 0.0, 0.0, 0.0, 0.2 if x < 0.2 else 0.0]))
         await driver.stop()
     return seen
 
@@ -48,22 +51,20 @@ async def _servo_like_run(sim, think_s: float) -> list[tuple[float, float]]:
 def test_a_stepped_run_does_not_depend_on_how_long_the_application_thinks(stepped):
     with SimServices(stepped.cfg.robot, stepped.cfg.zenoh, stepped.endpoint) as services:
         services.reset()
-        quick = asyncio.run(_servo_like_run(stepped, 0.0))
+        quick = asyncio.run(_scripted_run(stepped, 0.0))
         services.reset()
-        hog = multiprocessing.Process(target=_spin, args=(30.0,), daemon=True)   # a busy machine as well
+        hog = multiprocessing.Process(target=_spin, args=(60.0,), daemon=True)   # a busy machine as well
         hog.start()
         try:
-            slow = asyncio.run(_servo_like_run(stepped, 0.15))
+            slow = asyncio.run(_scripted_run(stepped, 0.15))
         finally:
             hog.terminate()
-    stamps = [s for s, _ in quick]
+    stamps = [t for kind, t, _ in quick if kind == "frame"]
     period = 1.0 / stepped.cfg.robot.hand_camera.rate_hz
-    # every frame is seen: consecutive frames one camera period apart in robot time (after the first,
-    # which the simulator published again for the driver that had just subscribed)
-    assert np.allclose(np.diff(stamps[1:]), period, atol=1.5 / stepped.cfg.sim.physics_hz), stamps
-    assert quick[-1][1] > quick[0][1] + 0.01, "the base did not move"
-    assert [s for s, _ in slow] == stamps
-    np.testing.assert_allclose([x for _, x in slow], [x for _, x in quick], atol=1e-9)
+    # every frame is seen: consecutive frames one camera period apart in robot time
+    assert np.allclose(np.diff(stamps), period, atol=1.5 / stepped.cfg.sim.physics_hz), stamps
+    assert abs(quick[-1][2] - quick[2][2]) > 0.003, "the base did not move"
+    assert slow == quick                    # the same run, to the last digit
 
 
 async def _held_seconds(sim, hold_wall_s: float) -> tuple[float, float]:
