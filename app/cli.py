@@ -34,6 +34,7 @@ HANDLERS = {
     "bench odmd": "app.bench.odmd:main",
     "bench depth-replay": "app.bench.depth_replay:main",
     "bench missions": "app.bench.missions:main",
+    "bench soak": "app.bench.soak:main",
 }
 
 
@@ -156,6 +157,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a stepped simulator (mission.sim_mode=stepped): runs that do not depend on the machine's load")
     p.add_argument("--json", default=None)
     p.set_defaults(handler="bench missions")
+
+    p = bench.add_parser("soak", help="sentry for a long while on a changing scene: memory, files, threads, ticks")
+    p.add_argument("--minutes", type=float, default=60.0)
+    p.add_argument("--change-minutes", type=float, default=3.0, help="take the bin's objects away, put a new one down")
+    p.add_argument("--sample-seconds", type=float, default=30.0)
+    p.add_argument("--warmup-minutes", type=float, default=5.0, help="growth is measured from this point on")
+    p.add_argument("--scene", default="empty")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--stepped", action="store_true", help="a stepped simulator (mission.sim_mode=stepped)")
+    p.add_argument("--out", default="runs/bench-soak", help="the mission's TFOD store and report")
+    p.add_argument("--json", default=None)
+    p.set_defaults(handler="bench soak")
 
     p = bench.add_parser("depth-replay", help="every depth method on the Depths of simulated missions' reports")
     p.add_argument("reports", nargs="+", help="mission report JSON files (clickbot run tidy-up --report)")

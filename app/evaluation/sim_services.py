@@ -225,6 +225,12 @@ class SimServices:
                         held=None if held is None else int(held),
                         on={int(k): list(v) for k, v in d.get("on", {}).items()})
 
+    def spawn(self, label: str, position, yaw: float = 0.0, role: str = "target") -> ObjectPose:
+        """Add a library body (sim_driver/objects.py label) resting at position (x, y[, z_floor])."""
+        d = self.call("spawn", {"label": str(label), "position": [float(p) for p in position], "yaw": float(yaw),
+                                "role": str(role)})
+        return _object(d["object"])
+
     def move_object(self, object_id: int, position, yaw: float | None = None) -> None:
         """Teleport a body (moving bins for dynamic placement)."""
         req: dict[str, Any] = {"id": int(object_id), "position": [float(p) for p in position]}
