@@ -155,6 +155,10 @@ class OracleBoxesDetector:
             fb = self.sim.boxes(float(frame.stamp), "hand")
         except Exception:
             return []
-        return [Detection(tuple(float(v) for v in b.box), b.label, 1.0) for b in fb.boxes
+        dets = [Detection(tuple(float(v) for v in b.box), b.label, 1.0) for b in fb.boxes
                 if b.kind != "support" and b.visible_fraction >= self.min_visible]
+        for d in dets:                  # an object put into the scene later (bench soak) is known once seen
+            if d.label not in self.classes:
+                self.classes = sorted({*self.classes, d.label})
+        return dets
 
