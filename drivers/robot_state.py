@@ -4,7 +4,9 @@
 threads, read from asyncio) so that a camera image is matched with the kinematics nearest its
 stamp, and so closed loops can run on robot time. Robot time is the stamp of the latest joint
 state: a lockstep simulator may run several times slower (or faster) than the wall clock. A
-robot that stops publishing is still caught on the wall clock (`timeout_s`).
+robot that stops publishing is still caught on the wall clock (`timeout_s`). With `gated` set (a
+stepped simulator, drivers/sim_clock.py) samples are held until `commit()` makes a whole instant
+the state at once.
 """
 from __future__ import annotations
 
