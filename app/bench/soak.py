@@ -92,7 +92,9 @@ class Soak:
             if self.evaluation.sim is None or self.mission.driver is None or self.mission.runner is None:
                 continue                                   # not connected yet
             if now >= next_sample:
-                self.samples.append(self._sample(now - t0))
+                sample = self._sample(now - t0)
+                if sample["sim_rss_mb"] is not None:       # None: the mission is ending, its simulator gone
+                    self.samples.append(sample)
                 next_sample += self.sample_s
             if now >= next_change:
                 self.changes.append(await asyncio.to_thread(self._change, now - t0))
