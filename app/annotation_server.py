@@ -270,8 +270,9 @@ def create_app(store: TfodStore, trainer: Trainer | None = None, monitor: Monito
     allowed_hosts: Host header values accepted (None: any); a loopback server accepts only
     loopback names, which stops DNS-rebinding pages from reaching the API.
     """
-    if token and token_problem("127.0.0.1", token):
-        raise ValueError(f"annotation token: {token_problem('127.0.0.1', token)}")
+    weak = token_problem("127.0.0.1", token)
+    if weak:
+        raise ValueError(f"annotation token: {weak}")
     monitor = monitor or Monitor()
     app = FastAPI(title="ClickBot annotation", docs_url=None, redoc_url=None, openapi_url=None)
     app.state.store, app.state.trainer, app.state.monitor = store, trainer, monitor

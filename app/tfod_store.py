@@ -43,7 +43,7 @@ from typing import Any, NamedTuple
 import cv2
 import numpy as np
 
-from drivers.atomic_file import write_bytes_atomic
+from drivers.atomic_file import finite_json, write_bytes_atomic
 
 TASKS = ("find", "servo", "depth", "grasp", "place")
 STATES = ("pending", "annotated", "negative")
@@ -126,17 +126,6 @@ def _file_name(value: Any) -> str:
     if not isinstance(value, str) or not value or any(ord(ch) < 32 for ch in value):
         raise StoreError(f"COCO import: file_name must be a non-empty printable string, got {value!r:.80}")
     return value
-
-
-def _non_finite(value: Any, where: str = "") -> list[str]:
-    """Where in a JSON-like value a number is NaN or infinite (dotted paths; empty when none)."""
-    if isinstance(value, float):
-        return [] if math.isfinite(value) else [where or "(value)"]
-    if isinstance(value, dict):
-        return [p for k, v in value.items() for p in _non_finite(v, f"{where}.{k}" if where else str(k))]
-    if isinstance(value, list):
-        return [p for i, v in enumerate(value) for p in _non_finite(v, f"{where}[{i}]")]
-    return []
 
 
 def _finite_number(value: Any, what: str, minimum: float | None = None) -> float:
@@ -576,7 +565,7 @@ class TfodStore:
                 problems.append(f"annotation {a['id']}: image {a['image_id']} not in the store")
             if a["category_id"] not in cats:
                 problems.append(f"annotation {a['id']}: category {a['category_id']} unknown")
-        problems += [f"{where}: not a finite number" for where in _non_finite(data)]
+        problems += [f"{where}: not a finite number" for where in finite_json(data)[1]]
         return problems
 
     def orphans(self) -> list[str]:

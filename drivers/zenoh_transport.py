@@ -87,6 +87,7 @@ class ZenohTransport:
         self._subs: list = []
         self._head_subscribed = False
         self._pubs: dict = {}
+        self._command_keys: dict[str, str] = {}
         self.sent: collections.Counter = collections.Counter()   # commands published, per zenoh key
         self.gated = False          # images wait for release() (a stepped simulator's clock), state likewise
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -117,9 +118,9 @@ class ZenohTransport:
                          t.joint_states: self._on_joint_state,
                          t.odom: self._on_odom})
         # commands: small, latency-critical: sent at once (express), ahead of bulk traffic
-        self._pubs = {name: self._session.declare_publisher(key(r, getattr(t, name)), express=True,
-                                                            priority=zenoh.Priority.INTERACTIVE_HIGH)
-                      for name in COMMANDS}
+        self._command_keys = {name: key(r, getattr(t, name)) for name in COMMANDS}
+        self._pubs = {name: self._session.declare_publisher(k, express=True, priority=zenoh.Priority.INTERACTIVE_HIGH)
+                      for name, k in self._command_keys.items()}
 
     def _subscribe(self, callbacks: dict) -> None:
         self._subs += [self._session.declare_subscriber(key(self.robot, topic), cb) for topic, cb in callbacks.items()]
@@ -170,7 +171,7 @@ class ZenohTransport:
         """Publish a command (`name` one of COMMANDS)."""
         self.require_connected()
         self._pubs[name].put(payload)
-        self.sent[key(self.robot, getattr(self.robot.topics, name))] += 1
+        self.sent[self._command_keys[name]] += 1
 
     def query(self, key_expr: str, request: dict, timeout_s: float) -> dict:
         """One blocking JSON query (a robot-side service such as the simulator's `sim/step`); raises

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.bench import print_result
+from app.bench import percentiles, print_result
 from app.evaluation import SimEvaluation, with_scene
 from app.missions import Mission, MissionSpec
 
@@ -53,12 +53,6 @@ def open_files() -> int:
         return len(os.listdir("/proc/self/fd"))
     except OSError:
         return -1
-
-
-def _pct(values) -> dict:
-    if not len(values):
-        return {"p50": None, "p99": None}
-    return {"p50": round(float(np.percentile(values, 50)), 1), "p99": round(float(np.percentile(values, 99)), 1)}
 
 
 class Soak:
@@ -145,7 +139,8 @@ class Soak:
         return {"minutes": round((time.monotonic() - t0) / 60.0, 1), "exit_code": code,
                 "scene": self.cfg.sim.scene, "sim_mode": self.cfg.mission.sim_mode,
                 "samples": self.samples, "ticks": len(self.tick_times),
-                "tick_period_ms": _pct(ticks), "frame_latency_ms": _pct(latency),
+                "tick_period_ms": percentiles(ticks, (50, 99), 1),
+                "frame_latency_ms": percentiles(latency, (50, 99), 1),
                 "changes": self.changes, "picks": picks,
                 "growth": {"rss_pct": growth("rss_mb"), "sim_rss_pct": growth("sim_rss_mb"),
                            "open_files": (last.get("open_files", 0) - first.get("open_files", 0)) if after else None,

@@ -31,7 +31,7 @@ import time
 
 import numpy as np
 
-from app.bench import print_result
+from app.bench import percentiles, print_result
 from app.config import Config
 from drivers.zenoh_driver import ZenohDriver
 from drivers.zenoh_session import key
@@ -41,14 +41,6 @@ def _free_endpoint() -> str:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
-
-
-def _percentiles(values) -> dict[str, float | None]:
-    v = np.asarray(list(values), float)
-    if not len(v):
-        return {"p50": None, "p95": None, "p99": None}
-    p50, p95, p99 = np.percentile(v, [50, 95, 99])
-    return {"p50": round(float(p50), 3), "p95": round(float(p95), 3), "p99": round(float(p99), 3)}
 
 
 class _WakeupProbe:
@@ -104,14 +96,14 @@ async def _measure(driver: ZenohDriver, seconds: float, warmup_s: float = 1.0,
         result = {
             "frames": int(received),
             "rate_hz": round(received / elapsed, 3),
-            "latency_ms": _percentiles(stats.latency_ms["hand_image"]),
+            "latency_ms": percentiles(stats.latency_ms["hand_image"]),
             "dropped": int(max(published1 - published0 - received, 0)) if published_count else int(gaps),
             "malformed": int(sum(stats.malformed.values()) - malformed0),
-            "delivered_latency_ms": _percentiles(stats.latency_ms["hand_frame"]),
+            "delivered_latency_ms": percentiles(stats.latency_ms["hand_frame"]),
             "stamp_gaps": int(gaps),
             "consumed_frames": consumed - consumed0,
             "seconds": round(elapsed, 3),
-            "wakeup_late_ms": _percentiles(probe.late_ms),
+            "wakeup_late_ms": percentiles(probe.late_ms),
             "load_average_1min": round(os.getloadavg()[0], 2),
         }
         if published_count:
