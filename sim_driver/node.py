@@ -80,7 +80,6 @@ class SimNode:
         self.arrived: Counter = Counter()   # commands not yet announced by a step
         self.commands_late = 0
         self.step_queries: list = []
-        self.publications = 0
         self.running = True
         self._pace = time.monotonic()
         self._reset_clock()
@@ -99,7 +98,6 @@ class SimNode:
     def _put(self, name: str, payload: bytes) -> None:
         self.pubs[name].put(payload, attachment=publish_time_attachment())
         self.published[self.keys[name]] += 1
-        self.publications += 1
 
     def publish_state(self) -> None:
         st = self.world.robot.state()
@@ -396,10 +394,10 @@ class SimNode:
         step that published something, so whoever steps sees nothing from the middle of a step."""
         self.wait_for_commands()
         while self.pending_steps > 0:
-            before = self.publications
+            before = sum(self.published.values())
             self.step_once()
             self.pending_steps -= 1
-            if self.step_until_published and self.publications > before:
+            if self.step_until_published and sum(self.published.values()) > before:
                 self.pending_steps = 0
         for q in self.step_queries:
             self._reply(q, self._step_reply())
