@@ -27,6 +27,7 @@ import numpy as np
 
 from app.bench import percentiles, print_result
 from app.evaluation import SimEvaluation, with_scene
+from app.evaluation.scorer import in_bin_footprint
 from app.missions import Mission, MissionSpec
 
 # objects the harness puts down, in this order (sim_driver/objects.py): each is new to the sentry
@@ -114,7 +115,7 @@ class Soak:
         bins = [o for o in poses if o.kind == "bin"]
         removed = []
         for o in poses:
-            if o.kind == "object" and any(_inside_xy(o.position, b) for b in bins):
+            if o.kind == "object" and any(in_bin_footprint(o.position, b) for b in bins):
                 sim.move_object(o.id, (30.0 + 2 * len(removed), 30.0, 0.2))
                 removed.append(o.label)
         added = None
@@ -146,14 +147,6 @@ class Soak:
                            "open_files": (last.get("open_files", 0) - first.get("open_files", 0)) if after else None,
                            "threads": (last.get("threads", 0) - first.get("threads", 0)) if after else None,
                            "from_t_s": first.get("t_s"), "to_t_s": last.get("t_s")}}
-
-
-def _inside_xy(p, bin_pose) -> bool:
-    """Whether point p lies within the bin's footprint (its axis-aligned box, when known)."""
-    if bin_pose.aabb is None:
-        return float(np.hypot(p[0] - bin_pose.position[0], p[1] - bin_pose.position[1])) < 0.2
-    (x0, y0, _), (x1, y1, _) = bin_pose.aabb
-    return x0 <= p[0] <= x1 and y0 <= p[1] <= y1
 
 
 def main(args, cfg) -> int:

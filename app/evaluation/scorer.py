@@ -94,10 +94,8 @@ class MissionScorer:
             bins = [o for o in objects if o.kind == "bin"]
             for o in objects:
                 if o.id in ids:
-                    for b in bins:
-                        dx, dy = abs(o.position[0] - b.position[0]), abs(o.position[1] - b.position[1])
-                        if dx <= b.size[0] / 2 and dy <= b.size[1] / 2:
-                            rec["placed"] = True
+                    if any(in_bin_footprint(o.position, b) for b in bins):
+                        rec["placed"] = True
                     if bins:                     # diagnosis: where it came to rest, from the nearest bin's centre
                         b = _nearest(bins, o.position)
                         rec["rest_from_bin_m"] = [round(o.position[i] - b.position[i], 3) for i in range(3)]
@@ -141,6 +139,12 @@ class MissionScorer:
         return {label: {"end_m": [round(float(v), 3) for v in end[label]],
                         "moved_m": round(float(np.linalg.norm(np.subtract(end[label], p0))), 3)}
                 for label, p0 in self.start.items() if label in end}
+
+
+def in_bin_footprint(position, bin_pose) -> bool:
+    """Whether a point lies over the bin's footprint (x and y within half its size of its centre)."""
+    dx, dy = abs(position[0] - bin_pose.position[0]), abs(position[1] - bin_pose.position[1])
+    return dx <= bin_pose.size[0] / 2 and dy <= bin_pose.size[1] / 2
 
 
 def _task_object(poses, label: str):
