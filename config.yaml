@@ -35,6 +35,8 @@ robot:                      # the robot and its driver (owned by drivers/config.
     max_opening_m: 0.135    # finger separation fully open, m
     grasp_force_n: 10.0     # force limit of a force grasp, N
   frame_timeout_s: 5.0      # s: a missing robot/sim is reported after this long, never a hang
+  link_lost_s: 1.5          # s without a joint state or odometry: the mission pauses (its pass stops, the
+                            # robot is told to stop) and goes on from Find once the robot is back
   control:                  # driver-side whole-body QP (osqp) and closed-loop motions
     rate_hz: 20.0           # QP solve + command publish rate, Hz
     damping: 0.001          # QP damping weight on arm joint velocities

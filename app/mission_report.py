@@ -46,6 +46,7 @@ def build_report(mission_log, store, scored: dict | None = None, scene_objects=N
         report["passes"] = getattr(runner.root, "passes", None)
         report["ticks"] = runner.ticks
         report["swaps"] = runner.swaps
+        report["pauses"] = runner.pauses       # the robot fell silent: {"tick", "seconds"} each
         report["stopped"] = runner.stop_reason
     if scored is not None:
         report["scored"] = scored

@@ -5,6 +5,14 @@ it changes, applies hot-swaps of the Place subtree between ticks when no grasp o
 in progress, and on Ctrl-C / SIGTERM / a wall-time limit stops the tree (each running leaf cancels its
 motion task, awaited) and stops the robot. The TFOD store writes atomically, so whatever
 state the mission is stopped in, the store on disk is consistent.
+
+When the robot falls silent for robot.link_lost_s (a restarted simulator, a dropped link) the
+mission pauses: the pass in progress is stopped (its leaves cancel their motions; the robot's own
+safety stop halts it, as no command reaches it) and nothing is ticked until joint states and a new
+hand frame arrive again; then the tree goes on from its root (the mission loop's next pass, from
+Find: the robot may stand elsewhere, the world may have changed). A pass stopped by a pause is not
+a failed attempt, and a TFOD update in progress (annotation, fit) is not stopped: it needs no robot.
+A robot silent for `robot_gone_s` ends the mission.
 """
 from __future__ import annotations
 
@@ -43,6 +51,9 @@ class MissionRunner:
         self.frame_gaps = 0
         self.last_frame = 0.0
         self.robot_gone_s = max(60.0, 12 * services.cfg.robot.frame_timeout_s)
+        self.link_lost_s = services.cfg.robot.link_lost_s
+        self.pauses: list[dict] = []        # {"tick", "seconds"}: the robot was silent, the mission waited
+        self.paused_since: float | None = None     # time.monotonic() the pause in progress began
         self._statuses: dict = {}
         self._stop = asyncio.Event()
         self.started = 0.0
@@ -117,21 +128,34 @@ class MissionRunner:
         self.started = self.last_frame = time.monotonic()
         driver = self.services.driver
         frames = driver.frames("hand").__aiter__()
+        next_frame: asyncio.Future | None = None       # kept across waits: a frame is never asked for twice
+        last_seq, last_tick = 0, self.started
         try:
             while not self._stop.is_set():
                 if self.max_seconds is not None and time.monotonic() - self.started > self.max_seconds:
                     self.request_stop(f"max-seconds {self.max_seconds:g} reached")
                     break
-                next_frame = asyncio.ensure_future(frames.__anext__())
+                if next_frame is None:
+                    next_frame = asyncio.ensure_future(frames.__anext__())
                 stopper = asyncio.ensure_future(self._stop.wait())
-                done, _ = await asyncio.wait({next_frame, stopper}, timeout=self.services.cfg.robot.frame_timeout_s,
-                                             return_when=asyncio.FIRST_COMPLETED)
+                await asyncio.wait({next_frame, stopper}, timeout=self.link_lost_s / 2,
+                                   return_when=asyncio.FIRST_COMPLETED)
                 stopper.cancel()
-                if next_frame not in done:
-                    next_frame.cancel()
-                    frames = driver.frames("hand").__aiter__()
-                    if self._stop.is_set():
-                        break
+                if self._stop.is_set():
+                    break
+                frame = None
+                if next_frame.done():
+                    future, next_frame = next_frame, None
+                    if future.exception() is None:
+                        frame = future.result()
+                    else:                      # the stream's own frame timeout (RobotNotResponding)
+                        frames = driver.frames("hand").__aiter__()
+                if frame is None:
+                    if self._robot_silent() and not self._learning():
+                        await self.pause(last_seq)
+                        continue
+                    if time.monotonic() - max(self.last_frame, last_tick) < self.services.cfg.robot.frame_timeout_s:
+                        continue
                     # no frame (robot busy or CPU starved by a refit): tick anyway, the leaves have their
                     # own frame timeouts; a robot gone for good ends the mission below
                     if driver.clock_held:      # robot time stands still while the robot waits (a stepped sim)
@@ -143,19 +167,21 @@ class MissionRunner:
                                                "is the robot running?")
                         log.warning("no hand-camera frame for %.0f s; ticking without one",
                                     time.monotonic() - self.last_frame)
-                    frame = None
                 else:
-                    frame = next_frame.result()
                     self.last_frame = time.monotonic()
+                    last_seq = frame.seq
                 self.apply_swap()
                 self.tree.tick()
                 self.ticks += 1
+                last_tick = time.monotonic()
                 self.log_changes()
                 if self.on_tick is not None:
                     self.on_tick(self, frame)
                 if self.root.status in (Status.SUCCESS, Status.FAILURE):
                     break
         finally:
+            if next_frame is not None:
+                next_frame.cancel()
             for sig in installed:
                 loop.remove_signal_handler(sig)
             status = self.root.status
@@ -167,6 +193,47 @@ class MissionRunner:
                 log.warning("stop on exit failed: %s", exc)
         log.info("mission ended after %d ticks: %s", self.ticks, self.stop_reason or status.name)
         return status
+
+    # -- pausing while the robot is silent ---------------------------------------------------
+    def _robot_silent(self) -> bool:
+        silent = self.services.driver.seconds_since_heard()
+        return silent is not None and silent > self.link_lost_s
+
+    def _learning(self) -> bool:
+        """A TFOD update (annotation, fit) is in progress: it goes on without the robot."""
+        return any(getattr(node, "learning", False) for node in self.root.iterate())
+
+    async def pause(self, last_seq: int) -> None:
+        """Stop the pass in progress and wait until the robot sends its state and a hand frame newer
+        than `last_seq` again (TimeoutError after robot_gone_s); the next tick starts a new pass."""
+        driver = self.services.driver
+        began = self.paused_since = time.monotonic()
+        log.warning("[tick %d] no state from the robot for %.1f s: pausing the mission (the pass in progress "
+                    "stops; the mission goes on from Find when the robot is back)", self.ticks,
+                    driver.seconds_since_heard())
+        await self.stop_leaves()
+        self.log_changes()
+        try:
+            await driver.stop()
+        except Exception as exc:
+            log.info("stop while paused: %s", exc)
+        while not self._stop.is_set():
+            silent = driver.seconds_since_heard()
+            if silent is not None and silent < self.link_lost_s:
+                try:
+                    frame = await driver.latest_frame("hand", timeout=self.link_lost_s)
+                except TimeoutError:
+                    frame = None
+                if frame is not None and frame.seq > last_seq:
+                    break
+            elif time.monotonic() - began > self.robot_gone_s:
+                raise TimeoutError(f"no state from the robot for {self.robot_gone_s:g} s: is the robot running?")
+            await asyncio.sleep(0.05)
+        self.paused_since = None
+        seconds = time.monotonic() - began
+        self.pauses.append({"tick": self.ticks, "seconds": round(seconds, 2)})
+        self.last_frame = time.monotonic()
+        log.warning("[tick %d] the robot is back after %.1f s: resuming", self.ticks, seconds)
 
     async def stop_leaves(self, timeout_s: float = 5.0) -> None:
         """Stop the running tree (each running leaf's terminate cancels its motion task) and wait

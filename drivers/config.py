@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Literal, TypeVar
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 
 class ConfigError(ValueError):
@@ -123,12 +123,20 @@ class RobotConfig(Section):
     head_camera: HeadCamera = HeadCamera()
     gripper: Gripper = Gripper()
     frame_timeout_s: float = Field(5.0, gt=0)
+    link_lost_s: float = Field(1.5, gt=0)     # silent this long: a mission pauses (app/runner.py)
     control: Control = Control()
 
     @field_validator("namespace")
     @classmethod
     def _namespace(cls, v: str) -> str:
         return v and ros2_name(v, "namespace")
+
+    @model_validator(mode="after")
+    def _link_before_frames(self) -> RobotConfig:
+        if self.link_lost_s >= self.frame_timeout_s:
+            raise ValueError(f"link_lost_s ({self.link_lost_s:g}) must be below frame_timeout_s "
+                             f"({self.frame_timeout_s:g}): a mission must pause before its leaves time out")
+        return self
 
 
 class ZenohConfig(Section):

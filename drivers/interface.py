@@ -101,6 +101,12 @@ class RobotDriver(abc.ABC):
         """Robot time now (s): the stamp of the latest joint state."""
         return self.joint_state().stamp
 
+    def seconds_since_heard(self) -> float | None:
+        """Wall seconds since the robot last sent its state (joint states, odometry): how long the
+        link has been silent. None where the driver cannot tell, or where robot time is the
+        application's own (a stepped simulator moves only when stepped)."""
+        return None
+
     @property
     def clock_held(self) -> bool:
         """Whether robot time stands still because the application holds it (`hold_time`)."""

@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import threading
+import time
 
 import numpy as np
 
@@ -53,6 +54,7 @@ class RobotState:
         # (drivers/sim_clock.py): whoever wakes then sees joints and odometry of the same instant
         self.gated = False
         self._held: list[tuple[str, object]] = []
+        self._heard: float | None = None    # time.monotonic() of the latest sample that arrived
 
     def bind(self, loop: asyncio.AbstractEventLoop) -> None:
         """Wake waiters on `loop` when a sample arrives."""
@@ -69,6 +71,7 @@ class RobotState:
         return self._take("odom", msg)
 
     def _take(self, kind: str, msg) -> bool:
+        self._heard = time.monotonic()
         if self.gated:
             with self._lock:
                 self._held.append((kind, msg))
@@ -125,6 +128,11 @@ class RobotState:
             loop.call_soon_threadsafe(event.set)
 
     # -- read ---------------------------------------------------------------------------------------
+    def seconds_since_heard(self) -> float | None:
+        """Wall seconds since the latest joint-state or odometry sample arrived (None before the first)."""
+        heard = self._heard
+        return None if heard is None else time.monotonic() - heard
+
     def missing(self) -> list[str]:
         """The state streams nothing has arrived on yet: 'joint_states', 'odom'."""
         with self._lock:

@@ -127,6 +127,10 @@ class SimDriver(ZenohDriver):
     def clock_held(self) -> bool:
         return self.clock is not None and self.clock.held
 
+    def seconds_since_heard(self) -> float | None:
+        """None for a stepped simulator: it is silent whenever this driver does not step it."""
+        return None if self.clock is not None else super().seconds_since_heard()
+
     def hold_time(self):
         return self.clock.hold() if self.clock is not None else super().hold_time()
 

@@ -104,6 +104,9 @@ class ZenohDriver(RobotDriver):
         """The stamp of the latest joint state (robot time, s)."""
         return self.state.robot_time()
 
+    def seconds_since_heard(self) -> float | None:
+        return self.state.seconds_since_heard()
+
     # -- motion ----------------------------------------------------------------------------
     async def move_camera(self, twist: np.ndarray) -> None:
         await self.motion.move_camera(twist)

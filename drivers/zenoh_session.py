@@ -24,6 +24,7 @@ from drivers.config import RobotConfig, ZenohConfig
 log = logging.getLogger(__name__)
 
 Role = Literal["robot", "driver"]
+RETRY_MS = 500          # a driver's reconnection attempts to a lost robot side, ms apart
 
 
 def key(robot: RobotConfig, topic: str) -> str:
@@ -59,6 +60,10 @@ def zenoh_config(zenoh_cfg: ZenohConfig, role: Role, endpoint: str | Sequence[st
     elif role == "driver":
         zc.insert_json5("connect/endpoints", json.dumps(endpoints))
         zc.insert_json5("listen/endpoints", json.dumps([]))
+        # a robot side that went away (a restarted simulator, a dropped link) is tried again every
+        # RETRY_MS, not at zenoh's default back-off of up to 4 s
+        zc.insert_json5("connect/retry", json.dumps({"period_init_ms": RETRY_MS, "period_max_ms": RETRY_MS,
+                                                     "period_increase_factor": 1.0}))
     else:
         raise ValueError(f"role must be 'robot' or 'driver', got {role!r}")
     zc.insert_json5("scouting/multicast/enabled", json.dumps(zenoh_cfg.multicast_scouting))

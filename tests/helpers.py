@@ -69,6 +69,75 @@ def synthetic_robot(seconds: float = 300, rate: float = 25, width: int = 160, he
         proc.wait(10)
 
 
+class TcpProxy:
+    """A TCP relay on a free loopback port to `target_port`, whose link can be cut: `cut()` closes every
+    connection through it and refuses new ones until `restore()`. `endpoint` is its zenoh endpoint."""
+
+    def __init__(self, target_port: int):
+        self.target_port = target_port
+        self._server = socket.create_server(("127.0.0.1", 0))
+        self.endpoint = f"tcp/127.0.0.1:{self._server.getsockname()[1]}"
+        self._lock = threading.Lock()
+        self._open: list[socket.socket] = []
+        self._cut = False
+        self._closed = False
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    def _accept(self) -> None:
+        while not self._closed:
+            try:
+                client, _ = self._server.accept()
+            except OSError:
+                return
+            with self._lock:
+                refused = self._cut or self._closed
+            if refused:
+                client.close()
+                continue
+            try:
+                upstream = socket.create_connection(("127.0.0.1", self.target_port), timeout=2)
+            except OSError:
+                client.close()
+                continue
+            with self._lock:
+                self._open += [client, upstream]
+            for a, b in ((client, upstream), (upstream, client)):
+                threading.Thread(target=self._pump, args=(a, b), daemon=True).start()
+
+    @staticmethod
+    def _pump(src: socket.socket, dst: socket.socket) -> None:
+        try:
+            while data := src.recv(65536):
+                dst.sendall(data)
+        except OSError:
+            pass
+        for sock in (src, dst):
+            try:
+                sock.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+
+    def cut(self) -> None:
+        with self._lock:
+            self._cut = True
+            sockets, self._open = self._open, []
+        for sock in sockets:
+            try:
+                sock.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+            sock.close()
+
+    def restore(self) -> None:
+        with self._lock:
+            self._cut = False
+
+    def close(self) -> None:
+        self._closed = True
+        self.cut()
+        self._server.close()
+
+
 class ScriptedTask(AsyncTask):
     """A leaf whose run fails its task's criterion F the first `fail_times` runs (saving the current
     hand frame), then succeeds. It exercises the real leaf lifecycle, decorators and store."""
@@ -94,23 +163,30 @@ class ScriptedTask(AsyncTask):
 
 
 class Mover(AsyncTask):
-    """Streams a camera twist (so the base moves) for `seconds`, then fails its criterion F."""
+    """Streams a camera twist (so the base moves) for `seconds`, then fails its criterion F (or,
+    with fail=False, succeeds); `runs` counts its starts."""
 
     task_name = "servo"
 
-    def __init__(self, name: str = "Mover", seconds: float = 0.6):
+    def __init__(self, name: str = "Mover", seconds: float = 0.6, fail: bool = True):
         super().__init__(name)
         self.seconds = seconds
+        self.fail = fail
+        self.runs = 0
 
     async def run(self) -> None:
         import asyncio
 
         import numpy as np
+        self.runs += 1
         loop = asyncio.get_running_loop()
         end = loop.time() + self.seconds
         while loop.time() < end:
             await self.driver.move_camera(np.array([0.05, 0.0, 0.0, 0.0, 0.0, 0.0]))
             await asyncio.sleep(0.04)
+        if not self.fail:
+            await self.driver.stop()
+            return
         frame = await self.driver.latest_frame("hand", timeout=5.0)
         raise TaskFailure("servo", "forced after moving", [failure_image(frame)])
 

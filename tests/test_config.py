@@ -45,6 +45,7 @@ def test_override_applies():
     ("zenoh.endpoint=tcp/bad..host:7447", "zenoh.endpoint"),
     ("zenoh.endpoint=tcp/127.0.0.1:99999", "zenoh.endpoint"),
     ("annotation.token=short", "annotation.token"),
+    ("robot.link_lost_s=6", "link_lost_s"),          # the leaves would time out before the mission paused
 ])
 def test_bad_value_names_field(override, field):
     with pytest.raises(ConfigError) as err:

@@ -98,7 +98,7 @@ async def test_malformed_payloads_are_dropped_and_counted():
 
 
 async def test_missing_robot_is_a_clear_error_not_a_hang():
-    cfg = _cfg(**{"robot.frame_timeout_s": 1.0})
+    cfg = _cfg(**{"robot.frame_timeout_s": 1.0, "robot.link_lost_s": 0.5})
     endpoint = free_endpoint()
     t0 = time.monotonic()
     with pytest.raises(RobotNotResponding, match="is the robot or `clickbot sim` running"):
