@@ -35,6 +35,7 @@ HANDLERS = {
     "bench depth-replay": "app.bench.depth_replay:main",
     "bench missions": "app.bench.missions:main",
     "bench soak": "app.bench.soak:main",
+    "bench faults": "app.bench.faults:main",
 }
 
 
@@ -169,6 +170,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="runs/bench-soak", help="the mission's TFOD store and report")
     p.add_argument("--json", default=None)
     p.set_defaults(handler="bench soak")
+
+    p = bench.add_parser("faults", help="the app killed while it writes, the simulator killed under a mission")
+    p.add_argument("--kills", type=int, default=100, help="SIGKILLs of the annotation page while it writes")
+    p.add_argument("--kill-after", type=float, nargs=2, default=[0.2, 1.5], metavar=("LO", "HI"),
+                   help="each kill comes a random LO..HI s after the page started")
+    p.add_argument("--restarts", type=int, default=10, help="simulator SIGKILLs and restarts under a mission")
+    p.add_argument("--restart-every-s", type=float, default=30.0)
+    p.add_argument("--down-s", type=float, default=3.0, help="how long the killed simulator stays down")
+    p.add_argument("--max-minutes", type=float, default=25.0, help="the mission's wall-time cap")
+    p.add_argument("--scene", default="vosvs")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="runs/bench-faults", help="the stores and the mission's report")
+    p.add_argument("--json", default=None)
+    p.set_defaults(handler="bench faults")
 
     p = bench.add_parser("depth-replay", help="every depth method on the Depths of simulated missions' reports")
     p.add_argument("reports", nargs="+", help="mission report JSON files (clickbot run tidy-up --report)")

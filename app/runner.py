@@ -151,7 +151,7 @@ class MissionRunner:
                     else:                      # the stream's own frame timeout (RobotNotResponding)
                         frames = driver.frames("hand").__aiter__()
                 if frame is None:
-                    if self._robot_silent() and not self._learning():
+                    if self._robot_silent() and not self.learning():
                         await self.pause(last_seq)
                         continue
                     if time.monotonic() - max(self.last_frame, last_tick) < self.services.cfg.robot.frame_timeout_s:
@@ -199,7 +199,7 @@ class MissionRunner:
         silent = self.services.driver.seconds_since_heard()
         return silent is not None and silent > self.link_lost_s
 
-    def _learning(self) -> bool:
+    def learning(self) -> bool:
         """A TFOD update (annotation, fit) is in progress: it goes on without the robot."""
         return any(getattr(node, "learning", False) for node in self.root.iterate())
 

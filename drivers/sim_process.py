@@ -97,8 +97,9 @@ class SimProcess:
         lines.put(None)
 
     def start(self) -> SimProcess:
-        """Start and wait for ready; a free port taken meanwhile by someone else is retried."""
-        for attempt in range(3 if self._auto_port else 1):
+        """Start and wait for ready; a free port taken meanwhile by someone else is retried. Started
+        again after it stopped (or was killed), it keeps its port: the drivers connected to it reconnect."""
+        for attempt in range(3 if self._auto_port and self.proc is None else 1):
             try:
                 return self._start_once()
             except SimStartError as exc:
@@ -134,6 +135,12 @@ class SimProcess:
             if line.startswith("ready "):
                 self.ready_info = json.loads(line[len("ready "):])
                 return self
+
+    def kill(self) -> None:
+        """SIGKILL, as a crash: no goodbye to anyone connected."""
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
 
     def stop(self, timeout_s: float = 10.0) -> int | None:
         if self.proc is None:

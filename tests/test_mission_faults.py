@@ -87,8 +87,7 @@ async def test_a_killed_and_restarted_simulator_pauses_the_mission_which_resumes
             assert before["images"]["annotated"] == 1
             passes, runs = m.loop.passes, m.drive.runs
 
-            sim.proc.kill()                      # SIGKILL: no goodbye
-            sim.proc.wait(10)
+            sim.kill()                           # SIGKILL: no goodbye
             killed = time.monotonic()
             await m.until(lambda: m.runner.paused_since is not None, 5, "the mission did not pause")
             assert time.monotonic() - killed < cfg.robot.frame_timeout_s
