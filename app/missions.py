@@ -92,6 +92,7 @@ def store_saver(store: TfodStore):
     def save(failure, robot_pose, version):
         return store.add_failure([im.image for im in failure.images], failure.task, failure.reason,
                                  stamp=failure.images[-1].stamp, robot_pose=robot_pose, detector_version=version,
+                                 camera=failure.images[-1].camera,
                                  extra={"stamps": [im.stamp for im in failure.images],
                                         "labels": list(failure.labels),
                                         "camera_poses": [np.asarray(im.camera_pose).tolist() for im in failure.images]})

@@ -21,6 +21,7 @@ class FailureImage:
     image: np.ndarray            # HxWx3 uint8 RGB
     stamp: float                 # robot time of the exposure
     camera_pose: np.ndarray      # 4x4 camera -> odom
+    camera: str = "hand"         # which camera took it
 
 
 class TaskFailure(Exception):

@@ -42,8 +42,10 @@ class LoopLimits:
 class MissionLoop(py_trees.decorators.Decorator):
     def __init__(self, child: py_trees.behaviour.Behaviour, max_attempts: int = 3,
                  max_passes_per_object: int = 12, sentry_period_s: float | None = None,
-                 max_errors_in_row: int = 5, name: str = "MissionLoop"):
+                 max_errors_in_row: int = 5, skip_done: bool = True, name: str = "MissionLoop"):
         super().__init__(name=name, child=child)
+        self.skip_done = skip_done       # a placed object's label is not looked for again (False: labels repeat,
+                                         # several cups of one colour; Find knows tidied ones by where they lie)
         self.max_attempts = max_attempts
         self.max_errors_in_row = max_errors_in_row
         self.errors_in_row = 0
@@ -82,7 +84,8 @@ class MissionLoop(py_trees.decorators.Decorator):
             if label is not None:
                 rec = mission_log.obj(label)
                 rec.done_wall = time.monotonic()
-                self._skip(label, "done")
+                if self.skip_done:
+                    self._skip(label, "done")
                 self._failures_in_row.pop(label, None)
             mission_log.current = None
             self.bb.set(keys.TARGET, None)

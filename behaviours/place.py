@@ -28,6 +28,8 @@ from behaviours.async_task import AsyncTask
 from behaviours.failure import TaskAborted, TaskFailure
 from behaviours.find import Find
 from behaviours.grasp import fingertip_depth_in_camera, grasp_offset_in_camera, gripper_opening, gripper_pixel
+from behaviours.head_find import HeadFind
+from behaviours.mapped import GoToMapped
 from behaviours.placement_labels import VARIANTS
 from behaviours.servo import servo_to
 from behaviours.tfod import TfodOnFailure
@@ -219,8 +221,13 @@ def build_place(variant: str, cfg) -> py_trees.behaviour.Behaviour:
     """The Place subtree for `variant` (retried after a placement TFOD update, up to place.max_attempts)."""
     if variant not in VARIANTS:
         raise ValueError(f"unknown placement variant {variant!r}; expected one of {VARIANTS}")
+    if cfg.find.camera == "head":            # the head RGB-D map (behaviours/head_find.py)
+        find = [HeadFind(name=f"HeadFindPlacement[{variant}]", placement=True, variant=variant),
+                GoToMapped(name="GoToMappedPlacement", placement=True)]
+    else:
+        find = [Find(name=f"FindPlacement[{variant}]", placement=True, variant=variant)]
     seq = py_trees.composites.Sequence(name=f"Place[{variant}]", memory=True, children=[
-        Find(name=f"FindPlacement[{variant}]", placement=True, variant=variant),
+        *find,
         GoToPlacement(name="GoToPlacement"),
         Release(name="Release"),
     ])

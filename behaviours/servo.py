@@ -11,6 +11,7 @@ image is saved. 10 px before Depth, 5 px before Grasp.
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass
 
@@ -19,7 +20,7 @@ import numpy as np
 from behaviours import keys
 from behaviours.async_task import AsyncTask
 from behaviours.failure import TaskAborted, TaskFailure
-from behaviours.target import Target, failure_image
+from behaviours.target import failure_image
 from drivers.interface import Frame
 from models.servo import FeatureTracker, control, feature_error, lplus_at_depth
 
@@ -129,7 +130,7 @@ class Servo(AsyncTask):
         tol = self.tolerance_px or self.cfg.servo.tolerance_depth_px
         end = await servo_to(self, target.label, self.cfg.servo.s_star, tol, "servo")
         # the target where Servo left it: Depth's tracker starts locked on this box
-        self.bb.set(keys.TARGET, Target(target.label, end.box, target.score, end.frame.stamp,
-                                        np.asarray(end.frame.camera_pose, dtype=float)))
+        self.bb.set(keys.TARGET, dataclasses.replace(target, box=end.box, stamp=end.frame.stamp,
+                                                     camera_pose=np.asarray(end.frame.camera_pose, dtype=float)))
         self.mission_log.mark(target.label, "servoed")
         await self.emit("servoed", target.label)

@@ -15,10 +15,13 @@ class Target:
     score: float
     stamp: float
     camera_pose: np.ndarray
+    point: np.ndarray | None = None            # odom, m: where the head RGB-D map has it (HeadFind)
+    map_id: int | None = None                  # its entry in the map
 
 
-def failure_image(frame) -> FailureImage:
-    return FailureImage(image=frame.image, stamp=frame.stamp, camera_pose=np.asarray(frame.camera_pose))
+def failure_image(frame, camera: str = "hand") -> FailureImage:
+    return FailureImage(image=frame.image, stamp=frame.stamp, camera_pose=np.asarray(frame.camera_pose),
+                        camera=getattr(frame, "camera", camera))
 
 
 def inside(point, box) -> bool:

@@ -9,6 +9,15 @@
         TFOD(grasp)  Grasp               0.16 m above, 5 px under the gripper, rotate pi/2, force grasp
         PlaceRetry   TFOD(place) Place[variant]   (the hot-swappable subtree)
 
+With the head RGB-D map (`find.camera: head`, the paper's dynamic experiments) the map replaces Depth:
+        PutDownHeld
+        TFOD(find)   HeadFind            head sweep of n poses into the map; the nearest mapped object
+        TFOD(servo)  GoToMapped, LearnServo, Servo    the base to it, the hand camera over it, 10 px
+        MapDepth                         its depth from the map
+        TFOD(grasp)  Grasp
+        ForgetMapped                     it left its place in the map
+        PlaceRetry   TFOD(place) Place[variant]   HeadFind of the target, GoToMapped, GoToPlacement, Release
+
 Sentry mode is the same tree with Find's failure criterion discontinued, looking again every
 find.sentry_period_s.
 """
@@ -20,7 +29,9 @@ from behaviours.blackboard import init_blackboard  # noqa: F401  (re-exported)
 from behaviours.depth import Depth
 from behaviours.find import Find
 from behaviours.grasp import Grasp
+from behaviours.head_find import HeadFind
 from behaviours.learn_servo import LearnServo
+from behaviours.mapped import ForgetMapped, GoToMapped, MapDepth
 from behaviours.mission_loop import LoopLimits, MissionLoop
 from behaviours.place import PutDownHeld, build_place
 from behaviours.servo import Servo
@@ -28,14 +39,19 @@ from behaviours.tfod import TfodOnFailure
 
 
 def pick_and_place(cfg, variant: str, sentry: bool = False) -> py_trees.behaviour.Behaviour:
+    mapped = cfg.find.camera == "head"
     servo = py_trees.composites.Sequence(name="ServoTask", memory=True, children=[
+        *([GoToMapped(name="GoToMapped")] if mapped else []),
         LearnServo(name="LearnServo"), Servo(name="Servo", tolerance_px=cfg.servo.tolerance_depth_px)])
+    find = HeadFind(name="HeadFind", sentry=sentry) if mapped else Find(name="Find", sentry=sentry)
+    depth = MapDepth(name="MapDepth") if mapped else TfodOnFailure("depth", Depth(name="Depth"))
     return py_trees.composites.Sequence(name="PickAndPlace", memory=True, children=[
         PutDownHeld(name="PutDownHeld"),
-        TfodOnFailure("find", Find(name="Find", sentry=sentry)),
+        TfodOnFailure("find", find),
         TfodOnFailure("servo", servo),
-        TfodOnFailure("depth", Depth(name="Depth")),
+        depth,
         TfodOnFailure("grasp", Grasp(name="Grasp")),
+        *([ForgetMapped(name="ForgetMapped")] if mapped else []),
         build_place(variant, cfg),
     ])
 
@@ -43,11 +59,11 @@ def pick_and_place(cfg, variant: str, sentry: bool = False) -> py_trees.behaviou
 def tidy_up_tree(cfg, limits: LoopLimits, variant: str | None = None) -> MissionLoop:
     return MissionLoop(pick_and_place(cfg, variant or cfg.place.variant),
                        max_attempts=limits.max_attempts, max_passes_per_object=limits.max_passes_per_object,
-                       max_errors_in_row=limits.max_errors_in_row, name="TidyUp")
+                       max_errors_in_row=limits.max_errors_in_row, skip_done=cfg.find.camera != "head", name="TidyUp")
 
 
 def sentry_tree(cfg, limits: LoopLimits, variant: str | None = None) -> MissionLoop:
     return MissionLoop(pick_and_place(cfg, variant or cfg.place.variant, sentry=True),
                        max_attempts=limits.max_attempts, max_passes_per_object=limits.max_passes_per_object,
-                       max_errors_in_row=limits.max_errors_in_row,
+                       max_errors_in_row=limits.max_errors_in_row, skip_done=cfg.find.camera != "head",
                        sentry_period_s=cfg.find.sentry_period_s, name="Sentry")

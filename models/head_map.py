@@ -61,15 +61,26 @@ def box_point(depth: np.ndarray, box, camera: PinholeCamera, camera_pose: np.nda
     return (np.asarray(camera_pose, dtype=float) @ np.append(median, 1.0))[:3]
 
 
+@dataclass(frozen=True)
+class Sighting:
+    """One detection of a head image as a point: label, odom point (m), score, the box it came from."""
+
+    label: str
+    point: np.ndarray
+    score: float
+    box: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+
+
 @dataclass
 class MapEntry:
-    """One mapped object or placement target."""
+    """One mapped object or placement target, as last seen."""
 
     id: int
     label: str
     point: np.ndarray            # odom, m
     score: float
     stamp: float                 # robot time it was last seen
+    box: tuple[float, float, float, float]    # its box in that head image
     sightings: int = 1
 
 
@@ -106,19 +117,18 @@ class ObjectMap:
     entries: dict[int, MapEntry] = field(default_factory=dict)
     _next_id: int = 1
 
-    def observe(self, sightings: list[tuple[str, np.ndarray, float]], stamp: float,
-                view: View | None = None) -> list[int]:
-        """Add one image's sightings (label, odom point, score); returns the ids they were mapped to.
-        With `view`, entries that image should have seen but did not are dropped (moved or taken)."""
+    def observe(self, sightings: list[Sighting], stamp: float, view: View | None = None) -> list[int]:
+        """Add one image's sightings; returns the ids they were mapped to. With `view`, entries that
+        image should have seen but did not are dropped (moved or taken)."""
         ids = []
-        for label, point, score in sightings:
-            point = np.asarray(point, dtype=float)
-            entry = self.nearest([label], point[:2], self.merge_radius_m, exclude=ids)
+        for s in sightings:
+            point = np.asarray(s.point, dtype=float)
+            entry = self.nearest([s.label], point[:2], self.merge_radius_m, exclude=ids)
             if entry is None:
-                entry = MapEntry(self._next_id, label, point, float(score), stamp, 0)
+                entry = MapEntry(self._next_id, s.label, point, float(s.score), stamp, tuple(s.box), 0)
                 self.entries[entry.id] = entry
                 self._next_id += 1
-            entry.point, entry.score, entry.stamp = point, float(score), stamp
+            entry.point, entry.score, entry.stamp, entry.box = point, float(s.score), stamp, tuple(s.box)
             entry.sightings += 1
             ids.append(entry.id)
         if view is not None:

@@ -4,7 +4,7 @@ does not, and keeps what it could not see."""
 import numpy as np
 import pytest
 
-from models.head_map import ObjectMap, PinholeCamera, View, box_point
+from models.head_map import ObjectMap, PinholeCamera, Sighting, View, box_point
 
 CAM = PinholeCamera(f=550.0, cx=320.0, cy=240.0, width=640, height=480)
 
@@ -38,14 +38,15 @@ def test_the_median_keeps_the_object_when_background_fills_less_than_half_of_its
 
 def test_repeated_sightings_merge_and_two_objects_of_one_label_stay_apart():
     m = ObjectMap(merge_radius_m=0.15)
-    a, b = m.observe([("cup_red", [1.0, 0.0, 0.05], 0.9), ("cup_red", [1.1, 0.0, 0.05], 0.8)], stamp=1.0)
+    a, b = m.observe([Sighting("cup_red", [1.0, 0.0, 0.05], 0.9), Sighting("cup_red", [1.1, 0.0, 0.05], 0.8)],
+                     stamp=1.0)
     assert a != b and len(m.entries) == 2              # two cups 10 cm apart in one image: two objects
-    (c,) = m.observe([("cup_red", [1.03, 0.01, 0.05], 0.7)], stamp=2.0)
+    (c,) = m.observe([Sighting("cup_red", [1.03, 0.01, 0.05], 0.7)], stamp=2.0)
     assert c == a and m.entries[a].sightings == 2 and m.entries[a].stamp == 2.0
     np.testing.assert_allclose(m.entries[a].point, [1.03, 0.01, 0.05])   # it moved a little: the latest point
-    (d,) = m.observe([("cup_red", [2.0, 1.0, 0.05], 0.9)], stamp=3.0)
+    (d,) = m.observe([Sighting("cup_red", [2.0, 1.0, 0.05], 0.9)], stamp=3.0)
     assert d not in (a, b) and len(m.entries) == 3
-    (e,) = m.observe([("bin_red", [1.0, 0.0, 0.1], 0.9)], stamp=3.0)
+    (e,) = m.observe([Sighting("bin_red", [1.0, 0.0, 0.1], 0.9)], stamp=3.0)
     assert e not in (a, b, d)                          # another label is another entry, however near
     assert m.nearest(["cup_red"], (1.9, 0.9)).id == d
     m.remove(d)
@@ -55,14 +56,14 @@ def test_repeated_sightings_merge_and_two_objects_of_one_label_stay_apart():
 def test_an_entry_in_view_but_not_seen_is_dropped_one_out_of_view_or_hidden_is_kept():
     m = ObjectMap()
     pose = looking_along_x()
-    (moved,) = m.observe([("bin_blue", [2.0, 0.0, 0.5], 0.9)], stamp=1.0)
-    (behind,) = m.observe([("bin_red", [-2.0, 0.0, 0.5], 0.9)], stamp=1.0)       # behind the camera
-    (hidden,) = m.observe([("bin_green", [3.0, 0.3, 0.5], 0.9)], stamp=1.0)
+    (moved,) = m.observe([Sighting("bin_blue", [2.0, 0.0, 0.5], 0.9)], stamp=1.0)
+    (behind,) = m.observe([Sighting("bin_red", [-2.0, 0.0, 0.5], 0.9)], stamp=1.0)       # behind the camera
+    (hidden,) = m.observe([Sighting("bin_green", [3.0, 0.3, 0.5], 0.9)], stamp=1.0)
     depth = np.full((480, 640), 6.0, np.float32)
     cam = np.linalg.inv(pose) @ np.array([3.0, 0.3, 0.5, 1.0])
     u, v = CAM.project(cam[:3])
     depth[int(v) - 30:int(v) + 30, int(u) - 30:int(u) + 30] = 1.2                 # something in front of it
-    (now,) = m.observe([("bin_blue", [2.5, 1.5, 0.5], 0.9)], stamp=2.0, view=View(CAM, pose, depth))
+    (now,) = m.observe([Sighting("bin_blue", [2.5, 1.5, 0.5], 0.9)], stamp=2.0, view=View(CAM, pose, depth))
     assert now != moved and moved not in m.entries     # the blue bin moved: its old place, in view, is empty
     assert [e.point[1] for e in m.of(["bin_blue"])] == [1.5]
     assert behind in m.entries and hidden in m.entries

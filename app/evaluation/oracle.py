@@ -38,32 +38,32 @@ class OracleAnnotator(Annotator):
         self.misses = 0
 
     def remember(self, frame) -> None:
-        stamp = float(frame.stamp)
-        if stamp in self._cache:
+        stamp, camera = float(frame.stamp), getattr(frame, "camera", "hand")
+        if (camera, stamp) in self._cache:
             return
-        task = asyncio.get_running_loop().create_task(self._fetch(stamp))
+        task = asyncio.get_running_loop().create_task(self._fetch(stamp, camera))
         self._pending.add(task)
         task.add_done_callback(self._pending.discard)
 
-    async def _fetch(self, stamp: float) -> list | None:
+    async def _fetch(self, stamp: float, camera: str) -> list | None:
         try:
-            result = await asyncio.to_thread(self.sim.boxes, stamp, "hand")
+            result = await asyncio.to_thread(self.sim.boxes, stamp, camera)
         except Exception as exc:
             self.misses += 1
-            log.debug("oracle: no ground truth for stamp %.3f: %s", stamp, exc)
+            log.debug("oracle: no %s ground truth for stamp %.3f: %s", camera, stamp, exc)
             return None
         boxes = list(result.boxes)
-        self._cache[stamp] = boxes
+        self._cache[(camera, stamp)] = boxes
         while len(self._cache) > self._cache_size:
             self._cache.popitem(last=False)
         return boxes
 
-    async def _truth(self, stamp: float) -> list | None:
+    async def _truth(self, stamp: float, camera: str) -> list | None:
         if self._pending:
             await asyncio.gather(*list(self._pending), return_exceptions=True)
-        if stamp in self._cache:
-            return self._cache[stamp]
-        return await self._fetch(stamp)
+        if (camera, stamp) in self._cache:
+            return self._cache[(camera, stamp)]
+        return await self._fetch(stamp, camera)
 
     def _task_boxes(self, truth: list, task: str) -> list[tuple]:
         min_visible = self.cfg.mission.oracle_min_visible
@@ -87,8 +87,12 @@ class OracleAnnotator(Annotator):
         unanswered = 0
         judged = []                                        # (image id, task boxes)
         for k, image_id in enumerate(image_ids):
-            stamp = failure.images[k].stamp if k < len(failure.images) else self.store.image(image_id)["stamp"]
-            truth = await self._truth(float(stamp))
+            if k < len(failure.images):
+                stamp, camera = failure.images[k].stamp, failure.images[k].camera
+            else:
+                entry = self.store.image(image_id)
+                stamp, camera = entry["stamp"], entry.get("camera", "hand")
+            truth = await self._truth(float(stamp), camera)
             if truth is None:
                 unanswered += 1                            # stamp too old for the sim's history: left pending
                 continue
@@ -152,7 +156,7 @@ class OracleBoxesDetector:
 
     def predict_frame(self, frame) -> list:
         try:
-            fb = self.sim.boxes(float(frame.stamp), "hand")
+            fb = self.sim.boxes(float(frame.stamp), getattr(frame, "camera", "hand"))
         except Exception:
             return []
         dets = [Detection(tuple(float(v) for v in b.box), b.label, 1.0) for b in fb.boxes

@@ -1,0 +1,94 @@
+"""HeadFind: Find with the head RGB-D camera, keeping the map of objects and placement targets.
+
+The paper's dynamic experiments (`find.camera: head`): the arm goes to `find.head_arm_pose`, out of
+the head camera's view, and the head turns through the n kinematic poses `find.head_poses` (pan,
+tilt). The detector runs on each head image and every box becomes the median 3-D point of the
+registered depth inside it, in odom (models/head_map.py); the map (one per mission, in the services)
+merges repeated sightings and drops what a view should have shown but did not. The target is the
+mapped object of a wanted label nearest the robot, not lying inside a mapped placement target (those
+are tidied); a placement HeadFind picks the variant's placement target nearest the robot.
+
+Failure F as in the paper: no task label in all n head images and none in the map -> the n head
+images are saved (camera `head`) for annotation.
+"""
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from behaviours import keys
+from behaviours.failure import TaskAborted, TaskFailure
+from behaviours.find import Find
+from behaviours.placement_labels import is_placement_label
+from behaviours.target import Target, failure_image
+from models.head_map import ObjectMap, PinholeCamera, Sighting, View, box_point
+
+log = logging.getLogger(__name__)
+
+
+def head_map(services) -> ObjectMap:
+    """The mission's map (made on first use)."""
+    return services.extra.setdefault("head_map", ObjectMap(services.cfg.find.merge_radius_m))
+
+
+def sightings(frame, detections, camera: PinholeCamera) -> list[Sighting]:
+    """The detections of a head frame as odom points (those with no depth inside their box left out)."""
+    out = []
+    for d in detections:
+        point = box_point(frame.depth, d.box, camera, frame.camera_pose)
+        if point is not None:
+            out.append(Sighting(d.label, point, float(d.score), tuple(float(v) for v in d.box)))
+    return out
+
+
+def tidied(entry, the_map: ObjectMap, place_cfg) -> bool:
+    """An object whose mapped point lies within a mapped placement target's footprint is tidied."""
+    return any(is_placement_label(t.label, place_cfg)
+               and float(np.hypot(*(entry.point[:2] - t.point[:2]))) < place_cfg.bin_radius_m
+               for t in the_map.entries.values())
+
+
+class HeadFind(Find):
+    """Find on the head camera and the map; `wanted_labels` as the hand-camera Find's."""
+
+    async def run(self) -> None:
+        cfg, driver = self.cfg, self.driver
+        the_map = head_map(self.services)
+        camera = PinholeCamera.head(cfg.robot.head_camera)
+        await driver.go_to_pose(cfg.find.head_arm_pose)
+        images, seen = [], 0
+        for pan, tilt in cfg.find.head_poses:
+            await driver.set_head(pan, tilt)
+            after = driver.joint_state().stamp
+            frame = await driver.latest_frame("head", newer_than=after, timeout=cfg.robot.frame_timeout_s)
+            if frame.depth is None:
+                raise TaskAborted(self.task_name, "the head camera sent no depth image")
+            dets = await self.services.perception.detect(frame, None)
+            labels = self.wanted_labels()
+            seen += sum(d.label in labels for d in dets)
+            the_map.observe(sightings(frame, dets, camera), frame.stamp, View(camera, frame.camera_pose, frame.depth))
+            images.append(failure_image(frame, "head"))
+        labels = self.wanted_labels()
+        here = np.asarray(driver.base_pose(), dtype=float)[:2, 3]
+        candidates = [e for e in the_map.of(labels) if self.placement or not tidied(e, the_map, cfg.place)]
+        if not candidates:
+            log.info("%s: nothing of %s in %d head images (%d boxes of them, all tidied or without depth) or the map",
+                     self.name, labels or "(no classes yet)", len(images), seen)
+            if self.sentry and not self.placement:
+                raise TaskAborted(self.task_name, f"nothing in {len(images)} head views (sentry mode)")
+            raise TaskFailure(self.task_name, f"no detection in all {len(images)} head images", images,
+                              labels=tuple(labels))
+        entry = min(candidates, key=lambda e: float(np.hypot(*(e.point[:2] - here))))
+        target = Target(label=entry.label, box=entry.box, score=entry.score, stamp=entry.stamp,
+                        camera_pose=np.asarray(images[-1].camera_pose), point=entry.point.copy(), map_id=entry.id)
+        if self.placement:
+            self.bb.set(keys.PLACEMENT, target)
+        else:
+            self.bb.set(keys.TARGET, target)
+            self.mission_log.current = target.label
+            self.mission_log.obj(target.label).attempts += 1
+            self.mission_log.mark(target.label, "found")
+            await self.emit("found", target.label)
+        log.info("%s: %s mapped at %s (score %.2f, %d sightings, %d entries in the map)", self.name, entry.label,
+                 np.round(entry.point, 2).tolist(), entry.score, entry.sightings, len(the_map.entries))

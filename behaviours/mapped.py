@@ -1,0 +1,115 @@
+"""Acting on the head RGB-D map (`find.camera: head`): go to a mapped object, the map in place of Depth.
+
+- `GoToMapped`: the base drives so that the hand camera, in the find pose, is over the mapped point,
+  `find.approach_height_m` above it; there the hand camera looks for the label, and the box nearest
+  where the point projects becomes the target Servo (or the placement servo) starts from. Not seen
+  there: the servo task's failure criterion (the hand image is saved).
+- `MapDepth`: the Depth task's result from the map: the mapped point's depth along the hand camera's
+  optical axis, at the box Servo ended on (the paper: "the map replaces the Depth task").
+- `ForgetMapped`: the grasped object leaves its place in the map.
+"""
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from behaviours import keys
+from behaviours.async_task import AsyncTask
+from behaviours.depth import DepthResult
+from behaviours.failure import TaskAborted, TaskFailure
+from behaviours.head_find import head_map
+from behaviours.target import Target, failure_image
+from models.head_map import PinholeCamera
+from models.servo import box_centre
+
+log = logging.getLogger(__name__)
+
+
+def point_in_camera(point, camera_pose) -> np.ndarray:
+    """An odom point in the camera's optical frame."""
+    return (np.linalg.inv(np.asarray(camera_pose, dtype=float)) @ np.append(np.asarray(point, dtype=float), 1.0))[:3]
+
+
+def base_move_over(point, camera_pose, base_pose) -> tuple[float, float]:
+    """The base translation (its own frame, m) that brings the camera's position over `point` in x, y."""
+    delta = np.asarray(point, dtype=float)[:2] - np.asarray(camera_pose, dtype=float)[:2, 3]
+    rot = np.asarray(base_pose, dtype=float)[:2, :2]
+    dx, dy = rot.T @ delta
+    return float(dx), float(dy)
+
+
+class GoToMapped(AsyncTask):
+    """Drive to the mapped target (TARGET, or PLACEMENT with placement=True) and find it with the hand camera."""
+
+    task_name = "servo"
+    reads = (keys.TARGET, keys.PLACEMENT)
+    writes = (keys.TARGET, keys.PLACEMENT)
+
+    def __init__(self, name: str = "GoToMapped", placement: bool = False):
+        super().__init__(name)
+        self.placement = placement
+        if placement:
+            self.task_name = "place"
+
+    async def run(self) -> None:
+        key = keys.PLACEMENT if self.placement else keys.TARGET
+        target = self.bb.get(key)
+        if target is None or target.point is None:
+            raise TaskAborted(self.task_name, "no mapped target on the blackboard")
+        cfg, driver = self.cfg, self.driver
+        await driver.go_to_pose(cfg.find.pose)
+        dx, dy = base_move_over(target.point, driver.camera_pose("hand"), driver.base_pose())
+        await driver.move_base_relative(dx, dy, 0.0)
+        above = float(point_in_camera(target.point, driver.camera_pose("hand"))[2]) - cfg.find.approach_height_m
+        if abs(above) > 0.01:
+            await driver.move_camera_by(np.array([0.0, 0.0, above, 0.0, 0.0, 0.0]))
+        await driver.stop()
+        after = driver.joint_state().stamp
+        frame = await driver.latest_frame("hand", newer_than=after, timeout=cfg.robot.frame_timeout_s)
+        dets = await self.services.perception.detect(frame, [target.label])
+        if not dets:
+            raise TaskFailure(self.task_name, f"{target.label} not detected over its mapped place",
+                              [failure_image(frame)], labels=(target.label,))
+        cam = cfg.robot.hand_camera
+        pixel = PinholeCamera(cam.fx, cam.cx, cam.cy, cam.width, cam.height).project(
+            point_in_camera(target.point, frame.camera_pose))
+        near = pixel if pixel is not None else (cam.cx, cam.cy)
+        best = min(dets, key=lambda d: float(np.linalg.norm(box_centre(d.box) - np.asarray(near))))
+        self.bb.set(key, Target(target.label, tuple(map(float, best.box)), float(best.score), frame.stamp,
+                                np.asarray(frame.camera_pose, dtype=float), target.point, target.map_id))
+        log.info("%s: over %s, %.0f px from where the map puts it", self.name, target.label,
+                 float(np.linalg.norm(box_centre(best.box) - np.asarray(near))))
+
+
+class MapDepth(AsyncTask):
+    """DEPTH from the mapped point seen from where Servo left the hand camera."""
+
+    task_name = "depth"
+    reads = (keys.TARGET,)
+    writes = (keys.DEPTH,)
+
+    async def run(self) -> None:
+        target = self.bb.get(keys.TARGET)
+        if target is None or target.point is None:
+            raise TaskAborted("depth", "no mapped target on the blackboard")
+        pose = np.asarray(self.driver.camera_pose("hand"), dtype=float)
+        depth = float(point_in_camera(target.point, pose)[2])
+        if depth <= 0:
+            raise TaskAborted("depth", f"{target.label}'s mapped point is not in front of the hand camera")
+        self.bb.set(keys.DEPTH, DepthResult(depth_m=depth, camera_pose=pose, n_estimates=1, box=target.box))
+        log.info("%s: %s at %.3f m (the map)", self.name, target.label, depth)
+        self.mission_log.mark(target.label, "depth")
+        await self.emit("depth", target.label)
+
+
+class ForgetMapped(AsyncTask):
+    """The grasped object is no longer where the map has it."""
+
+    task_name = "grasp"
+    reads = (keys.TARGET,)
+
+    async def run(self) -> None:
+        target = self.bb.get(keys.TARGET)
+        if target is not None and target.map_id is not None:
+            head_map(self.services).remove(target.map_id)
