@@ -92,6 +92,12 @@ find:                       # Find task (owned by behaviours/config.py)
   pose: find_floor          # named arm/head pose of the first sweep image
   yaw_step_rad: 0.7853981633974483 # rad, base turn between sweep images (8 x 45 deg looks all around)
   home_tolerance_m: 0.05    # m: pose 0 drives the base back to the mission's first position when farther than this
+  camera: hand              # hand: the base-turn sweep of the hand camera | head: the head RGB-D sweep and map,
+                            # which replaces Depth (the paper's dynamic experiments; behaviours/head_find.py)
+  head_poses: [[0.0, -0.7], [0.9, -0.6], [-0.9, -0.6], [1.7, -0.5], [-1.8, -0.5]] # rad (pan, tilt): head Find's n poses
+  head_arm_pose: go         # named arm pose of a head Find: the arm out of the head camera's view
+  merge_radius_m: 0.15      # m: a head sighting this near a mapped one of its label is that one seen again
+  approach_height_m: 0.45   # m: GoToMapped lowers the hand camera to this above the mapped point
 
 servo:                      # visual servo (owned by models/config.py)
   discontinuity_px: 150.0   # px: failure F when ||s - s_{t-1}||_1 is above this (paper)
@@ -171,6 +177,8 @@ place:                      # Place task (owned by behaviours/config.py)
   hidden_steps: 3           # frames: target gone this many next to the gripper = hidden by the held object
   release_above_rim_m: 0.08 # m: fingertips lowered to this above the triangulated rim before opening
   min_baseline_m: 0.03      # m: less sideways motion than this gives no rim depth: release where the servo ended
+  bin_radius_m: 0.2         # m: head map: an object mapped this near a bin is in it (tidied)
+  standoff_m: 0.45          # m: head map: GoToMapped stops the hand camera this short of a placement target
 
 mission:                    # missions (owned by app/config.py)
   max_attempts: 3           # passes in a row without a TFOD update before an object is skipped

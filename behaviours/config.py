@@ -20,7 +20,7 @@ class FindConfig(Section):
     yaw_step_rad: float = Field(math.pi / 4, gt=0)     # base turn between sweep images (8 x 45 deg = all around)
     home_tolerance_m: float = Field(0.05, gt=0)        # pose 0 drives back to the first base position beyond this
     camera: Literal["hand", "head"] = "hand"           # head: the head RGB-D sweep and map (behaviours/head_find.py)
-    head_poses: tuple[tuple[float, float], ...] = ((0.0, -0.7), (0.8, -0.6), (-0.8, -0.6))   # (pan, tilt) rad
+    head_poses: tuple[tuple[float, float], ...] = ((0.0, -0.7), (0.9, -0.6), (-0.9, -0.6), (1.7, -0.5), (-1.8, -0.5))
     head_arm_pose: str = "go"                          # named arm pose out of the head camera's view
     merge_radius_m: float = Field(0.15, gt=0)          # a sighting this near a mapped one of its label is that one
     approach_height_m: float = Field(0.45, gt=0)       # GoToMapped: the hand camera this far above the mapped point
@@ -78,3 +78,4 @@ class PlaceConfig(Section):
     release_above_rim_m: float = Field(0.08, ge=0)     # lower the fingertips to this above the target's rim, release
     min_baseline_m: float = Field(0.03, gt=0)          # sideways camera motion that triangulates the rim
     bin_radius_m: float = Field(0.2, gt=0)             # head map: an object mapped this near a bin is in it (tidied)
+    standoff_m: float = Field(0.45, ge=0)              # head map: the hand camera stops this far short of a target

@@ -29,7 +29,11 @@ log = logging.getLogger(__name__)
 
 def head_map(services) -> ObjectMap:
     """The mission's map (made on first use)."""
-    return services.extra.setdefault("head_map", ObjectMap(services.cfg.find.merge_radius_m))
+    cfg = services.cfg
+    if "head_map" not in services.extra:
+        services.extra["head_map"] = ObjectMap(cfg.find.merge_radius_m,
+                                               unique=lambda label: is_placement_label(label, cfg.place))
+    return services.extra["head_map"]
 
 
 def sightings(frame, detections, camera: PinholeCamera) -> list[Sighting]:

@@ -1,7 +1,9 @@
 """Acting on the head RGB-D map (`find.camera: head`): go to a mapped object, the map in place of Depth.
 
-- `GoToMapped`: the base drives so that the hand camera, in the find pose, is over the mapped point,
-  `find.approach_height_m` above it; there the hand camera looks for the label, and the box nearest
+- `GoToMapped`: the base turns to face the mapped point and drives so that the hand camera, in the
+  find pose, is over it, then lowers the camera to `find.approach_height_m` above it (a placement
+  target: the camera stops `place.standoff_m` short of it at the find pose's height, where the held
+  object does not hide it); there the hand camera looks for the label, and the box nearest
   where the point projects becomes the target Servo (or the placement servo) starts from. Not seen
   there: the servo task's failure criterion (the hand image is saved).
 - `MapDepth`: the Depth task's result from the map: the mapped point's depth along the hand camera's
@@ -39,6 +41,13 @@ def base_move_over(point, camera_pose, base_pose) -> tuple[float, float]:
     return float(dx), float(dy)
 
 
+def heading_to(point, base_pose) -> float:
+    """The base turn (rad) that faces `point` (odom x, y)."""
+    base = np.asarray(base_pose, dtype=float)
+    d = np.asarray(point, dtype=float)[:2] - base[:2, 3]
+    return float((np.arctan2(d[1], d[0]) - np.arctan2(base[1, 0], base[0, 0]) + np.pi) % (2 * np.pi) - np.pi)
+
+
 class GoToMapped(AsyncTask):
     """Drive to the mapped target (TARGET, or PLACEMENT with placement=True) and find it with the hand camera."""
 
@@ -59,10 +68,17 @@ class GoToMapped(AsyncTask):
             raise TaskAborted(self.task_name, "no mapped target on the blackboard")
         cfg, driver = self.cfg, self.driver
         await driver.go_to_pose(cfg.find.pose)
-        dx, dy = base_move_over(target.point, driver.camera_pose("hand"), driver.base_pose())
+        turn = heading_to(target.point, driver.base_pose())
+        if abs(turn) > 0.05:               # face it first: the base then drives straight at it, not past a bin
+            await driver.move_base_relative(0.0, 0.0, turn)
+        goal = np.asarray(target.point, dtype=float).copy()
+        if self.placement:                 # stop short: over the bin the held object would hide it
+            heading = np.asarray(driver.base_pose(), dtype=float)[:2, 0]
+            goal[:2] -= cfg.place.standoff_m * heading
+        dx, dy = base_move_over(goal, driver.camera_pose("hand"), driver.base_pose())
         await driver.move_base_relative(dx, dy, 0.0)
         above = float(point_in_camera(target.point, driver.camera_pose("hand"))[2]) - cfg.find.approach_height_m
-        if abs(above) > 0.01:
+        if not self.placement and abs(above) > 0.01:
             await driver.move_camera_by(np.array([0.0, 0.0, above, 0.0, 0.0, 0.0]))
         await driver.stop()
         after = driver.joint_state().stamp

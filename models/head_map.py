@@ -5,10 +5,13 @@ Each box becomes the median 3-D point of the depth image inside it (`box_point`)
 those points per label from sweep to sweep: a sighting near an entry of its label is that entry seen
 again (merged), one farther away is another object (several cups share a colour), an entry the camera
 looks at without seeing it any more has moved or been taken (dropped), and the robot removes what it
-tidied. Pure numpy: the leaves in behaviours/head_find.py feed it.
+tidied. A label there is one of (a placement target: `bin_red`) has one entry, which a sighting
+anywhere moves, and which a view that misses it does not drop (a bin close by is often only partly in
+view and not detected). Pure numpy: the leaves in behaviours/head_find.py feed it.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -111,9 +114,11 @@ class View:
 @dataclass
 class ObjectMap:
     """Mapped objects and placement targets per label. merge_radius_m: a sighting this near an entry
-    of its label is that entry again (its point moves to the new sighting: objects move)."""
+    of its label is that entry again (its point moves to the new sighting: objects move). unique: the
+    labels there is one object of."""
 
     merge_radius_m: float = 0.15
+    unique: Callable[[str], bool] = lambda label: False
     entries: dict[int, MapEntry] = field(default_factory=dict)
     _next_id: int = 1
 
@@ -123,7 +128,8 @@ class ObjectMap:
         ids = []
         for s in sightings:
             point = np.asarray(s.point, dtype=float)
-            entry = self.nearest([s.label], point[:2], self.merge_radius_m, exclude=ids)
+            within = None if self.unique(s.label) else self.merge_radius_m
+            entry = self.nearest([s.label], point[:2], within, exclude=ids)
             if entry is None:
                 entry = MapEntry(self._next_id, s.label, point, float(s.score), stamp, tuple(s.box), 0)
                 self.entries[entry.id] = entry
@@ -133,7 +139,7 @@ class ObjectMap:
             ids.append(entry.id)
         if view is not None:
             for entry in list(self.entries.values()):
-                if entry.id not in ids and view.sees(entry.point):
+                if entry.id not in ids and not self.unique(entry.label) and view.sees(entry.point):
                     del self.entries[entry.id]
         return ids
 

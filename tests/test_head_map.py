@@ -56,14 +56,24 @@ def test_repeated_sightings_merge_and_two_objects_of_one_label_stay_apart():
 def test_an_entry_in_view_but_not_seen_is_dropped_one_out_of_view_or_hidden_is_kept():
     m = ObjectMap()
     pose = looking_along_x()
-    (moved,) = m.observe([Sighting("bin_blue", [2.0, 0.0, 0.5], 0.9)], stamp=1.0)
-    (behind,) = m.observe([Sighting("bin_red", [-2.0, 0.0, 0.5], 0.9)], stamp=1.0)       # behind the camera
-    (hidden,) = m.observe([Sighting("bin_green", [3.0, 0.3, 0.5], 0.9)], stamp=1.0)
+    (moved,) = m.observe([Sighting("cup_blue", [2.0, 0.0, 0.5], 0.9)], stamp=1.0)
+    (behind,) = m.observe([Sighting("cup_red", [-2.0, 0.0, 0.5], 0.9)], stamp=1.0)       # behind the camera
+    (hidden,) = m.observe([Sighting("cup_green", [3.0, 0.3, 0.5], 0.9)], stamp=1.0)
     depth = np.full((480, 640), 6.0, np.float32)
     cam = np.linalg.inv(pose) @ np.array([3.0, 0.3, 0.5, 1.0])
     u, v = CAM.project(cam[:3])
     depth[int(v) - 30:int(v) + 30, int(u) - 30:int(u) + 30] = 1.2                 # something in front of it
-    (now,) = m.observe([Sighting("bin_blue", [2.5, 1.5, 0.5], 0.9)], stamp=2.0, view=View(CAM, pose, depth))
-    assert now != moved and moved not in m.entries     # the blue bin moved: its old place, in view, is empty
-    assert [e.point[1] for e in m.of(["bin_blue"])] == [1.5]
+    (now,) = m.observe([Sighting("cup_blue", [2.5, 1.5, 0.5], 0.9)], stamp=2.0, view=View(CAM, pose, depth))
+    assert now != moved and moved not in m.entries     # a blue cup there now, and its old place, in view, empty
+    assert [e.point[1] for e in m.of(["cup_blue"])] == [1.5]
     assert behind in m.entries and hidden in m.entries
+
+
+def test_a_placement_target_has_one_entry_a_sighting_moves_and_a_miss_does_not_drop():
+    m = ObjectMap(unique=lambda label: label.startswith("bin"))
+    pose = looking_along_x()
+    (first,) = m.observe([Sighting("bin_blue", [2.0, 0.0, 0.1], 0.9)], stamp=1.0)
+    m.observe([], stamp=2.0, view=View(CAM, pose, np.full((480, 640), 6.0, np.float32)))   # missed, in view
+    assert first in m.entries
+    (again,) = m.observe([Sighting("bin_blue", [0.5, 1.5, 0.1], 0.9)], stamp=3.0)           # moved far
+    assert again == first and len(m.entries) == 1 and m.entries[first].point[1] == pytest.approx(1.5)
