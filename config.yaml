@@ -178,7 +178,7 @@ place:                      # Place task (owned by behaviours/config.py)
   release_above_rim_m: 0.08 # m: fingertips lowered to this above the triangulated rim before opening
   min_baseline_m: 0.03      # m: less sideways motion than this gives no rim depth: release where the servo ended
   bin_radius_m: 0.2         # m: head map: an object mapped this near a bin is in it (tidied)
-  standoff_m: 0.45          # m: head map: GoToMapped stops the hand camera this short of a placement target
+  standoff_m: 0.55          # m: head map: GoToMapped stops the hand camera this far beside a placement target
 
 mission:                    # missions (owned by app/config.py)
   max_attempts: 3           # passes in a row without a TFOD update before an object is skipped

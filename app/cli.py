@@ -36,6 +36,7 @@ HANDLERS = {
     "bench missions": "app.bench.missions:main",
     "bench soak": "app.bench.soak:main",
     "bench faults": "app.bench.faults:main",
+    "bench dynamic": "app.bench.dynamic:main",
 }
 
 
@@ -184,6 +185,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="runs/bench-faults", help="the stores and the mission's report")
     p.add_argument("--json", default=None)
     p.set_defaults(handler="bench faults")
+
+    p = bench.add_parser("dynamic", help="head RGB-D map pick-and-place, bins moved after every placement: picks/hour")
+    p.add_argument("--scene", default="cups")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-move-bins", action="store_true", help="leave the bins where they are")
+    p.add_argument("--max-minutes", type=float, default=30.0, help="each pass's wall-time cap")
+    p.add_argument("--out", default="runs/bench-dynamic", help="the store and the passes' reports")
+    p.add_argument("--json", default=None)
+    p.set_defaults(handler="bench dynamic")
 
     p = bench.add_parser("depth-replay", help="every depth method on the Depths of simulated missions' reports")
     p.add_argument("reports", nargs="+", help="mission report JSON files (clickbot run tidy-up --report)")

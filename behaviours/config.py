@@ -78,4 +78,4 @@ class PlaceConfig(Section):
     release_above_rim_m: float = Field(0.08, ge=0)     # lower the fingertips to this above the target's rim, release
     min_baseline_m: float = Field(0.03, gt=0)          # sideways camera motion that triangulates the rim
     bin_radius_m: float = Field(0.2, gt=0)             # head map: an object mapped this near a bin is in it (tidied)
-    standoff_m: float = Field(0.45, ge=0)              # head map: the hand camera stops this far short of a target
+    standoff_m: float = Field(0.55, ge=0)              # head map: the hand camera stops this far beside a target

@@ -14,6 +14,7 @@ images are saved (camera `head`) for annotation.
 from __future__ import annotations
 
 import logging
+import time
 
 import numpy as np
 
@@ -56,6 +57,19 @@ def tidied(entry, the_map: ObjectMap, place_cfg) -> bool:
 class HeadFind(Find):
     """Find on the head camera and the map; `wanted_labels` as the hand-camera Find's."""
 
+    async def head_frame(self, after: float):
+        """The first head frame after robot time `after` that came with its depth image (the depth stream
+        can start a few frames after the colour one); TaskAborted when none does within frame_timeout_s."""
+        timeout = self.cfg.robot.frame_timeout_s
+        deadline = time.monotonic() + timeout
+        while True:
+            frame = await self.driver.latest_frame("head", newer_than=after, timeout=timeout)
+            if frame.depth is not None:
+                return frame
+            if time.monotonic() > deadline:
+                raise TaskAborted(self.task_name, f"no head depth image within {timeout:g} s")
+            after = frame.stamp
+
     async def run(self) -> None:
         cfg, driver = self.cfg, self.driver
         the_map = head_map(self.services)
@@ -64,10 +78,7 @@ class HeadFind(Find):
         images, seen = [], 0
         for pan, tilt in cfg.find.head_poses:
             await driver.set_head(pan, tilt)
-            after = driver.joint_state().stamp
-            frame = await driver.latest_frame("head", newer_than=after, timeout=cfg.robot.frame_timeout_s)
-            if frame.depth is None:
-                raise TaskAborted(self.task_name, "the head camera sent no depth image")
+            frame = await self.head_frame(driver.joint_state().stamp)
             dets = await self.services.perception.detect(frame, None)
             labels = self.wanted_labels()
             seen += sum(d.label in labels for d in dets)

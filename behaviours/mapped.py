@@ -2,8 +2,8 @@
 
 - `GoToMapped`: the base turns to face the mapped point and drives so that the hand camera, in the
   find pose, is over it, then lowers the camera to `find.approach_height_m` above it (a placement
-  target: the camera stops `place.standoff_m` short of it at the find pose's height, where the held
-  object does not hide it); there the hand camera looks for the label, and the box nearest
+  target: the camera stops `place.standoff_m` beside it at the find pose's height, where the object
+  held ahead of the camera does not hide it); there the hand camera looks for the label, and the box nearest
   where the point projects becomes the target Servo (or the placement servo) starts from. Not seen
   there: the servo task's failure criterion (the hand image is saved).
 - `MapDepth`: the Depth task's result from the map: the mapped point's depth along the hand camera's
@@ -72,9 +72,11 @@ class GoToMapped(AsyncTask):
         if abs(turn) > 0.05:               # face it first: the base then drives straight at it, not past a bin
             await driver.move_base_relative(0.0, 0.0, turn)
         goal = np.asarray(target.point, dtype=float).copy()
-        if self.placement:                 # stop short: over the bin the held object would hide it
-            heading = np.asarray(driver.base_pose(), dtype=float)[:2, 0]
-            goal[:2] -= cfg.place.standoff_m * heading
+        if self.placement:                 # beside it: the held object hangs ahead of the camera and hides that
+            left = np.asarray(driver.base_pose(), dtype=float)[:2, 1]
+            here = np.asarray(driver.camera_pose("hand"), dtype=float)[:2, 3]
+            goal[:2] = min((goal[:2] + side * cfg.place.standoff_m * left for side in (1.0, -1.0)),
+                           key=lambda g: float(np.linalg.norm(g - here)))
         dx, dy = base_move_over(goal, driver.camera_pose("hand"), driver.base_pose())
         await driver.move_base_relative(dx, dy, 0.0)
         above = float(point_in_camera(target.point, driver.camera_pose("hand"))[2]) - cfg.find.approach_height_m
