@@ -78,7 +78,10 @@ class GoToMapped(AsyncTask):
             goal[:2] = min((goal[:2] + side * cfg.place.standoff_m * left for side in (1.0, -1.0)),
                            key=lambda g: float(np.linalg.norm(g - here)))
         dx, dy = base_move_over(goal, driver.camera_pose("hand"), driver.base_pose())
-        await driver.move_base_relative(dx, dy, 0.0)
+        try:
+            await driver.move_base_relative(dx, dy, 0.0)
+        except TimeoutError as exc:        # a cup or a bin in the base's way: the hand camera looks from here
+            log.warning("%s: %s; looking for %s from here", self.name, exc, target.label)
         above = float(point_in_camera(target.point, driver.camera_pose("hand"))[2]) - cfg.find.approach_height_m
         if not self.placement and abs(above) > 0.01:
             await driver.move_camera_by(np.array([0.0, 0.0, above, 0.0, 0.0, 0.0]))

@@ -248,7 +248,9 @@ class MotionControl:
         return made
 
     async def move_base_relative(self, dx: float, dy: float, dyaw: float, timeout: float = 30.0) -> None:
-        """Closed loop on odometry; TimeoutError (naming the remaining error) after `timeout` s robot time."""
+        """Closed loop on odometry; TimeoutError (naming the remaining error) after `timeout` s robot time,
+        or sooner when the base is blocked: no 20 % less error (or a quarter of what the speed cap allows)
+        for twice control.stall_s."""
         for name, value in (("dx", dx), ("dy", dy), ("dyaw", dyaw)):
             if not np.isfinite(value):
                 raise ValueError(f"{name} must be finite, got {value!r}")
@@ -257,17 +259,24 @@ class MotionControl:
         await self.stop()
         goal = self.state.base_pose() @ kinematics.base_pose_matrix(dx, dy, dyaw)
         period = 1.0 / ctl.rate_hz
-        t0 = last = self.state.robot_time()
+        t0 = last = best_at = self.state.robot_time()
         vmax, wmax = ctl.base_speed_m_s, kinematics.BASE_LIMITS.angular_rad_s * 0.5
+        best = np.inf
         while True:
             err = relative(self.state.base_pose(), goal)      # in the current base frame
             ex, ey, eyaw = err[0], err[1], err[5]
             if np.hypot(ex, ey) < ctl.position_tolerance_m * 2.5 and abs(eyaw) < ctl.angle_tolerance_rad * 2:
                 break
-            if not 0 <= self.state.robot_time() - t0 <= timeout:
+            now = self.state.robot_time()
+            score = np.hypot(ex, ey) + 0.3 * abs(eyaw)       # m, a radian counted as 0.3 m
+            if score < max(best * 0.8, best - 0.25 * vmax * ctl.stall_s):
+                best, best_at = score, now
+            blocked = now - best_at > 2 * ctl.stall_s
+            if blocked or not 0 <= now - t0 <= timeout:
                 self._publish_base(0.0, 0.0, 0.0)
+                why = f"blocked (no progress for {2 * ctl.stall_s:g} s)" if blocked else f"after {timeout:g} s"
                 raise TimeoutError(f"move_base_relative: {np.hypot(ex, ey):.3f} m / {eyaw:.3f} rad short "
-                                   f"of the goal after {timeout:g} s")
+                                   f"of the goal, {why}")
             v = ctl.gain * np.array([ex, ey])
             if np.linalg.norm(v) > vmax:
                 v *= vmax / np.linalg.norm(v)

@@ -160,3 +160,16 @@ async def test_the_head_streams_are_subscribed_on_demand(sim):
         assert driver.stats.received["head_rgb"] == 0
         head = await driver.latest_frame("head", timeout=30)
         assert head.depth is not None and driver.stats.received["head_rgb"] > 0
+
+
+async def test_a_blocked_base_gives_up_within_seconds_naming_what_is_left():
+    """Driving into the bin (a static body) ends in TimeoutError once the base stops making progress,
+    long before move_base_relative's 30 s timeout."""
+    with sim_process(scene="empty", mode="lockstep", overrides=SMALL) as proc:       # the bin 0.8 m ahead
+        async with SimDriver(proc.cfg.robot, proc.cfg.zenoh, endpoint=proc.endpoint, start_sim=False) as driver:
+            t0 = driver.robot_time()
+            with pytest.raises(TimeoutError, match="blocked") as err:
+                await driver.move_base_relative(1.5, 0.0, 0.0)
+            assert driver.robot_time() - t0 < 10.0
+            left = float(str(err.value).split("move_base_relative: ")[1].split(" m")[0])
+            assert 0.5 < left < 1.2                    # stopped at the bin, 0.3-1.0 m short of the goal

@@ -37,6 +37,11 @@ CUP_ZONE = ((0.5, 1.1), (-0.65, 0.65))   # where the cups scene scatters its cup
 PARKING = (40.0, 40.0)              # bodies wait here while the bins trade places (no two overlap on the way)
 
 
+def in_scene(o) -> bool:
+    """Not one of the bodies a pruned scene or the harness parked far away."""
+    return abs(o.position[0]) < 10.0 and abs(o.position[1]) < 10.0
+
+
 def correctly_placed(objects) -> int:
     """Cups resting inside the bin of their colour (ground truth)."""
     bins = [o for o in objects if o.kind == "bin"]
@@ -63,7 +68,7 @@ class DynamicEvaluation(SimEvaluation):
         if self.scatter:
             await asyncio.to_thread(self._scatter)
             self.scorer.remember_start()
-        self.objects = sum(1 for o in self.sim.object_poses().objects if o.kind == "cup")
+        self.objects = sum(1 for o in self.sim.object_poses().objects if o.kind == "cup" and in_scene(o))
         return objects
 
     async def on_event(self, stage: str, label: str) -> None:
@@ -92,7 +97,7 @@ class DynamicEvaluation(SimEvaluation):
         objects = self.sim.object_poses().objects
         taken: list[tuple[float, float]] = []
         for o in objects:
-            if o.kind != "cup":
+            if o.kind != "cup" or not in_scene(o):
                 continue
             for _ in range(200):
                 xy = (self.rng.uniform(*CUP_ZONE[0]), self.rng.uniform(*CUP_ZONE[1]))
