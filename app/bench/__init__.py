@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import sys
 
 import numpy as np
 
@@ -13,6 +14,30 @@ def print_result(result: dict, json_path: str | None) -> None:
     print(json.dumps(result, indent=2))
     if json_path:
         write_json_atomic(json_path, result)
+
+
+class NotSimulated(ValueError):
+    """A benchmark of simulated missions asked for what the config cannot give."""
+
+
+def simulated(cfg, bench: str, scene: str | None, seed: int | None = None, **mission):
+    """cfg for a benchmark that runs simulated missions: robot.kind must be sim, the scene (and seed) set,
+    the `mission` fields given overridden. NotSimulated, naming the benchmark, when that cannot be."""
+    from app.evaluation import with_scene
+
+    if cfg.robot.kind != "sim":
+        raise NotSimulated(f"bench {bench}: needs the simulator (robot.kind: sim)")
+    try:
+        cfg = with_scene(cfg, scene, seed)
+    except ValueError as exc:
+        raise NotSimulated(f"bench {bench}: {exc}") from None
+    return cfg.model_copy(update={"mission": cfg.mission.model_copy(update=mission)}) if mission else cfg
+
+
+def refused(exc: Exception) -> int:
+    """Print why a benchmark cannot run; its exit code (2)."""
+    print(exc, file=sys.stderr)
+    return 2
 
 
 def percentiles(values, qs=(50, 95, 99), digits: int = 3) -> dict[str, float | None]:

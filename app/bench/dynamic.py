@@ -24,8 +24,8 @@ import sys
 import time
 from pathlib import Path
 
-from app.bench import print_result
-from app.evaluation import SimEvaluation, with_scene
+from app.bench import NotSimulated, print_result, refused, simulated
+from app.evaluation import SimEvaluation
 from app.evaluation.scorer import in_bin_footprint
 from app.missions import Mission, MissionSpec
 from behaviours.placement_labels import colour_of
@@ -154,18 +154,16 @@ async def run_passes(cfg, seed: int, out: Path, move_bins: bool, max_seconds: fl
 
 def main(args, cfg) -> int:
     """Handler of `clickbot bench dynamic`."""
-    if cfg.robot.kind != "sim":
-        print("bench dynamic: needs the simulator (robot.kind: sim)", file=sys.stderr)
-        return 2
     if args.scene != "cups":
         print(f"bench dynamic: --scene {args.scene}: only `cups` is built (the person scene's person does not "
               "move yet and hand-overs are not scored)", file=sys.stderr)
         return 2
-    cfg = with_scene(cfg, args.scene, args.seed)
-    cfg = cfg.model_copy(update={
-        "find": cfg.find.model_copy(update={"camera": "head"}),
-        "place": cfg.place.model_copy(update={"variant": "bin-by-colour"}),
-        "mission": cfg.mission.model_copy(update={"sim_mode": "realtime"})})
+    try:
+        cfg = simulated(cfg, "dynamic", args.scene, args.seed, sim_mode="realtime")
+    except NotSimulated as exc:
+        return refused(exc)
+    cfg = cfg.model_copy(update={"find": cfg.find.model_copy(update={"camera": "head"}),
+                                 "place": cfg.place.model_copy(update={"variant": "bin-by-colour"})})
     out = Path(args.out) / time.strftime("dynamic-%Y%m%d-%H%M%S")
     result = asyncio.run(run_passes(cfg, args.seed, out, not args.no_move_bins, args.max_minutes * 60.0))
     print_result(result, args.json)

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.bench import print_result
+from app.bench import NotSimulated, print_result, refused, simulated
 from app.tfod_store import TfodStore
 from drivers.sim_process import free_port
 
@@ -203,8 +203,6 @@ class SimRestarts:
 
 def main(args, cfg) -> int:
     """Handler of `clickbot bench faults`."""
-    from app.evaluation import with_scene
-
     if args.kills < 0 or args.restarts < 0 or not 0 < args.kill_after[0] <= args.kill_after[1]:
         print("bench faults: --kills and --restarts must be >= 0, --kill-after LO HI with 0 < LO <= HI",
               file=sys.stderr)
@@ -214,16 +212,10 @@ def main(args, cfg) -> int:
     if args.kills:
         result["kills"] = PageKills(args.kills, tuple(args.kill_after), out, random.Random(args.seed)).run()
     if args.restarts:
-        if cfg.robot.kind != "sim":
-            print("bench faults: --restarts needs the simulator (robot.kind: sim)", file=sys.stderr)
-            return 2
         try:
-            cfg = with_scene(cfg, args.scene, args.seed)
-        except ValueError as exc:
-            print(f"bench faults: {exc}", file=sys.stderr)
-            return 2
-        cfg = cfg.model_copy(update={"mission": cfg.mission.model_copy(update={"sim_mode": "realtime",
-                                                                               "detector": "learned"})})
+            cfg = simulated(cfg, "faults", args.scene, args.seed, sim_mode="realtime", detector="learned")
+        except NotSimulated as exc:
+            return refused(exc)
         result["restarts"] = asyncio.run(SimRestarts(cfg, args.restarts, args.restart_every_s, args.down_s,
                                                      args.max_minutes * 60.0, out / "mission").run())
     print_result(result, args.json)

@@ -18,7 +18,7 @@ import sys
 import time
 from pathlib import Path
 
-from app.bench import print_result
+from app.bench import NotSimulated, print_result, refused, simulated
 from app.evaluation import SimEvaluation, with_scene
 from app.missions import MissionSpec, run_mission
 
@@ -75,18 +75,14 @@ async def run_missions(cfg, scene: str, seeds: list[int], out: Path, max_seconds
 
 def main(args, cfg) -> int:
     """Handler of `clickbot bench missions`."""
-    if cfg.robot.kind != "sim":
-        print("bench missions: needs the simulator (robot.kind: sim)", file=sys.stderr)
-        return 2
-    try:
-        with_scene(cfg, args.scene)
-    except ValueError as exc:
-        print(f"bench missions: {exc}", file=sys.stderr)
-        return 2
     mission = {"detector": args.detector} if args.detector else {}
     if args.stepped:
         mission["sim_mode"] = "stepped"
-    cfg = cfg.model_copy(update={"mission": cfg.mission.model_copy(update=mission)})
+    try:                                   # the scene is checked here; each run sets it with its seed
+        cfg = simulated(cfg, "missions", None, **mission)
+        simulated(cfg, "missions", args.scene)
+    except NotSimulated as exc:
+        return refused(exc)
     reports = asyncio.run(run_missions(cfg, args.scene, list(args.seeds), Path(args.out), args.max_seconds))
     print_result({"scene": args.scene, "detector": cfg.mission.detector, "sim_mode": cfg.mission.sim_mode,
                   "runs": reports, "summary": summarise(reports)}, args.json)

@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from app.bench import percentiles, print_result
-from app.evaluation import SimEvaluation, with_scene
+from app.bench import NotSimulated, percentiles, print_result, refused, simulated
+from app.evaluation import SimEvaluation
 from app.evaluation.scorer import in_bin_footprint
 from app.missions import Mission, MissionSpec
 
@@ -151,19 +151,14 @@ class Soak:
 
 def main(args, cfg) -> int:
     """Handler of `clickbot bench soak`."""
-    if cfg.robot.kind != "sim":
-        print("bench soak: needs the simulator (robot.kind: sim)", file=sys.stderr)
-        return 2
     if not args.minutes > 0 or not args.change_minutes > 0:
         print("bench soak: --minutes and --change-minutes must be > 0", file=sys.stderr)
         return 2
-    try:
-        cfg = with_scene(cfg, args.scene, args.seed)
-    except ValueError as exc:
-        print(f"bench soak: {exc}", file=sys.stderr)
-        return 2
     mission = {"detector": "oracle"} | ({"sim_mode": "stepped"} if args.stepped else {})
-    cfg = cfg.model_copy(update={"mission": cfg.mission.model_copy(update=mission)})
+    try:
+        cfg = simulated(cfg, "soak", args.scene, args.seed, **mission)
+    except NotSimulated as exc:
+        return refused(exc)
     out = Path(args.out) / time.strftime("soak-%Y%m%d-%H%M%S")
     soak = Soak(cfg, args.minutes, args.change_minutes * 60.0, args.sample_seconds, args.warmup_minutes * 60.0,
                 out, args.seed or 0)
