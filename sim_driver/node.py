@@ -34,6 +34,9 @@ log = logging.getLogger("sim_driver.node")
 
 SERVICES = ("reset", "step", "boxes", "object_poses", "contacts", "status", "move_object", "spawn")
 REALTIME_MAX_LAG_S = 0.05
+# further behind the wall clock than this, a realtime simulator slips (lets the lost time go) instead of
+# catching up: physics slower than realtime (a loaded CPU) once kept it behind for good, rendering nothing
+REALTIME_SLIP_S = 0.5
 COMMANDS = ("base_cmd", "arm_cmd", "head_cmd", "gripper_cmd", "gripper_grasp")
 
 
@@ -72,6 +75,7 @@ class SimNode:
         self.malformed: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
         self._logged: set[tuple[str, str]] = set()
         self.safety_stops = 0
+        self.slips = 0                     # realtime: times wall time was let go (physics fell too far behind)
         self.paused = mode == "stepped"          # a stepped simulator moves only when its driver steps it
         self.last_published: dict[str, float | None] = {"state": None, "hand": None, "head": None}
         self.pending_steps = 0
@@ -92,6 +96,7 @@ class SimNode:
         self.last_cmd = {"base_cmd": -math.inf, "arm_cmd": -math.inf, "head_cmd": -math.inf}
         self.wall0 = time.monotonic()
         self.sim0 = self.world.sim_time
+        self.slipped_s = 0.0
         self.wall_spent = 0.0
 
     # -- publishing ------------------------------------------------------------------------
@@ -153,7 +158,15 @@ class SimNode:
         return any(self.pubs[name].matching_status.matching for name in names)
 
     def _wall_sim(self) -> float:
-        return self.sim0 + (time.monotonic() - self.wall0)
+        """The sim time the wall clock says it should be (realtime), less the time slipped."""
+        return self.sim0 + (time.monotonic() - self.wall0) - self.slipped_s
+
+    def _slip(self, behind: float) -> None:
+        self.slips += 1
+        self.slipped_s += behind
+        if self.slips == 1 or self.slips % 100 == 0:
+            log.warning("realtime: %.2f s behind the wall clock, slipping (%d slips, %.1f s in all): physics "
+                        "is slower than realtime here", behind, self.slips, self.slipped_s)
 
     # -- commands --------------------------------------------------------------------------
     def _count_malformed(self, name: str, kind: str, detail: str) -> None:
@@ -304,6 +317,7 @@ class SimNode:
     def _reset_clock_keep_due(self) -> None:
         self.wall0 = time.monotonic()
         self.sim0 = self.world.sim_time
+        self.slipped_s = 0.0
 
     def handle(self, name: str, req: dict) -> dict:
         w = self.world
@@ -359,6 +373,7 @@ class SimNode:
                 "malformed": {k: dict(v) for k, v in self.malformed.items()},
                 "malformed_total": sum(sum(v.values()) for v in self.malformed.values()),
                 "safety_stops": self.safety_stops, "commands_late": self.commands_late,
+                "slips": self.slips, "slipped_s": round(self.slipped_s, 3),
                 "render_ms": {c: round(float(np.mean(v)), 2) if v else 0.0 for c, v in w.render_ms.items()},
                 "frames_reused": dict(w.frames_reused),
                 "wall_per_sim": round((time.monotonic() - self.wall0) / sim_elapsed, 3)}
@@ -421,6 +436,8 @@ class SimNode:
                 if ahead > 0:
                     time.sleep(min(ahead, 0.005))
                     continue
+                if -ahead > REALTIME_SLIP_S:
+                    self._slip(-ahead)
             self.step_once()
             if self.mode == "lockstep" and self.cfg.sim.max_speed > 0:
                 self._pace_lockstep()

@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
 import sys
 import threading
@@ -307,6 +309,28 @@ def test_realtime_mode_follows_the_wall_clock():
             time.sleep(3.0)
             t1, w1 = c.call("status")["sim_time"], time.monotonic()
             assert (t1 - t0) / (w1 - w0) == pytest.approx(1.0, rel=0.2)
+        finally:
+            c.close()
+
+
+def test_a_realtime_simulator_that_fell_behind_slips_instead_of_catching_up():
+    """Stopped for 2 s (as a CPU too busy for its physics would leave it), a realtime simulator lets the
+    lost time go and goes on at the wall clock's pace, publishing frames: it once stayed behind for good,
+    rendering nothing while physics tried to catch up."""
+    with sim_process(scene="empty", mode="realtime", overrides=SMALL + ["sim.head_camera=false"]) as proc:
+        c = Client(proc)
+        try:
+            c.wait_for(c.robot.topics.hand_image, timeout=30)
+            os.kill(proc.proc.pid, signal.SIGSTOP)
+            time.sleep(2.0)
+            os.kill(proc.proc.pid, signal.SIGCONT)
+            t0, w0 = c.call("status")["sim_time"], time.monotonic()
+            time.sleep(1.0)
+            status = c.call("status")
+            assert status["slips"] >= 1 and status["slipped_s"] > 1.5
+            assert (status["sim_time"] - t0) / (time.monotonic() - w0) < 1.5     # no burst of 2 s of physics
+            frame = c.wait_for(c.robot.topics.hand_image, lambda m: m.stamp > t0, timeout=5)
+            assert frame.stamp > t0
         finally:
             c.close()
 
