@@ -226,8 +226,9 @@ class MissionRunner:
                     frame = None
                 if frame is not None and frame.seq > last_seq:
                     break
-            elif time.monotonic() - began > self.robot_gone_s:
-                raise TimeoutError(f"no state from the robot for {self.robot_gone_s:g} s: is the robot running?")
+            if time.monotonic() - began > self.robot_gone_s:
+                raise TimeoutError(f"the robot has sent no state or no hand frame for {self.robot_gone_s:g} s: "
+                                   "is it running?")
             await asyncio.sleep(0.05)
         self.paused_since = None
         seconds = time.monotonic() - began
