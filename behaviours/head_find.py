@@ -9,7 +9,8 @@ mapped object of a wanted label nearest the robot, not lying inside a mapped pla
 are tidied); a placement HeadFind picks the variant's placement target nearest the robot.
 
 Failure F as in the paper: no task label in all n head images and none in the map -> the n head
-images are saved (camera `head`) for annotation.
+images are saved (camera `head`) for annotation. When every object of a task label it has mapped lies
+in a bin, F has not fired (they were detected): the scene is clear and the mission ends.
 """
 from __future__ import annotations
 
@@ -57,6 +58,8 @@ def tidied(entry, the_map: ObjectMap, place_cfg) -> bool:
 class HeadFind(Find):
     """Find on the head camera and the map; `wanted_labels` as the hand-camera Find's."""
 
+    writes = (*Find.writes, keys.SCENE_CLEAR)
+
     async def head_frame(self, after: float):
         """The first head frame after robot time `after` that came with its depth image (the depth stream
         can start a few frames after the colour one); TaskAborted when none does within frame_timeout_s."""
@@ -87,6 +90,12 @@ class HeadFind(Find):
         labels = self.wanted_labels()
         here = np.asarray(driver.base_pose(), dtype=float)[:2, 3]
         candidates = [e for e in the_map.of(labels) if self.placement or not tidied(e, the_map, cfg.place)]
+        done = [e for e in the_map.of(labels) if tidied(e, the_map, cfg.place)]
+        if not candidates and done and not self.placement and not self.sentry:
+            # every object of a task label it sees or has mapped lies in a bin: F did not fire (they were
+            # detected) and there is nothing left to tidy
+            self.bb.set(keys.SCENE_CLEAR, True)
+            raise TaskAborted(self.task_name, f"all {len(done)} mapped objects are tidied: the scene is clear")
         if not candidates:
             log.info("%s: nothing of %s in %d head images (%d boxes of them, all tidied or without depth) or the map",
                      self.name, labels or "(no classes yet)", len(images), seen)
