@@ -1,7 +1,10 @@
 """A short `cups` mission with the head RGB-D map and ground-truth boxes: the cup is found by the head
-camera, picked from the map (no Depth task) and put into the bin of its colour, as the simulator scores it."""
+camera, picked from the map (no Depth task) and put into the bin of its colour, as the simulator scores it.
+Marked slow."""
 import json
 import random
+
+import pytest
 
 from app.bench.dynamic import DynamicEvaluation
 from app.config import load_config
@@ -9,6 +12,7 @@ from app.evaluation import with_scene
 from app.missions import Mission, MissionSpec
 
 
+@pytest.mark.slow                 # about 3 min: run with `-m slow` (the default suite keeps under 15 min on 2 cores)
 async def test_a_cup_is_picked_from_the_head_map_and_placed_in_the_bin_of_its_colour(tmp_path):
     cfg = with_scene(load_config(overrides=[
         "find.camera=head", "place.variant=bin-by-colour", "mission.detector=oracle", "mission.sim_keep_targets=1",
