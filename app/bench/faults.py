@@ -197,7 +197,7 @@ class SimRestarts:
         return {"n": len(self.kills), "kills": self.kills, "pauses": report.get("pauses"),
                 "annotated_at_kills": [k["annotated"] for k in self.kills], "lost": len(self.lost),
                 "problems": self.problems[:20], "exit_code": code, "stopped": report.get("stopped"),
-                "objects": len(report.get("objects", [])), "placed": scored.get("placed"),
+                "objects": len(report.get("objects", [])), "placed": (scored.get("rates") or {}).get("placed"),
                 "clicks": report.get("clicks"), "seconds": round(time.monotonic() - t0, 1)}
 
 
