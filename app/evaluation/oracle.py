@@ -88,7 +88,7 @@ class OracleAnnotator(Annotator):
         judged = []                                        # (image id, task boxes)
         for k, image_id in enumerate(image_ids):
             if k < len(failure.images):
-                stamp, camera = failure.images[k].stamp, failure.images[k].camera
+                stamp, camera = failure.images[k].stamp, getattr(failure.images[k], "camera", "hand")
             else:
                 entry = self.store.image(image_id)
                 stamp, camera = entry["stamp"], entry.get("camera", "hand")
