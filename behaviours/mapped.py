@@ -20,17 +20,13 @@ from behaviours import keys
 from behaviours.async_task import AsyncTask
 from behaviours.depth import DepthResult
 from behaviours.failure import TaskAborted, TaskFailure
+from behaviours.find import base_yaw, wrap_angle
 from behaviours.head_find import head_map
 from behaviours.target import Target, failure_image
-from models.head_map import PinholeCamera
+from models.head_map import PinholeCamera, to_camera
 from models.servo import box_centre
 
 log = logging.getLogger(__name__)
-
-
-def point_in_camera(point, camera_pose) -> np.ndarray:
-    """An odom point in the camera's optical frame."""
-    return (np.linalg.inv(np.asarray(camera_pose, dtype=float)) @ np.append(np.asarray(point, dtype=float), 1.0))[:3]
 
 
 def base_move_over(point, camera_pose, base_pose) -> tuple[float, float]:
@@ -43,9 +39,8 @@ def base_move_over(point, camera_pose, base_pose) -> tuple[float, float]:
 
 def heading_to(point, base_pose) -> float:
     """The base turn (rad) that faces `point` (odom x, y)."""
-    base = np.asarray(base_pose, dtype=float)
-    d = np.asarray(point, dtype=float)[:2] - base[:2, 3]
-    return float((np.arctan2(d[1], d[0]) - np.arctan2(base[1, 0], base[0, 0]) + np.pi) % (2 * np.pi) - np.pi)
+    d = np.asarray(point, dtype=float)[:2] - np.asarray(base_pose, dtype=float)[:2, 3]
+    return wrap_angle(float(np.arctan2(d[1], d[0])) - base_yaw(base_pose))
 
 
 class GoToMapped(AsyncTask):
@@ -82,7 +77,7 @@ class GoToMapped(AsyncTask):
             await driver.move_base_relative(dx, dy, 0.0)
         except TimeoutError as exc:        # a cup or a bin in the base's way: the hand camera looks from here
             log.warning("%s: %s; looking for %s from here", self.name, exc, target.label)
-        above = float(point_in_camera(target.point, driver.camera_pose("hand"))[2]) - cfg.find.approach_height_m
+        above = float(to_camera(target.point, driver.camera_pose("hand"))[2]) - cfg.find.approach_height_m
         if not self.placement and abs(above) > 0.01:
             await driver.move_camera_by(np.array([0.0, 0.0, above, 0.0, 0.0, 0.0]))
         await driver.stop()
@@ -92,10 +87,9 @@ class GoToMapped(AsyncTask):
         if not dets:
             raise TaskFailure(self.task_name, f"{target.label} not detected over its mapped place",
                               [failure_image(frame)], labels=(target.label,))
-        cam = cfg.robot.hand_camera
-        pixel = PinholeCamera(cam.fx, cam.cx, cam.cy, cam.width, cam.height).project(
-            point_in_camera(target.point, frame.camera_pose))
-        near = pixel if pixel is not None else (cam.cx, cam.cy)
+        camera = PinholeCamera.hand(cfg.robot.hand_camera)
+        pixel = camera.project(to_camera(target.point, frame.camera_pose))
+        near = pixel if pixel is not None else (camera.cx, camera.cy)
         best = min(dets, key=lambda d: float(np.linalg.norm(box_centre(d.box) - np.asarray(near))))
         self.bb.set(key, Target(target.label, tuple(map(float, best.box)), float(best.score), frame.stamp,
                                 np.asarray(frame.camera_pose, dtype=float), target.point, target.map_id))
@@ -115,7 +109,7 @@ class MapDepth(AsyncTask):
         if target is None or target.point is None:
             raise TaskAborted("depth", "no mapped target on the blackboard")
         pose = np.asarray(self.driver.camera_pose("hand"), dtype=float)
-        depth = float(point_in_camera(target.point, pose)[2])
+        depth = float(to_camera(target.point, pose)[2])
         if depth <= 0:
             raise TaskAborted("depth", f"{target.label}'s mapped point is not in front of the hand camera")
         self.bb.set(keys.DEPTH, DepthResult(depth_m=depth, camera_pose=pose, n_estimates=1, box=target.box))

@@ -32,12 +32,22 @@ class PinholeCamera:
         """The head camera of the `robot.head_camera` config (principal point at the image centre)."""
         return cls(cfg.f, cfg.width / 2.0, cfg.height / 2.0, cfg.width, cfg.height)
 
+    @classmethod
+    def hand(cls, cfg) -> PinholeCamera:
+        """The hand camera of the `robot.hand_camera` config (its fx; the simulated camera has fx = fy)."""
+        return cls(cfg.fx, cfg.cx, cfg.cy, cfg.width, cfg.height)
+
     def project(self, point_cam: np.ndarray) -> tuple[float, float] | None:
         """Pixel of a camera-frame point (optical frame: z forward), None when it is behind the camera."""
         x, y, z = (float(v) for v in point_cam)
         if z <= 1e-6:
             return None
         return self.f * x / z + self.cx, self.f * y / z + self.cy
+
+
+def to_camera(point, camera_pose) -> np.ndarray:
+    """An odom point in the optical frame of a camera at `camera_pose` (4x4 camera -> odom)."""
+    return (np.linalg.inv(np.asarray(camera_pose, dtype=float)) @ np.append(np.asarray(point, dtype=float), 1.0))[:3]
 
 
 def box_point(depth: np.ndarray, box, camera: PinholeCamera, camera_pose: np.ndarray,
@@ -99,8 +109,8 @@ class View:
     occluded_m: float = 0.15
 
     def sees(self, point: np.ndarray) -> bool:
-        cam = np.linalg.inv(np.asarray(self.camera_pose, dtype=float)) @ np.append(point, 1.0)
-        pixel = self.camera.project(cam[:3])
+        cam = to_camera(point, self.camera_pose)
+        pixel = self.camera.project(cam)
         if pixel is None:
             return False
         u, v = pixel

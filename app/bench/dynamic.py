@@ -119,8 +119,8 @@ class DynamicEvaluation(SimEvaluation):
             spot = bins[(k + 1) % len(bins)].position
             new = (spot[0] + self.rng.uniform(-0.1, 0.1), spot[1] + self.rng.uniform(-0.1, 0.1), b.position[2])
             self.sim.move_object(b.id, new)
+            dx, dy = new[0] - b.position[0], new[1] - b.position[1]
             for c in loads[b.id]:
-                dx, dy = new[0] - b.position[0], new[1] - b.position[1]
                 self.sim.move_object(c.id, (c.position[0] + dx, c.position[1] + dy, c.position[2] + 0.01))
         self.bins_moved += len(bins)
 
