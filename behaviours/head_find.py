@@ -2,11 +2,14 @@
 
 The paper's dynamic experiments (`find.camera: head`): the arm goes to `find.head_arm_pose`, out of
 the head camera's view, and the head turns through the n kinematic poses `find.head_poses` (pan,
-tilt). The detector runs on each head image and every box becomes the median 3-D point of the
-registered depth inside it, in odom (models/head_map.py); the map (one per mission, in the services)
-merges repeated sightings and drops what a view should have shown but did not. The target is the
-mapped object of a wanted label nearest the robot, not lying inside a mapped placement target (those
-are tidied); a placement HeadFind picks the variant's placement target nearest the robot.
+tilt), until a wanted object is seen. The detector runs on each head image and every box becomes the
+median 3-D point of the registered depth inside it, in odom (models/head_map.py); the map (one per
+mission, in the services) merges repeated sightings and drops what a view should have shown but did
+not. When the map already holds a wanted object, the first image looks straight at it (`aim_at`);
+the sweep stops at the first image after which the map holds a wanted object seen in this sweep, and
+takes the n poses nearest-first from where the head points. The target is the mapped object of a
+wanted label nearest the robot, not lying inside a mapped placement target (those are tidied); a
+placement HeadFind picks the variant's placement target nearest the robot.
 
 Failure F as in the paper: no task label in all n head images and none in the map -> the n head
 images are saved (camera `head`) for annotation. When every object of a task label it has mapped lies
@@ -24,6 +27,7 @@ from behaviours.failure import TaskAborted, TaskFailure
 from behaviours.find import Find
 from behaviours.placement_labels import is_placement_label
 from behaviours.target import Target, failure_image
+from drivers import kinematics
 from models.head_map import ObjectMap, PinholeCamera, Sighting, View, box_point
 
 log = logging.getLogger(__name__)
@@ -55,10 +59,37 @@ def tidied(entry, the_map: ObjectMap, place_cfg) -> bool:
                for t in the_map.entries.values())
 
 
+def aim_at(point, head_pose, base_pose) -> tuple[float, float]:
+    """Head (pan, tilt) that points the head camera at odom `point`, from the head camera's current
+    position `head_pose` (4x4, odom) and the base pose; clipped to the joints' limits."""
+    p = np.linalg.inv(np.asarray(base_pose, dtype=float)) @ np.append(np.asarray(point, dtype=float)[:3], 1.0)
+    eye = np.linalg.inv(np.asarray(base_pose, dtype=float)) @ np.asarray(head_pose, dtype=float)[:, 3]
+    pan = float(np.arctan2(p[1], p[0]))
+    tilt = -float(np.arctan2(eye[2] - p[2], np.hypot(p[0] - eye[0], p[1] - eye[1])))
+    (pan_lo, pan_hi), (tilt_lo, tilt_hi) = (kinematics.joint_limits(n) for n in kinematics.HEAD_JOINTS)
+    return float(np.clip(pan, pan_lo, pan_hi)), float(np.clip(tilt, tilt_lo, tilt_hi))
+
+
+def nearest_first(poses, pan: float) -> list[tuple[float, float]]:
+    """The head poses in the order a greedy walk from `pan` visits them (nearest pan next)."""
+    left, order = list(poses), []
+    while left:
+        nxt = min(left, key=lambda p: abs(p[0] - pan))
+        left.remove(nxt)
+        order.append(tuple(nxt))
+        pan = nxt[0]
+    return order
+
+
 class HeadFind(Find):
     """Find on the head camera and the map; `wanted_labels` as the hand-camera Find's."""
 
     writes = (*Find.writes, keys.SCENE_CLEAR)
+
+    def candidates(self, the_map: ObjectMap) -> list:
+        """Mapped objects of a wanted label (an object to pick: not lying in a mapped placement target)."""
+        return [e for e in the_map.of(self.wanted_labels())
+                if self.placement or not tidied(e, the_map, self.cfg.place)]
 
     async def head_frame(self, after: float):
         """The first head frame after robot time `after` that came with its depth image (the depth stream
@@ -78,8 +109,15 @@ class HeadFind(Find):
         the_map = head_map(self.services)
         camera = PinholeCamera.head(cfg.robot.head_camera)
         await driver.go_to_pose(cfg.find.head_arm_pose)
+        sweep_from = driver.joint_state().stamp
+        poses = nearest_first(cfg.find.head_poses, driver.joint_state().position.get("head_pan_joint", 0.0))
+        here = np.asarray(driver.base_pose(), dtype=float)[:2, 3]
+        known = self.candidates(the_map)
+        if known:                          # look where the map has it first
+            nearest = min(known, key=lambda e: float(np.hypot(*(e.point[:2] - here))))
+            poses.insert(0, aim_at(nearest.point, driver.camera_pose("head"), driver.base_pose()))
         images, seen = [], 0
-        for pan, tilt in cfg.find.head_poses:
+        for pan, tilt in poses:
             await driver.set_head(pan, tilt)
             frame = await self.head_frame(driver.joint_state().stamp)
             dets = await self.services.perception.detect(frame, None)
@@ -87,9 +125,10 @@ class HeadFind(Find):
             seen += sum(d.label in labels for d in dets)
             the_map.observe(sightings(frame, dets, camera), frame.stamp, View(camera, frame.camera_pose, frame.depth))
             images.append(failure_image(frame, "head"))
+            if any(e.stamp >= sweep_from for e in self.candidates(the_map)):
+                break
         labels = self.wanted_labels()
-        here = np.asarray(driver.base_pose(), dtype=float)[:2, 3]
-        candidates = [e for e in the_map.of(labels) if self.placement or not tidied(e, the_map, cfg.place)]
+        candidates = self.candidates(the_map)
         done = [e for e in the_map.of(labels) if tidied(e, the_map, cfg.place)]
         if not candidates and done and not self.placement and not self.sentry:
             # every object of a task label it sees or has mapped lies in a bin: F did not fire (they were

@@ -1,17 +1,19 @@
 """Acting on the head RGB-D map (`find.camera: head`): go to a mapped object, the map in place of Depth.
 
 - `GoToMapped`: the base turns to face the mapped point and drives so that the hand camera, in the
-  find pose, is over it, then lowers the camera to `find.approach_height_m` above it (a placement
-  target: the camera stops `place.standoff_m` beside it at the find pose's height, where the object
-  held ahead of the camera does not hide it); there the hand camera looks for the label, and the box nearest
-  where the point projects becomes the target Servo (or the placement servo) starts from. Not seen
-  there: the servo task's failure criterion (the hand image is saved).
+  find pose (the arm goes there meanwhile), is over it, then lowers the camera to
+  `find.approach_height_m` above it (a placement target: the camera stops `place.standoff_m` beside
+  it at the find pose's height, where the object held ahead of the camera does not hide it); there
+  the hand camera looks for the label, and the box nearest where the point projects becomes the
+  target Servo (or the placement servo) starts from. Not seen there: the servo task's failure
+  criterion (the hand image is saved).
 - `MapDepth`: the Depth task's result from the map: the mapped point's depth along the hand camera's
   optical axis, at the box Servo ended on (the paper: "the map replaces the Depth task").
 - `ForgetMapped`: the grasped object leaves its place in the map.
 """
 from __future__ import annotations
 
+import asyncio
 import logging
 
 import numpy as np
@@ -23,6 +25,7 @@ from behaviours.failure import TaskAborted, TaskFailure
 from behaviours.find import base_yaw, wrap_angle
 from behaviours.head_find import head_map
 from behaviours.target import Target, failure_image
+from drivers import kinematics
 from models.head_map import PinholeCamera, to_camera
 from models.servo import box_centre
 
@@ -62,21 +65,12 @@ class GoToMapped(AsyncTask):
         if target is None or target.point is None:
             raise TaskAborted(self.task_name, "no mapped target on the blackboard")
         cfg, driver = self.cfg, self.driver
-        await driver.go_to_pose(cfg.find.pose)
-        turn = heading_to(target.point, driver.base_pose())
-        if abs(turn) > 0.05:               # face it first: the base then drives straight at it, not past a bin
-            await driver.move_base_relative(0.0, 0.0, turn)
-        goal = np.asarray(target.point, dtype=float).copy()
-        if self.placement:                 # beside it: the held object hangs ahead of the camera and hides that
-            left = np.asarray(driver.base_pose(), dtype=float)[:2, 1]
-            here = np.asarray(driver.camera_pose("hand"), dtype=float)[:2, 3]
-            goal[:2] = min((goal[:2] + side * cfg.place.standoff_m * left for side in (1.0, -1.0)),
-                           key=lambda g: float(np.linalg.norm(g - here)))
-        dx, dy = base_move_over(goal, driver.camera_pose("hand"), driver.base_pose())
+        arm = asyncio.ensure_future(driver.go_to_pose(cfg.find.pose))   # the arm moves while the base does
         try:
-            await driver.move_base_relative(dx, dy, 0.0)
-        except TimeoutError as exc:        # a cup or a bin in the base's way: the hand camera looks from here
-            log.warning("%s: %s; looking for %s from here", self.name, exc, target.label)
+            await asyncio.sleep(0)             # the arm's trajectory is sent before the base moves
+            await self.drive_to(target)
+        finally:
+            await arm
         above = float(to_camera(target.point, driver.camera_pose("hand"))[2]) - cfg.find.approach_height_m
         if not self.placement and abs(above) > 0.01:
             await driver.move_camera_by(np.array([0.0, 0.0, above, 0.0, 0.0, 0.0]))
@@ -95,6 +89,26 @@ class GoToMapped(AsyncTask):
                                 np.asarray(frame.camera_pose, dtype=float), target.point, target.map_id))
         log.info("%s: over %s, %.0f px from where the map puts it", self.name, target.label,
                  float(np.linalg.norm(box_centre(best.box) - np.asarray(near))))
+
+
+    async def drive_to(self, target) -> None:
+        """Face the mapped point, then drive so that the hand camera in the find pose (where the arm is
+        going) is over it, or `place.standoff_m` beside a placement target."""
+        cfg, driver = self.cfg, self.driver
+        turn = heading_to(target.point, driver.base_pose())
+        if abs(turn) > 0.05:               # face it first: the base then drives straight at it, not past a bin
+            await driver.move_base_relative(0.0, 0.0, turn)
+        base = np.asarray(driver.base_pose(), dtype=float)
+        camera = kinematics.camera_pose(kinematics.pose_joints(cfg.find.pose), base, "hand")
+        goal = np.asarray(target.point, dtype=float).copy()
+        if self.placement:                 # beside it: the held object hangs ahead of the camera and hides that
+            goal[:2] = min((goal[:2] + side * cfg.place.standoff_m * base[:2, 1] for side in (1.0, -1.0)),
+                           key=lambda g: float(np.linalg.norm(g - camera[:2, 3])))
+        dx, dy = base_move_over(goal, camera, base)
+        try:
+            await driver.move_base_relative(dx, dy, 0.0)
+        except TimeoutError as exc:        # a cup or a bin in the base's way: the hand camera looks from here
+            log.warning("%s: %s; looking for %s from here", self.name, exc, target.label)
 
 
 class MapDepth(AsyncTask):

@@ -240,7 +240,7 @@ class MotionControl:
                 v[3:] *= ctl.max_angular_rad_s / np.linalg.norm(v[3:])
             self._control_tick(v)
             last = await self.state.wait_robot_time(last, period)
-        await self.stop()
+        self._publish_base(0.0, 0.0, 0.0)
         await self.settle()
         made = relative(start, self.state.camera_pose("hand"))
         if reason != "reached":
@@ -250,13 +250,16 @@ class MotionControl:
     async def move_base_relative(self, dx: float, dy: float, dyaw: float, timeout: float = 30.0) -> None:
         """Closed loop on odometry; TimeoutError (naming the remaining error) after `timeout` s robot time,
         or sooner when the base is blocked: no 20 % less error (or a quarter of what the speed cap allows)
-        for twice control.stall_s."""
+        for twice control.stall_s. An arm trajectory in flight (go_to_pose) goes on while the base moves;
+        a camera twist is stopped."""
         for name, value in (("dx", dx), ("dy", dy), ("dyaw", dyaw)):
             if not np.isfinite(value):
                 raise ValueError(f"{name} must be finite, got {value!r}")
         self.require_connected()
         ctl = self.ctl
-        await self.stop()
+        if self._twist_active():
+            await self.stop()
+        self._publish_base(0.0, 0.0, 0.0)
         goal = self.state.base_pose() @ kinematics.base_pose_matrix(dx, dy, dyaw)
         period = 1.0 / ctl.rate_hz
         t0 = last = best_at = self.state.robot_time()
@@ -283,7 +286,7 @@ class MotionControl:
             w = float(np.clip(ctl.gain * eyaw, -wmax, wmax))
             self._publish_base(v[0], v[1], w)
             last = await self.state.wait_robot_time(last, period)
-        await self.stop()
+        self._publish_base(0.0, 0.0, 0.0)
         await self.settle()
 
     async def _joints_to(self, pub: str, targets: dict[str, float], timeout: float, what: str) -> None:

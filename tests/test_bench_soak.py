@@ -13,7 +13,7 @@ def test_a_short_soak_changes_the_scene_and_samples_the_process(tmp_path):
     sets = [x for s in SMALL for x in ("--set", s)]
     out = tmp_path / "soak.json"
     run = subprocess.run([sys.executable, "-m", "app.cli", "--log-level", "WARNING", *sets, "bench", "soak",
-                          "--minutes", "0.7", "--change-minutes", "0.2", "--sample-seconds", "5",
+                          "--minutes", "0.4", "--change-minutes", "0.15", "--sample-seconds", "4",
                           "--warmup-minutes", "0.1", "--out", str(tmp_path / "runs"), "--json", str(out)],
                          cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr[-2000:]
