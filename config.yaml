@@ -171,7 +171,7 @@ annotation:                 # annotation page and monitor (owned by app/config.p
 place:                      # Place task (owned by behaviours/config.py)
   variant: bin              # bin | bin-by-colour | moving-bin | person (hot-swappable: clickbot swap place VARIANT)
   bin_prefix: bin           # detector labels starting with this are bins
-  person_label: person      # detector label of a person
+  person_label: hands       # detector label the person variant hands the object to: the open hands held out
   tolerance_px: 10.0        # px: servo the target under the gripper to this before releasing
   max_attempts: 3           # Place tries per held object (PlaceRetry)
   hidden_steps: 3           # frames: target gone this many next to the gripper = hidden by the held object

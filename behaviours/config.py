@@ -71,7 +71,7 @@ class GraspConfig(Section):
 class PlaceConfig(Section):
     variant: Literal["bin", "bin-by-colour", "moving-bin", "person"] = "bin"
     bin_prefix: str = "bin"                            # detector labels starting with this are bins
-    person_label: str = "person"
+    person_label: str = "hands"
     tolerance_px: float = Field(10.0, gt=0)            # servo the bin under the gripper to this before release
     max_attempts: int = Field(3, ge=1)
     hidden_steps: int = Field(3, ge=1)                 # target gone this long by the gripper: hidden by the held object

@@ -4,7 +4,7 @@ Variants (hot-swappable at run time, app/hot_swap.py):
 - `bin`: any learned bin label; `moving-bin`: the same, re-found for every placement (the bin may
   have moved since; nothing about its last location is reused — which `bin` does not reuse either,
   so the two differ only in name and labels logged); `bin-by-colour`: the bin whose colour word
-  matches the held object's label (cup_red -> bin_red); `person`: the `person` label.
+  matches the held object's label (cup_red -> bin_red); `person`: the person's open hands (place.person_label).
 The placement Find's failure criterion is TFOD's Place example (bins are learned like objects).
 After the target is found the robot servos it under the gripper (done at place.tolerance_px, or as
 soon as the gripper is over the inner half of the target's box) and opens the gripper. Arriving under

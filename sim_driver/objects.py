@@ -22,7 +22,7 @@ import pybullet_data
 from drivers.atomic_file import write_bytes_atomic
 
 DATA = pybullet_data.getDataPath()
-Kind = Literal["object", "bin", "cup", "support", "person"]
+Kind = Literal["object", "bin", "cup", "support", "person", "hands"]
 RGB = tuple[float, float, float]
 
 
@@ -123,11 +123,19 @@ def support_spec(height: float) -> ObjectSpec:
 
 
 PERSON_SIZE = (0.55, 0.42, 0.66)       # a person sitting on the floor, hands held out in front
+HANDS_SIZE = (0.16, 0.24, 0.03)        # the open hands, palms up, held out in front of the person
+HANDS_AT = (0.12, 0.0, 0.285)          # where the hands' bottom centre is in the person's frame (x forward)
+SKIN = (0.85, 0.66, 0.52, 1.0)
 
 
 def person_spec() -> ObjectSpec:
-    """A seated person (static) holding out open hands: a placement target labelled `person`."""
+    """A seated person (static), forearms held out; the open hands are a body of their own (hands_spec)."""
     return ObjectSpec("person", "person", "box", PERSON_SIZE, 0.0, kind="person")
+
+
+def hands_spec() -> ObjectSpec:
+    """The person's open hands, palms up (static): the `person` variant's placement target `hands`."""
+    return ObjectSpec("hands", "person", "box", HANDS_SIZE, 0.0, rgba=SKIN, kind="hands")
 
 
 def spec(label: str) -> ObjectSpec:
@@ -139,6 +147,8 @@ def spec(label: str) -> ObjectSpec:
         return bin_spec()
     if label == "person":
         return person_spec()
+    if label == "hands":
+        return hands_spec()
     for prefix, make in (("bin_", bin_spec), ("cup_", cup_spec)):
         if label.startswith(prefix) and label[len(prefix):] in COLOURS:
             return make(label[len(prefix):])
@@ -271,14 +281,13 @@ def _bin_body(s: ObjectSpec, cid: int) -> int:
 
 def _person_body(cid: int) -> int:
     """Compound of boxes and a sphere; x forward (the way the person faces), origin on the floor."""
-    skin, shirt, trousers = [0.85, 0.66, 0.52, 1], [0.2, 0.45, 0.7, 1], [0.25, 0.25, 0.3, 1]
+    skin, shirt, trousers = list(SKIN), [0.2, 0.45, 0.7, 1], [0.25, 0.25, 0.3, 1]
     parts = [  # (shape, half extents or radius, centre, colour)
         (pb.GEOM_BOX, [0.2, 0.16, 0.06], [0.05, 0.0, 0.06], trousers),          # legs on the floor
         (pb.GEOM_BOX, [0.08, 0.17, 0.2], [-0.17, 0.0, 0.32], shirt),            # torso
         (pb.GEOM_SPHERE, 0.1, [-0.17, 0.0, 0.6], skin),                         # head
         (pb.GEOM_BOX, [0.1, 0.04, 0.04], [-0.03, 0.12, 0.3], shirt),            # forearms
         (pb.GEOM_BOX, [0.1, 0.04, 0.04], [-0.03, -0.12, 0.3], shirt),
-        (pb.GEOM_BOX, [0.08, 0.12, 0.015], [0.12, 0.0, 0.3], skin),             # open hands, palms up
     ]
     shapes = [p[0] for p in parts]
     halves = [p[1] if p[0] == pb.GEOM_BOX else [0, 0, 0] for p in parts]

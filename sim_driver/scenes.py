@@ -9,8 +9,9 @@ sees the floor about x in [-0.4, 1.3] m, y in [-1.1, 1.2] m.
 - `clutter`: several objects touching each other, plus scattered distractors.
 - `cups`: scattered cups and colour-matched bins.
 - `empty`: only a bin.
-- `person`: three scattered objects, a bin and a person sitting on the floor holding out open hands
-  (placement target `person`, for the person placement variant).
+- `person`: three scattered cups, a bin and a person sitting on the floor holding out open hands
+  (the hands are their own body, placement target `hands` of the person placement variant; the
+  person is no task object and no target).
 """
 from __future__ import annotations
 
@@ -110,6 +111,13 @@ def _spawn_at(s, cid, rng, xy, yaw, z, scene: Scene, role: str) -> ob.SimObject:
     return obj
 
 
+def hands_position(person_xy, yaw: float) -> tuple[float, float, float]:
+    """Where the open hands' bottom centre is for a person sitting at `person_xy` facing `yaw`."""
+    fx, fy, z = ob.HANDS_AT
+    c, s = math.cos(yaw), math.sin(yaw)
+    return (person_xy[0] + c * fx - s * fy, person_xy[1] + s * fx + c * fy, z)
+
+
 def build(name: str, seed: int, cid: int) -> Scene:
     """Create scene `name` with `seed` in the (empty but for nothing) pybullet world `cid`."""
     if name not in SCENES:
@@ -184,13 +192,15 @@ def build(name: str, seed: int, cid: int) -> Scene:
         _scatter(cups, cid, rng, ((0.5, 1.1), (-0.65, 0.65)), placed, "target", scene)
     elif name == "person":
         xy = (1.05 + float(rng.uniform(-0.05, 0.05)), 0.55 + float(rng.uniform(-0.1, 0.1)))
-        _spawn_at(ob.person_spec(), cid, rng, xy, float(np.pi + rng.uniform(-0.4, 0.4)), 0.0, scene, "placement")
+        yaw = float(np.pi + rng.uniform(-0.4, 0.4))
+        _spawn_at(ob.person_spec(), cid, rng, xy, yaw, 0.0, scene, "person")
+        hands = hands_position(xy, yaw)
+        _spawn_at(ob.hands_spec(), cid, rng, hands[:2], yaw, hands[2], scene, "placement")
         placed.append((xy[0], xy[1], 0.4))
         _spawn_at(ob.bin_spec(), cid, rng, (0.35, -0.85), 0.0, 0.0, scene, "placement")
         placed.append((0.35, -0.85, 0.25))
-        pool = ob.scene_objects()
-        picks = [pool[i] for i in rng.choice(len(pool), size=3, replace=False)]
-        _scatter(picks, cid, rng, ((0.5, 0.95), (-0.5, 0.15)), placed, "target", scene)
+        cups = [ob.cup_spec(c) for c in list(ob.COLOURS)[:3]]
+        _scatter(cups, cid, rng, ((0.5, 0.95), (-0.5, 0.15)), placed, "target", scene)
     else:   # empty
         _spawn_at(ob.bin_spec(), cid, rng, (0.8, 0.0), 0.0, 0.0, scene, "placement")
     return scene

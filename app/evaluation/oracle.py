@@ -22,6 +22,8 @@ from models.detector import Detection
 
 log = logging.getLogger(__name__)
 
+NOT_BOXED = ("support", "person")   # what objects stand on, and people, are no task objects or targets
+
 
 class OracleAnnotator(Annotator):
     """Annotates from simulator ground truth; books cfg.tfod.seconds_per_box per box."""
@@ -69,7 +71,7 @@ class OracleAnnotator(Annotator):
         min_visible = self.cfg.mission.oracle_min_visible
         out = []
         for b in truth:
-            if _field(b, "kind", "object") == "support":       # what objects stand on is no task object
+            if _field(b, "kind", "object") in NOT_BOXED:
                 continue
             label, box = _field(b, "label"), _field(b, "box")
             vis = float(_field(b, "visible_fraction", 1.0))
@@ -149,7 +151,7 @@ class OracleBoxesDetector:
         self.min_visible = min_visible
         self.version = 1
         self.classes: list[str] = sorted({o.label for o in sim_services.object_poses().objects
-                                          if o.kind != "support"})
+                                          if o.kind not in NOT_BOXED})
 
     def predict(self, image, threshold=None):
         raise RuntimeError("OracleBoxesDetector needs the frame's stamp: use predict_frame")
@@ -160,7 +162,7 @@ class OracleBoxesDetector:
         except Exception:
             return []
         dets = [Detection(tuple(float(v) for v in b.box), b.label, 1.0) for b in fb.boxes
-                if b.kind != "support" and b.visible_fraction >= self.min_visible]
+                if b.kind not in NOT_BOXED and b.visible_fraction >= self.min_visible]
         for d in dets:                  # an object put into the scene later (bench soak) is known once seen
             if d.label not in self.classes:
                 self.classes = sorted({*self.classes, d.label})

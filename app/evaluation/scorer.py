@@ -22,6 +22,7 @@ from drivers import kinematics
 log = logging.getLogger(__name__)
 
 TASK_OBJECT_KINDS = ("object", "cup")      # what a mission tidies (bins and supports are not)
+PLACEMENT_KINDS = ("bin", "hands")          # what it puts them in or on
 
 
 class MissionScorer:
@@ -91,10 +92,10 @@ class MissionScorer:
             rec["release_from_bin_m"] = self._tips_from_bin()
             time.sleep(1.0)        # let it fall
             ids, _, objects = self._ids(label)
-            bins = [o for o in objects if o.kind == "bin"]
+            bins = [o for o in objects if o.kind in PLACEMENT_KINDS]
             for o in objects:
                 if o.id in ids:
-                    if any(in_bin_footprint(o.position, b) for b in bins):
+                    if any(placed_on(o, b) for b in bins):
                         rec["placed"] = True
                     if bins:                     # diagnosis: where it came to rest, from the nearest bin's centre
                         b = _nearest(bins, o.position)
@@ -103,7 +104,7 @@ class MissionScorer:
     def _tips_from_bin(self) -> list[float] | None:
         """Where the fingertips were when the gripper opened, from the nearest bin's centre (x, y, z)."""
         poses = self.sim.object_poses()
-        bins = [o for o in poses.objects if o.kind == "bin"]
+        bins = [o for o in poses.objects if o.kind in PLACEMENT_KINDS]
         if not bins:
             return None
         tips = _fingertips(poses)
@@ -142,9 +143,20 @@ class MissionScorer:
 
 
 def in_bin_footprint(position, bin_pose) -> bool:
-    """Whether a point lies over the bin's footprint (x and y within half its size of its centre)."""
-    dx, dy = abs(position[0] - bin_pose.position[0]), abs(position[1] - bin_pose.position[1])
-    return dx <= bin_pose.size[0] / 2 and dy <= bin_pose.size[1] / 2
+    """Whether a point lies over a placement target's footprint (x and y within half its size of its
+    centre, in the target's own frame: the person's hands are turned with the person)."""
+    x, y, z, w = bin_pose.quaternion
+    yaw = float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+    ex, ey = position[0] - bin_pose.position[0], position[1] - bin_pose.position[1]
+    c, s = np.cos(yaw), np.sin(yaw)
+    return abs(c * ex + s * ey) <= bin_pose.size[0] / 2 and abs(-s * ex + c * ey) <= bin_pose.size[1] / 2
+
+
+def placed_on(obj, target) -> bool:
+    """An object resting in a bin, or on the person's open hands (over them, its bottom not below their top)."""
+    if not in_bin_footprint(obj.position, target):
+        return False
+    return target.kind != "hands" or obj.aabb is None or obj.aabb[0][2] >= target.aabb[1][2] - 0.01
 
 
 def _task_object(poses, label: str):
