@@ -186,10 +186,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", default=None)
     p.set_defaults(handler="bench faults")
 
-    p = bench.add_parser("dynamic", help="head RGB-D map pick-and-place, bins moved after every placement: picks/hour")
-    p.add_argument("--scene", default="cups")
+    p = bench.add_parser("dynamic", help="head RGB-D map pick-and-place, the bins or the person moved after every "
+                         "placement: picks/hour")
+    p.add_argument("--scene", default="cups", help="cups | person")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--no-move-bins", action="store_true", help="leave the bins where they are")
+    p.add_argument("--no-move-bins", action="store_true", help="cups: leave the bins where they are")
+    p.add_argument("--handovers", type=int, default=10, help="person: releases per pass")
     p.add_argument("--max-minutes", type=float, default=30.0, help="each pass's wall-time cap")
     p.add_argument("--out", default="runs/bench-dynamic", help="the store and the passes' reports")
     p.add_argument("--json", default=None)

@@ -4,7 +4,9 @@ does not, and keeps what it could not see."""
 import numpy as np
 import pytest
 
-from models.head_map import ObjectMap, PinholeCamera, Sighting, View, box_point
+from behaviours.head_find import aim_at, nearest_first
+from drivers import kinematics
+from models.head_map import ObjectMap, PinholeCamera, Sighting, View, box_point, to_camera
 
 CAM = PinholeCamera(f=550.0, cx=320.0, cy=240.0, width=640, height=480)
 
@@ -77,3 +79,21 @@ def test_a_placement_target_has_one_entry_a_sighting_moves_and_a_miss_does_not_d
     assert first in m.entries
     (again,) = m.observe([Sighting("bin_blue", [0.5, 1.5, 0.1], 0.9)], stamp=3.0)           # moved far
     assert again == first and len(m.entries) == 1 and m.entries[first].point[1] == pytest.approx(1.5)
+
+
+@pytest.mark.parametrize("point", [(1.0, 0.5, 0.05), (0.6, -0.8, 0.3), (-0.2, 1.2, 0.0), (2.0, 0.0, 0.1)])
+def test_aiming_the_head_at_a_mapped_point_brings_it_near_the_image_centre(point):
+    """The pan/tilt HeadFind looks first with: the point projects within a tenth of the image of its centre
+    (the pan axis and the camera are a few cm apart, so the aim from the camera's position is close, not exact)."""
+    base = kinematics.base_pose_matrix(0.3, -0.2, 0.4)
+    joints = dict(kinematics.pose_joints("go"))
+    pan, tilt = aim_at(np.asarray(point), kinematics.camera_pose(joints, base, "head"), base)
+    joints.update(head_pan_joint=pan, head_tilt_joint=tilt)
+    u, v = CAM.project(to_camera(np.asarray(point), kinematics.camera_pose(joints, base, "head")))
+    assert abs(u - CAM.cx) < 64 and abs(v - CAM.cy) < 48, (u, v)
+
+
+def test_the_head_poses_are_visited_nearest_first_from_where_the_head_points():
+    poses = [(0.0, -0.7), (0.9, -0.6), (-0.9, -0.6), (1.7, -0.5), (-1.8, -0.5)]
+    assert nearest_first(poses, 0.0) == [(0.0, -0.7), (0.9, -0.6), (1.7, -0.5), (-0.9, -0.6), (-1.8, -0.5)]
+    assert nearest_first(poses, -2.0)[0] == (-1.8, -0.5)

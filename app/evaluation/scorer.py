@@ -142,11 +142,16 @@ class MissionScorer:
                 for label, p0 in self.start.items() if label in end}
 
 
+def yaw_of(quaternion) -> float:
+    """The heading (rad) of an (x, y, z, w) quaternion."""
+    x, y, z, w = quaternion
+    return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+
+
 def in_bin_footprint(position, bin_pose) -> bool:
     """Whether a point lies over a placement target's footprint (x and y within half its size of its
     centre, in the target's own frame: the person's hands are turned with the person)."""
-    x, y, z, w = bin_pose.quaternion
-    yaw = float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+    yaw = yaw_of(bin_pose.quaternion)
     ex, ey = position[0] - bin_pose.position[0], position[1] - bin_pose.position[1]
     c, s = np.cos(yaw), np.sin(yaw)
     return abs(c * ex + s * ey) <= bin_pose.size[0] / 2 and abs(-s * ex + c * ey) <= bin_pose.size[1] / 2
