@@ -6,7 +6,8 @@
   it at the find pose's height, where the object held ahead of the camera does not hide it); there
   the hand camera looks for the label, and the box nearest where the point projects becomes the
   target Servo (or the placement servo) starts from. Not seen there: the servo task's failure
-  criterion (the hand image is saved).
+  criterion (the hand image is saved), and the map forgets it there (a moved bin or person is looked
+  for afresh by the next HeadFind).
 - `MapDepth`: the Depth task's result from the map: the mapped point's depth along the hand camera's
   optical axis, at the box Servo ended on (the paper: "the map replaces the Depth task").
 - `ForgetMapped`: the grasped object leaves its place in the map.
@@ -78,7 +79,9 @@ class GoToMapped(AsyncTask):
         after = driver.joint_state().stamp
         frame = await driver.latest_frame("hand", newer_than=after, timeout=cfg.robot.frame_timeout_s)
         dets = await self.services.perception.detect(frame, [target.label])
-        if not dets:
+        if not dets:                       # not where the map has it: the next HeadFind looks for it afresh
+            if target.map_id is not None:
+                head_map(self.services).remove(target.map_id)
             raise TaskFailure(self.task_name, f"{target.label} not detected over its mapped place",
                               [failure_image(frame)], labels=(target.label,))
         camera = PinholeCamera.hand(cfg.robot.hand_camera)

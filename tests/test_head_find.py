@@ -1,6 +1,7 @@
 """HeadFind and the head RGB-D map on the real simulator: a head box's median 3-D point lies on the
 object's surface where the simulator's geometry puts it, a mapped bin that moved is re-found where it
-went, and a HeadFind that sees nothing saves one example per head image (camera `head`).
+went, a mapped bin that is not where the map has it is forgotten when the hand camera does not see it
+there, and a HeadFind that sees nothing saves one example per head image (camera `head`).
 """
 import asyncio
 import math
@@ -17,10 +18,12 @@ from app.tfod_store import TfodStore
 from behaviours import keys
 from behaviours.blackboard import init_blackboard
 from behaviours.head_find import HeadFind, head_map
+from behaviours.mapped import GoToMapped
 from behaviours.services import MissionServices, Perception
+from behaviours.target import Target
 from behaviours.tfod import AnnotationResult, TfodLearner, TfodOnFailure
 from drivers.zenoh_driver import ZenohDriver
-from models.head_map import PinholeCamera, box_point
+from models.head_map import PinholeCamera, Sighting, box_point
 from sim_driver.objects import CUP_SIZE
 
 
@@ -107,6 +110,36 @@ async def test_a_mapped_bin_that_moved_is_refound_where_it_went(sim, truth):
             assert reader.get(keys.PLACEMENT).map_id == again.id
         finally:
             truth.move_object(bin_.id, bin_.position)
+
+
+async def test_a_placement_target_not_seen_where_the_map_has_it_is_forgotten(sim, truth):
+    """The person (or a bin) walked off where no head view showed it: the map still has the old place;
+    GoToMapped drives there, the hand camera sees nothing, and the entry goes, so the next HeadFind
+    looks afresh instead of driving back to the same empty spot."""
+    cfg = sim.cfg
+    (bin_,) = [o for o in truth.object_poses().objects if o.label == "bin"]
+    truth.move_object(bin_.id, (30.0, 30.0, bin_.position[2]))          # gone from where it was mapped
+    init_blackboard()
+    async with ZenohDriver(cfg.robot, cfg.zenoh, sim.endpoint) as driver:
+        services = MissionServices(cfg=cfg, driver=driver, perception=Perception(OracleBoxesDetector(truth)),
+                                   learner=None)
+        the_map = head_map(services)
+        (entry_id,) = the_map.observe([Sighting("bin", np.array([0.6, 0.7, 0.05]), 1.0, (0, 0, 10, 10))], 0.0)
+        entry = the_map.entries[entry_id]
+        writer = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
+        writer.register_key(key=keys.PLACEMENT, access=py_trees.common.Access.WRITE)
+        writer.set(keys.PLACEMENT, Target("bin", entry.box, 1.0, 0.0, np.eye(4), entry.point.copy(), entry_id))
+        start = np.asarray(driver.base_pose())[:2, 3].copy()
+        go = GoToMapped("GoToMappedPlacement", placement=True)
+        try:
+            assert await run_leaf(go, services) == py_trees.common.Status.FAILURE
+            assert "not detected over its mapped place" in str(go.failure)
+            assert entry_id not in the_map.entries
+            assert float(np.linalg.norm(np.asarray(driver.base_pose())[:2, 3] - start)) > 0.2   # it went to look
+        finally:
+            truth.move_object(bin_.id, bin_.position)
+            await driver.move_base_relative(*(np.linalg.inv(np.asarray(driver.base_pose())) @ np.append(
+                [*start, 0.0], 1.0))[:2], 0.0)
 
 
 class KnowsNothing:
