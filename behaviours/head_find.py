@@ -12,8 +12,11 @@ wanted label nearest the robot, not lying inside a mapped placement target (thos
 placement HeadFind picks the variant's placement target nearest the robot.
 
 Failure F as in the paper: no task label in all n head images and none in the map -> the n head
-images are saved (camera `head`) for annotation. When every object of a task label it has mapped lies
-in a bin, F has not fired (they were detected): the scene is clear and the mission ends.
+images are saved (camera `head`) for annotation. A sweep that finds nothing away from the mission's
+first base position is made again from there first (objects behind the robot, or too near for the
+head camera, are in view from there); that sweep's images are the ones saved. When every object of a
+task label it has mapped lies in a bin, F has not fired (they were detected): the scene is clear and
+the mission ends.
 """
 from __future__ import annotations
 
@@ -24,7 +27,7 @@ import numpy as np
 
 from behaviours import keys
 from behaviours.failure import TaskAborted, TaskFailure
-from behaviours.find import Find
+from behaviours.find import Find, base_yaw, wrap_angle
 from behaviours.placement_labels import is_placement_label
 from behaviours.target import Target, failure_image
 from drivers import kinematics
@@ -104,11 +107,9 @@ class HeadFind(Find):
                 raise TaskAborted(self.task_name, f"no head depth image within {timeout:g} s")
             after = frame.stamp
 
-    async def run(self) -> None:
+    async def sweep(self, the_map: ObjectMap, camera: PinholeCamera) -> tuple[list, int]:
+        """One head sweep from where the base stands, into the map; (its images, boxes of wanted labels)."""
         cfg, driver = self.cfg, self.driver
-        the_map = head_map(self.services)
-        camera = PinholeCamera.head(cfg.robot.head_camera)
-        await driver.go_to_pose(cfg.find.head_arm_pose)
         sweep_from = driver.joint_state().stamp
         poses = nearest_first(cfg.find.head_poses, driver.joint_state().position.get("head_pan_joint", 0.0))
         here = np.asarray(driver.base_pose(), dtype=float)[:2, 3]
@@ -127,6 +128,34 @@ class HeadFind(Find):
             images.append(failure_image(frame, "head"))
             if any(e.stamp >= sweep_from for e in self.candidates(the_map)):
                 break
+        return images, seen
+
+    async def go_home(self) -> bool:
+        """Back to the mission's first base position and heading (from where the configured head poses
+        look all around the scene); False when the base is there already."""
+        driver = self.driver
+        home = self.services.extra.setdefault("home_pose", np.asarray(driver.base_pose(), dtype=float))
+        back = np.linalg.inv(np.asarray(driver.base_pose(), dtype=float)) @ home     # home in the base frame
+        turn = wrap_angle(base_yaw(home) - base_yaw(driver.base_pose()))
+        if float(np.hypot(back[0, 3], back[1, 3])) <= self.cfg.find.home_tolerance_m and abs(turn) < 0.1:
+            return False
+        try:
+            await driver.move_base_relative(float(back[0, 3]), float(back[1, 3]), turn)
+        except TimeoutError as exc:        # something in the way: look from where it got to
+            log.warning("%s: %s; sweeping from here", self.name, exc)
+        return True
+
+    async def run(self) -> None:
+        cfg, driver = self.cfg, self.driver
+        the_map = head_map(self.services)
+        camera = PinholeCamera.head(cfg.robot.head_camera)
+        self.services.extra.setdefault("home_pose", np.asarray(driver.base_pose(), dtype=float))
+        await driver.go_to_pose(cfg.find.head_arm_pose)
+        images, seen = await self.sweep(the_map, camera)
+        if not self.candidates(the_map) and await self.go_home():    # nothing from here: look from the start
+            images, more = await self.sweep(the_map, camera)
+            seen += more
+        here = np.asarray(driver.base_pose(), dtype=float)[:2, 3]
         labels = self.wanted_labels()
         candidates = self.candidates(the_map)
         done = [e for e in the_map.of(labels) if tidied(e, the_map, cfg.place)]

@@ -7,7 +7,8 @@
   the hand camera looks for the label, and the box nearest where the point projects becomes the
   target Servo (or the placement servo) starts from. Not seen there: the servo task's failure
   criterion (the hand image is saved), and the map forgets it there (a moved bin or person is looked
-  for afresh by the next HeadFind).
+  for afresh by the next HeadFind). Seen there inside a placement target's box: it is tidied already
+  (a bin moved with it in), the map puts that target there and the pass ends (TaskAborted).
 - `MapDepth`: the Depth task's result from the map: the mapped point's depth along the hand camera's
   optical axis, at the box Servo ended on (the paper: "the map replaces the Depth task").
 - `ForgetMapped`: the grasped object leaves its place in the map.
@@ -25,9 +26,10 @@ from behaviours.depth import DepthResult
 from behaviours.failure import TaskAborted, TaskFailure
 from behaviours.find import base_yaw, wrap_angle
 from behaviours.head_find import head_map
-from behaviours.target import Target, failure_image
+from behaviours.placement_labels import is_placement_label
+from behaviours.target import Target, failure_image, inside
 from drivers import kinematics
-from models.head_map import PinholeCamera, to_camera
+from models.head_map import PinholeCamera, Sighting, to_camera
 from models.servo import box_centre
 
 log = logging.getLogger(__name__)
@@ -72,6 +74,8 @@ class GoToMapped(AsyncTask):
             await self.drive_to(target)
         finally:
             await arm
+        if not self.placement:
+            await self.check_not_tidied(target)
         above = float(to_camera(target.point, driver.camera_pose("hand"))[2]) - cfg.find.approach_height_m
         if not self.placement and abs(above) > 0.01:
             await driver.move_camera_by(np.array([0.0, 0.0, above, 0.0, 0.0, 0.0]))
@@ -93,6 +97,28 @@ class GoToMapped(AsyncTask):
         log.info("%s: over %s, %.0f px from where the map puts it", self.name, target.label,
                  float(np.linalg.norm(box_centre(best.box) - np.asarray(near))))
 
+
+    async def check_not_tidied(self, target) -> None:
+        """From the find pose's height (where a bin is whole in view): the target seen inside a placement
+        target's box is tidied already (a bin moved with it in, to where the map has no bin): the map
+        puts that target there and the pass ends."""
+        driver = self.driver
+        await driver.stop()
+        frame = await driver.latest_frame("hand", newer_than=driver.joint_state().stamp,
+                                          timeout=self.cfg.robot.frame_timeout_s)
+        seen = await self.services.perception.detect(frame, None)
+        camera = PinholeCamera.hand(self.cfg.robot.hand_camera)
+        pixel = camera.project(to_camera(target.point, frame.camera_pose))
+        mine = [d for d in seen if d.label == target.label]
+        if pixel is None or not mine:
+            return
+        best = min(mine, key=lambda d: float(np.linalg.norm(box_centre(d.box) - np.asarray(pixel))))
+        holder = next((d for d in seen if is_placement_label(d.label, self.cfg.place)
+                       and inside(box_centre(best.box), d.box)), None)
+        if holder is not None:
+            head_map(self.services).observe([Sighting(holder.label, np.asarray(target.point, dtype=float),
+                                                      float(holder.score), tuple(holder.box))], frame.stamp)
+            raise TaskAborted(self.task_name, f"{target.label} lies in {holder.label}: tidied already")
 
     async def drive_to(self, target) -> None:
         """Face the mapped point, then drive so that the hand camera in the find pose (where the arm is

@@ -347,6 +347,9 @@ def spawn(s: ObjectSpec, cid: int, xy: tuple[float, float], yaw: float = 0.0, z_
     lo, hi = _body_aabb(body, cid)
     half, centre = (hi - lo) / 2, (hi + lo) / 2
     surface, normals = surface_samples(body, cid, centre, float(np.linalg.norm(half)))
+    if s.kind == "bin":    # rays at the centre meet a bin's floor only there: a cup in it hid the whole bin
+        down, up = downward_samples(body, cid, lo, hi)
+        surface, normals = np.vstack([surface, down]), np.vstack([normals, up])
     orn = pb.getQuaternionFromEuler([0, 0, yaw])
     pos = [xy[0], xy[1], z_floor - lo[2] + 0.001]
     pb.resetBasePositionAndOrientation(body, pos, orn, physicsClientId=cid)
@@ -363,6 +366,19 @@ def _fibonacci_sphere(n: int) -> np.ndarray:
     phi = np.arccos(1 - 2 * i / n)
     theta = np.pi * (1 + 5 ** 0.5) * i
     return np.c_[np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)]
+
+
+def downward_samples(body: int, cid: int, lo: np.ndarray, hi: np.ndarray, n: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """Points (and normals) where a grid of n x n vertical rays over the body's footprint meets it from
+    above (an open container's floor and rims), in its local frame, while it is alone."""
+    xs, ys = np.linspace(lo[0], hi[0], n + 2)[1:-1], np.linspace(lo[1], hi[1], n + 2)[1:-1]
+    tops = [_ISOLATED + np.array([x, y, hi[2] + 0.05]) for x in xs for y in ys]
+    bottoms = [t - np.array([0.0, 0.0, hi[2] - lo[2] + 0.1]) for t in tops]
+    pb.resetBasePositionAndOrientation(body, _ISOLATED.tolist(), [0, 0, 0, 1], physicsClientId=cid)
+    hits = pb.rayTestBatch([t.tolist() for t in tops], [b.tolist() for b in bottoms], physicsClientId=cid)
+    pts = [np.array(h[3]) - _ISOLATED for h in hits if h[0] == body]
+    nrm = [h[4] for h in hits if h[0] == body]
+    return np.array(pts).reshape(-1, 3), np.array(nrm).reshape(-1, 3)
 
 
 def surface_samples(body: int, cid: int, centre: np.ndarray, radius: float,

@@ -17,7 +17,7 @@ from app.missions import store_saver
 from app.tfod_store import TfodStore
 from behaviours import keys
 from behaviours.blackboard import init_blackboard
-from behaviours.head_find import HeadFind, head_map
+from behaviours.head_find import HeadFind, head_map, tidied
 from behaviours.mapped import GoToMapped
 from behaviours.services import MissionServices, Perception
 from behaviours.target import Target
@@ -140,6 +140,65 @@ async def test_a_placement_target_not_seen_where_the_map_has_it_is_forgotten(sim
             truth.move_object(bin_.id, bin_.position)
             await driver.move_base_relative(*(np.linalg.inv(np.asarray(driver.base_pose())) @ np.append(
                 [*start, 0.0], 1.0))[:2], 0.0)
+
+
+async def test_a_mapped_cup_seen_inside_a_bin_that_moved_there_is_tidied_not_picked(sim, truth):
+    """The bins moved with their cups in them: the map has a cup where no bin is mapped. Over it, the
+    hand camera sees it inside the bin's box: the bin is mapped there, the cup counts as tidied, and
+    the pass ends without picking it out."""
+    cfg = sim.cfg
+    (bin_,) = [o for o in truth.object_poses().objects if o.label == "bin"]
+    cup = truth.spawn("cup_red", (bin_.position[0], bin_.position[1]))
+    init_blackboard()
+    try:
+        async with ZenohDriver(cfg.robot, cfg.zenoh, sim.endpoint) as driver:
+            services = MissionServices(cfg=cfg, driver=driver, perception=Perception(OracleBoxesDetector(truth)),
+                                       learner=None)
+            the_map = head_map(services)
+            point = np.array([bin_.position[0], bin_.position[1], 0.08])
+            cup_id, bin_id = the_map.observe([Sighting("cup_red", point, 1.0, (0, 0, 10, 10)),
+                                              Sighting("bin", np.array([0.3, -0.8, 0.07]), 1.0, (0, 0, 10, 10))],
+                                             0.0)
+            assert not tidied(the_map.entries[cup_id], the_map, cfg.place)      # the map has the bin elsewhere
+            writer = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
+            writer.register_key(key=keys.TARGET, access=py_trees.common.Access.WRITE)
+            writer.set(keys.TARGET, Target("cup_red", (0, 0, 10, 10), 1.0, 0.0, np.eye(4), point, cup_id))
+            start = np.asarray(driver.base_pose())[:2, 3].copy()
+            go = GoToMapped("GoToMapped")
+            try:
+                assert await run_leaf(go, services) == py_trees.common.Status.FAILURE
+                assert "tidied already" in str(go.error)
+                assert float(np.linalg.norm(the_map.entries[bin_id].point[:2] - point[:2])) < 0.01
+                assert tidied(the_map.entries[cup_id], the_map, cfg.place)
+            finally:
+                await driver.go_to_pose("find_floor")
+                await driver.move_base_relative(*(np.linalg.inv(np.asarray(driver.base_pose())) @ np.append(
+                    [*start, 0.0], 1.0))[:2], 0.0)
+    finally:
+        truth.move_object(cup.id, (30.0, 31.0, 0.2))
+
+
+async def test_a_head_find_that_sees_nothing_away_from_the_start_looks_again_from_there(sim, truth):
+    """The robot faces away from the scene (it handed a cup over there): the cup behind it is in no head
+    pose's view; HeadFind drives back to the first base position and heading and finds it from there."""
+    cfg = sim.cfg
+    cup = truth.spawn("cup_red", (1.0, 0.3))
+    init_blackboard()
+    try:
+        async with ZenohDriver(cfg.robot, cfg.zenoh, sim.endpoint) as driver:
+            services = MissionServices(cfg=cfg, driver=driver, perception=Perception(OracleBoxesDetector(truth)),
+                                       learner=None)
+            home = np.asarray(driver.base_pose(), dtype=float)
+            services.extra["home_pose"] = home
+            await driver.move_base_relative(0.2, 0.0, math.pi)
+            find = HeadFind("HeadFind")
+            assert await run_leaf(find, services, seconds=90) == py_trees.common.Status.SUCCESS, find.error
+            (entry,) = head_map(services).of(["cup_red"])
+            assert float(np.linalg.norm(entry.point[:2] - np.asarray(cup.position[:2]))) < 0.1
+            back = np.linalg.inv(np.asarray(driver.base_pose())) @ home
+            assert float(np.hypot(back[0, 3], back[1, 3])) < 0.05                    # it went back to look
+    finally:
+        truth.move_object(cup.id, (30.0, 32.0, 0.2))
 
 
 class KnowsNothing:
