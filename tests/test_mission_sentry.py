@@ -16,7 +16,7 @@ def test_sentry_on_an_empty_scene_creates_no_examples(tmp_path):
     cmd = [sys.executable, "-m", "app.cli", "--set", "find.n_poses=2", "--set", "find.sentry_period_s=1",
            "--set", f"mission.lplus_file={tmp_path / 'lplus.npy'}",
            "--set", f"mission.swap_file={tmp_path / 'swap.json'}",
-           "run", "sentry", "--scene", "empty", "--store", str(store), "--report", str(report), "--max-seconds", "25"]
+           "run", "sentry", "--scene", "empty", "--store", str(store), "--report", str(report), "--max-seconds", "15"]
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=150)
     assert proc.returncode == 0, proc.stderr[-3000:]
     data = json.loads(report.read_text())

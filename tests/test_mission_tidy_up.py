@@ -38,7 +38,7 @@ def run_tidy_up(tmp_path, *overrides, max_seconds=200, timeout=400):
 
 
 def test_tidy_up_learns_from_zero_annotation_with_the_oracle(tmp_path):
-    data, store, proc = run_tidy_up(tmp_path, "find.n_poses=4")
+    data, store, proc = run_tidy_up(tmp_path, "find.n_poses=4", max_seconds=120)
     for column in COLUMNS:
         assert column in data, column
     assert len(data["objects"]) == 1 and set(data["objects"][0]) >= {"name", "found", "servoed", "depth",
