@@ -46,16 +46,24 @@ class Find(AsyncTask):
         skip = self.bb.get(keys.SKIP_LABELS) or {}
         return [c for c in classes if not is_placement_label(c, cfg.place) and c not in skip]
 
+    def home(self) -> np.ndarray:
+        """The mission's first base pose (odom), remembered on first use."""
+        return self.services.extra.setdefault("home_pose", np.asarray(self.driver.base_pose(), dtype=float))
+
+    def home_in_base(self) -> np.ndarray:
+        """The mission's first base pose in the current base frame."""
+        return np.linalg.inv(np.asarray(self.driver.base_pose(), dtype=float)) @ self.home()
+
     async def move_to_sweep_pose(self, i: int) -> None:
         """Pose i: the find arm pose at the mission's first base position, the base turned i steps
         from its first heading (odometry), so every sweep looks from the same n kinematic poses.
         Going back to that position first also frees a base that the last task left pressed
         against something (e.g. the bin it just placed into)."""
         cfg = self.cfg.find
-        home = self.services.extra.setdefault("home_pose", np.asarray(self.driver.base_pose(), dtype=float))
+        home = self.home()
         if i == 0:
             await self.driver.go_to_pose(cfg.pose)
-            back = np.linalg.inv(np.asarray(self.driver.base_pose(), dtype=float)) @ home   # home in the base frame
+            back = self.home_in_base()
             if float(np.hypot(back[0, 3], back[1, 3])) > cfg.home_tolerance_m:
                 await self.driver.move_base_relative(float(back[0, 3]), float(back[1, 3]), 0.0)
         yaw = base_yaw(self.driver.base_pose())

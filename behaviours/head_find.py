@@ -134,9 +134,8 @@ class HeadFind(Find):
         """Back to the mission's first base position and heading (from where the configured head poses
         look all around the scene); False when the base is there already."""
         driver = self.driver
-        home = self.services.extra.setdefault("home_pose", np.asarray(driver.base_pose(), dtype=float))
-        back = np.linalg.inv(np.asarray(driver.base_pose(), dtype=float)) @ home     # home in the base frame
-        turn = wrap_angle(base_yaw(home) - base_yaw(driver.base_pose()))
+        back = self.home_in_base()
+        turn = wrap_angle(base_yaw(back))
         if float(np.hypot(back[0, 3], back[1, 3])) <= self.cfg.find.home_tolerance_m and abs(turn) < 0.1:
             return False
         try:
@@ -149,7 +148,7 @@ class HeadFind(Find):
         cfg, driver = self.cfg, self.driver
         the_map = head_map(self.services)
         camera = PinholeCamera.head(cfg.robot.head_camera)
-        self.services.extra.setdefault("home_pose", np.asarray(driver.base_pose(), dtype=float))
+        self.home()                        # remembered at the first Find
         await driver.go_to_pose(cfg.find.head_arm_pose)
         images, seen = await self.sweep(the_map, camera)
         if not self.candidates(the_map) and await self.go_home():    # nothing from here: look from the start

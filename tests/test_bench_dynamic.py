@@ -8,7 +8,7 @@ from helpers import sim_process
 
 from app.bench.dynamic import PersonEvaluation, correctly_placed, in_scene
 from app.config import load_config
-from app.evaluation.scorer import placed_on, yaw_of
+from app.evaluation.scorer import in_frame_of, placed_on, yaw_of
 from app.evaluation.sim_services import ObjectPose, SimServices
 
 
@@ -59,12 +59,10 @@ def test_after_a_release_the_person_walks_away_with_their_hands_and_throws_the_c
     assert harness.handed_over == 1 and harness.person_moves == 1
     moved = np.hypot(after["person"].position[0] - person.position[0], after["person"].position[1] - person.position[1])
     assert moved > 0.05
-    # the hands are held where they were in the person's frame
-    def in_person_frame(h, p):
-        yaw = yaw_of(p.quaternion)
-        ex, ey = h.position[0] - p.position[0], h.position[1] - p.position[1]
-        return np.array([np.cos(yaw) * ex + np.sin(yaw) * ey, -np.sin(yaw) * ex + np.cos(yaw) * ey, h.position[2]])
-    assert np.allclose(in_person_frame(after["hands"], after["person"]), in_person_frame(hands, person), atol=1e-3)
+    # the hands are held where they were in the person's frame, at their height
+    assert np.allclose(in_frame_of(after["hands"].position, after["person"]), in_frame_of(hands.position, person),
+                       atol=1e-3)
+    assert abs(after["hands"].position[2] - hands.position[2]) < 1e-3
     thrown = after["cup_red"]
     assert thrown.position[2] < 0.1                                               # back on the floor
     hands_xy = np.asarray(after["hands"].position[:2])

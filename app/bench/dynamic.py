@@ -34,7 +34,7 @@ import numpy as np
 
 from app.bench import NotSimulated, print_result, refused, simulated
 from app.evaluation import SimEvaluation
-from app.evaluation.scorer import in_bin_footprint, placed_on, yaw_of
+from app.evaluation.scorer import in_bin_footprint, in_frame_of, placed_on
 from app.missions import Mission, MissionSpec
 from behaviours.placement_labels import colour_of
 
@@ -182,19 +182,16 @@ class PersonEvaluation(DynamicEvaluation):
         hands = next(o for o in objects if o.kind == "hands")
         person = next(o for o in objects if o.kind == "person")
         cup = next((o for o in objects if o.label == label and o.kind == "cup"), None)
-        if cup is not None and placed_on(cup, hands):
-            self.handed_over += 1
+        handed = cup is not None and placed_on(cup, hands)
+        self.handed_over += handed
         log.info("bench dynamic: %s %s (%d hand-overs in %d releases)", label,
-                 "handed over" if cup is not None and placed_on(cup, hands) else "not on the hands",
-                 self.handed_over, self.picks)
+                 "handed over" if handed else "not on the hands", self.handed_over, self.picks)
         robot = (poses.base[0], poses.base[1], 0.6)
         cups = [o for o in objects if o.kind == "cup" and o is not cup]
         fixed = [(o.position[0], o.position[1], 0.35) for o in objects if o.kind == "bin"]
         spot = self.free_spot(PERSON_ZONE, [robot, *fixed, *((c.position[0], c.position[1], 0.45) for c in cups)])
         yaw = float(np.arctan2(poses.base[1] - spot[1], poses.base[0] - spot[0])) + self.rng.uniform(-0.3, 0.3)
-        was = yaw_of(person.quaternion)       # the hands stay where they are held, in the person's frame
-        ex, ey = hands.position[0] - person.position[0], hands.position[1] - person.position[1]
-        fx, fy = np.cos(was) * ex + np.sin(was) * ey, -np.sin(was) * ex + np.cos(was) * ey
+        fx, fy = in_frame_of(hands.position, person)    # the hands stay where they are held, in the person's frame
         hx, hy = spot[0] + np.cos(yaw) * fx - np.sin(yaw) * fy, spot[1] + np.sin(yaw) * fx + np.cos(yaw) * fy
         self.sim.move_object(person.id, (spot[0], spot[1], person.position[2]), yaw)
         self.sim.move_object(hands.id, (float(hx), float(hy), hands.position[2]), yaw)

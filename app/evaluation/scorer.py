@@ -148,13 +148,19 @@ def yaw_of(quaternion) -> float:
     return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
 
 
+def in_frame_of(position, body) -> tuple[float, float]:
+    """x, y of a world point in a body's own frame (its position and heading)."""
+    yaw = yaw_of(body.quaternion)
+    ex, ey = position[0] - body.position[0], position[1] - body.position[1]
+    c, s = np.cos(yaw), np.sin(yaw)
+    return float(c * ex + s * ey), float(-s * ex + c * ey)
+
+
 def in_bin_footprint(position, bin_pose) -> bool:
     """Whether a point lies over a placement target's footprint (x and y within half its size of its
     centre, in the target's own frame: the person's hands are turned with the person)."""
-    yaw = yaw_of(bin_pose.quaternion)
-    ex, ey = position[0] - bin_pose.position[0], position[1] - bin_pose.position[1]
-    c, s = np.cos(yaw), np.sin(yaw)
-    return abs(c * ex + s * ey) <= bin_pose.size[0] / 2 and abs(-s * ex + c * ey) <= bin_pose.size[1] / 2
+    x, y = in_frame_of(position, bin_pose)
+    return abs(x) <= bin_pose.size[0] / 2 and abs(y) <= bin_pose.size[1] / 2
 
 
 def placed_on(obj, target) -> bool:
