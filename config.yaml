@@ -155,6 +155,7 @@ grasp:                      # Grasp task (owned by behaviours/config.py)
   locate_max_shift_m: 0.3   # m: ... and only when the fix moves the gripper less than this
   relocate_beyond_m: 0.05   # m: a top located this much below above_m: go over it, down to above_m, and look again
   disagreeing_views_fail: true # rotation boxes that triangulate to no point (even without the worst view): failure F
+  close_reach_m: 0.012      # m: CloseAtDepth (bench vosvs) closes with the fingertips this far past the estimated top
 
 tfod:                       # TFOD store (owned by app/config.py)
   store_dir: runs/tfod      # folder of the TFOD store (images/, store.json, checkpoints/)

@@ -34,6 +34,7 @@ HANDLERS = {
     "bench odmd": "app.bench.odmd:main",
     "bench depth-replay": "app.bench.depth_replay:main",
     "bench missions": "app.bench.missions:main",
+    "bench vosvs": "app.bench.vosvs:main",
     "bench soak": "app.bench.soak:main",
     "bench faults": "app.bench.faults:main",
     "bench dynamic": "app.bench.dynamic:main",
@@ -111,6 +112,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--k", type=int, nargs="+", default=[1, 2, 4])
     p.add_argument("--trials", type=int, default=1)
     p.add_argument("--eval", default="tfod_benchmark.json", help="evaluation COCO file inside --data")
+    p.add_argument("--out", default="runs/bench-tfod", help="finished trials (trials.json): a rerun resumes")
+    p.add_argument("--plot", default=None, help="per-class AP bar figure (default: OUT/per_class_ap.png)")
     p.add_argument("--json", default=None)
     p.add_argument("--threads", type=int, default=1, choices=[1, 2],
                    help="torch CPU threads (1: on a shared, loaded 2-core box 2 threads run ~10x slower)")
@@ -159,6 +162,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a stepped simulator (mission.sim_mode=stepped): runs that do not depend on the machine's load")
     p.add_argument("--json", default=None)
     p.set_defaults(handler="bench missions")
+
+    p = bench.add_parser("vosvs", help="the paper's VOSVS benchmark: 8 trials over 4 object sets, VS and DE success")
+    p.add_argument("--seed", type=int, default=0, help="draws the trials' objects and supports")
+    p.add_argument("--trials", type=int, default=8, help="the first N of the 8 trials")
+    p.add_argument("--detector", choices=["learned", "oracle"], default=None, help="default: mission.detector")
+    p.add_argument("--out", default="runs/bench-vosvs", help="the shared TFOD store, each trial's report, trials.json")
+    p.add_argument("--max-minutes", type=float, default=30.0, help="stop a trial's mission after this much wall time")
+    p.add_argument("--stepped", action="store_true",
+                   help="a stepped simulator (mission.sim_mode=stepped): runs that do not depend on the machine's load")
+    p.add_argument("--json", default=None)
+    p.set_defaults(handler="bench vosvs")
 
     p = bench.add_parser("soak", help="sentry for a long while on a changing scene: memory, files, threads, ticks")
     p.add_argument("--minutes", type=float, default=60.0)

@@ -6,7 +6,8 @@ tree, ticks the tree until it ends and writes the report (app/mission_report.py)
 tidy-up starts from no annotation at all (a fresh TFOD store unless the spec names one with prior
 examples): the robot learns the objects through task-focused failures and picks every object
 into its bin. sentry: Find without its failure criterion, repeated every find.sentry_period_s,
-manipulating what it finds; empty views make no examples.
+manipulating what it finds; empty views make no examples. vosvs: the VOSVS benchmark's attempt per
+object (Find, Servo, Depth, the gripper closed at the estimated depth; `clickbot bench vosvs`).
 
 The mission sees only the robot interface. In simulation the CLI may add an `Evaluation`
 (app/evaluation/): the sim oracle that plays the annotating person, the ground-truth-boxes
@@ -39,7 +40,7 @@ from behaviours.mission_loop import LoopLimits
 from behaviours.place import build_place
 from behaviours.services import DetectorSource, MissionServices, Perception
 from behaviours.tfod import TfodLearner
-from behaviours.tree import init_blackboard, sentry_tree, tidy_up_tree
+from behaviours.tree import init_blackboard, sentry_tree, tidy_up_tree, vosvs_tree
 from drivers.atomic_file import write_json_atomic
 from drivers.factory import make_driver
 from drivers.interface import Frame, RobotDriver
@@ -47,7 +48,8 @@ from drivers.zenoh_session import open_session
 
 log = logging.getLogger(__name__)
 
-MissionKind = Literal["tidy-up", "sentry"]
+MissionKind = Literal["tidy-up", "sentry", "vosvs"]
+TREES = {"tidy-up": tidy_up_tree, "sentry": sentry_tree, "vosvs": vosvs_tree}   # the tree of each kind
 REFIT_ATTEMPTS = 2          # a TFOD update whose fit fails is tried once more before the mission stops
 
 
@@ -227,7 +229,7 @@ class Mission:
         """Tick the mission's tree until it ends (hot-swaps of Place applied between ticks)."""
         cfg = self.cfg
         limits = LoopLimits(cfg.mission.max_attempts, cfg.mission.max_passes_per_object, cfg.mission.max_errors_in_row)
-        root = (tidy_up_tree if self.spec.kind == "tidy-up" else sentry_tree)(cfg, limits)
+        root = TREES[self.spec.kind](cfg, limits)
         swap_session = open_session(cfg.zenoh, "driver", driver.endpoint)
         swap = SwapListener(cfg, session=swap_session)
         self.runner = MissionRunner(root, services, swap_listener=swap, place_factory=lambda v: build_place(v, cfg),

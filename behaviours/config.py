@@ -66,6 +66,8 @@ class GraspConfig(Section):
     locate_max_shift_m: float = Field(0.3, gt=0)       # ... and only when the fix moves the gripper less than this
     relocate_beyond_m: float = Field(0.05, gt=0)       # a top located this far below above_m: go over it, look again
     disagreeing_views_fail: bool = True                # rotation boxes that triangulate to no point: failure F (TFOD)
+    close_reach_m: float = Field(0.012, ge=0)          # CloseAtDepth (VOSVS benchmark): fingertips this far past the
+                                                       # estimated top when the gripper closes
 
 
 class PlaceConfig(Section):

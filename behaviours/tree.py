@@ -18,6 +18,14 @@ With the head RGB-D map (`find.camera: head`, the paper's dynamic experiments) t
         ForgetMapped                     it left its place in the map
         PlaceRetry   TFOD(place) Place[variant]   HeadFind of the target, GoToMapped, GoToPlacement, Release
 
+The VOSVS benchmark's tree (`clickbot bench vosvs`, the paper's protocol) stops after Depth:
+    MissionLoop
+      VosvsAttempt (Sequence, memory)
+        TFOD(find)   Find
+        TFOD(servo)  LearnServo, Servo
+        TFOD(depth)  Depth
+        CloseAtDepth                     the gripper closed at the estimated depth, opened, lifted back
+
 Sentry mode is the same tree with Find's failure criterion discontinued, looking again every
 find.sentry_period_s.
 """
@@ -26,6 +34,7 @@ from __future__ import annotations
 import py_trees
 
 from behaviours.blackboard import init_blackboard  # noqa: F401  (re-exported)
+from behaviours.close_at_depth import CloseAtDepth
 from behaviours.depth import Depth
 from behaviours.find import Find
 from behaviours.grasp import Grasp
@@ -38,11 +47,15 @@ from behaviours.servo import Servo
 from behaviours.tfod import TfodOnFailure
 
 
-def pick_and_place(cfg, variant: str, sentry: bool = False) -> py_trees.behaviour.Behaviour:
-    mapped = cfg.find.camera == "head"
-    servo = py_trees.composites.Sequence(name="ServoTask", memory=True, children=[
+def servo_task(cfg, mapped: bool = False) -> py_trees.behaviour.Behaviour:
+    return py_trees.composites.Sequence(name="ServoTask", memory=True, children=[
         *([GoToMapped(name="GoToMapped")] if mapped else []),
         LearnServo(name="LearnServo"), Servo(name="Servo", tolerance_px=cfg.servo.tolerance_depth_px)])
+
+
+def pick_and_place(cfg, variant: str, sentry: bool = False) -> py_trees.behaviour.Behaviour:
+    mapped = cfg.find.camera == "head"
+    servo = servo_task(cfg, mapped)
     find = HeadFind(name="HeadFind", sentry=sentry) if mapped else Find(name="Find", sentry=sentry)
     depth = MapDepth(name="MapDepth") if mapped else TfodOnFailure("depth", Depth(name="Depth"))
     return py_trees.composites.Sequence(name="PickAndPlace", memory=True, children=[
@@ -67,3 +80,15 @@ def sentry_tree(cfg, limits: LoopLimits, variant: str | None = None) -> MissionL
                        max_attempts=limits.max_attempts, max_passes_per_object=limits.max_passes_per_object,
                        max_errors_in_row=limits.max_errors_in_row, skip_done=cfg.find.camera != "head",
                        sentry_period_s=cfg.find.sentry_period_s, name="Sentry")
+
+
+def vosvs_tree(cfg, limits: LoopLimits, variant: str | None = None) -> MissionLoop:
+    """Find, Servo, Depth and a closing at the estimated depth per object (no grasp, no place)."""
+    attempt = py_trees.composites.Sequence(name="VosvsAttempt", memory=True, children=[
+        TfodOnFailure("find", Find(name="Find")),
+        TfodOnFailure("servo", servo_task(cfg)),
+        TfodOnFailure("depth", Depth(name="Depth")),
+        CloseAtDepth(name="CloseAtDepth"),
+    ])
+    return MissionLoop(attempt, max_attempts=limits.max_attempts, max_passes_per_object=limits.max_passes_per_object,
+                       max_errors_in_row=limits.max_errors_in_row, name="Vosvs")

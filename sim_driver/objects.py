@@ -51,8 +51,10 @@ class ObjectSpec:
     texture: Texture | None = None
     rgba: tuple[float, float, float, float] | None = None
     lying: bool = False               # cylinder: lie on its side
-    in_scenes: bool = True            # graspable (<= ~0.12 m on the narrow side) and used in scenes
+    in_scenes: bool = True            # used in the tidy-up scenes (graspable: <= ~0.12 m on the narrow side);
+                                      # the others belong to the VOSVS benchmark's library only
     kind: Kind = "object"
+    not_graspable: str = ""           # why the HSR cannot pick it up (too flat, too heavy, too wide), if so
 
 
 def _t(pattern, a, b, period=16) -> Texture:
@@ -71,6 +73,10 @@ OBJECTS: tuple[ObjectSpec, ...] = (
     ObjectSpec("lego_brick", "tool", "urdf", (0.07,), 0.05, path="lego/lego.urdf", rgba=(0.9, 0.15, 0.1, 1)),
     ObjectSpec("jenga_block", "tool", "urdf", (0.11,), 0.05, path="jenga/jenga.urdf"),
     ObjectSpec("domino", "tool", "urdf", (0.07,), 0.03, path="domino/domino.urdf"),
+    ObjectSpec("screwdriver", "tool", "cylinder", (0.012, 0.19), 0.08, texture=_t("band", YELLOW, BLACK, 20),
+               lying=True, in_scenes=False),
+    ObjectSpec("ruler", "tool", "box", (0.30, 0.03, 0.004), 0.03, texture=_t("stripes", WHITE, BLACK, 6),
+               in_scenes=False, not_graspable="too flat (4 mm)"),
     # food-like
     ObjectSpec("soup_can", "food", "cylinder", (0.033, 0.10), 0.2, texture=_t("band", RED, WHITE, 32)),
     ObjectSpec("cracker_box", "food", "box", (0.06, 0.16, 0.21), 0.2, texture=_t("checker", RED, YELLOW, 32)),
@@ -79,15 +85,29 @@ OBJECTS: tuple[ObjectSpec, ...] = (
     ObjectSpec("sugar_box", "food", "box", (0.04, 0.09, 0.175), 0.15, texture=_t("stripes", WHITE, BLUE, 20)),
     ObjectSpec("gelatin_box", "food", "box", (0.028, 0.085, 0.073), 0.1,
                texture=_t("checker", (0.8, 0.1, 0.5), WHITE, 12)),
+    ObjectSpec("rice_sack", "food", "box", (0.22, 0.14, 0.08), 5.0, texture=_t("noise", WHITE, (0.8, 0.75, 0.6)),
+               in_scenes=False, not_graspable="too heavy (5 kg; the HSR lifts 1.2 kg)"),
     # kitchen-like
     ObjectSpec("mug", "kitchen", "urdf", (0.11,), 0.15, path="objects/mug.urdf", rgba=(0.2, 0.45, 0.85, 1)),
     ObjectSpec("sponge", "kitchen", "box", (0.11, 0.07, 0.03), 0.03, texture=_t("dots", YELLOW, GREEN, 8)),
     ObjectSpec("bottle", "kitchen", "cylinder", (0.032, 0.20), 0.2, texture=_t("rings", GREEN, WHITE, 20)),
     ObjectSpec("tumbler", "kitchen", "cylinder", (0.04, 0.11), 0.1, texture=_t("stripes", (0.6, 0.2, 0.7), WHITE, 12)),
-    ObjectSpec("tray", "kitchen", "urdf", (0.3,), 0.3, path="tray/traybox.urdf", in_scenes=False),
+    ObjectSpec("tray", "kitchen", "urdf", (0.3,), 0.3, path="tray/traybox.urdf", in_scenes=False,
+               not_graspable="too wide (0.3 m) and flat"),
+    ObjectSpec("plate", "kitchen", "cylinder", (0.11, 0.012), 0.3, texture=_t("rings", WHITE, BLUE, 12),
+               in_scenes=False, not_graspable="too flat (12 mm) and too wide (0.22 m)"),
+    ObjectSpec("cutting_board", "kitchen", "box", (0.46, 0.25, 0.02), 0.8,
+               texture=_t("stripes", BROWN, (0.8, 0.6, 0.35), 8), in_scenes=False,
+               not_graspable="too wide (0.25 m) and flat"),
+    ObjectSpec("cast_iron_pot", "kitchen", "cylinder", (0.06, 0.10), 3.0, texture=_t("noise", BLACK, (0.3, 0.3, 0.3)),
+               in_scenes=False, not_graspable="too heavy (3 kg)"),
     # shape-like
     # the duck's concave collision mesh lets the fingers push it into the floor: library only
     ObjectSpec("duck", "shape", "urdf", (0.10,), 0.1, path="duck_vhacd.urdf", in_scenes=False),
+    ObjectSpec("washer", "shape", "cylinder", (0.02, 0.0045), 0.02, texture=_t("rings", (0.7, 0.7, 0.75), WHITE, 8),
+               in_scenes=False, not_graspable="too flat (4.5 mm)"),
+    ObjectSpec("dumbbell", "shape", "cylinder", (0.035, 0.14), 4.0, texture=_t("band", BLACK, (0.5, 0.5, 0.5), 16),
+               lying=True, in_scenes=False, not_graspable="too heavy (4 kg)"),
     ObjectSpec("teddy", "shape", "urdf", (0.12,), 0.1, path="teddy_vhacd.urdf", rgba=(0.6, 0.4, 0.2, 1)),
     ObjectSpec("soccer_ball", "shape", "urdf", (0.10,), 0.1, path="soccerball.urdf"),
     ObjectSpec("toy_cube", "shape", "box", (0.06, 0.06, 0.06), 0.05, texture=_t("checker", BLUE, YELLOW, 16)),
@@ -158,6 +178,13 @@ def spec(label: str) -> ObjectSpec:
 
 def scene_objects(sets: tuple[str, ...] = SETS) -> list[ObjectSpec]:
     return [s for s in OBJECTS if s.set in sets and s.in_scenes]
+
+
+def benchmark_objects(set_name: str) -> list[ObjectSpec]:
+    """The VOSVS benchmark's library of one set: every object of it, those the HSR cannot grasp included."""
+    if set_name not in SETS:
+        raise ValueError(f"unknown object set {set_name!r}; known: {list(SETS)}")
+    return [s for s in OBJECTS if s.set == set_name]
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,10 +1,12 @@
 """TFOD benchmark: fit the few-shot detector on k-shot sets, score it with pycocotools COCOeval.
 
-`clickbot bench tfod --data DIR --k 1 2 4 --trials N [--eval tfod_dev.json] [--json FILE]`.
+`clickbot bench tfod --data DIR --k 1 2 4 --trials N [--eval tfod_dev.json] [--out DIR] [--plot PNG] [--json FILE]`.
 DIR holds tfod_{k}shot.json, the evaluation COCO file and images/. Each trial fits with its own
-seed; AP figures (percent) are averaged over trials; train_seconds is wall time per fit (and
-train_cpu_seconds its process CPU time, less sensitive to a loaded machine), infer_ms the median
-wall time per 640x480 frame. Prints JSON; --json also writes it (atomically).
+seed; AP figures (percent) are averaged over trials (with the range and standard deviation of AP);
+train_seconds is wall time per fit (and train_cpu_seconds its process CPU time, less sensitive to a
+loaded machine), infer_ms the median wall time per 640x480 frame. Finished trials are kept in
+--out/trials.json: the same command resumes an interrupted run. The per-class AP bar figure goes
+to --plot (default --out/per_class_ap.png). Prints JSON; --json also writes it (atomically).
 """
 from __future__ import annotations
 
@@ -21,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from app.bench import print_result
+from app.bench.trials import TrialLog, TrialsMismatch
 
 STAT_NAMES = ("ap", "ap50", "ap75", "aps", "apm", "apl")
 # every scored detection counts toward AP: COCO AP integrates over all scores, so the mission's
@@ -92,14 +95,50 @@ def _read_json(path: Path) -> dict:
         raise BenchError(f"{path}: not valid JSON: {exc}") from None
 
 
+def fit_and_score(data: Path, shots: Path, eval_coco: dict, fit_config, confidence: float, input_long: int,
+                  max_eval_images: int | None = None, show_progress: bool = True) -> dict:
+    """One trial: a detector fitted on one k-shot set, scored on the evaluation set."""
+    from models.detector import FewShotDetector, HeadConfig
+
+    det = FewShotDetector(confidence=confidence, arch=HeadConfig(input_long=input_long))
+    cpu = time.process_time()
+    report = det.fit(shots, image_root=data, config=fit_config, show_progress=show_progress)
+    cpu = time.process_time() - cpu
+    scores = evaluate(det, eval_coco, data, max_eval_images)
+    scores["train_seconds"] = report.seconds
+    scores["train_cpu_seconds"] = cpu
+    scores["load_avg"] = round(os.getloadavg()[0], 2)
+    return scores
+
+
+def aggregate(per_trial: list[dict]) -> dict:
+    """Mean over trials of every figure, with the range and standard deviation of AP."""
+    agg = {n: statistics.fmean(s[n] for s in per_trial) for n in (*STAT_NAMES, "train_seconds", "train_cpu_seconds")}
+    aps = [s["ap"] for s in per_trial]
+    agg["ap_range"] = [min(aps), max(aps)]
+    agg["ap_std"] = statistics.pstdev(aps)
+    agg["per_class"] = {c: statistics.fmean(s["per_class"][c] for s in per_trial) for c in per_trial[0]["per_class"]}
+    agg["per_class_range"] = {c: [min(s["per_class"][c] for s in per_trial), max(s["per_class"][c] for s in per_trial)]
+                              for c in per_trial[0]["per_class"]}
+    agg["infer_ms"] = statistics.median(s["infer_ms"] for s in per_trial)
+    agg["trials"] = len(per_trial)
+    return agg
+
+
 def run(data: Path, ks: list[int], trials: int, eval_name: str, fit_config=None, seed: int = 0,
         max_eval_images: int | None = None, show_progress: bool = True, confidence: float = 0.9,
-        input_long: int = 640) -> dict:
-    """Fit on each k-shot set `trials` times (seeds seed, seed+1, ...) and average the scores."""
+        input_long: int = 640, out: Path | None = None) -> dict:
+    """Fit on each k-shot set `trials` times (seeds seed, seed+1, ...) and average the scores.
+
+    With `out`, finished trials are kept in out/trials.json and a rerun resumes (app/bench/trials.py)."""
     import torch
 
-    from models.detector import FewShotDetector, FitConfig, HeadConfig
+    from models.detector import FitConfig
 
+    if trials < 1:
+        raise BenchError(f"--trials {trials}: must be at least 1")
+    if not ks or any(k < 1 for k in ks):
+        raise BenchError(f"--k {ks}: each k must be at least 1")
     eval_path = data / eval_name
     eval_coco = _read_json(eval_path)
     shot_paths = {k: data / f"tfod_{k}shot.json" for k in ks}
@@ -107,32 +146,63 @@ def run(data: Path, ks: list[int], trials: int, eval_name: str, fit_config=None,
         if not p.is_file():
             raise BenchError(f"{p}: few-shot training set for k={k} not found")
     base = fit_config or FitConfig()
-    out = {"k": {}, "eval": str(eval_path), "threads": torch.get_num_threads(), "input_long": input_long,
-           "load_avg_start": round(os.getloadavg()[0], 2)}
+    params = {"data": str(data), "eval": eval_name, "fit_config": asdict(base), "seed": seed,
+              "confidence": confidence, "input_long": input_long, "max_eval_images": max_eval_images}
+    trial_log = TrialLog(out, "tfod", params) if out is not None else None
+    out_json = {"k": {}, "eval": str(eval_path), "threads": torch.get_num_threads(), "input_long": input_long,
+                "load_avg_start": round(os.getloadavg()[0], 2)}
+    keys = {k: [f"k={k} trial={t}" for t in range(trials)] for k in ks}
+    done: dict[str, dict] = {}
+    every = [key for k in ks for key in keys[k]]
+    todo = trial_log.pending(every) if trial_log else iter(every)
+    for key in todo:
+        k, t = (int(part.split("=")[1]) for part in key.split())
+        scores = fit_and_score(data, shot_paths[k], eval_coco, replace(base, seed=seed + t), confidence,
+                               input_long, max_eval_images, show_progress)
+        print(f"tfod k={k} trial {t}: AP {scores['ap']:.1f} AP50 {scores['ap50']:.1f} "
+              f"train {scores['train_seconds']:.1f} s infer {scores['infer_ms']:.1f} ms", file=sys.stderr)
+        if trial_log:
+            trial_log.record(key, scores)
+        done[key] = scores
     for k in ks:
-        per_trial = []
-        for t in range(trials):
-            det = FewShotDetector(confidence=confidence, arch=HeadConfig(input_long=input_long))
-            cpu = time.process_time()
-            report = det.fit(shot_paths[k], image_root=data, config=replace(base, seed=seed + t),
-                             show_progress=show_progress)
-            cpu = time.process_time() - cpu
-            scores = evaluate(det, eval_coco, data, max_eval_images)
-            scores["train_seconds"] = report.seconds
-            scores["train_cpu_seconds"] = cpu
-            per_trial.append(scores)
-            print(f"tfod k={k} trial {t}: AP {scores['ap']:.1f} AP50 {scores['ap50']:.1f} "
-                  f"train {report.seconds:.1f} s infer {scores['infer_ms']:.1f} ms", file=sys.stderr)
-        agg = {n: statistics.fmean(s[n] for s in per_trial)
-               for n in (*STAT_NAMES, "train_seconds", "train_cpu_seconds")}
-        agg["per_class"] = {c: statistics.fmean(s["per_class"][c] for s in per_trial)
-                            for c in per_trial[0]["per_class"]}
-        agg["infer_ms"] = statistics.median(s["infer_ms"] for s in per_trial)
-        agg["trials"] = trials
-        out["k"][str(k)] = agg
-    out["load_avg_end"] = round(os.getloadavg()[0], 2)
-    out["fit_config"] = asdict(base)
-    return out
+        per_trial = trial_log.ordered(keys[k]) if trial_log else [done[key] for key in keys[k]]
+        out_json["k"][str(k)] = aggregate(per_trial)
+    out_json["load_avg_end"] = round(os.getloadavg()[0], 2)
+    out_json["fit_config"] = asdict(base)
+    return out_json
+
+
+def plot_per_class(result: dict, path: str | Path) -> None:
+    """The per-class AP bar figure: one group of bars per class, one bar per k (mean over trials, the
+    trials' range as error bars)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from drivers.atomic_file import write_atomic
+
+    ks = list(result["k"])
+    classes = sorted(result["k"][ks[0]]["per_class"])
+    x = np.arange(len(classes))
+    width = 0.8 / len(ks)
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.55 * len(classes) + 2), 3.6))
+    for i, k in enumerate(ks):
+        agg = result["k"][k]
+        mean = np.array([agg["per_class"][c] for c in classes])
+        lo_hi = np.array([agg.get("per_class_range", {}).get(c, [agg["per_class"][c]] * 2) for c in classes])
+        ax.bar(x + (i - (len(ks) - 1) / 2) * width, mean, width, label=f"k = {k} (AP {agg['ap']:.1f})",
+               yerr=np.vstack([mean - lo_hi[:, 0], lo_hi[:, 1] - mean]), capsize=2, error_kw={"lw": 0.7})
+    ax.set_xticks(x, classes, rotation=45, ha="right", fontsize=8)
+    ax.set_ylabel("AP (%)")
+    ax.set_ylim(0, 100)
+    trials = result["k"][ks[0]]["trials"]
+    ax.set_title(f"TFOD benchmark, per-class AP, mean of {trials} trial{'s' * (trials > 1)} (bars: range)",
+                 fontsize=9)
+    ax.legend(fontsize=8, ncol=len(ks))
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    plt.close(fig)
 
 
 def main(args, cfg) -> int:
@@ -144,9 +214,12 @@ def main(args, cfg) -> int:
     try:
         result = run(Path(args.data), list(args.k), int(args.trials), args.eval,
                      fit_config=fit_config_from(cfg.detector), seed=cfg.detector.seed,
-                     confidence=cfg.detector.confidence, input_long=cfg.detector.input_long)
-    except BenchError as exc:
+                     confidence=cfg.detector.confidence, input_long=cfg.detector.input_long, out=Path(args.out))
+    except (BenchError, TrialsMismatch) as exc:
         print(f"clickbot bench tfod: {exc}", file=sys.stderr)
         return 2
+    plot = args.plot or str(Path(args.out) / "per_class_ap.png")
+    plot_per_class(result, plot)
+    result["plot"] = plot
     print_result(result, args.json)
     return 0

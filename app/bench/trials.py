@@ -1,0 +1,76 @@
+"""Repeated trials that survive an interruption: each finished trial is kept, a rerun skips it.
+
+A benchmark of repeated trials (`bench tfod`, `bench vs-learning`, `bench vosvs`, `bench pick-place`)
+keeps one `TrialLog` in its output folder: `trials.json` holds the run's arguments and every
+finished trial's result, rewritten atomically after each trial. Running the same command again with
+the same folder resumes where it stopped, without redoing a finished trial; with other arguments it
+refuses (naming the first that differs) rather than mixing two experiments in one table.
+A progress line per trial goes to stderr.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+from drivers.atomic_file import write_json_atomic
+
+FILE = "trials.json"
+
+
+class TrialsMismatch(ValueError):
+    """The output folder holds trials of a run with other arguments."""
+
+
+class TrialLog:
+    """The finished trials of one run, by key (a string such as "k=2 trial=3"), in `folder`/trials.json."""
+
+    def __init__(self, folder: str | Path, bench: str, params: dict):
+        self.folder, self.bench = Path(folder), bench
+        self.path = self.folder / FILE
+        self.params = json.loads(json.dumps(params))          # as it reads back from JSON
+        self.results: dict[str, dict] = {}
+        if self.path.is_file():
+            try:
+                old = json.loads(self.path.read_text())
+            except json.JSONDecodeError as exc:
+                raise TrialsMismatch(f"{self.path}: not valid JSON ({exc}); move it away to start over") from None
+            if old.get("bench") != bench:
+                raise TrialsMismatch(f"{self.path}: trials of bench {old.get('bench')!r}, not {bench!r}; "
+                                     "use another --out")
+            for name in sorted(set(old.get("params", {})) | set(self.params)):
+                if old.get("params", {}).get(name) != self.params.get(name):
+                    raise TrialsMismatch(
+                        f"{self.path}: started with {name}={old.get('params', {}).get(name)!r}, now "
+                        f"{self.params.get(name)!r}; use another --out (or the same arguments to resume)")
+            self.results = dict(old.get("results", {}))
+
+    def done(self, key: str) -> dict | None:
+        return self.results.get(key)
+
+    def record(self, key: str, result: dict) -> None:
+        """Keep one finished trial (atomically: a kill leaves the log with or without it)."""
+        self.results[key] = json.loads(json.dumps(result))
+        write_json_atomic(self.path, {"bench": self.bench, "params": self.params, "results": self.results,
+                                      "updated": time.strftime("%Y-%m-%d %H:%M:%S")})
+
+    def pending(self, keys: Iterable[str]) -> Iterator[str]:
+        """Each key not finished yet, in order, for the caller to run and `record`; one progress line per
+        trial on stderr ("kept" for a trial a previous run finished)."""
+        keys = list(keys)
+        for i, key in enumerate(keys, 1):
+            if key in self.results:
+                print(f"bench {self.bench}: trial {i}/{len(keys)} {key}: kept from {self.path}", file=sys.stderr,
+                      flush=True)
+                continue
+            print(f"bench {self.bench}: trial {i}/{len(keys)} {key} ...", file=sys.stderr, flush=True)
+            t0 = time.monotonic()
+            yield key
+            print(f"bench {self.bench}: trial {i}/{len(keys)} {key}: done in {time.monotonic() - t0:.0f} s",
+                  file=sys.stderr, flush=True)
+
+    def ordered(self, keys: Iterable[str]) -> list[dict]:
+        """The finished trials' results in the order of `keys` (those not finished left out)."""
+        return [self.results[k] for k in keys if k in self.results]
