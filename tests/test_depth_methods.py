@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
+from app.bench.depth_replay import convergence, plot_convergence, replay_runs
 from app.bench.depth_replay import main as replay_main
-from app.bench.depth_replay import replay_runs
 from app.config import ConfigError, load_config
 from behaviours.mission_log import MissionLog
 from models.depth import DepthEstimate
@@ -95,3 +95,27 @@ def test_replay_scores_each_run_against_the_top_along_its_last_optical_axis(tmp_
 def test_runs_and_tops_that_do_not_pair_up_are_reported_not_guessed():
     runs, problems = replay_runs(mission_report([[0.0, 0.0, 0.0]], n_runs=2))
     assert runs == [] and problems == ["mug: 2 Depth runs but 1 scored tops: not joined"]
+
+
+def test_the_convergence_figure_follows_the_estimate_along_the_approach(tmp_path, capsys):
+    import matplotlib.image
+
+    path = tmp_path / "report.json"
+    boxes, movement, _ = approach(np.random.default_rng(5), noise_px=1.0)
+    report = mission_report([[0.0, 0.0, 0.0]])
+    report["depth_runs"][0].update(boxes=boxes.tolist(), movement=movement.tolist())
+    path.write_text(json.dumps(report))
+    run = replay_runs(report)[0][0]
+    series = convergence(run, depth_method("box_ls", CAM))
+    travel = [t for t, _ in series]
+    assert travel == sorted(travel) and travel[-1] == pytest.approx(0.55 - 0.18)
+    first, last = abs(series[2][1] - 0.18), abs(series[-1][1] - 0.18)
+    assert last < 0.01 and last < first                 # the estimate settles on the true depth as the camera nears
+    png = tmp_path / "depth.png"
+    args = type("A", (), {"reports": [str(path)], "json": None, "plot": str(png), "plot_run": 0})()
+    assert replay_main(args, CFG) == 0
+    assert json.loads(capsys.readouterr().out)["plot"]["label"] == "mug"
+    assert matplotlib.image.imread(png).shape[1] > 400
+    args.plot_run = 3
+    assert replay_main(args, CFG) == 2 and "--plot-run 3" in capsys.readouterr().err
+    plot_convergence(run, {"box_ls": []}, tmp_path / "empty.png")       # a method with no estimate: no line

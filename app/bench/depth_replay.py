@@ -6,6 +6,8 @@ mission) and, from the simulator's scorer, the true top of the object at that mo
 truth is the top's distance along the optical axis of the run's last camera pose, the depth every
 method estimates. Needs the simulator's exact odometry (sim.odom_drift 0, the default): odom is then
 the world frame the scorer reads. Only this bench and the scorer read ground truth.
+`--plot PNG [--plot-run N]` draws the depth convergence figure of the N-th run (default the first):
+every method's estimate against the camera's travel, the true depth dashed.
 """
 from __future__ import annotations
 
@@ -53,6 +55,43 @@ def score(errors: list[float], truths: list[float]) -> dict:
             "within_2cm": round(float(np.mean(np.abs(e) <= 0.02)), 3)}
 
 
+def convergence(run: dict, method) -> list[tuple[float, float]]:
+    """(travel m, estimate m) after each observation of one Depth: `method` on the boxes and motion so
+    far, every estimate the depth at the run's last camera pose (the movement's reference)."""
+    boxes, movement = np.asarray(run["boxes"], dtype=float), np.asarray(run["movement"], dtype=float)
+    series = []
+    for i in range(2, len(boxes) + 1):
+        result = method(boxes[:i], movement[:i])
+        if isinstance(result, DepthEstimate):
+            series.append((float(movement[i - 1, 2] - movement[0, 2]), float(result.depth_m)))
+    return series
+
+
+def plot_convergence(run: dict, series: dict[str, list[tuple[float, float]]], path: str | Path) -> None:
+    """The depth convergence figure: each method's estimate against the camera's travel, truth dashed."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from drivers.atomic_file import write_atomic
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    for name, points in series.items():
+        if points:
+            travel, estimate = zip(*points)
+            ax.plot(travel, estimate, marker=".", ms=3, lw=1.2, label=name)
+    ax.axhline(run["truth_m"], color="k", ls="--", lw=1, label=f"true depth {run['truth_m']:.3f} m")
+    ax.set_xlabel("camera travel along the approach (m)")
+    ax.set_ylabel("depth estimate at the last pose (m)")
+    ax.set_title(f"Depth of {run['label']} (run {run['run']}): estimate against travel", fontsize=9)
+    ax.set_ylim(0, max(0.6, 2 * run["truth_m"]))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    plt.close(fig)
+
+
 def main(args, cfg) -> int:
     runs, problems = [], []
     for path in args.reports:
@@ -86,5 +125,13 @@ def main(args, cfg) -> int:
            "methods": {m: score([row[m] - row["truth_m"] for row in common], [row["truth_m"] for row in common])
                        for m in METHODS},
            "rows": rows}
+    if getattr(args, "plot", None):
+        if not 0 <= args.plot_run < len(runs):
+            print(f"clickbot bench depth-replay: --plot-run {args.plot_run}: the reports hold runs 0-{len(runs) - 1}",
+                  file=sys.stderr)
+            return 2
+        run = runs[args.plot_run]
+        plot_convergence(run, {name: convergence(run, method) for name, method in methods.items()}, args.plot)
+        out["plot"] = {"path": args.plot, "run": args.plot_run, "label": run["label"], "report": run["report"]}
     print_result(out, args.json)
     return 0
