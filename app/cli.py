@@ -144,6 +144,7 @@ def build_parser() -> argparse.ArgumentParser:
                    choices=["clickbot", "vosvs", "broyden_4_12", "broyden_4_5"], help="default: all four")
     p.add_argument("--full-fit", action="store_true",
                    help="fit the detector with config detector.* instead of the fast one-object recipe")
+    p.add_argument("--out", default="runs/bench-vs-learning", help="finished trials (trials.json): a rerun resumes")
     p.set_defaults(handler="bench vs-learning")
 
     p = bench.add_parser("odmd", help="depth from motion and detection on ODMD .npz sets")

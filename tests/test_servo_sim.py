@@ -55,3 +55,19 @@ def test_learned_controller_servos_object_to_target_in_sim(updates, checks):
     assert lplus[0, 1] == 0 and lplus[1, 0] == 0 and not np.any(lplus[2:])
     assert len(results) == checks and all(c["success"] for c in results), results
     assert all(c["final_error_px"] < 5 for c in results)
+
+
+def test_the_bench_keeps_each_trial_and_a_rerun_resumes_without_learning_again(tmp_path, capsys):
+    cfg = load_config(None, SMALL + ["vs_learning.max_updates=4"])
+    args = type("A", (), {"trials": 1, "oracle_boxes": True, "formulations": ["clickbot"], "full_fit": False,
+                          "out": str(tmp_path), "plot": str(tmp_path / "entries.png"), "json": None})()
+    first = asyncio.run(bench.run(args, cfg))
+    assert first["formulations"]["clickbot"]["updates"] == [4]
+    assert first["servo_trials"] and first["servo_trials"][0]["success"]
+    assert (tmp_path / "entries.png").is_file()
+    kept = (tmp_path / "trials.json").read_text()
+    capsys.readouterr()
+    again = asyncio.run(bench.run(args, cfg))
+    assert (tmp_path / "trials.json").read_text() == kept                 # nothing ran again
+    assert "kept from" in capsys.readouterr().err
+    assert again["formulations"] == first["formulations"]

@@ -12,6 +12,11 @@ object is moved and the learned ClickBot controller must servo it back to s* wit
 through the detector-noise model `ORACLE_NOISE` (each box edge + N(0, sigma_px), a detection
 missed with probability miss_rate), stated in the JSON.
 
+Each trial (a formulation's learning run, or a servo check) is kept in --out/trials.json as it
+finishes: the same command resumes an interrupted run without redoing finished trials. The JSON
+gives per formulation the mean and range of the updates and of each learned L+ entry; --plot the
+paper's figure (learned entries per update).
+
 Only this scorer touches ground truth (app/evaluation/sim_services.py): to stage the scene, to draw the
 one click, and for --oracle-boxes; the learner sees detections and driver measurements only.
 """
@@ -28,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from app.bench import print_result
-from drivers.atomic_file import write_json_atomic
+from app.bench.trials import TrialLog, TrialsMismatch
 from models.servo import FeatureTracker, control, feature_error
 from models.vs_learning import ENTRY_NAMES, FORMULATIONS, LearningLost, ServoLearner
 
@@ -207,15 +212,25 @@ async def servo_check(stage: Stage, observe, lplus: np.ndarray, tolerance_px: fl
     return {"success": False, "steps": SERVO_MAX_STEPS, "final_error_px": round(float(np.linalg.norm(e)), 2)}
 
 
-def summarise(records: list) -> dict:
-    updates = [r.updates for r in records]
-    finals = np.array([r.lplus for r in records])
+def trial_record(record, robot_seconds: float) -> dict:
+    """One learning trial as JSON: its updates, whether it converged, L+ after every update."""
+    return {"updates": record.updates, "converged": bool(record.converged),
+            "lplus": np.asarray(record.lplus).tolist(), "history": [np.asarray(h).tolist() for h in record.history],
+            "seconds": round(float(record.seconds), 2), "robot_seconds": round(float(robot_seconds), 2)}
+
+
+def summarise(records: list[dict]) -> dict:
+    """Mean and range of the updates and of each learned L+ entry over a formulation's trials."""
+    updates = [r["updates"] for r in records]
+    finals = np.array([r["lplus"] for r in records])
     return {"updates_mean": round(float(np.mean(updates)), 2), "updates_min": int(min(updates)),
             "updates_max": int(max(updates)), "updates": updates,
-            "converged": int(sum(r.converged for r in records)),
+            "converged": int(sum(r["converged"] for r in records)),
+            "entry_mean": {name: float(finals[:, i, j].mean()) for name, (i, j) in ENTRY_NAMES.items()},
             "entry_range": {name: [float(finals[:, i, j].min()), float(finals[:, i, j].max())]
                             for name, (i, j) in ENTRY_NAMES.items()},
-            "seconds": round(float(np.mean([r.seconds for r in records])), 2)}
+            "seconds": round(float(np.mean([r["seconds"] for r in records])), 2),
+            "robot_seconds": round(float(np.mean([r["robot_seconds"] for r in records])), 2)}
 
 
 def plot_entries(path: str, results: dict[str, list]) -> None:
@@ -227,7 +242,7 @@ def plot_entries(path: str, results: dict[str, list]) -> None:
     fig, axes = plt.subplots(1, len(results), figsize=(4.2 * len(results), 3.4), sharey=True, squeeze=False)
     for ax, (name, records) in zip(axes[0], results.items()):
         for k, r in enumerate(records):
-            h = np.array(r.history)
+            h = np.array(r["history"])
             ax.plot(h[:, 0, 0], color="tab:red", alpha=0.6, label="dx/ds_x" if k == 0 else None)
             ax.plot(h[:, 1, 1], color="tab:blue", alpha=0.6, label="dy/ds_y" if k == 0 else None)
             ax.plot(h[:, 0, 1], color="0.5", lw=0.8, alpha=0.5, label="cross terms" if k == 0 else None)
@@ -255,10 +270,19 @@ async def run(args, cfg) -> dict:
         raise ValueError("--trials must be >= 1")
     formulations = list(getattr(args, "formulations", None) or FORMULATIONS)
     seed = cfg.sim.seed
-    rng = np.random.default_rng(seed)
+    full_fit = bool(getattr(args, "full_fit", False))
+    trial_log = TrialLog(getattr(args, "out", None) or "runs/bench-vs-learning", "vs-learning",
+                         {"trials": trials, "oracle_boxes": bool(args.oracle_boxes), "formulations": formulations,
+                          "seed": seed, "full_fit": full_fit, "vs_learning": cfg.vs_learning.model_dump(),
+                          "servo": cfg.servo.model_dump()})
+    learn_keys = {name: [f"{name} trial={t}" for t in range(trials)] for name in formulations}
+    servo_keys = [f"servo trial={t}" for t in range(trials)] if "clickbot" in formulations else []
+    every = [k for keys in learn_keys.values() for k in keys] + servo_keys
+    rng = np.random.default_rng([seed, len(trial_log.results)])     # a resumed run draws on, not again
     t_start = time.perf_counter()
     sim = cfg.sim.model_copy(update={"scene": "vosvs", "seed": seed, "head_camera": False})
     driver = make_driver(cfg.robot, cfg.zenoh, sim, start_sim=True, startup_timeout_s=cfg.sim.startup_timeout_s)
+    stats, fit_s = {}, 0.0
     async with driver:
         services = SimServices(cfg.robot, cfg.zenoh, driver.endpoint)
         try:
@@ -266,75 +290,58 @@ async def run(args, cfg) -> dict:
             await stage.setup()
             log.info("staged %s on the floor under the hand camera at %s", stage.target.label,
                      np.round(stage.home_xy, 3).tolist())
-            detector, fit_s, stats = None, 0.0, {}
-            if not args.oracle_boxes:
-                detector, fit_s = await fit_detector_from_one_click(stage, fast=not getattr(args, "full_fit", False))
+            detector = None
+            if not args.oracle_boxes and any(trial_log.done(k) is None for k in every):
+                detector, fit_s = await fit_detector_from_one_click(stage, fast=not full_fit)
                 log.info("detector fitted from one click in %.0f s", fit_s)
             observe = make_observer(stage, detector, rng, stats)
-            results: dict[str, list] = {}
-            lost: dict[str, int] = {}
-            robot_s: dict[str, list] = {}
-            servo: list[dict] = []
-
-            def report(partial: bool) -> dict:
-                out = {"benchmark": "vs-learning", "boxes": "oracle" if args.oracle_boxes else "detector",
-                       "trials": trials, "object": stage.target.label,
-                       "camera_height_m": round(stage.camera_height_m, 3),
-                       "image_size": [cfg.robot.hand_camera.width, cfg.robot.hand_camera.height],
-                       "frame_hz": FRAME_HZ, "motion_speed_m_s": cfg.vs_learning.speed_m_s,
-                       "convergence": cfg.vs_learning.convergence, "max_updates": cfg.vs_learning.max_updates,
-                       "formulations": {n: {**summarise(r), "robot_seconds": round(float(np.mean(robot_s[n])), 2)}
-                                        for n, r in results.items() if r},
-                       "lost_trials": lost,
-                       "servo_success_rate": (round(sum(c["success"] for c in servo) / len(servo), 3)
-                                              if servo else None),
-                       "servo_trials": servo, "wall_seconds": round(time.perf_counter() - t_start, 1)}
-                if partial:
-                    out["partial"] = True
-                if args.oracle_boxes:
-                    out["oracle_noise"] = ORACLE_NOISE
-                else:
-                    ce = stats.get("centre_error_px") or [float("nan")]
-                    out["detector"] = {"fit_seconds": round(fit_s, 1), "clicks": 1,
-                                       "detect_ms_median": round(float(np.median(stats.get("detect_ms")
-                                                                                 or [np.nan])), 1),
-                                       "centre_error_px_vs_truth": {"mean": round(float(np.mean(ce)), 2),
-                                                                    "p90": round(float(np.percentile(ce, 90)), 2)}}
-                return out
-
-            def checkpoint() -> None:
-                if args.json:
-                    write_json_atomic(args.json, report(partial=True))
-
-            for name in formulations:
-                results[name], lost[name] = [], 0
-                for t in range(trials):
-                    await stage.home()
-                    await stage.place_object(stage.home_xy + rng.uniform(-0.01, 0.01, 2))
-                    learner = ServoLearner.from_config(cfg, name)
-                    t_robot = driver.joint_state().stamp
-                    try:
-                        await learner.learn(driver, observe, stage.target.label, s_star=cfg.servo.s_star)
-                        robot_s.setdefault(name, []).append(driver.joint_state().stamp - t_robot)
-                    except LearningLost as exc:
-                        lost[name] += 1
-                        log.warning("%s trial %d: lost the object: %s", name, t, exc)
+            for key in trial_log.pending(every):
+                name = key.split()[0]
+                await stage.home()
+                if name == "servo":
+                    # the learned controller (median over the trials) servos a pushed object back
+                    done = trial_log.ordered(learn_keys["clickbot"])
+                    learned = [r for r in done if "lplus" in r]
+                    if not learned:
+                        trial_log.record(key, {"success": False, "skipped": "no ClickBot trial learned L+"})
                         continue
-                    results[name].append(learner.record)
-                    log.info("%s trial %d: %d updates, L+ diag %s", name, t, learner.updates,
-                             np.round(np.diag(learner.lplus[:2]), 6).tolist())
-                    checkpoint()
-                if name == "clickbot" and results[name]:
-                    # the learned controller (median over trials) must servo a pushed object back
-                    lplus = np.median(np.array([r.lplus for r in results[name]]), axis=0)
-                    for t in range(trials):
-                        await stage.home()
-                        servo.append(await servo_check(stage, observe, lplus, cfg.servo.tolerance_grasp_px))
-                        log.info("servo check %d: %s", t, servo[-1])
-                        checkpoint()
-            out = report(partial=False)
+                    lplus = np.median(np.array([r["lplus"] for r in learned]), axis=0)
+                    trial_log.record(key, await servo_check(stage, observe, lplus, cfg.servo.tolerance_grasp_px))
+                    continue
+                await stage.place_object(stage.home_xy + rng.uniform(-0.01, 0.01, 2))
+                learner = ServoLearner.from_config(cfg, name)
+                t_robot = driver.joint_state().stamp
+                try:
+                    await learner.learn(driver, observe, stage.target.label, s_star=cfg.servo.s_star)
+                except LearningLost as exc:
+                    log.warning("%s: lost the object: %s", key, exc)
+                    trial_log.record(key, {"lost": str(exc)})
+                    continue
+                trial_log.record(key, trial_record(learner.record, driver.joint_state().stamp - t_robot))
+                log.info("%s: %d updates, L+ diag %s", key, learner.updates,
+                         np.round(np.diag(learner.lplus[:2]), 6).tolist())
         finally:
             services.close()
+    results = {name: [r for r in trial_log.ordered(keys) if "lplus" in r] for name, keys in learn_keys.items()}
+    servo = trial_log.ordered(servo_keys)
+    out = {"benchmark": "vs-learning", "boxes": "oracle" if args.oracle_boxes else "detector", "trials": trials,
+           "object": stage.target.label, "camera_height_m": round(stage.camera_height_m, 3),
+           "image_size": [cfg.robot.hand_camera.width, cfg.robot.hand_camera.height], "frame_hz": FRAME_HZ,
+           "motion_speed_m_s": cfg.vs_learning.speed_m_s, "convergence": cfg.vs_learning.convergence,
+           "max_updates": cfg.vs_learning.max_updates,
+           "formulations": {n: summarise(r) for n, r in results.items() if r},
+           "lost_trials": {n: sum(1 for r in trial_log.ordered(keys) if "lost" in r) for n, keys in learn_keys.items()},
+           "servo_success_rate": round(sum(bool(c.get("success")) for c in servo) / len(servo), 3) if servo else None,
+           "servo_trials": servo, "wall_seconds": round(time.perf_counter() - t_start, 1),
+           "trials_file": str(trial_log.path)}
+    if args.oracle_boxes:
+        out["oracle_noise"] = ORACLE_NOISE
+    elif detector is not None:
+        ce = stats.get("centre_error_px") or [float("nan")]
+        out["detector"] = {"fit_seconds": round(fit_s, 1), "clicks": 1,
+                           "detect_ms_median": round(float(np.median(stats.get("detect_ms") or [np.nan])), 1),
+                           "centre_error_px_vs_truth": {"mean": round(float(np.mean(ce)), 2),
+                                                        "p90": round(float(np.percentile(ce, 90)), 2)}}
     if getattr(args, "plot", None) and any(results.values()):
         plot_entries(args.plot, {n: r for n, r in results.items() if r})
         out["plot"] = args.plot
@@ -344,7 +351,7 @@ async def run(args, cfg) -> dict:
 def main(args, cfg) -> int:
     try:
         out = asyncio.run(run(args, cfg))
-    except (RuntimeError, ValueError, TimeoutError) as exc:
+    except (RuntimeError, ValueError, TimeoutError, TrialsMismatch) as exc:
         print(f"clickbot bench vs-learning: {exc}", file=sys.stderr)
         return 2
     print_result(out, args.json)
