@@ -162,6 +162,8 @@ tfod:                       # TFOD store (owned by app/config.py)
   seconds_per_box: 7.0      # s of annotation booked per box when the annotator gives no time (paper)
   images_per_update: 1      # failure images with task objects annotated per TFOD update (paper)
   add_negatives: true       # failure images without task objects are added as true negatives
+  updates: true             # false: no TFOD (the paper's ablation): a failure saves, annotates and refits nothing;
+                            # a failed task is retried, a Find failure ends the mission
 
 annotation:                 # annotation page and monitor (owned by app/config.py)
   host: 127.0.0.1           # address the page binds to

@@ -35,6 +35,7 @@ HANDLERS = {
     "bench depth-replay": "app.bench.depth_replay:main",
     "bench missions": "app.bench.missions:main",
     "bench vosvs": "app.bench.vosvs:main",
+    "bench pick-place": "app.bench.pick_place:main",
     "bench soak": "app.bench.soak:main",
     "bench faults": "app.bench.faults:main",
     "bench dynamic": "app.bench.dynamic:main",
@@ -174,6 +175,20 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a stepped simulator (mission.sim_mode=stepped): runs that do not depend on the machine's load")
     p.add_argument("--json", default=None)
     p.set_defaults(handler="bench vosvs")
+
+    p = bench.add_parser("pick-place", help="the paper's pick-and-place ablations: zero / prior annotation / no TFOD")
+    p.add_argument("--config", dest="ablation", choices=["zero", "prior", "no-tfod"], required=True,
+                   help="the configuration (after `pick-place`; before it, --config FILE is the config file)")
+    p.add_argument("--scene", choices=["vosvs", "clutter"], default="vosvs")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 4, 5], help="vosvs: s %% 4 = 0 tool, 1 food")
+    p.add_argument("--prior", default="runs/bench-vosvs/store", help="prior: the TFOD store of a finished bench vosvs")
+    p.add_argument("--detector", choices=["learned", "oracle"], default=None, help="default: mission.detector")
+    p.add_argument("--out", default=None, help="default: runs/bench-pick-place/<config>-<scene>")
+    p.add_argument("--max-minutes", type=float, default=45.0, help="stop a mission after this much wall time")
+    p.add_argument("--stepped", action="store_true",
+                   help="a stepped simulator (mission.sim_mode=stepped): runs that do not depend on the machine's load")
+    p.add_argument("--json", default=None)
+    p.set_defaults(handler="bench pick-place")
 
     p = bench.add_parser("soak", help="sentry for a long while on a changing scene: memory, files, threads, ticks")
     p.add_argument("--minutes", type=float, default=60.0)

@@ -49,6 +49,7 @@ class TfodConfig(Section):
     seconds_per_box: float = Field(7.0, ge=0)
     images_per_update: int = Field(1, ge=1)
     add_negatives: bool = True
+    updates: bool = True            # false: a failure teaches nothing (ClickBot without TFOD, the paper's ablation)
 
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")

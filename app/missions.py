@@ -219,7 +219,8 @@ class Mission:
         # the robot waits for the person and the fit: in a stepped simulation that takes no robot time
         learner = TfodLearner(save=store_saver(self.store), annotate=_holding_time(driver, annotator.annotate),
                               refit=_holding_time(driver, self._refit),
-                              detector_version=lambda: self.detector.version, robot_pose=driver.base_pose)
+                              detector_version=lambda: self.detector.version, robot_pose=driver.base_pose,
+                              enabled=self.cfg.tfod.updates)
         return MissionServices(cfg=self.cfg, driver=driver, perception=self.perception, learner=learner,
                                lplus_path=Path(self.cfg.mission.lplus_file),
                                on_event=self.evaluation.on_event if self.evaluation is not None else None,

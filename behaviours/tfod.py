@@ -8,6 +8,8 @@ so the mission loop retries from Find. While this runs the decorator stays RUNNI
 its child; annotation and training are awaited as asyncio tasks, so the event loop keeps going.
 
 A child that fails without F (`TaskAborted`, a robot error) fails straight through: no example.
+With TFOD off (`tfod.updates: false`, the paper's ablation) F fails straight through too, and a
+Find failure ends the mission (nothing it could find is left).
 If a Find failure's images hold no task object that is not already tidied or given up (every
 image a true negative, or boxes only of those), the decorator sets `scene_clear`: the robot has
 looked everywhere and nothing is left to tidy.
@@ -52,7 +54,8 @@ class TfodLearner:
 
     def __init__(self, save: Callable, annotate: Callable[..., Awaitable[AnnotationResult]],
                  refit: Callable[[], Awaitable[tuple[int, float]]], detector_version: Callable[[], int],
-                 robot_pose: Callable[[], object]):
+                 robot_pose: Callable[[], object], enabled: bool = True):
+        self.enabled = enabled          # False: ClickBot without TFOD, failures teach nothing
         self._save = save
         self._annotate = annotate
         self._refit = refit
@@ -151,6 +154,11 @@ class TfodOnFailure(py_trees.decorators.Decorator):
             return status
         failure = failure_in(self.decorated)
         if failure is None:
+            return Status.FAILURE
+        if not self.learner.enabled:        # without TFOD: a plain failure; Find seeing nothing ends the mission
+            log.info("%s: %s (TFOD off: no update)", self.name, failure.reason)
+            if self.task == "find":
+                self.bb.set(keys.SCENE_CLEAR, True)
             return Status.FAILURE
         if failure.task != self.task:
             log.warning("%s: child failed as task %r; booked under %r", self.name, failure.task, self.task)

@@ -138,6 +138,28 @@ async def test_find_failure_without_task_objects_ends_the_mission(robot, tmp_pat
         assert store.counters()["images"]["negative"] == 1 and find.runs == 1
 
 
+async def test_without_tfod_a_failure_teaches_nothing_and_find_failing_ends_the_mission(robot, tmp_path):
+    cfg = load_config()
+    store = TfodStore(tmp_path / "store")
+    versions = Versions()
+    init_blackboard()
+    async with ZenohDriver(cfg.robot, cfg.zenoh, robot) as driver:
+        find = ScriptedTask("Find", "find", fail_times=0)
+        depth = ScriptedTask("Depth", "depth", fail_times=99)
+        root = MissionLoop(py_trees.composites.Sequence("Pass", memory=True, children=[
+            TfodOnFailure("find", find), TfodOnFailure("depth", depth)]), max_attempts=2)
+        services = make_services(cfg, driver, store, HumanAnnotator(store, poll_s=0.05), versions)
+        services.learner.enabled = False
+        tree = py_trees.trees.BehaviourTree(root)
+        tree.setup(services=services)
+        await tick_until(tree, lambda: depth.runs >= 2)          # Depth's failure retried from Find, no update
+        find.fail_times = 99                                     # then Find sees nothing any more
+        await tick_until(tree, lambda: root.status == Status.SUCCESS)
+    assert store.counters()["images"] == {s: 0 for s in store.counters()["images"]}      # nothing saved
+    assert versions.version == 0                                                          # nor refitted
+    assert py_trees.blackboard.Blackboard.storage[f"{keys.NAMESPACE}/{keys.SCENE_CLEAR}"] is True
+
+
 async def test_the_oracle_boxes_the_view_with_an_object_still_to_do(tmp_path):
     """Find failed with the tidied objects in one view and the last one to do in another: the one image
     annotated per update must be the latter, or the mission would end 'scene clear' with it still out."""
@@ -262,6 +284,7 @@ class SameBoxesLearner:
     (an object lying against the bin, which Find takes as tidied)."""
 
     training_seconds = 0.0
+    enabled = True
 
     def __init__(self, labels):
         self.labels, self.updates = list(labels), 0

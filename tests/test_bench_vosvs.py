@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 from helpers import sim_process
 
-from app.bench.vosvs import HEIGHTS, VosvsEvaluation, added, markdown, summarise, trial_plan
+from app.bench.store_cost import added
+from app.bench.vosvs import HEIGHTS, VosvsEvaluation, markdown, summarise, trial_plan
 from app.evaluation.sim_services import SimServices
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,7 +35,7 @@ def test_a_trial_counts_only_what_it_added_to_the_store():
                                                      {"image_id": 2, "category_id": 2}], "categories": cats}
     cost = added(before, after, ["mug", "tray", "plate"])
     assert cost["clicks"] == 2 and cost["annotation_seconds"] == 14.0
-    assert cost["examples"] == {"find": 0, "servo": 1, "depth": 0}
+    assert cost["examples"] == {"find": 0, "servo": 1, "depth": 0, "grasp": 0, "place": 0}
     assert cost["clicks_by_label"] == {"mug": 1, "tray": 1, "plate": 0}
 
 

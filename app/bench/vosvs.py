@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from app.bench import NotSimulated, print_result, refused, simulated
+from app.bench.store_cost import added, store_state
 from app.bench.trials import TrialLog, TrialsMismatch
 from app.evaluation import SimEvaluation, with_scene
 from app.missions import Mission, MissionSpec
@@ -131,28 +132,6 @@ class VosvsEvaluation(SimEvaluation):
             log.info("bench vosvs: %s removed after its attempt", label)
         except Exception as exc:              # the mission is ending, its simulator gone
             log.warning("bench vosvs: %s not removed: %s", label, exc)
-
-
-def store_state(store: Path) -> dict:
-    """The store's images and boxes so far (read-only), to count what one trial added."""
-    path = store / "store.json"
-    if not path.is_file():
-        return {"images": [], "annotations": [], "categories": []}
-    return json.loads(path.read_text())
-
-
-def added(before: dict, after: dict, labels: list[str]) -> dict:
-    """What a trial added to the store: clicks and annotation seconds, examples (annotated images) per
-    task, clicks per label."""
-    old = {i["id"] for i in before["images"]}
-    images = {i["id"]: i for i in after["images"] if i["id"] not in old and i["state"] == "annotated"}
-    names = {c["id"]: c["name"] for c in after["categories"]}
-    boxes = [a for a in after["annotations"] if a["image_id"] in images]
-    per_label = {label: sum(1 for a in boxes if names.get(a["category_id"]) == label) for label in labels}
-    examples = {t: sum(1 for i in images.values() if i["task"] == t) for t in TASKS}
-    seconds = sum(float(i.get("seconds") or 0.0) for i in images.values())
-    return {"clicks": len(boxes), "annotation_seconds": round(seconds, 1), "examples": examples,
-            "clicks_by_label": per_label}
 
 
 async def run_trial(cfg, trial: dict, index: int, out: Path, max_seconds: float | None) -> dict:

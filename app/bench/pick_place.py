@@ -1,0 +1,133 @@
+"""`clickbot bench pick-place`: the paper's pick-and-place ablations, one configuration over seeds.
+
+    clickbot bench pick-place --config zero|prior|no-tfod --scene vosvs|clutter --seeds 0 1 4 5 --json F
+
+Each seed is one scored tidy-up mission (the main job, oracle annotator) in one of three
+configurations, as in the paper's table "Pick-and-Place Results":
+- `zero`: ClickBot from zero annotation (a new TFOD store);
+- `prior`: ClickBot with prior annotation, a copy of a finished VOSVS benchmark's store (--prior,
+  default that of `clickbot bench vosvs`), the detector fitted on it before the mission starts;
+- `no-tfod`: the same prior annotation only, no TFOD updates (`tfod.updates: false`) and a 0.1
+  detector confidence threshold.
+The paper ran the tool and food sets: `vosvs` seeds s with s % 4 in {0, 1} are those two sets
+(sim_driver/scenes.py); a `clutter` scene draws from all four sets. Rates are fractions of all
+the scenes' task objects (never found = failed at every stage): VS (servoed), DE (the fingers closed
+on the object without touching its support), Grasp (moved without dropping and released in the bin:
+placed). Clicks and annotation are what each mission added to its store, not the prior annotation.
+Finished seeds are kept in --out/trials.json; the same command resumes.
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from app.bench import NotSimulated, print_result, refused, simulated
+from app.bench.store_cost import added, store_state
+from app.bench.trials import TrialLog, TrialsMismatch
+from app.evaluation import SimEvaluation, with_scene
+from app.missions import MissionSpec, run_mission
+
+CONFIGS = ("zero", "prior", "no-tfod")
+NO_TFOD_CONFIDENCE = 0.1                 # the paper's threshold for the detector without TFOD
+STAGES = {"vs": "servoed", "de": "depth", "grasp": "placed"}
+
+
+def configured(cfg, config: str):
+    """cfg for one of the ablation's configurations (no-tfod: updates off, confidence 0.1)."""
+    if config != "no-tfod":
+        return cfg
+    return cfg.model_copy(update={"tfod": cfg.tfod.model_copy(update={"updates": False}),
+                                  "detector": cfg.detector.model_copy(update={"confidence": NO_TFOD_CONFIDENCE})})
+
+
+def copy_prior(prior: Path, store: Path) -> None:
+    """A fresh copy of the prior store's images and annotation (not its checkpoints or lock)."""
+    if store.exists():
+        shutil.rmtree(store)                 # what an interrupted run left: start the seed over
+    store.mkdir(parents=True)
+    shutil.copytree(prior / "images", store / "images")
+    shutil.copy2(prior / "store.json", store / "store.json")
+
+
+async def run_seed(cfg, config: str, scene: str, seed: int, folder: Path, prior: Path | None,
+                   max_seconds: float | None) -> dict:
+    run_cfg = with_scene(cfg, scene, seed)
+    store = folder / "store"
+    if config == "zero":
+        if store.exists():
+            shutil.rmtree(store)
+    else:
+        copy_prior(prior, store)
+    before = store_state(store)
+    spec = MissionSpec(kind="tidy-up", annotator="oracle", report=folder / "report.json", store=store,
+                       max_seconds=max_seconds)
+    code = await run_mission(spec, run_cfg, SimEvaluation(run_cfg))
+    report = json.loads(spec.report.read_text())
+    cost = added(before, store_state(store))
+    scored = (report.get("scored") or {}).get("objects", {})
+    objects = [{"name": row["name"], **{k: bool(scored.get(row["name"], {}).get(stage)) for k, stage in STAGES.items()}}
+               for row in report["objects"]]
+    return {"seed": seed, "objects": objects, "clicks": cost["clicks"],
+            "annotation_seconds": cost["annotation_seconds"], "examples": cost["examples"],
+            "robot_seconds": report["robot_seconds"],
+            "training_seconds": report["training_seconds"], "wall_seconds": report["wall_seconds"],
+            "fits": len(report.get("detector_fits") or []), "exit_code": code, "stopped": report.get("stopped"),
+            "report": str(spec.report)}
+
+
+def summarise(runs: list[dict]) -> dict:
+    objects = [o for r in runs for o in r["objects"]]
+    n = max(len(objects), 1)
+    total = {k: sum(float(r[k]) for r in runs) for k in ("clicks", "robot_seconds", "training_seconds")}
+    return {"runs": len(runs), "objects": len(objects),
+            **{f"{k}_rate": round(sum(o[k] for o in objects) / n, 4) for k in STAGES},
+            "clicks_per_object": round(total["clicks"] / n, 2),
+            "robot_s_per_object": round(total["robot_seconds"] / n, 1),
+            "training_s_per_object": round(total["training_seconds"] / n, 1)}
+
+
+async def run(cfg, args) -> dict:
+    out = Path(args.out or f"runs/bench-pick-place/{args.ablation}-{args.scene}")
+    prior = Path(args.prior) if args.ablation != "zero" else None
+    trial_log = TrialLog(out, "pick-place", {"config": args.ablation, "scene": args.scene, "prior": args.prior
+                                             if prior else None, "detector": cfg.mission.detector,
+                                             "sim_mode": cfg.mission.sim_mode})
+    keys = [f"seed={s}" for s in args.seeds]
+    for key in trial_log.pending(keys):
+        seed = int(key.split("=")[1])
+        result = await run_seed(cfg, args.ablation, args.scene, seed, out / f"{args.scene}-{seed}", prior,
+                                args.max_minutes * 60.0 if args.max_minutes else None)
+        trial_log.record(key, result)
+        print(f"bench pick-place: {args.ablation} {args.scene} seed {seed}: "
+              f"{sum(o['grasp'] for o in result['objects'])} / {len(result['objects'])} placed, "
+              f"{result['clicks']} clicks", file=sys.stderr, flush=True)
+    runs = trial_log.ordered(keys)
+    return {"config": args.ablation, "scene": args.scene, "detector": cfg.mission.detector,
+            "sim_mode": cfg.mission.sim_mode, "runs": runs, "summary": summarise(runs)}
+
+
+def main(args, cfg) -> int:
+    """Handler of `clickbot bench pick-place`."""
+    if args.ablation != "zero" and not (Path(args.prior) / "store.json").is_file():
+        print(f"bench pick-place: --config {args.ablation} needs a prior TFOD store: {args.prior}/store.json not found "
+              "(run `clickbot bench vosvs` first, or name one with --prior)", file=sys.stderr)
+        return 2
+    mission = {"detector": args.detector} if args.detector else {}
+    if args.stepped:
+        mission["sim_mode"] = "stepped"
+    try:
+        cfg = simulated(cfg, "pick-place", args.scene, **mission)
+    except NotSimulated as exc:
+        return refused(exc)
+    t0 = time.monotonic()
+    try:
+        result = asyncio.run(run(configured(cfg, args.ablation), args))
+    except TrialsMismatch as exc:
+        return refused(exc)
+    result["wall_seconds"] = round(time.monotonic() - t0, 1)
+    print_result(result, args.json)
+    return 0

@@ -1,0 +1,51 @@
+"""The pick-and-place ablations: without TFOD the mission makes no updates and detects at 0.1; a prior
+store is copied fresh for every seed (images and annotation, never its checkpoints, never changed);
+rates are over every task object; a missing prior store is refused with its path."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from app.bench.pick_place import configured, copy_prior, summarise
+from app.config import load_config
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_no_tfod_turns_updates_off_and_the_threshold_down_the_others_keep_the_config():
+    cfg = load_config()
+    off = configured(cfg, "no-tfod")
+    assert off.tfod.updates is False and off.detector.confidence == 0.1
+    assert cfg.tfod.updates is True and configured(cfg, "prior") is cfg
+
+
+def test_the_prior_store_is_copied_fresh_without_its_checkpoints(tmp_path):
+    prior = tmp_path / "prior"
+    (prior / "images").mkdir(parents=True)
+    (prior / "checkpoints").mkdir()
+    (prior / "images" / "1.png").write_bytes(b"png")
+    (prior / "store.json").write_text(json.dumps({"images": [1]}))
+    store = tmp_path / "run" / "store"
+    (store / "images").mkdir(parents=True)
+    (store / "images" / "9.png").write_bytes(b"left by an interrupted run")
+    copy_prior(prior, store)
+    assert sorted(p.name for p in store.iterdir()) == ["images", "store.json"]
+    assert [p.name for p in (store / "images").iterdir()] == ["1.png"]
+    (store / "store.json").write_text("changed by the mission")
+    assert json.loads((prior / "store.json").read_text()) == {"images": [1]}
+
+
+def test_rates_are_over_all_objects_of_all_runs():
+    runs = [{"objects": [{"vs": True, "de": True, "grasp": True}, {"vs": True, "de": False, "grasp": False}],
+             "clicks": 3, "robot_seconds": 200.0, "training_seconds": 40.0},
+            {"objects": [{"vs": False, "de": False, "grasp": False}], "clicks": 0, "robot_seconds": 100.0,
+             "training_seconds": 0.0}]
+    s = summarise(runs)
+    assert s["objects"] == 3 and s["vs_rate"] == 0.6667 and s["de_rate"] == 0.3333 and s["grasp_rate"] == 0.3333
+    assert s["clicks_per_object"] == 1.0 and s["robot_s_per_object"] == 100.0
+
+
+def test_a_missing_prior_store_is_refused_with_its_path(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "app.cli", "bench", "pick-place", "--config", "no-tfod",
+                           "--prior", str(tmp_path / "none")], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and f"{tmp_path / 'none'}/store.json not found" in proc.stderr
