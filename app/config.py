@@ -33,6 +33,7 @@ class MissionConfig(Section):
     max_attempts: int = Field(3, ge=1)                 # passes in a row without a TFOD update before skipping an object
     max_passes_per_object: int = Field(12, ge=1)
     max_errors_in_row: int = Field(5, ge=1)           # passes in a row failed on a robot error end the mission
+    max_updates_in_row: int = Field(3, ge=1)          # TFOD updates of one task in a row on one object: skip it
     lplus_file: str = "runs/lplus.npy"                 # learned L+ (6x2); learned once, reused by later missions
     swap_file: str = "runs/swap_place.json"            # `clickbot swap` writes here too; the runner watches it
     oracle_min_visible: float = Field(0.3, ge=0, le=1) # the sim oracle boxes objects at least this visible

@@ -229,7 +229,8 @@ class Mission:
     async def _tick(self, services: MissionServices, driver: RobotDriver) -> int:
         """Tick the mission's tree until it ends (hot-swaps of Place applied between ticks)."""
         cfg = self.cfg
-        limits = LoopLimits(cfg.mission.max_attempts, cfg.mission.max_passes_per_object, cfg.mission.max_errors_in_row)
+        limits = LoopLimits(cfg.mission.max_attempts, cfg.mission.max_passes_per_object, cfg.mission.max_errors_in_row,
+                            cfg.mission.max_updates_in_row)
         root = TREES[self.spec.kind](cfg, limits)
         swap_session = open_session(cfg.zenoh, "driver", driver.endpoint)
         swap = SwapListener(cfg, session=swap_session)

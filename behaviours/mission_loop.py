@@ -10,7 +10,9 @@ retried without counting against an object, but `max_errors_in_row` such passes 
 nothing learned or done between them, end the mission: the robot is stuck, and retrying forever
 would hide that. Find failures whose annotations box the same objects `max_attempts` times in a row
 give those objects up: annotated again and again, they are never found (an object lying against the
-bin is taken as already tidied), and each update would annotate the same view for ever.
+bin is taken as already tidied), and each update would annotate the same view for ever. Likewise an
+object whose passes end `max_updates_in_row` times in a row in a TFOD update of the same task
+(Servo losing it again and again, annotated each time) is skipped: the annotations are not paying.
 
 In sentry mode (`sentry_period_s` set) nothing ever ends the loop: when Find sees nothing the loop
 waits the sentry period (RUNNING, without ticking the child) before looking again.
@@ -37,13 +39,17 @@ class LoopLimits:
     max_attempts: int = 3              # passes in a row without a TFOD update before an object is skipped
     max_passes_per_object: int = 12
     max_errors_in_row: int = 5         # passes in a row that failed on a robot error end the mission
+    max_updates_in_row: int = 3        # TFOD updates of one task in a row on one object before it is skipped
 
 
 class MissionLoop(py_trees.decorators.Decorator):
     def __init__(self, child: py_trees.behaviour.Behaviour, max_attempts: int = 3,
                  max_passes_per_object: int = 12, sentry_period_s: float | None = None,
-                 max_errors_in_row: int = 5, skip_done: bool = True, name: str = "MissionLoop"):
+                 max_errors_in_row: int = 5, skip_done: bool = True, max_updates_in_row: int = 3,
+                 name: str = "MissionLoop"):
         super().__init__(name=name, child=child)
+        self.max_updates_in_row = max_updates_in_row
+        self._updates_in_row: tuple[tuple[str, str] | None, int] = (None, 0)   # (label, task), count
         self.skip_done = skip_done       # a placed object's label is not looked for again (False: labels repeat,
                                          # several cups of one colour; Find knows tidied ones by where they lie)
         self.max_attempts = max_attempts
@@ -80,6 +86,7 @@ class MissionLoop(py_trees.decorators.Decorator):
         label = mission_log.current
         if status == Status.SUCCESS:
             self.errors_in_row = 0
+            self._updates_in_row = (None, 0)
             self.picked += 1
             if label is not None:
                 rec = mission_log.obj(label)
@@ -100,6 +107,8 @@ class MissionLoop(py_trees.decorators.Decorator):
         outcome = self._learned_last_pass()
         learned = outcome is not None
         self._count_find_repeats(outcome)
+        if self._count_updates_in_row(label, outcome):
+            mission_log.current = None
         error = None if learned else self._robot_error_last_pass()
         self.errors_in_row = self.errors_in_row + 1 if error is not None else 0
         if self.errors_in_row >= self.max_errors_in_row:
@@ -163,6 +172,24 @@ class MissionLoop(py_trees.decorators.Decorator):
             for label in sorted(todo):
                 self._skip(label, "never found")
             self._find_repeats = (frozenset(), 0)
+
+    def _count_updates_in_row(self, label: str | None, outcome) -> bool:
+        """After a failed pass: give `label` up (True) when its last `max_updates_in_row` passes all ended
+        in a TFOD update of the same task, annotated each time and never got past it."""
+        if outcome is None or label is None or outcome.task == "find":
+            self._updates_in_row = (None, 0)
+            return False
+        key = (label, outcome.task)
+        last, n = self._updates_in_row
+        n = n + 1 if key == last else 1
+        self._updates_in_row = (key, n)
+        if n < self.max_updates_in_row:
+            return False
+        log.warning("%s: %s: %d %s updates in a row did not get it past %s; skipping it (the annotations do not pay)",
+                    self.name, label, n, outcome.task, outcome.task)
+        self._skip(label, f"{n} {outcome.task} updates without progress")
+        self._updates_in_row = (None, 0)
+        return True
 
     def _skip(self, label: str, why: str) -> None:
         skip = dict(self.bb.get(keys.SKIP_LABELS) or {})

@@ -69,17 +69,21 @@ def pick_and_place(cfg, variant: str, sentry: bool = False) -> py_trees.behaviou
     ])
 
 
+def mission_loop(child, limits: LoopLimits, name: str, **kwargs) -> MissionLoop:
+    """The mission's loop around one pass (`child`), with the app's limits on retries."""
+    return MissionLoop(child, max_attempts=limits.max_attempts, max_passes_per_object=limits.max_passes_per_object,
+                       max_errors_in_row=limits.max_errors_in_row, max_updates_in_row=limits.max_updates_in_row,
+                       name=name, **kwargs)
+
+
 def tidy_up_tree(cfg, limits: LoopLimits, variant: str | None = None) -> MissionLoop:
-    return MissionLoop(pick_and_place(cfg, variant or cfg.place.variant),
-                       max_attempts=limits.max_attempts, max_passes_per_object=limits.max_passes_per_object,
-                       max_errors_in_row=limits.max_errors_in_row, skip_done=cfg.find.camera != "head", name="TidyUp")
+    return mission_loop(pick_and_place(cfg, variant or cfg.place.variant), limits, "TidyUp",
+                        skip_done=cfg.find.camera != "head")
 
 
 def sentry_tree(cfg, limits: LoopLimits, variant: str | None = None) -> MissionLoop:
-    return MissionLoop(pick_and_place(cfg, variant or cfg.place.variant, sentry=True),
-                       max_attempts=limits.max_attempts, max_passes_per_object=limits.max_passes_per_object,
-                       max_errors_in_row=limits.max_errors_in_row, skip_done=cfg.find.camera != "head",
-                       sentry_period_s=cfg.find.sentry_period_s, name="Sentry")
+    return mission_loop(pick_and_place(cfg, variant or cfg.place.variant, sentry=True), limits, "Sentry",
+                        skip_done=cfg.find.camera != "head", sentry_period_s=cfg.find.sentry_period_s)
 
 
 def vosvs_tree(cfg, limits: LoopLimits, variant: str | None = None) -> MissionLoop:
@@ -90,5 +94,4 @@ def vosvs_tree(cfg, limits: LoopLimits, variant: str | None = None) -> MissionLo
         TfodOnFailure("depth", Depth(name="Depth")),
         CloseAtDepth(name="CloseAtDepth"),
     ])
-    return MissionLoop(attempt, max_attempts=limits.max_attempts, max_passes_per_object=limits.max_passes_per_object,
-                       max_errors_in_row=limits.max_errors_in_row, name="Vosvs")
+    return mission_loop(attempt, limits, "Vosvs")

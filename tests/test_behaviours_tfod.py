@@ -312,3 +312,27 @@ async def test_find_failing_on_the_same_boxes_gives_them_up_and_the_mission_ends
         skip = py_trees.blackboard.Blackboard.storage[f"{keys.NAMESPACE}/{keys.SKIP_LABELS}"]
         assert skip == {"toy_cube": "never found"}
         assert learner.updates == 4 and find.runs == 4     # 3 alike, given up; the 4th boxes only that: clear
+
+
+async def test_an_object_annotated_again_and_again_for_one_task_is_given_up(robot):
+    """A clutter run: Servo lost the domino eleven times, each loss annotated (6-7 clicks) and refitted."""
+    class FindsDomino(ScriptedTask):
+        async def run(self):
+            await super().run()
+            self.mission_log.current = "domino"
+
+    cfg = load_config()
+    init_blackboard()
+    async with ZenohDriver(cfg.robot, cfg.zenoh, robot) as driver:
+        servo = ScriptedTask("Servo", "servo", fail_times=99)
+        root = MissionLoop(py_trees.composites.Sequence("Pass", memory=True, children=[
+            FindsDomino("Find", "find", fail_times=0), TfodOnFailure("servo", servo)]), max_updates_in_row=3)
+        learner = SameBoxesLearner(["domino"])
+        tree = py_trees.trees.BehaviourTree(root)
+        tree.setup(services=MissionServices(cfg=cfg, driver=driver, perception=None, learner=learner))
+        storage = py_trees.blackboard.Blackboard.storage
+        skip_key = f"{keys.NAMESPACE}/{keys.SKIP_LABELS}"
+        await tick_until(tree, lambda: storage.get(skip_key), timeout=20.0, period=0.01)
+        tree.interrupt()
+    assert storage[skip_key] == {"domino": "3 servo updates without progress"}
+    assert learner.updates == 3 and servo.runs == 3
