@@ -48,3 +48,13 @@ def test_the_per_class_ap_figure_has_a_bar_per_class_and_k(tmp_path):
     plot_per_class({"k": {"1": agg, "4": aggregate([trial(50.0, 30.0)])}}, path)
     image = matplotlib.image.imread(path)
     assert image.shape[0] > 200 and image.shape[1] > 400
+
+
+def test_a_mission_stopped_by_a_signal_is_not_a_finished_trial():
+    from app.bench.trials import Interrupted, check_interrupted
+
+    check_interrupted({"stopped": None})
+    check_interrupted({"stopped": "wall-time limit 60 s"})
+    for sig in ("SIGINT", "SIGTERM"):
+        with pytest.raises(Interrupted, match=f"stopped by {sig}"):
+            check_interrupted({"stopped": sig})

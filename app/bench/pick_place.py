@@ -27,7 +27,7 @@ from pathlib import Path
 
 from app.bench import NotSimulated, print_result, refused, simulated
 from app.bench.store_cost import added, store_state
-from app.bench.trials import TrialLog, TrialsMismatch
+from app.bench.trials import Interrupted, TrialLog, TrialsMismatch, check_interrupted
 from app.evaluation import SimEvaluation, with_scene
 from app.missions import MissionSpec, run_mission
 
@@ -67,6 +67,7 @@ async def run_seed(cfg, config: str, scene: str, seed: int, folder: Path, prior:
                        max_seconds=max_seconds)
     code = await run_mission(spec, run_cfg, SimEvaluation(run_cfg))
     report = json.loads(spec.report.read_text())
+    check_interrupted(report)
     cost = added(before, store_state(store))
     scored = (report.get("scored") or {}).get("objects", {})
     objects = [{"name": row["name"], **{k: bool(scored.get(row["name"], {}).get(stage)) for k, stage in STAGES.items()}}
@@ -128,6 +129,9 @@ def main(args, cfg) -> int:
         result = asyncio.run(run(configured(cfg, args.ablation), args))
     except TrialsMismatch as exc:
         return refused(exc)
+    except Interrupted as exc:
+        print(f"bench pick-place: {exc}", file=sys.stderr)
+        return 130
     result["wall_seconds"] = round(time.monotonic() - t0, 1)
     print_result(result, args.json)
     return 0

@@ -24,6 +24,17 @@ class TrialsMismatch(ValueError):
     """The output folder holds trials of a run with other arguments."""
 
 
+class Interrupted(RuntimeError):
+    """A trial's mission was stopped by Ctrl-C or SIGTERM: the benchmark stops, the trial is not kept."""
+
+
+def check_interrupted(report: dict) -> None:
+    """Raise Interrupted when a mission report says a signal stopped the mission (app/runner.py), so a
+    cut-short mission is never kept as a finished trial; the next run redoes it."""
+    if report.get("stopped") in ("SIGINT", "SIGTERM"):
+        raise Interrupted(f"stopped by {report['stopped']}; the same command resumes from this trial")
+
+
 class TrialLog:
     """The finished trials of one run, by key (a string such as "k=2 trial=3"), in `folder`/trials.json."""
 

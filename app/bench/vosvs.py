@@ -34,7 +34,7 @@ import numpy as np
 
 from app.bench import NotSimulated, print_result, refused, simulated
 from app.bench.store_cost import added, store_state
-from app.bench.trials import TrialLog, TrialsMismatch
+from app.bench.trials import Interrupted, TrialLog, TrialsMismatch, check_interrupted
 from app.evaluation import SimEvaluation, with_scene
 from app.missions import Mission, MissionSpec
 from drivers.atomic_file import write_atomic
@@ -144,6 +144,7 @@ async def run_trial(cfg, trial: dict, index: int, out: Path, max_seconds: float 
                        max_seconds=max_seconds)
     code = await Mission(spec, run_cfg, evaluation).run()
     report = json.loads(spec.report.read_text())
+    check_interrupted(report)
     cost = added(before, store_state(store), trial["objects"])
     scored = (report.get("scored") or {}).get("objects", {})
     objects = []
@@ -231,6 +232,9 @@ def main(args, cfg) -> int:
         result = asyncio.run(run(cfg, args))
     except TrialsMismatch as exc:
         return refused(exc)
+    except Interrupted as exc:
+        print(f"bench vosvs: {exc}", file=sys.stderr)
+        return 130
     result["wall_seconds"] = round(time.monotonic() - t0, 1)
     print_result(result, args.json)
     return 0
