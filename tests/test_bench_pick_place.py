@@ -6,7 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from app.bench.pick_place import configured, copy_prior, summarise
+from app.bench.pick_place import configured, copy_prior, markdown, summarise
 from app.config import load_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -43,6 +43,10 @@ def test_rates_are_over_all_objects_of_all_runs():
     s = summarise(runs)
     assert s["objects"] == 3 and s["vs_rate"] == 0.6667 and s["de_rate"] == 0.3333 and s["grasp_rate"] == 0.3333
     assert s["clicks_per_object"] == 1.0 and s["robot_s_per_object"] == 100.0
+    table = markdown({"config": "prior", "scene": "vosvs", "summary": s,
+                      "runs": [{**r, "seed": k} for k, r in enumerate(runs)]})
+    assert "| prior | vosvs | 3 | 66.7 % | 33.3 % | 33.3 % | 1.0 |" in table
+    assert "| 0 | 2 | 2 / 2 | 1 / 2 | 1 / 2 | 3 |" in table
 
 
 def test_a_missing_prior_store_is_refused_with_its_path(tmp_path):

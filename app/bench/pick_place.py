@@ -14,7 +14,8 @@ The paper ran the tool and food sets: `vosvs` seeds s with s % 4 in {0, 1} are t
 the scenes' task objects (never found = failed at every stage): VS (servoed), DE (the fingers closed
 on the object without touching its support), Grasp (moved without dropping and released in the bin:
 placed). Clicks and annotation are what each mission added to its store, not the prior annotation.
-Finished seeds are kept in --out/trials.json; the same command resumes.
+Finished seeds are kept in --out/trials.json; the same command resumes. --out/pick_place.md holds
+the configuration's row of the paper's table and each seed's, in Markdown.
 """
 from __future__ import annotations
 
@@ -30,6 +31,7 @@ from app.bench.store_cost import added, store_state
 from app.bench.trials import Interrupted, TrialLog, TrialsMismatch, check_interrupted
 from app.evaluation import SimEvaluation, with_scene
 from app.missions import MissionSpec, run_mission
+from drivers.atomic_file import write_atomic
 
 CONFIGS = ("zero", "prior", "no-tfod")
 NO_TFOD_CONFIDENCE = 0.1                 # the paper's threshold for the detector without TFOD
@@ -91,6 +93,22 @@ def summarise(runs: list[dict]) -> dict:
             "training_s_per_object": round(total["training_seconds"] / n, 1)}
 
 
+def markdown(result: dict) -> str:
+    """The configuration's row of the paper's "Pick-and-Place Results" table, with each run, in Markdown."""
+    s = result["summary"]
+    lines = ["| configuration | scene | objects | VS | DE | Grasp | clicks / object | robot s / object "
+             "| training s / object |", "|---|---|---|---|---|---|---|---|---|",
+             f"| {result['config']} | {result['scene']} | {s['objects']} | {100 * s['vs_rate']:.1f} % "
+             f"| {100 * s['de_rate']:.1f} % | {100 * s['grasp_rate']:.1f} % | {s['clicks_per_object']} "
+             f"| {s['robot_s_per_object']} | {s['training_s_per_object']} |", "",
+             "| seed | objects | VS | DE | Grasp | clicks |", "|---|---|---|---|---|---|"]
+    for r in result["runs"]:
+        n = len(r["objects"])
+        lines.append(f"| {r['seed']} | {n} | " + " | ".join(f"{sum(o[k] for o in r['objects'])} / {n}" for k in STAGES)
+                     + f" | {r['clicks']} |")
+    return "\n".join(lines) + "\n"
+
+
 async def run(cfg, args) -> dict:
     out = Path(args.out or f"runs/bench-pick-place/{args.ablation}-{args.scene}")
     prior = Path(args.prior) if args.ablation != "zero" else None
@@ -107,8 +125,10 @@ async def run(cfg, args) -> dict:
               f"{sum(o['grasp'] for o in result['objects'])} / {len(result['objects'])} placed, "
               f"{result['clicks']} clicks", file=sys.stderr, flush=True)
     runs = trial_log.ordered(keys)
-    return {"config": args.ablation, "scene": args.scene, "detector": cfg.mission.detector,
-            "sim_mode": cfg.mission.sim_mode, "runs": runs, "summary": summarise(runs)}
+    result = {"config": args.ablation, "scene": args.scene, "detector": cfg.mission.detector,
+              "sim_mode": cfg.mission.sim_mode, "runs": runs, "summary": summarise(runs)}
+    write_atomic(out / "pick_place.md", markdown(result).encode())
+    return result
 
 
 def main(args, cfg) -> int:
