@@ -42,6 +42,13 @@ HANDLERS = {
 }
 
 
+def mission_bench_options(p) -> None:
+    """--detector and --stepped of the benchmarks that run simulated missions (app/bench mission_overrides)."""
+    p.add_argument("--detector", choices=["learned", "oracle"], default=None, help="default: mission.detector")
+    p.add_argument("--stepped", action="store_true",
+                   help="a stepped simulator (mission.sim_mode=stepped): runs that do not depend on the machine's load")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="clickbot", description=__doc__.splitlines()[0])
     parser.add_argument("--config", default=None, help="config file (default: the project's config.yaml)")
@@ -157,22 +164,18 @@ def build_parser() -> argparse.ArgumentParser:
     p = bench.add_parser("missions", help="one simulated tidy-up per seed from zero annotation, scored and summed up")
     p.add_argument("--scene", default="vosvs")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    p.add_argument("--detector", choices=["learned", "oracle"], default=None, help="default: mission.detector")
     p.add_argument("--out", default="runs/bench-missions", help="a folder per run: its TFOD store and report")
     p.add_argument("--max-seconds", type=float, default=None, help="stop each mission after this much wall time")
-    p.add_argument("--stepped", action="store_true",
-                   help="a stepped simulator (mission.sim_mode=stepped): runs that do not depend on the machine's load")
+    mission_bench_options(p)
     p.add_argument("--json", default=None)
     p.set_defaults(handler="bench missions")
 
     p = bench.add_parser("vosvs", help="the paper's VOSVS benchmark: 8 trials over 4 object sets, VS and DE success")
     p.add_argument("--seed", type=int, default=0, help="draws the trials' objects and supports")
     p.add_argument("--trials", type=int, default=8, help="the first N of the 8 trials")
-    p.add_argument("--detector", choices=["learned", "oracle"], default=None, help="default: mission.detector")
     p.add_argument("--out", default="runs/bench-vosvs", help="the shared TFOD store, each trial's report, trials.json")
     p.add_argument("--max-minutes", type=float, default=30.0, help="stop a trial's mission after this much wall time")
-    p.add_argument("--stepped", action="store_true",
-                   help="a stepped simulator (mission.sim_mode=stepped): runs that do not depend on the machine's load")
+    mission_bench_options(p)
     p.add_argument("--json", default=None)
     p.set_defaults(handler="bench vosvs")
 
@@ -182,11 +185,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scene", choices=["vosvs", "clutter"], default="vosvs")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 4, 5], help="vosvs: s %% 4 = 0 tool, 1 food")
     p.add_argument("--prior", default="runs/bench-vosvs/store", help="prior: the TFOD store of a finished bench vosvs")
-    p.add_argument("--detector", choices=["learned", "oracle"], default=None, help="default: mission.detector")
     p.add_argument("--out", default=None, help="default: runs/bench-pick-place/<config>-<scene>")
     p.add_argument("--max-minutes", type=float, default=45.0, help="stop a mission after this much wall time")
-    p.add_argument("--stepped", action="store_true",
-                   help="a stepped simulator (mission.sim_mode=stepped): runs that do not depend on the machine's load")
+    mission_bench_options(p)
     p.add_argument("--json", default=None)
     p.set_defaults(handler="bench pick-place")
 

@@ -34,6 +34,14 @@ def simulated(cfg, bench: str, scene: str | None, seed: int | None = None, **mis
     return cfg.model_copy(update={"mission": cfg.mission.model_copy(update=mission)}) if mission else cfg
 
 
+def mission_overrides(args) -> dict:
+    """The `mission` fields a mission benchmark's --detector and --stepped set."""
+    mission = {"detector": args.detector} if getattr(args, "detector", None) else {}
+    if getattr(args, "stepped", False):
+        mission["sim_mode"] = "stepped"
+    return mission
+
+
 def refused(exc: Exception) -> int:
     """Print why a benchmark cannot run; its exit code (2)."""
     print(exc, file=sys.stderr)

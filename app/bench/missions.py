@@ -18,7 +18,7 @@ import sys
 import time
 from pathlib import Path
 
-from app.bench import NotSimulated, print_result, refused, simulated
+from app.bench import NotSimulated, mission_overrides, print_result, refused, simulated
 from app.evaluation import SimEvaluation, with_scene
 from app.missions import MissionSpec, run_mission
 
@@ -75,9 +75,7 @@ async def run_missions(cfg, scene: str, seeds: list[int], out: Path, max_seconds
 
 def main(args, cfg) -> int:
     """Handler of `clickbot bench missions`."""
-    mission = {"detector": args.detector} if args.detector else {}
-    if args.stepped:
-        mission["sim_mode"] = "stepped"
+    mission = mission_overrides(args)
     try:                                   # the scene is checked here; each run sets it with its seed
         cfg = simulated(cfg, "missions", None, **mission)
         simulated(cfg, "missions", args.scene)

@@ -19,16 +19,14 @@ the configuration's row of the paper's table and each seed's, in Markdown.
 """
 from __future__ import annotations
 
-import asyncio
 import json
 import shutil
 import sys
-import time
 from pathlib import Path
 
-from app.bench import NotSimulated, print_result, refused, simulated
+from app.bench import NotSimulated, mission_overrides, refused, simulated
 from app.bench.store_cost import added, store_state
-from app.bench.trials import Interrupted, TrialLog, TrialsMismatch, check_interrupted
+from app.bench.trials import TrialLog, check_interrupted, run_and_print
 from app.evaluation import SimEvaluation, with_scene
 from app.missions import MissionSpec, run_mission
 from drivers.atomic_file import write_atomic
@@ -137,21 +135,9 @@ def main(args, cfg) -> int:
         print(f"bench pick-place: --config {args.ablation} needs a prior TFOD store: {args.prior}/store.json not found "
               "(run `clickbot bench vosvs` first, or name one with --prior)", file=sys.stderr)
         return 2
-    mission = {"detector": args.detector} if args.detector else {}
-    if args.stepped:
-        mission["sim_mode"] = "stepped"
+    mission = mission_overrides(args)
     try:
         cfg = simulated(cfg, "pick-place", args.scene, **mission)
     except NotSimulated as exc:
         return refused(exc)
-    t0 = time.monotonic()
-    try:
-        result = asyncio.run(run(configured(cfg, args.ablation), args))
-    except TrialsMismatch as exc:
-        return refused(exc)
-    except Interrupted as exc:
-        print(f"bench pick-place: {exc}", file=sys.stderr)
-        return 130
-    result["wall_seconds"] = round(time.monotonic() - t0, 1)
-    print_result(result, args.json)
-    return 0
+    return run_and_print("pick-place", run(configured(cfg, args.ablation), args), args.json)

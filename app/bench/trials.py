@@ -9,12 +9,14 @@ A progress line per trial goes to stderr.
 """
 from __future__ import annotations
 
+import asyncio
 import json
 import sys
 import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
+from app.bench import print_result
 from drivers.atomic_file import write_json_atomic
 
 FILE = "trials.json"
@@ -85,3 +87,20 @@ class TrialLog:
     def ordered(self, keys: Iterable[str]) -> list[dict]:
         """The finished trials' results in the order of `keys` (those not finished left out)."""
         return [self.results[k] for k in keys if k in self.results]
+
+
+def run_and_print(bench: str, coroutine, json_path: str | None) -> int:
+    """Run a trial benchmark's coroutine and print its JSON (0); or say why it stopped: 2 when --out holds
+    another run's trials, 130 when a signal interrupted a trial."""
+    t0 = time.monotonic()
+    try:
+        result = asyncio.run(coroutine)
+    except TrialsMismatch as exc:
+        print(f"bench {bench}: {exc}", file=sys.stderr)
+        return 2
+    except Interrupted as exc:
+        print(f"bench {bench}: {exc}", file=sys.stderr)
+        return 130
+    result["wall_seconds"] = round(time.monotonic() - t0, 1)
+    print_result(result, json_path)
+    return 0

@@ -27,14 +27,13 @@ import asyncio
 import json
 import logging
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
-from app.bench import NotSimulated, print_result, refused, simulated
+from app.bench import NotSimulated, mission_overrides, refused, simulated
 from app.bench.store_cost import added, store_state
-from app.bench.trials import Interrupted, TrialLog, TrialsMismatch, check_interrupted
+from app.bench.trials import TrialLog, check_interrupted, run_and_print
 from app.evaluation import SimEvaluation, with_scene
 from app.missions import Mission, MissionSpec
 from drivers.atomic_file import write_atomic
@@ -220,21 +219,9 @@ def main(args, cfg) -> int:
     if not 1 <= args.trials <= len(SETS) * TRIALS_PER_SET:
         print(f"bench vosvs: --trials {args.trials}: between 1 and {len(SETS) * TRIALS_PER_SET}", file=sys.stderr)
         return 2
-    mission = {"detector": args.detector} if args.detector else {}
-    if args.stepped:
-        mission["sim_mode"] = "stepped"
+    mission = mission_overrides(args)
     try:
         cfg = simulated(cfg, "vosvs", "vosvs", args.seed, **mission)
     except NotSimulated as exc:
         return refused(exc)
-    t0 = time.monotonic()
-    try:
-        result = asyncio.run(run(cfg, args))
-    except TrialsMismatch as exc:
-        return refused(exc)
-    except Interrupted as exc:
-        print(f"bench vosvs: {exc}", file=sys.stderr)
-        return 130
-    result["wall_seconds"] = round(time.monotonic() - t0, 1)
-    print_result(result, args.json)
-    return 0
+    return run_and_print("vosvs", run(cfg, args), args.json)
