@@ -113,3 +113,27 @@ def test_mask_makes_clickbot_learn_faster_and_cleaner_under_detection_noise():
         counts[name], cross[name] = np.mean(n), np.mean(c)
     assert counts["clickbot"] < counts["broyden_4_12"], counts
     assert cross["clickbot"] == 0.0 and cross["broyden_4_12"] > 0, cross
+
+
+def test_on_clean_motions_the_papers_rule_needs_19_updates_at_the_papers_scale():
+    """Why ClickBot needs ~19 updates where the paper reports 13.6 (docs/experiments/2026-12-17-paper-experiments.md):
+    with alpha 0.5 and L+_0 = 0 an entry halves its error per motion along its axis, and the 1e-6 stop needs it
+    within ~2e-6 of 6.45e-4 m/px; a larger step does not help, a looser threshold would."""
+    jac = np.zeros((2, 6))
+    jac[0, 0], jac[1, 1] = -1 / 6.45e-4, -1 / 6.48e-4          # px per m, camera 0.12 m above the object
+
+    def updates(step_m=0.05, convergence=1e-6):
+        lplus = np.zeros((6, 2))
+        for n in range(100):
+            mx, my = vl.MOTION_CYCLE[n % len(vl.MOTION_CYCLE)]
+            dx = np.array([mx * step_m, my * step_m, 0, 0, 0, 0])
+            new = vl.clickbot_update(lplus, dx, jac @ dx)
+            change, lplus = vl.lplus_change(new, lplus), new
+            if change < convergence:
+                return n + 1, lplus
+        return None, lplus
+
+    n, lplus = updates()
+    assert n == 19 and lplus[0, 0] == pytest.approx(-6.45e-4, rel=1e-2)
+    assert updates(step_m=0.02)[0] == 19                      # scale-free in the step
+    assert updates(convergence=6e-6)[0] == 14                 # the paper's count needs a 6x looser stop
