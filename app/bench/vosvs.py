@@ -105,7 +105,7 @@ class VosvsEvaluation(SimEvaluation):
             if max(o.size[0], o.size[1]) > SUPPORT_TOP_M and heights[i] > 0 and 0.0 in heights:
                 j = heights.index(0.0)
                 heights[i], heights[j] = heights[j], heights[i]
-        rng = np.random.default_rng(len(self.closed) + int(self.cfg.sim.seed))
+        rng = np.random.default_rng(int(self.cfg.sim.seed))               # the objects' yaws
         for o, h in zip(spawned, heights):
             slot = min(slots, key=lambda s: abs(s - h))
             x, y = slots[slot]
@@ -125,12 +125,14 @@ class VosvsEvaluation(SimEvaluation):
     async def _remove_later(self, label: str) -> None:
         await asyncio.sleep(REMOVE_AFTER_S)
         try:
-            obj = next(o for o in self.sim.object_poses().objects if o.label == label and o.kind == "object")
-            await asyncio.to_thread(self.sim.move_object, obj.id, (PARKING[0], PARKING[1] - 5.0 - 2 * len(self.closed),
-                                                                    0.3))
+            await asyncio.to_thread(self._remove, label)
             log.info("bench vosvs: %s removed after its attempt", label)
         except Exception as exc:              # the mission is ending, its simulator gone
             log.warning("bench vosvs: %s not removed: %s", label, exc)
+
+    def _remove(self, label: str) -> None:
+        obj = next(o for o in self.sim.object_poses().objects if o.label == label and o.kind == "object")
+        self.sim.move_object(obj.id, (PARKING[0], PARKING[1] - 5.0 - 2.0 * len(self.closed), 0.3))
 
 
 async def run_trial(cfg, trial: dict, index: int, out: Path, max_seconds: float | None) -> dict:
