@@ -104,7 +104,9 @@ async def test_a_mapped_bin_that_moved_is_refound_where_it_went(sim, truth):
             find = HeadFind("HeadFindPlacement", placement=True, variant="bin")
             assert await run_leaf(find, services) == py_trees.common.Status.SUCCESS, find.error
             (again,) = the_map.of(["bin"])                 # one bin: its old place, in view and empty, is dropped
-            assert float(np.linalg.norm(again.point[:2] - np.array([0.9, 0.6]))) < 0.1
+            # within its footprint (0.16 m half side): the median depth point lies on the side the head sees,
+            # 0.06-0.10 m from the centre depending on the view the sweep stopped at
+            assert float(np.linalg.norm(again.point[:2] - np.array([0.9, 0.6]))) < 0.16
             reader = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
             reader.register_key(key=keys.PLACEMENT, access=py_trees.common.Access.READ)
             assert reader.get(keys.PLACEMENT).map_id == again.id
