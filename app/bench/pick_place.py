@@ -19,16 +19,14 @@ the configuration's row of the paper's table and each seed's, in Markdown.
 """
 from __future__ import annotations
 
-import json
 import shutil
 import sys
 from pathlib import Path
 
 from app.bench import NotSimulated, mission_overrides, refused, simulated
-from app.bench.store_cost import added, store_state
-from app.bench.trials import TrialLog, check_interrupted, run_and_print
+from app.bench.trials import TrialLog, mission_trial, run_and_print
 from app.evaluation import SimEvaluation, with_scene
-from app.missions import MissionSpec, run_mission
+from app.missions import MissionSpec
 from drivers.atomic_file import write_atomic
 
 CONFIGS = ("zero", "prior", "no-tfod")
@@ -62,22 +60,14 @@ async def run_seed(cfg, config: str, scene: str, seed: int, folder: Path, prior:
             shutil.rmtree(store)
     else:
         copy_prior(prior, store)
-    before = store_state(store)
     spec = MissionSpec(kind="tidy-up", annotator="oracle", report=folder / "report.json", store=store,
                        max_seconds=max_seconds)
-    code = await run_mission(spec, run_cfg, SimEvaluation(run_cfg))
-    report = json.loads(spec.report.read_text())
-    check_interrupted(report)
-    cost = added(before, store_state(store))
+    report, cost = await mission_trial(spec, run_cfg, SimEvaluation(run_cfg))
+    del cost["clicks_by_label"]
     scored = (report.get("scored") or {}).get("objects", {})
     objects = [{"name": row["name"], **{k: bool(scored.get(row["name"], {}).get(stage)) for k, stage in STAGES.items()}}
                for row in report["objects"]]
-    return {"seed": seed, "objects": objects, "clicks": cost["clicks"],
-            "annotation_seconds": cost["annotation_seconds"], "examples": cost["examples"],
-            "robot_seconds": report["robot_seconds"],
-            "training_seconds": report["training_seconds"], "wall_seconds": report["wall_seconds"],
-            "fits": len(report.get("detector_fits") or []), "exit_code": code, "stopped": report.get("stopped"),
-            "report": str(spec.report)}
+    return {"seed": seed, "objects": objects, **cost}
 
 
 def summarise(runs: list[dict]) -> dict:

@@ -17,6 +17,7 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 from app.bench import print_result
+from app.bench.store_cost import added, store_state
 from drivers.atomic_file import write_json_atomic
 
 FILE = "trials.json"
@@ -35,6 +36,23 @@ def check_interrupted(report: dict) -> None:
     cut-short mission is never kept as a finished trial; the next run redoes it."""
     if report.get("stopped") in ("SIGINT", "SIGTERM"):
         raise Interrupted(f"stopped by {report['stopped']}; the same command resumes from this trial")
+
+
+async def mission_trial(spec, cfg, evaluation, labels=()) -> tuple[dict, dict]:
+    """Run one trial's scored mission (`spec` names its report and store): (its report, the trial's cost
+    columns: clicks, annotation seconds and examples it added to the store, `clicks_by_label` for
+    `labels`, robot / training / wall seconds, fits, exit code, why it stopped). Interrupted when a signal
+    cut the mission short."""
+    from app.missions import run_mission
+
+    before = store_state(spec.store)
+    code = await run_mission(spec, cfg, evaluation)
+    report = json.loads(spec.report.read_text())
+    check_interrupted(report)
+    cost = added(before, store_state(spec.store), labels)
+    return report, {**cost, "robot_seconds": report["robot_seconds"], "training_seconds": report["training_seconds"],
+                    "wall_seconds": report["wall_seconds"], "fits": len(report.get("detector_fits") or []),
+                    "exit_code": code, "stopped": report.get("stopped"), "report": str(spec.report)}
 
 
 class TrialLog:

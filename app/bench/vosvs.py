@@ -24,7 +24,6 @@ JSON: {"trials": [{"set", "objects": [{"name", "support_m", "vs", "de", "clicks"
 from __future__ import annotations
 
 import asyncio
-import json
 import logging
 import sys
 from pathlib import Path
@@ -32,10 +31,9 @@ from pathlib import Path
 import numpy as np
 
 from app.bench import NotSimulated, mission_overrides, refused, simulated
-from app.bench.store_cost import added, store_state
-from app.bench.trials import TrialLog, check_interrupted, run_and_print
+from app.bench.trials import TrialLog, mission_trial, run_and_print
 from app.evaluation import SimEvaluation, with_scene
-from app.missions import Mission, MissionSpec
+from app.missions import MissionSpec
 from drivers.atomic_file import write_atomic
 
 log = logging.getLogger(__name__)
@@ -138,15 +136,10 @@ class VosvsEvaluation(SimEvaluation):
 async def run_trial(cfg, trial: dict, index: int, out: Path, max_seconds: float | None) -> dict:
     """One trial's mission on the shared store; its scored objects and what it cost."""
     run_cfg = with_scene(cfg, "vosvs", 100 * int(cfg.sim.seed) + index)
-    store = out / "store"
-    before = store_state(store)
     evaluation = VosvsEvaluation(run_cfg, trial)
-    spec = MissionSpec(kind="vosvs", annotator="oracle", report=out / f"trial{index}.json", store=store,
+    spec = MissionSpec(kind="vosvs", annotator="oracle", report=out / f"trial{index}.json", store=out / "store",
                        max_seconds=max_seconds)
-    code = await Mission(spec, run_cfg, evaluation).run()
-    report = json.loads(spec.report.read_text())
-    check_interrupted(report)
-    cost = added(before, store_state(store), trial["objects"])
+    report, cost = await mission_trial(spec, run_cfg, evaluation, trial["objects"])
     scored = (report.get("scored") or {}).get("objects", {})
     objects = []
     for label in trial["objects"]:
@@ -155,11 +148,8 @@ async def run_trial(cfg, trial: dict, index: int, out: Path, max_seconds: float 
                         "de": bool(rec.get("depth")), "clicks": cost["clicks_by_label"][label],
                         "closed": label in evaluation.closed, "hit_support": rec.get("hit_support"),
                         "closed_offset_m": rec.get("closed_offset_m"), "depth_true_m": rec.get("depth_true_m")})
-    return {"set": trial["set"], "objects": objects, "clicks": cost["clicks"],
-            "annotation_seconds": cost["annotation_seconds"], "examples": cost["examples"],
-            "robot_seconds": report["robot_seconds"], "training_seconds": report["training_seconds"],
-            "wall_seconds": report["wall_seconds"], "fits": len(report.get("detector_fits") or []),
-            "exit_code": code, "stopped": report.get("stopped"), "report": str(spec.report)}
+    del cost["clicks_by_label"]
+    return {"set": trial["set"], "objects": objects, **cost}
 
 
 def summarise(trials: list[dict]) -> dict:
