@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from app.bench import print_result
-from app.bench.trials import TrialLog, TrialsMismatch
+from app.bench.trials import TrialLog
 from models.servo import FeatureTracker, control, feature_error
 from models.vs_learning import ENTRY_NAMES, FORMULATIONS, LearningLost, ServoLearner
 
@@ -351,7 +351,7 @@ async def run(args, cfg) -> dict:
 def main(args, cfg) -> int:
     try:
         out = asyncio.run(run(args, cfg))
-    except (RuntimeError, ValueError, TimeoutError, TrialsMismatch) as exc:
+    except (RuntimeError, ValueError, TimeoutError) as exc:    # TrialsMismatch is a ValueError
         print(f"clickbot bench vs-learning: {exc}", file=sys.stderr)
         return 2
     print_result(out, args.json)
