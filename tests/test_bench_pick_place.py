@@ -37,19 +37,32 @@ def test_the_prior_store_is_copied_fresh_without_its_checkpoints(tmp_path):
 
 def test_rates_are_over_all_objects_of_all_runs():
     runs = [{"objects": [{"vs": True, "de": True, "grasp": True}, {"vs": True, "de": False, "grasp": False}],
-             "clicks": 3, "robot_seconds": 200.0, "training_seconds": 40.0},
+             "clicks": 3, "placement_clicks": 1, "robot_seconds": 200.0, "training_seconds": 40.0},
             {"objects": [{"vs": False, "de": False, "grasp": False}], "clicks": 0, "robot_seconds": 100.0,
              "training_seconds": 0.0}]
     s = summarise(runs)
     assert s["objects"] == 3 and s["vs_rate"] == 0.6667 and s["de_rate"] == 0.3333 and s["grasp_rate"] == 0.3333
-    assert s["clicks_per_object"] == 1.0 and s["robot_s_per_object"] == 100.0
+    assert s["clicks_per_object"] == 1.0 and s["placement_clicks_per_object"] == 0.33
+    assert s["robot_s_per_object"] == 100.0
     table = markdown({"config": "prior", "scene": "vosvs", "summary": s,
                       "runs": [{**r, "seed": k} for k, r in enumerate(runs)]})
-    assert "| prior | vosvs | 3 | 66.7 % | 33.3 % | 33.3 % | 1.0 |" in table
-    assert "| 0 | 2 | 2 / 2 | 1 / 2 | 1 / 2 | 3 |" in table
+    assert "| prior | vosvs | 3 | 66.7 % | 33.3 % | 33.3 % | 1.0 (0.33 bin) |" in table
+    assert "| 0 | 2 | 2 / 2 | 1 / 2 | 1 / 2 | 3 (1) |" in table
 
 
 def test_a_missing_prior_store_is_refused_with_its_path(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "app.cli", "bench", "pick-place", "--config", "no-tfod",
                            "--prior", str(tmp_path / "none")], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and f"{tmp_path / 'none'}/store.json not found" in proc.stderr
+
+
+def test_no_tfod_refuses_a_prior_store_that_has_no_bin(tmp_path):
+    """Without TFOD nothing would learn the bin: every Grasp would fail for want of a placement."""
+    prior = tmp_path / "vosvs-store"
+    (prior / "images").mkdir(parents=True)
+    (prior / "store.json").write_text(json.dumps({
+        "images": [{"id": 1}], "categories": [{"id": 1, "name": "domino"}, {"id": 2, "name": "bin"}],
+        "annotations": [{"image_id": 1, "category_id": 1}]}))     # a bin category, but no bin box
+    proc = subprocess.run([sys.executable, "-m", "app.cli", "bench", "pick-place", "--config", "no-tfod",
+                           "--prior", str(prior)], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "has no 'bin' boxes" in proc.stderr

@@ -9,6 +9,11 @@ configurations, as in the paper's table "Pick-and-Place Results":
   default that of `clickbot bench vosvs`), the detector fitted on it before the mission starts;
 - `no-tfod`: the same prior annotation only, no TFOD updates (`tfod.updates: false`) and a 0.1
   detector confidence threshold.
+The bin is learned like an object (behaviours/place.py): a VOSVS store never places, so it has no bin
+class; with `prior`, Place learns the bin by TFOD and those clicks are counted apart
+(`placement_clicks`, also in `clicks`). `no-tfod` cannot learn it, so it refuses a prior store without
+a bin class; the paper's chain gives it one: the store of a finished `prior` seed (VOSVS annotation plus
+what pick-and-place added, as the paper's clutter prior includes the non-cluttered trials' annotation).
 The paper ran the tool and food sets: `vosvs` seeds s with s % 4 in {0, 1} are those two sets
 (sim_driver/scenes.py); a `clutter` scene draws from all four sets. Rates are fractions of all
 the scenes' task objects (never found = failed at every stage): VS (servoed), DE (the fingers closed
@@ -24,6 +29,7 @@ import sys
 from pathlib import Path
 
 from app.bench import NotSimulated, mission_overrides, refused, simulated
+from app.bench.store_cost import store_state
 from app.bench.trials import TrialLog, mission_trial, run_and_print
 from app.evaluation import SimEvaluation, with_scene
 from app.missions import MissionSpec
@@ -32,6 +38,14 @@ from drivers.atomic_file import write_atomic
 CONFIGS = ("zero", "prior", "no-tfod")
 NO_TFOD_CONFIDENCE = 0.1                 # the paper's threshold for the detector without TFOD
 STAGES = {"vs": "servoed", "de": "depth", "grasp": "placed"}
+BIN = "bin"                              # the placement label of the `vosvs` and `clutter` scenes
+
+
+def store_labels(store: Path) -> set[str]:
+    """The labels a TFOD store has boxes of."""
+    state = store_state(store)
+    used = {a["category_id"] for a in state["annotations"]}
+    return {c["name"] for c in state["categories"] if c["id"] in used}
 
 
 def configured(cfg, config: str):
@@ -62,8 +76,8 @@ async def run_seed(cfg, config: str, scene: str, seed: int, folder: Path, prior:
         copy_prior(prior, store)
     spec = MissionSpec(kind="tidy-up", annotator="oracle", report=folder / "report.json", store=store,
                        max_seconds=max_seconds)
-    report, cost = await mission_trial(spec, run_cfg, SimEvaluation(run_cfg))
-    del cost["clicks_by_label"]
+    report, cost = await mission_trial(spec, run_cfg, SimEvaluation(run_cfg), labels=(BIN,))
+    cost["placement_clicks"] = cost.pop("clicks_by_label")[BIN]
     scored = (report.get("scored") or {}).get("objects", {})
     objects = [{"name": row["name"], **{k: bool(scored.get(row["name"], {}).get(stage)) for k, stage in STAGES.items()}}
                for row in report["objects"]]
@@ -73,10 +87,12 @@ async def run_seed(cfg, config: str, scene: str, seed: int, folder: Path, prior:
 def summarise(runs: list[dict]) -> dict:
     objects = [o for r in runs for o in r["objects"]]
     n = max(len(objects), 1)
-    total = {k: sum(float(r[k]) for r in runs) for k in ("clicks", "robot_seconds", "training_seconds")}
+    total = {k: sum(float(r.get(k, 0)) for r in runs)
+             for k in ("clicks", "placement_clicks", "robot_seconds", "training_seconds")}
     return {"runs": len(runs), "objects": len(objects),
             **{f"{k}_rate": round(sum(o[k] for o in objects) / n, 4) for k in STAGES},
             "clicks_per_object": round(total["clicks"] / n, 2),
+            "placement_clicks_per_object": round(total["placement_clicks"] / n, 2),
             "robot_s_per_object": round(total["robot_seconds"] / n, 1),
             "training_s_per_object": round(total["training_seconds"] / n, 1)}
 
@@ -84,16 +100,17 @@ def summarise(runs: list[dict]) -> dict:
 def markdown(result: dict) -> str:
     """The configuration's row of the paper's "Pick-and-Place Results" table, with each run, in Markdown."""
     s = result["summary"]
-    lines = ["| configuration | scene | objects | VS | DE | Grasp | clicks / object | robot s / object "
+    lines = ["| configuration | scene | objects | VS | DE | Grasp | clicks / object (of them bin) | robot s / object "
              "| training s / object |", "|---|---|---|---|---|---|---|---|---|",
              f"| {result['config']} | {result['scene']} | {s['objects']} | {100 * s['vs_rate']:.1f} % "
              f"| {100 * s['de_rate']:.1f} % | {100 * s['grasp_rate']:.1f} % | {s['clicks_per_object']} "
+             f"({s['placement_clicks_per_object']} bin) "
              f"| {s['robot_s_per_object']} | {s['training_s_per_object']} |", "",
-             "| seed | objects | VS | DE | Grasp | clicks |", "|---|---|---|---|---|---|"]
+             "| seed | objects | VS | DE | Grasp | clicks (bin) |", "|---|---|---|---|---|---|"]
     for r in result["runs"]:
         n = len(r["objects"])
         lines.append(f"| {r['seed']} | {n} | " + " | ".join(f"{sum(o[k] for o in r['objects'])} / {n}" for k in STAGES)
-                     + f" | {r['clicks']} |")
+                     + f" | {r['clicks']} ({r.get('placement_clicks', 0)}) |")
     return "\n".join(lines) + "\n"
 
 
@@ -124,6 +141,11 @@ def main(args, cfg) -> int:
     if args.ablation != "zero" and not (Path(args.prior) / "store.json").is_file():
         print(f"bench pick-place: --config {args.ablation} needs a prior TFOD store: {args.prior}/store.json not found "
               "(run `clickbot bench vosvs` first, or name one with --prior)", file=sys.stderr)
+        return 2
+    if args.ablation == "no-tfod" and BIN not in store_labels(Path(args.prior)):
+        print(f"bench pick-place: --config no-tfod: the prior store {args.prior} has no {BIN!r} boxes, and without "
+              "TFOD nothing learns the bin; name a store that has one (that of a finished --config prior seed, "
+              "e.g. runs/bench-pick-place/prior-vosvs/vosvs-0/store)", file=sys.stderr)
         return 2
     mission = mission_overrides(args)
     try:
