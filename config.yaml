@@ -199,3 +199,10 @@ mission:                    # missions (owned by app/config.py)
   sim_keep_targets: 0       # sim only: keep this many task objects, move the rest away (0 = all)
   sim_keep_labels: []       # sim only: keep just these task objects, e.g. [domino]
   detector: learned         # learned (TFOD) | oracle (sim ground-truth boxes: benchmark ablation of detection)
+
+run_log:                    # the mission's MCAP run log (owned by app/config.py; app/run_log.py)
+  enabled: true             # every mission writes a log beside its report (--no-log: off)
+  folder: runs              # a mission without a report logs to <folder>/<kind>-<scene>-<seed>-<time>/mission.mcap
+  jpeg_quality: 90          # 1-100: camera frames are logged as JPEG of this quality (replay detects on them)
+  queue_size: 2000          # records waiting for the background writer; beyond, dropped and counted
+  chunk_kib: 512            # KiB per MCAP chunk: a crash or kill -9 loses at most the chunk being filled

@@ -33,6 +33,7 @@ HANDLERS = {
     "bench vs-learning": "app.bench.vs_learning:main",
     "bench odmd": "app.bench.odmd:main",
     "bench depth-replay": "app.bench.depth_replay:main",
+    "replay": "app.replay:main",
     "bench missions": "app.bench.missions:main",
     "bench vosvs": "app.bench.vosvs:main",
     "bench pick-place": "app.bench.pick_place:main",
@@ -81,7 +82,18 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--max-seconds", type=float, default=None, help="stop after this much wall time")
         p.add_argument("--record", default=None, metavar="DIR",
                        help="save hand-camera frames with their detections here (about 1 per second)")
+        p.add_argument("--log", default=None, metavar="F.mcap",
+                       help="write the MCAP run log here (default: run_log.folder/<mission>/mission.mcap)")
+        p.add_argument("--no-log", action="store_true", help="write no run log (run_log.enabled: false)")
         p.set_defaults(handler=f"run {name}")
+
+    p = sub.add_parser("replay", help="re-run detection and Depth on a mission's run log (MCAP)")
+    p.add_argument("log", help="the mission's run log (runs/.../mission.mcap)")
+    p.add_argument("--checkpoint", default=None, help="detector checkpoint (default: the newest of the log's store)")
+    p.add_argument("--depth-method", default=None, help="depth method (default: depth.method)")
+    p.add_argument("--every", type=int, default=1, help="replay every N-th detected frame")
+    p.add_argument("--json", default=None)
+    p.set_defaults(handler="replay")
 
     swap = sub.add_parser("swap", help="hot-swap a subtree of the running mission").add_subparsers(
         dest="subtree", required=True)
@@ -252,7 +264,13 @@ def run_mission(args, cfg) -> int:
     spec = missions.MissionSpec(kind=args.mission, annotator=args.annotator,
                                 report=Path(args.report) if args.report else None,
                                 store=Path(args.store) if args.store else None,
-                                max_seconds=args.max_seconds, record=Path(args.record) if args.record else None)
+                                max_seconds=args.max_seconds, record=Path(args.record) if args.record else None,
+                                log=Path(args.log) if args.log else None)
+    if args.no_log:
+        if args.log:
+            print("clickbot run: --log and --no-log contradict each other", file=sys.stderr)
+            return 2
+        cfg = cfg.model_copy(update={"run_log": cfg.run_log.model_copy(update={"enabled": False})})
     evaluation = SimEvaluation(cfg) if cfg.robot.kind == "sim" else None
     return asyncio.run(missions.run_mission(spec, cfg, evaluation))
 

@@ -6,7 +6,7 @@
 | sim | sim_driver/config.py | SimConfig |
 | detector, servo, vs_learning | models/config.py | DetectorConfig, ServoConfig, VsLearningConfig |
 | find, depth, grasp, place | behaviours/config.py | FindConfig, DepthConfig, GraspConfig, PlaceConfig |
-| tfod, annotation, mission | here | TfodConfig, AnnotationConfig, MissionConfig |
+| tfod, annotation, mission, run_log | here | TfodConfig, AnnotationConfig, MissionConfig, RunLogConfig |
 
 `load_config` turns any validation problem into a `ConfigError` that names the file, the dotted
 field and the reason, so a bad value stops the program with a readable line.
@@ -51,6 +51,16 @@ class TfodConfig(Section):
     images_per_update: int = Field(1, ge=1)
     add_negatives: bool = True
     updates: bool = True            # false: a failure teaches nothing (ClickBot without TFOD, the paper's ablation)
+
+
+class RunLogConfig(Section):
+    """The mission's MCAP run log (app/run_log.py)."""
+
+    enabled: bool = True                 # every mission writes one, beside its report (`--no-log`: off)
+    folder: str = "runs"                 # without a report: <folder>/<kind>-<scene>-<seed>-<time>/mission.mcap
+    jpeg_quality: int = Field(90, ge=1, le=100)    # camera frames are logged as JPEG of this quality
+    queue_size: int = Field(2000, ge=10)           # records waiting for the writer; beyond, dropped and counted
+    chunk_kib: int = Field(512, ge=16)             # a kill -9 loses at most the chunk being filled
 
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
@@ -105,6 +115,7 @@ class Config(Section):
     annotation: AnnotationConfig = AnnotationConfig()
     place: PlaceConfig = PlaceConfig()
     mission: MissionConfig = MissionConfig()
+    run_log: RunLogConfig = RunLogConfig()
 
     @model_validator(mode="after")
     def _depth_method_fits_camera(self) -> Config:

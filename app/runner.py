@@ -55,6 +55,7 @@ class MissionRunner:
         self.pauses: list[dict] = []        # {"tick", "seconds"}: the robot was silent, the mission waited
         self.paused_since: float | None = None     # time.monotonic() the pause in progress began
         self._statuses: dict = {}
+        self.last_changes: list[dict] = []    # {node, from, to} of the last log_changes()
         self._stop = asyncio.Event()
         self.started = 0.0
 
@@ -104,6 +105,8 @@ class MissionRunner:
 
     # -- the loop --------------------------------------------------------------------------
     def log_changes(self) -> None:
+        """Log each node whose status changed since the last call; kept in `last_changes` as well."""
+        self.last_changes = []
         for node in self.root.iterate():
             before = self._statuses.get(node.id)
             if node.status != before:
@@ -111,6 +114,8 @@ class MissionRunner:
                 if before is not None or node.status != Status.INVALID:
                     log.info("[tick %d] %s: %s -> %s", self.ticks, node.name,
                              before.name if before else "-", node.status.name)
+                    self.last_changes.append({"node": node.name, "from": before.name if before else None,
+                                              "to": node.status.name})
 
     async def run(self) -> Status:
         """Tick until the root finishes, a stop is requested or max_seconds passes; returns root status."""

@@ -118,6 +118,12 @@ class RobotDriver(abc.ABC):
         by default this does nothing."""
         return contextlib.nullcontext()
 
+    def add_tap(self, callback) -> bool:
+        """Hand `callback(stream, payload)` every raw ROS 2 message the driver receives (joint states,
+        odometry) or sends (commands), CDR bytes as on the wire, for a run log; False where the driver
+        has no such wire."""
+        return False
+
     # -- motion ----------------------------------------------------------------------------
     @abc.abstractmethod
     async def move_camera(self, twist: np.ndarray) -> None:

@@ -53,6 +53,10 @@ class ZenohDriver(RobotDriver):
         """What arrived: counters per topic (drivers/zenoh_transport.py DriverStats)."""
         return self.transport.stats
 
+    def add_tap(self, callback) -> bool:
+        self.transport.add_tap(callback)
+        return True
+
     # -- lifecycle ---------------------------------------------------------------------------
     async def connect(self) -> None:
         await self.transport.open()

@@ -10,6 +10,11 @@ to, and rendering is its main cost. Frames have latest-frame semantics:
 from the kinematics of the joint state and odometry nearest the image stamp (`RobotState`).
 
 Commands out: `put(name, payload)` on one express, high-priority publisher per command topic.
+
+Taps: `add_tap(callback)` hands every valid state message received (joint states, odometry) and every
+command sent to `callback(stream, payload)`, the CDR bytes as on the wire (a run log records them).
+A tap runs on the thread that received or sent the message and must not block; one that raises is
+removed, logged once.
 """
 from __future__ import annotations
 
@@ -35,6 +40,10 @@ log = logging.getLogger(__name__)
 
 _LATENCY_WINDOW = 20000
 COMMANDS = ("base_cmd", "arm_cmd", "head_cmd", "gripper_cmd", "gripper_grasp")
+#: the ROS 2 message type of each stream a tap sees (drivers/motion.py encodes the commands)
+STREAM_TYPES = {"joint_states": wire.JOINT_STATE, "odom": wire.ODOMETRY, "base_cmd": wire.TWIST,
+                "arm_cmd": wire.JOINT_TRAJECTORY, "head_cmd": wire.JOINT_TRAJECTORY,
+                "gripper_cmd": wire.JOINT_TRAJECTORY, "gripper_grasp": wire.FLOAT64}
 
 
 @dataclass
@@ -100,6 +109,7 @@ class ZenohTransport:
         self.seq = {"hand": 0, "head": 0}          # frames made per camera
         self._consumed_seq = {"hand": 0, "head": 0}
         self._new_frame: dict[str, asyncio.Event] = {}
+        self._taps: list = []
 
     @property
     def connected(self) -> bool:
@@ -172,6 +182,19 @@ class ZenohTransport:
         self.require_connected()
         self._pubs[name].put(payload)
         self.sent[self._command_keys[name]] += 1
+        self._tap(name, payload)
+
+    def add_tap(self, callback) -> None:
+        """`callback(stream, payload)` for every state message received and command sent (see above)."""
+        self._taps.append(callback)
+
+    def _tap(self, stream: str, payload: bytes) -> None:
+        for tap in list(self._taps):
+            try:
+                tap(stream, payload)
+            except Exception as exc:
+                self._taps.remove(tap)
+                log.warning("wire tap %r removed: it raised %r", tap, exc)
 
     def query(self, key_expr: str, request: dict, timeout_s: float) -> dict:
         """One blocking JSON query (a robot-side service such as the simulator's `sim/step`); raises
@@ -256,11 +279,13 @@ class ZenohTransport:
             loop.call_soon_threadsafe(self._frame_ready, "hand" if slot == "hand" else "head")
 
     def _on_state(self, kind: str, decode, add, sample) -> None:
+        payload = sample.payload.to_bytes()
         try:
-            msg = decode(sample.payload.to_bytes())
+            msg = decode(payload)
         except wire.MalformedMessage as exc:
             self._malformed(kind, exc)
             return
+        self._tap(kind, payload)
         published = publish_time_of(sample)
         with self._lock:
             self.stats.received[kind] += 1

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import math
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -179,7 +180,12 @@ class FewShotDetector:
         from tqdm import tqdm
 
         total = cfg.samples + cfg.rpn_iterations + cfg.iterations
-        bar = tqdm(total=total, desc="fit detector", unit="step", disable=not show_progress, leave=False)
+        # a bar on a terminal; redirected to a file, one line when the fit starts and one when it ends
+        on_terminal = show_progress and sys.stderr.isatty()
+        bar = tqdm(total=total, desc="fit detector", unit="step", disable=not on_terminal, leave=False)
+        if show_progress and not on_terminal:
+            log.info("fit detector: %d steps on %d images (%d boxes, %d classes)", total, len(es.examples),
+                     es.n_boxes, len(es.classes))
         done = [0]
 
         def tick() -> None:
@@ -203,6 +209,8 @@ class FewShotDetector:
         finally:
             torch.set_num_threads(previous_threads)
             bar.close()
+        if show_progress and not on_terminal:
+            log.info("fit detector: done in %.1f s", time.perf_counter() - t0)
         self.classes, self.proposer, self.classifier = es.classes, proposer.eval(), classifier.eval()
         self.examples_digest, self.image_ids = es.digest, es.image_ids
         return FitReport(es.classes, len(es.examples), es.n_boxes, cfg.samples, cfg.iterations,

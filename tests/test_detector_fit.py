@@ -9,6 +9,7 @@ import torch
 
 from models.coco import read_rgb
 from models.detector import FewShotDetector, FitCancelled, FitConfig
+from models.heads import HeadConfig
 
 TFOD = Path(__file__).resolve().parents[2] / "shared" / "data" / "tfod"
 pytestmark = pytest.mark.skipif(not TFOD.is_dir(), reason="TFOD reference data not present")
@@ -135,3 +136,14 @@ def test_predict_refuses_bad_image():
     det = FewShotDetector()
     with pytest.raises(ValueError, match="HxWx3 uint8"):
         det.predict(np.zeros((480, 640), np.uint8))
+
+
+def test_a_fit_into_a_file_logs_one_line_at_start_and_one_at_end_instead_of_a_bar(caplog, capsys):
+    """Redirected (pytest's stderr is no terminal), a progress bar would write hundreds of carriage returns."""
+    torch.set_num_threads(1)
+    det = FewShotDetector(arch=HeadConfig(input_long=320))
+    with caplog.at_level("INFO", logger="models.detector"):
+        det.fit(drill_examples(), TFOD, config=FitConfig(samples=4, rpn_iterations=3, iterations=3), show_progress=True)
+    lines = [r.getMessage() for r in caplog.records if r.getMessage().startswith("fit detector")]
+    assert len(lines) == 2 and "10 steps on 3 images (2 boxes, 1 classes)" in lines[0] and "done in" in lines[1]
+    assert "\r" not in capsys.readouterr().err

@@ -1,0 +1,189 @@
+"""`clickbot replay LOG [--checkpoint F] [--depth-method M] --json OUT`: a mission's run log, replayed offline.
+
+Detection: every frame the mission's detector ran on (the log's /clickbot/detections records, each
+joined with its logged JPEG frame by camera and stamp) is detected again with `--checkpoint` (default:
+the newest checkpoint of the store the log names: the detector the mission ended with), full frame, at
+`detector.confidence`. Per TFOD task, over the frames whose leaf had a target: `targets` (such frames),
+`found` (the replay boxes the target), `lost` (the mission's detector boxed it, the replay does not),
+`gained` (the reverse); over all its frames, `same` (the replay boxed the same labels, as many of
+each) and `box_iou` (mean IoU of each logged box with the replay's best of its label). Frames are JPEG
+in the log (`run_log.jpeg_quality`), so the mission's own checkpoint finds the same objects with boxes
+a few pixels off; the mission's second look on a zoomed crop is not replayed.
+
+Depth: every finished Depth on the log (its boxes and camera motion) is estimated again with
+`--depth-method` (default `depth.method`); when the log came from the simulator its scoring
+(/clickbot/scored, the true tops) gives each estimate's error (app/bench/depth_replay.py joins them).
+
+JSON: {"log", "frames", "checkpoint", "tasks": {task: {"frames", "targets", "found", "lost", "gained",
+"same", "box_iou"}}, "depths": [...], "truncated_at"}. A log cut short replays up to its last complete chunk.
+"""
+from __future__ import annotations
+
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from app.bench import print_result
+from app.bench.depth_replay import replay_runs
+from app.bench.store_transfer import iou
+from app.run_log import LogError, decode_compressed_image, read_log
+from models.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
+from models.depth import DepthEstimate
+from models.depth_methods import METHODS, depth_method
+
+
+class ReplayError(ValueError):
+    """What the replay cannot do with this log or checkpoint (the message says why)."""
+
+
+def load_log(path: str | Path) -> dict:
+    """The records a replay needs: frames by (camera, stamp) (CDR bytes, decoded on use), detection
+    records, Depth runs, the scoring, the metadata, and where a cut-short log ends."""
+    path = Path(path)
+    if not path.is_file():
+        raise ReplayError(f"{path}: no such run log")
+    truncated: list[int] = []
+    frames, detections, depths, scored, metadata = [], [], [], None, {}
+    for m in read_log(path, truncated=truncated, metadata=metadata):
+        if m.schema == "sensor_msgs/msg/CompressedImage":
+            frames.append(("head" if "head" in m.topic else "hand", m.data))
+        elif m.topic == "/clickbot/detections":
+            detections.append(m.decoded())
+        elif m.topic == "/clickbot/depth":
+            depths.append(m.decoded())
+        elif m.topic == "/clickbot/scored":
+            scored = m.decoded()
+    return {"path": path, "frames": frames, "detections": detections, "depth_runs": depths, "scored": scored,
+            "metadata": metadata, "truncated_at": truncated[0] if truncated else None}
+
+
+def frame_images(log: dict) -> dict:
+    """{(camera, stamp): RGB image} of the logged frames."""
+    images = {}
+    for camera, data in log["frames"]:
+        image, stamp = decode_compressed_image(data)
+        images[(camera, round(stamp, 6))] = image
+    return images
+
+
+def checkpoint_for(log: dict, checkpoint: str | None) -> Path:
+    if checkpoint:
+        return Path(checkpoint)
+    store = log["metadata"].get("store")
+    if not store:
+        raise ReplayError(f"{log['path']}: the log names no TFOD store (cut short, or older); give --checkpoint")
+    latest = latest_checkpoint(Path(store) / "checkpoints")
+    if latest is None:
+        raise ReplayError(f"{store}/checkpoints: no checkpoint (the mission never fitted); give --checkpoint")
+    return latest[1]
+
+
+def matched(logged: list[dict], replayed: list) -> tuple[bool, list[float]]:
+    """(the replay boxed the same labels as often as the mission, the IoU of each logged box with the
+    best replayed box of its label)."""
+    labels = sorted(d["label"] for d in logged) == sorted(r.label for r in replayed)
+    ious = [max((iou(r.box, d["box"]) for r in replayed if r.label == d["label"]), default=0.0) for d in logged]
+    return labels, ious
+
+
+def replay_detections(log: dict, detector, confidence: float, every: int = 1) -> tuple[int, dict]:
+    """(frames replayed, per-task counts) of the log's detected frames, detected again by `detector`."""
+    images = frame_images(log)
+    tasks: dict[str, dict] = defaultdict(lambda: dict.fromkeys(("frames", "targets", "found", "lost", "gained",
+                                                                "same"), 0))
+    ious: dict[str, list[float]] = defaultdict(list)
+    replayed = 0
+    for k, record in enumerate(log["detections"]):
+        image = images.get((record["camera"], round(float(record["stamp"]), 6)))
+        if image is None or k % every:
+            continue
+        dets = [d for d in detector.predict(image) if d.score >= confidence]
+        replayed += 1
+        row = tasks[record.get("task") or "none"]
+        row["frames"] += 1
+        same, box_ious = matched(record["detections"], dets)
+        row["same"] += same
+        ious[record.get("task") or "none"] += box_ious
+        target = record.get("target")
+        if target:
+            before = any(d["label"] == target for d in record["detections"])
+            now = any(d.label == target for d in dets)
+            row["targets"] += 1
+            row["found"] += now
+            row["lost"] += before and not now
+            row["gained"] += now and not before
+    for task, row in tasks.items():
+        row["box_iou"] = round(float(np.mean(ious[task])), 3) if ious[task] else None
+    return replayed, dict(tasks)
+
+
+def replay_depths(log: dict, method_name: str, camera) -> tuple[list[dict], list[str]]:
+    """Each logged Depth estimated again by `method_name`, with its error where the log holds the truth."""
+    if log["scored"] is not None:
+        runs, problems = replay_runs({"depth_runs": log["depth_runs"], "scored": log["scored"]})
+    else:
+        runs, problems = [{**r, "run": k} for k, r in enumerate(log["depth_runs"])], []
+    method = depth_method(method_name, camera)
+    out = []
+    for r in runs:
+        result = method(np.asarray(r["boxes"], dtype=float), np.asarray(r["movement"], dtype=float))
+        depth = round(float(result.depth_m), 4) if isinstance(result, DepthEstimate) else None
+        row = {"label": r["label"], "run": r["run"], "observations": len(r["boxes"]),
+               "mission": {"method": r.get("method"), "depth_m": r.get("depth_m")},
+               "replay": {"method": method_name, "depth_m": depth}}
+        if "truth_m" in r:
+            row["truth_m"] = round(r["truth_m"], 4)
+            row["error_m"] = None if depth is None else round(depth - r["truth_m"], 4)
+            mission_depth = r.get("depth_m")
+            row["mission_error_m"] = None if mission_depth is None else round(mission_depth - r["truth_m"], 4)
+        out.append(row)
+    return out, problems
+
+
+def logged_labels(log: dict) -> set[str]:
+    labels = {d["label"] for r in log["detections"] for d in r["detections"]}
+    return labels | {r["target"] for r in log["detections"] if r.get("target")}
+
+
+def run(cfg, log_path, checkpoint: str | None = None, method: str | None = None, every: int = 1) -> dict:
+    log = load_log(log_path)
+    out = {"log": str(log_path), "frames": 0, "checkpoint": None, "tasks": {}, "depths": [],
+           "truncated_at": log["truncated_at"]}
+    if log["detections"]:
+        path = checkpoint_for(log, checkpoint)
+        try:
+            detector = load_checkpoint(path, confidence=cfg.detector.confidence)
+        except CheckpointError as exc:
+            raise ReplayError(str(exc)) from None
+        labels, classes = logged_labels(log), set(detector.classes)
+        missing = sorted(labels - classes)
+        if missing and not classes & labels:
+            raise ReplayError(f"{path}: the checkpoint knows none of the log's labels (its classes "
+                              f"{sorted(classes)}; the log's {sorted(labels)})")
+        if missing:
+            print(f"clickbot replay: {path} has no class for {missing}: those targets cannot be found",
+                  file=sys.stderr)
+        out["checkpoint"] = str(path)
+        out["missing_labels"] = missing
+        out["frames"], out["tasks"] = replay_detections(log, detector, cfg.detector.confidence, every)
+    name = method or cfg.depth.method
+    if name not in METHODS:
+        raise ReplayError(f"--depth-method {name!r}: one of {', '.join(METHODS)}")
+    out["depths"], out["depth_problems"] = replay_depths(log, name, cfg.robot.hand_camera)
+    return out
+
+
+def main(args, cfg) -> int:
+    """Handler of `clickbot replay`."""
+    if args.every < 1:
+        print("clickbot replay: --every must be at least 1", file=sys.stderr)
+        return 2
+    try:
+        out = run(cfg, args.log, args.checkpoint, args.depth_method, args.every)
+    except (ReplayError, LogError) as exc:
+        print(f"clickbot replay: {exc}", file=sys.stderr)
+        return 2
+    print_result(out, args.json)
+    return 0
