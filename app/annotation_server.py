@@ -8,7 +8,9 @@
                  allowed), negative, submit, keyboard shortcuts, time per box; retrain progress
                  bar (a refit starts when the last pending image of a failure is judged)
     /monitor     behaviour tree with each node's status, latest hand frame with detections,
-                 mission counters - fed in-process by `Monitor.update(...)`
+                 mission counters, strip charts of the servo error and the depth estimate, the
+                 TFOD queue and the fit's progress - fed in-process by `Monitor.update(...)` and
+                 `Monitor.add_point(...)`; every mission run with `--monitor` serves it
     /api/...     JSON API used by both pages (see `create_app`), COCO export / import
 
 Bound to 127.0.0.1 by default. Any other host needs a token (cfg.annotation.token), sent as
@@ -18,6 +20,7 @@ TfodStore (image ids and file names it knows), so no request reaches outside the
 """
 from __future__ import annotations
 
+import collections
 import io
 import json
 import logging
@@ -99,7 +102,11 @@ class Monitor:
 
     update(tree=root behaviour or dict, frame=RGB array or drivers Frame, detections=[Detection],
     counters={"clicks": n, "picks": n, ...}); any argument left None keeps its previous value.
+    add_point(name, t, value): one point of a strip-chart series (servo error, depth estimate); each
+    series keeps its last SERIES_POINTS points.
     """
+
+    SERIES_POINTS = 600
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
@@ -111,6 +118,12 @@ class Monitor:
         self._seq = 0
         self._updated: float | None = None
         self._jpeg: tuple[int, bytes] | None = None
+        self._series: dict[str, collections.deque] = {}
+
+    def add_point(self, name: str, t: float, value: float) -> None:
+        with self._lock:
+            series = self._series.setdefault(name, collections.deque(maxlen=self.SERIES_POINTS))
+            series.append((round(float(t), 3), round(float(value), 4)))
 
     def update(self, tree: Any = None, frame: Any = None, detections: Iterable[Any] | None = None,
                counters: dict | None = None) -> None:
@@ -136,7 +149,8 @@ class Monitor:
         with self._lock:
             return {"seq": self._seq, "updated": self._updated, "tree": self._tree, "counters": dict(self._counters),
                     "detections": list(self._detections), "has_frame": self._frame is not None,
-                    "frame_stamp": self._frame_stamp}
+                    "frame_stamp": self._frame_stamp,
+                    "series": {name: [list(p) for p in points] for name, points in self._series.items()}}
 
     def frame_jpeg(self) -> bytes | None:
         with self._lock:

@@ -85,6 +85,8 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--log", default=None, metavar="F.mcap",
                        help="write the MCAP run log here (default: run_log.folder/<mission>/mission.mcap)")
         p.add_argument("--no-log", action="store_true", help="write no run log (run_log.enabled: false)")
+        p.add_argument("--monitor", action="store_true",
+                       help="serve the live monitor (and the annotation page) on annotation.host:port")
         p.set_defaults(handler=f"run {name}")
 
     p = sub.add_parser("replay", help="re-run detection and Depth on a mission's run log (MCAP)")
@@ -265,7 +267,7 @@ def run_mission(args, cfg) -> int:
                                 report=Path(args.report) if args.report else None,
                                 store=Path(args.store) if args.store else None,
                                 max_seconds=args.max_seconds, record=Path(args.record) if args.record else None,
-                                log=Path(args.log) if args.log else None)
+                                log=Path(args.log) if args.log else None, monitor=args.monitor)
     if args.no_log:
         if args.log:
             print("clickbot run: --log and --no-log contradict each other", file=sys.stderr)

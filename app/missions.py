@@ -66,6 +66,7 @@ class MissionSpec:
     store: Path | None = None                        # TFOD store folder (default: a new one in tfod.store_dir)
     max_seconds: float | None = None                 # stop after this much wall time
     record: Path | None = None                       # save hand-camera frames with their detections here
+    monitor: bool = False                            # serve the live monitor (with the web annotator: always)
     log: Path | None = None                          # the MCAP run log (default: beside the report, else
                                                      # run_log.folder/<mission>/mission.mcap)
 
@@ -184,6 +185,7 @@ class Mission:
         driver = self.driver = self._driver()
         if self.run_log:
             driver.add_tap(self.run_log.wire)
+            self.mission_log.listeners.append(self._log_signal)
         try:
             await driver.connect()
             self.connected_at = time.monotonic()
@@ -214,11 +216,22 @@ class Mission:
 
     def _annotator(self) -> Annotator:
         if self.spec.annotator == "oracle":
+            if self.spec.monitor:
+                try:
+                    self._serve()
+                except RuntimeError as exc:     # the oracle needs no page: the mission goes on without it
+                    log.warning("no live monitor: %s", exc)
             return self.evaluation.annotator(self.store)
+        self._serve()
+        return HumanAnnotator(self.store)
+
+    def _serve(self) -> None:
+        """The annotation page and the live monitor, one server."""
         self.server = start_server(self.store, host=self.cfg.annotation.host, port=self.cfg.annotation.port,
                                    trainer=self.trainer, monitor=Monitor(), cfg=self.cfg)
-        print(f"annotation page: {self.server.url}", flush=True)
-        return HumanAnnotator(self.store)
+        self.mission_log.listeners.append(self.server.monitor.add_point)
+        url = self.server.url.split("?")[0]
+        print(f"annotation page: {self.server.url}\nlive monitor:    {url}monitor", flush=True)
 
     def _perception(self) -> Perception:
         cfg = self.cfg
@@ -308,6 +321,9 @@ class Mission:
         return {"detector_version": self.perception.version if self.perception else None,
                 "leaf": tip.name if tip else None, "task": node.task if node else None,
                 "target": getattr(target, "label", None)}
+
+    def _log_signal(self, name: str, stamp: float, value: float) -> None:
+        self.run_log.record("/clickbot/signals", {"name": name, "stamp": stamp, "value": value})
 
     def _tfod_event(self, event: str, **fields) -> None:
         if self.run_log:

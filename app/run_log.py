@@ -20,7 +20,8 @@ Topics (schema: what):
   boxes with label and score), /clickbot/tree (the tree after each tick in which a node's status
   changed), /clickbot/tfod (failure saved, annotation, fit: the checkpoint the mission loads next),
   /clickbot/depth (each finished Depth's boxes and camera motion), /clickbot/scored (the simulator's
-  scoring at the end of a simulated mission: benchmark truth, for `clickbot replay`).
+  scoring at the end of a simulated mission: benchmark truth, for `clickbot replay`), /clickbot/signals
+  (the leaves' live signals: servo error, depth estimate, against robot time; a Foxglove plot).
 - /rosout (rcl_interfaces/msg/Log): the mission's log lines.
 
 The mission hands records to `RunLog` methods, which only enqueue: a background thread encodes
@@ -89,6 +90,7 @@ JSON_CHANNELS = {
     "/clickbot/tfod": "event (failure | annotation | fit) and its fields",
     "/clickbot/depth": "one finished Depth: label, boxes, movement, camera_pose, method, depth_m",
     "/clickbot/scored": "the simulator's scoring of the mission (the report's `scored` block)",
+    "/clickbot/signals": "a leaf's live signal: name (servo_error_px, depth_estimate_m, ...), stamp, value",
 }
 
 

@@ -137,6 +137,12 @@ class AsyncTask(py_trees.behaviour.Behaviour):
         if mission_log is not None:
             mission_log.add_robot_time(seconds, self.name)
 
+    def signal(self, name: str, stamp: float, value: float) -> None:
+        """A live signal of this leaf (servo error, depth estimate) for the monitor and the run log."""
+        mission_log = self.bb.get(keys.LOG) if self.bb.exists(keys.LOG) else None
+        if mission_log is not None:
+            mission_log.signal(name, stamp, value)
+
     async def emit(self, stage: str, label: str) -> None:
         """Tell the mission's observers (scorer, monitor) that `stage` happened to `label`."""
         ev = self.services.emit(stage, label)

@@ -76,6 +76,8 @@ class Depth(AsyncTask):
             last_pose["pose"] = pose
             if box is not None:
                 estimator.add(box_xywh(box), pose)
+                if isinstance(estimator.latest, DepthEstimate):
+                    self.signal("depth_estimate_m", frame.stamp, estimator.latest.depth_m)
             travelled = float(np.linalg.norm(pose[:3, 3] - start["pose"][:3, 3]))
             if travelled > cfg.depth.max_travel_m:
                 raise TaskAborted("depth", f"advanced {travelled:.2f} m without reaching {cfg.depth.stop_m} m")

@@ -7,8 +7,12 @@ waiting for annotation and training.
 """
 from __future__ import annotations
 
+import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+
+log = logging.getLogger(__name__)
 
 STAGES = ("found", "servoed", "depth", "grasped", "placed")
 
@@ -43,6 +47,8 @@ class MissionLog:
     events: list = field(default_factory=list)       # (wall time, event, label) for scorers and the monitor
     depth_runs: list = field(default_factory=list)   # each Depth's observations (`record_depth`)
     current: str | None = None                       # label being manipulated
+    # who wants the leaves' live signals (servo error, depth estimate): `listener(name, stamp, value)`
+    listeners: list[Callable[[str, float, float], None]] = field(default_factory=list)
 
     def obj(self, label: str) -> ObjectRecord:
         if label not in self.objects:
@@ -63,6 +69,16 @@ class MissionLog:
                                 "movement": [[round(float(v), 5) for v in m] for m in movement],
                                 "camera_pose": [[round(float(v), 6) for v in r] for r in camera_pose],
                                 "depth_m": round(float(depth_m), 4), "method": method})
+
+    def signal(self, name: str, stamp: float, value: float) -> None:
+        """A leaf's live signal at robot time `stamp` (`servo_error_px`, `depth_estimate_m`, ...), for the
+        monitor's strip chart and the run log. A listener that raises is dropped, never the leaf."""
+        for listener in list(self.listeners):
+            try:
+                listener(name, float(stamp), float(value))
+            except Exception as exc:
+                self.listeners.remove(listener)
+                log.warning("signal listener %r removed: it raised %r", listener, exc)
 
     def add_robot_time(self, seconds: float, task: str) -> None:
         """Book `seconds` of robot time to the mission, the current object and leaf `task`."""

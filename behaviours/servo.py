@@ -87,6 +87,8 @@ async def servo_to(leaf: AsyncTask, label: str, s_star, tolerance_px: float, tas
             await driver.stop()
             return ServoEnd(obs.s, track.last_box, frame)
         norm = float(np.linalg.norm(e))
+        if obs.box is not None:
+            leaf.signal(f"{task}_error_px", frame.stamp, norm)
         if norm < 0.9 * best:
             best, best_step = norm, _step
         elif extra_twist is None and _step - best_step > cfg.servo.stall_steps:

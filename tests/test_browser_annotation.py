@@ -203,3 +203,47 @@ def test_queue_and_class_keys_stay_put_between_polls_so_clicks_land(tmp_path, br
         assert "current" in item.get_attribute("class")
     finally:
         server.stop()
+
+
+def test_an_oracle_mission_run_with_monitor_shows_its_frame_tree_and_servo_error_in_chromium(tmp_path, browser_page):
+    """`clickbot run tidy-up --monitor` (the main job's flag) serves the monitor though no person annotates:
+    the simulated hand frame, the mission's own tree and a strip chart fed by Servo's error."""
+    import signal
+    import subprocess
+    import sys
+
+    from helpers import SMALL, free_endpoint
+
+    port = int(free_endpoint().rsplit(":", 1)[1])
+    # L+ given (-Z/f at the 0.72 m Find distance, the small camera's f): the mission goes straight to Servo
+    lplus = np.zeros((6, 2))
+    lplus[0, 0] = lplus[1, 1] = -0.72 / 102.75
+    np.save(tmp_path / "l.npy", lplus)
+    sets = [*SMALL, "mission.detector=oracle", "mission.sim_keep_targets=1", f"annotation.port={port}",
+            f"mission.lplus_file={tmp_path / 'l.npy'}", f"mission.swap_file={tmp_path / 'swap.json'}"]
+    cmd = [sys.executable, "-m", "app.cli", *[a for s in sets for a in ("--set", s)], "run", "tidy-up", "--monitor",
+           "--scene", "vosvs", "--seed", "0", "--store", str(tmp_path / "store"), "--no-log", "--max-seconds", "150"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                            start_new_session=True)
+    page = browser_page
+    try:
+        line = proc.stdout.readline()
+        while "live monitor:" not in line:
+            assert line, "the mission ended without serving the monitor"
+            line = proc.stdout.readline()
+        url = line.split("live monitor:")[1].strip()
+        assert url == f"http://127.0.0.1:{port}/monitor"
+        page.goto(url)
+        page.wait_for_function("document.getElementById('frame').naturalWidth === 320", timeout=60_000)
+        page.wait_for_selector("li[data-name='TidyUp'][data-status='RUNNING']", timeout=30_000)
+        page.wait_for_function("Number(document.getElementById('chart-error').dataset.points) >= 5",
+                               timeout=120_000)               # Servo ran: its error, point by point
+        assert "TFOD queue (images to annotate): 0" in page.inner_text("#counters")
+        page.screenshot(path=str(_shots_dir(tmp_path) / "mission_monitor.png"), full_page=True)
+    finally:
+        os.killpg(proc.pid, signal.SIGINT)                    # Ctrl-C: the mission stops the robot and ends
+        try:
+            proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()

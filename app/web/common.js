@@ -50,6 +50,7 @@ function renderCounters(node, store, extra = {}) {
     ["clicks", store.clicks],
     ["annotation s", store.annotation_seconds],
     ["examples (boxed + negative)", plain(store.examples || {})],
+    ["TFOD queue (images to annotate)", (store.images || {}).pending || 0],
   ];
   for (const [k, v] of Object.entries(extra || {})) {
     if (!STORE_COUNTERS.includes(k)) parts.push([k, plain(v)]);
