@@ -34,6 +34,7 @@ HANDLERS = {
     "bench odmd": "app.bench.odmd:main",
     "bench depth-replay": "app.bench.depth_replay:main",
     "replay": "app.replay:main",
+    "report": "app.report_plots:main",
     "bench missions": "app.bench.missions:main",
     "bench vosvs": "app.bench.vosvs:main",
     "bench pick-place": "app.bench.pick_place:main",
@@ -96,6 +97,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--every", type=int, default=1, help="replay every N-th detected frame")
     p.add_argument("--json", default=None)
     p.set_defaults(handler="replay")
+
+    p = sub.add_parser("report", help="a mission report's timeline, depth convergence and clicks as PNGs")
+    p.add_argument("report", help="mission report JSON (clickbot run ... --report R.json)")
+    p.add_argument("--out", default=None, help="folder for the PNGs (default: the report's path without .json)")
+    p.add_argument("--json", default=None)
+    p.set_defaults(handler="report")
 
     swap = sub.add_parser("swap", help="hot-swap a subtree of the running mission").add_subparsers(
         dest="subtree", required=True)

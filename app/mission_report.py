@@ -38,7 +38,7 @@ def build_report(mission_log, store, scored: dict | None = None, scene_objects=N
                        "robot_seconds": round(mission_log.robot_seconds / n_obj, 2),
                        "training_seconds": round(mission_log.training_seconds / n_obj, 2),
                        "wall_seconds": round(wall_seconds / n_obj, 2)},
-        "updates": [vars(u) for u in mission_log.updates],
+        "updates": [_update(u, runner) for u in mission_log.updates],
         "depth_runs": mission_log.depth_runs,
         "store": str(store.root),
     }
@@ -48,8 +48,19 @@ def build_report(mission_log, store, scored: dict | None = None, scene_objects=N
         report["swaps"] = runner.swaps
         report["pauses"] = runner.pauses       # the robot fell silent: {"tick", "seconds"} each
         report["stopped"] = runner.stop_reason
+        report["spans"] = runner.spans         # each leaf run: {node, start_s, end_s, status}
     if scored is not None:
         report["scored"] = scored
     if extra:
         report.update(extra)
     return report
+
+
+def _update(outcome, runner) -> dict:
+    """One TFOD update as the report holds it: its start and end in seconds of the mission."""
+    row = {k: v for k, v in vars(outcome).items() if k not in ("started", "ended")}
+    started = getattr(runner, "started", None) if runner is not None else None
+    for key in ("started", "ended"):
+        value = getattr(outcome, key, None)
+        row[f"{key}_s"] = round(value - started, 2) if value is not None and started else None
+    return row

@@ -56,6 +56,8 @@ class MissionRunner:
         self.paused_since: float | None = None     # time.monotonic() the pause in progress began
         self._statuses: dict = {}
         self.last_changes: list[dict] = []    # {node, from, to} of the last log_changes()
+        self.spans: list[dict] = []           # {node, start_s, end_s, status}: each run of a leaf
+        self._open: dict = {}                 # node id -> start_s of its span in progress
         self._stop = asyncio.Event()
         self.started = 0.0
 
@@ -116,6 +118,18 @@ class MissionRunner:
                              before.name if before else "-", node.status.name)
                     self.last_changes.append({"node": node.name, "from": before.name if before else None,
                                               "to": node.status.name})
+                    self._span(node, before)
+
+    def _span(self, node, before) -> None:
+        """Each run of a leaf as a span of mission seconds (the report's timeline)."""
+        if node.children:
+            return
+        now = round(time.monotonic() - self.started, 2)
+        if node.status == Status.RUNNING and node.id not in self._open:
+            self._open[node.id] = now
+        elif node.status != Status.RUNNING and node.id in self._open:
+            self.spans.append({"node": node.name, "start_s": self._open.pop(node.id), "end_s": now,
+                               "status": node.status.name})
 
     async def run(self) -> Status:
         """Tick until the root finishes, a stop is requested or max_seconds passes; returns root status."""

@@ -63,3 +63,5 @@ class LearningOutcome:
     nothing_new: bool = False    # a Find failure whose boxes are all of tidied / given-up objects
     refitted: bool = False
     detector_version: int | None = None
+    started: float | None = None  # time.monotonic() the update began and ended (the report's timeline)
+    ended: float | None = None

@@ -67,7 +67,7 @@ class TfodLearner:
     async def learn(self, failure: TaskFailure, done_labels=()) -> LearningOutcome:
         """done_labels: objects already tidied or given up; a Find failure whose boxes are all of
         those brings nothing new (the mission is over), so D is not re-fitted for it."""
-        outcome = LearningOutcome(task=failure.task, reason=failure.reason)
+        outcome = LearningOutcome(task=failure.task, reason=failure.reason, started=time.monotonic())
         ids = await asyncio.to_thread(self._save, failure, self._robot_pose(), self._detector_version())
         outcome.image_ids = list(ids)
         result = await self._annotate(ids, failure, tuple(done_labels))
@@ -82,6 +82,7 @@ class TfodLearner:
             self.training_seconds += seconds
             outcome.refitted = True
             outcome.detector_version = version
+        outcome.ended = time.monotonic()
         self.updates.append(outcome)
         log.info("TFOD update: %s (%s): %d annotated, %d negative, %d boxes, detector v%s",
                  outcome.task, outcome.reason, outcome.annotated, outcome.negatives, outcome.boxes,

@@ -80,6 +80,8 @@ def test_a_short_sim_mission_logs_frames_state_commands_detections_and_the_tree_
     assert tree[0]["tick"] == 1 and {c["to"] for c in tree[0]["changes"]} == {"RUNNING"}
     assert any("Find" in line.msg for t, _, line in messages if t == "/rosout")
     assert report["run_log"]["dropped"] == {}
+    finds = [s for s in report["spans"] if s["node"] == "Find"]      # the report's timeline
+    assert finds and 0 <= finds[0]["start_s"] < finds[0]["end_s"] <= report["wall_seconds"]
 
 
 def _raw(path: Path, topic: str):
