@@ -250,7 +250,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(handler="bench dynamic")
 
     p = bench.add_parser("depth-replay", help="every depth method on the Depths of simulated missions' reports")
-    p.add_argument("reports", nargs="+", help="mission report JSON files (clickbot run tidy-up --report)")
+    p.add_argument("reports", nargs="+", help="mission report JSON files (clickbot run tidy-up --report) or run logs "
+                                              "(.mcap)")
     p.add_argument("--json", default=None)
     p.add_argument("--plot", default=None, help="PNG: the depth convergence figure of one run")
     p.add_argument("--plot-run", type=int, default=0, help="which run (in the order of the JSON's rows)")

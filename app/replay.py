@@ -28,35 +28,10 @@ import numpy as np
 from app.bench import print_result
 from app.bench.depth_replay import replay_runs
 from app.bench.store_transfer import iou
-from app.run_log import LogError, decode_compressed_image, read_log
+from app.run_log import LogError, ReplayError, decode_compressed_image, load_log
 from models.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
 from models.depth import DepthEstimate
 from models.depth_methods import METHODS, depth_method
-
-
-class ReplayError(ValueError):
-    """What the replay cannot do with this log or checkpoint (the message says why)."""
-
-
-def load_log(path: str | Path) -> dict:
-    """The records a replay needs: frames by (camera, stamp) (CDR bytes, decoded on use), detection
-    records, Depth runs, the scoring, the metadata, and where a cut-short log ends."""
-    path = Path(path)
-    if not path.is_file():
-        raise ReplayError(f"{path}: no such run log")
-    truncated: list[int] = []
-    frames, detections, depths, scored, metadata = [], [], [], None, {}
-    for m in read_log(path, truncated=truncated, metadata=metadata):
-        if m.schema == "sensor_msgs/msg/CompressedImage":
-            frames.append(("head" if "head" in m.topic else "hand", m.data))
-        elif m.topic == "/clickbot/detections":
-            detections.append(m.decoded())
-        elif m.topic == "/clickbot/depth":
-            depths.append(m.decoded())
-        elif m.topic == "/clickbot/scored":
-            scored = m.decoded()
-    return {"path": path, "frames": frames, "detections": detections, "depth_runs": depths, "scored": scored,
-            "metadata": metadata, "truncated_at": truncated[0] if truncated else None}
 
 
 def frame_images(log: dict) -> dict:

@@ -374,3 +374,28 @@ def read_log(path: str | Path, *, truncated: list | None = None,
             else:
                 log.warning("%s ends early at offset %d (%s): read up to its last complete record", path, offset,
                             type(exc).__name__)
+
+
+class ReplayError(ValueError):
+    """What a replay cannot do with this log or checkpoint (the message says why)."""
+
+
+def load_log(path: str | Path) -> dict:
+    """The records a replay needs: frames by (camera, stamp) (CDR bytes, decoded on use), detection
+    records, Depth runs, the scoring, the metadata, and where a cut-short log ends."""
+    path = Path(path)
+    if not path.is_file():
+        raise ReplayError(f"{path}: no such run log")
+    truncated: list[int] = []
+    frames, detections, depths, scored, metadata = [], [], [], None, {}
+    for m in read_log(path, truncated=truncated, metadata=metadata):
+        if m.schema == "sensor_msgs/msg/CompressedImage":
+            frames.append(("head" if "head" in m.topic else "hand", m.data))
+        elif m.topic == "/clickbot/detections":
+            detections.append(m.decoded())
+        elif m.topic == "/clickbot/depth":
+            depths.append(m.decoded())
+        elif m.topic == "/clickbot/scored":
+            scored = m.decoded()
+    return {"path": path, "frames": frames, "detections": detections, "depth_runs": depths, "scored": scored,
+            "metadata": metadata, "truncated_at": truncated[0] if truncated else None}

@@ -1,4 +1,7 @@
-"""`clickbot bench depth-replay REPORT...`: every depth method on what simulated missions' Depths saw.
+"""`clickbot bench depth-replay REPORT|LOG...`: every depth method on what simulated missions' Depths saw.
+
+A report (JSON) or the mission's run log (.mcap: its /clickbot/depth and /clickbot/scored records,
+app/run_log.py `load_log`) serves alike; `clickbot replay LOG` runs one method on one log.
 
 A mission report holds each finished Depth's boxes and camera movement (`depth_runs`, written by the
 mission) and, from the simulator's scorer, the true top of the object at that moment
@@ -18,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from app.bench import print_result
+from app.run_log import load_log
 from models.depth import DepthEstimate
 from models.depth_methods import METHODS, depth_method
 
@@ -92,13 +96,21 @@ def plot_convergence(run: dict, series: dict[str, list[tuple[float, float]]], pa
     plt.close(fig)
 
 
+def depth_record(path: str | Path) -> dict:
+    """{"depth_runs", "scored"} of a mission report (JSON) or of its run log (.mcap, app/run_log.py)."""
+    if str(path).endswith(".mcap"):
+        log = load_log(path)
+        return {"depth_runs": log["depth_runs"], "scored": log["scored"]}
+    return json.loads(Path(path).read_text())
+
+
 def main(args, cfg) -> int:
     runs, problems = [], []
     for path in args.reports:
         try:
-            report = json.loads(Path(path).read_text())
+            report = depth_record(path)
         except (OSError, ValueError) as exc:
-            print(f"clickbot bench depth-replay: {path}: not a readable report: {exc}", file=sys.stderr)
+            print(f"clickbot bench depth-replay: {path}: not a readable report or run log: {exc}", file=sys.stderr)
             return 2
         got, bad = replay_runs(report)
         runs += [{**r, "report": str(path)} for r in got]
