@@ -33,6 +33,7 @@ HANDLERS = {
     "bench vs-learning": "app.bench.vs_learning:main",
     "bench odmd": "app.bench.odmd:main",
     "bench depth-replay": "app.bench.depth_replay:main",
+    "bench run-log": "app.bench.run_log:main",
     "replay": "app.replay:main",
     "report": "app.report_plots:main",
     "bench missions": "app.bench.missions:main",
@@ -248,6 +249,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="runs/bench-dynamic", help="the store and the passes' reports")
     p.add_argument("--json", default=None)
     p.set_defaults(handler="bench dynamic")
+
+    p = bench.add_parser("run-log", help="the run log's cost per record and its writer's throughput")
+    p.add_argument("--data", default="../shared/data/tfod", help="folder with images/ (640x480 PNGs)")
+    p.add_argument("--frames", type=int, default=500)
+    p.add_argument("--rate", type=float, default=25.0, help="frames per second handed in (0: as fast as possible)")
+    p.add_argument("--json", default=None)
+    p.set_defaults(handler="bench run-log")
 
     p = bench.add_parser("depth-replay", help="every depth method on the Depths of simulated missions' reports")
     p.add_argument("reports", nargs="+", help="mission report JSON files (clickbot run tidy-up --report) or run logs "

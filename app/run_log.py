@@ -9,7 +9,8 @@ channels with a JSON schema.
 Topics (schema: what):
 - /hsrb/hand_camera/image_raw/compressed (sensor_msgs/msg/CompressedImage): every hand frame the tree
   ticked on or the detector ran on, JPEG; /hsrb/head_rgbd_sensor/rgb/image_rect_color/compressed: the
-  head frames the detector ran on.
+  head frames the detector ran on, with their registered depth (sensor_msgs/msg/Image, 16UC1 mm) on
+  /hsrb/head_rgbd_sensor/depth_registered/image_raw.
 - /hsrb/joint_states, /hsrb/odom (sensor_msgs/msg/JointState, nav_msgs/msg/Odometry): every state
   message received; the command topics (/hsrb/command_velocity geometry_msgs/msg/Twist, the trajectory
   controllers' trajectory_msgs/msg/JointTrajectory, the grasp's std_msgs/msg/Float64): every command
@@ -134,6 +135,12 @@ def compressed_image(image: np.ndarray, stamp: float, frame_id: str, quality: in
     return bytes(wire.TYPESTORE.serialize_cdr(msg, COMPRESSED_IMAGE))
 
 
+def depth_millimetres(depth_m: np.ndarray) -> np.ndarray:
+    """A float depth image in metres as 16UC1 millimetres (0: no return), the HSR's depth encoding."""
+    d = np.nan_to_num(np.asarray(depth_m, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+    return np.clip(np.round(d * 1000.0), 0, 65535).astype(np.uint16)
+
+
 def decode_compressed_image(payload: bytes) -> tuple[np.ndarray, float]:
     """(HxWx3 RGB image, stamp) of a logged CompressedImage."""
     msg = wire.TYPESTORE.deserialize_cdr(payload, COMPRESSED_IMAGE)
@@ -189,6 +196,7 @@ class RunLog:
         self.jpeg_quality = jpeg_quality
         self.wire_topics = {s: "/" + getattr(topics, s) for s in STREAM_TYPES}
         self.image_topics = {"hand": "/" + topics.hand_image + "/compressed", "head": "/" + HEAD_RGB_COMPRESSED}
+        self.depth_topic = "/" + topics.head_depth
         self.counts: Counter = Counter()       # messages written per topic
         self.dropped: Counter = Counter()      # records the full queue refused, per topic
         self.errors: Counter = Counter()       # records that failed to encode, per topic
@@ -226,6 +234,10 @@ class RunLog:
         self._logged_images[camera] = frame.stamp
         image, stamp, quality = frame.image, float(frame.stamp), self.jpeg_quality
         self.offer(self.image_topics[camera], lambda: compressed_image(image, stamp, f"{camera}_camera", quality))
+        depth = getattr(frame, "depth", None)
+        if depth is not None:                 # the head's registered depth, millimetres as the HSR sends it
+            self.offer(self.depth_topic, lambda: wire.encode_image(depth_millimetres(depth), stamp, "16UC1",
+                                                                   "head_camera"))
 
     def detections(self, frame, detections, **context) -> None:
         """The detections of one frame (and the frame), with context: detector_version, leaf, task, target."""
@@ -260,6 +272,8 @@ class RunLog:
     def _msgtype(self, topic: str) -> str:
         if topic in self.image_topics.values():
             return COMPRESSED_IMAGE
+        if topic == self.depth_topic:
+            return wire.IMAGE
         if topic.endswith("/annotations"):
             return IMAGE_ANNOTATIONS
         if topic == "/rosout":

@@ -190,3 +190,27 @@ def test_replay_refuses_a_missing_log_and_a_log_without_a_store(tmp_path):
     run_log.close()
     with pytest.raises(ReplayError, match="names no TFOD store"):
         replay(cfg, tmp_path / "m.mcap")
+
+
+def test_a_head_rgbd_frame_is_logged_as_jpeg_and_16uc1_millimetres(tmp_path):
+    cfg = load_config()
+    run_log = RunLog(tmp_path / "h.mcap", cfg.robot.topics)
+    depth = np.full((120, 160), 1.234, np.float32)
+    depth[0, 0] = np.nan                                  # no return
+    run_log.image(Frame(np.zeros((120, 160, 3), np.uint8), 5.0, np.eye(4), depth=depth, camera="head"))
+    run_log.close()
+    messages = {topic: m for topic, _, m in decoded_messages(tmp_path / "h.mcap")}
+    image = messages["/hsrb/head_rgbd_sensor/depth_registered/image_raw"]
+    assert image.encoding == "16UC1" and (image.height, image.width) == (120, 160)
+    mm = np.frombuffer(bytes(image.data), np.uint16).reshape(120, 160)
+    assert mm[0, 0] == 0 and mm[5, 5] == 1234
+    assert "/hsrb/head_rgbd_sensor/rgb/image_rect_color/compressed" in messages
+
+
+@pytest.mark.skipif(not (ROOT.parent / "shared" / "data" / "tfod" / "images").is_dir(), reason="TFOD data not present")
+def test_bench_run_log_at_camera_rate_writes_every_frame_and_a_tick_only_enqueues():
+    from app.bench.run_log import run
+    out = run(load_config(), ROOT.parent / "shared" / "data" / "tfod", 30, rate=10.0)
+    assert out["written_frames"] == 30 and out["dropped"] == {}
+    assert out["offer_us"]["median"] < 1000              # enqueue only: no encoding on the caller's thread
+    assert out["bytes_per_frame"] > 10_000               # 640x480 JPEG, not an empty record
