@@ -7,14 +7,12 @@ typed class, submits with Enter (store and retrain job change), marks the next i
 from __future__ import annotations
 
 import os
-import tempfile
 import time
 from pathlib import Path
 
 import cv2
 import numpy as np
 import py_trees
-import pytest
 from helpers import GatedFit
 
 from app.annotation_server import start_server
@@ -22,15 +20,7 @@ from app.tfod_store import TfodStore
 from app.trainer import Trainer
 
 ROOT = Path(__file__).resolve().parent.parent
-CHROMIUM = "/usr/bin/chromium"
 TFOD = ROOT.parent / "shared" / "data" / "tfod"
-LAUNCH_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-               "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-
-sync_api = pytest.importorskip("playwright.sync_api", reason="playwright not installed (pip install -e '.[test]')")
-if not Path(CHROMIUM).exists():
-    pytest.skip(f"{CHROMIUM} missing and scripts/setup could not install Debian's chromium (apt-get)",
-                allow_module_level=True)
 
 
 def _failure_images() -> list[np.ndarray]:
@@ -72,22 +62,6 @@ class SlowFit(GatedFit):
             progress(k / 15)
             time.sleep(0.2)
         return super().__call__(coco, image_root, checkpoint_dir, progress, cancel)
-
-
-@pytest.fixture()
-def browser_page(tmp_path):
-    with sync_api.sync_playwright() as pw:
-        context = pw.chromium.launch_persistent_context(
-            user_data_dir=tempfile.mkdtemp(prefix="chromium-", dir=tmp_path), executable_path=CHROMIUM,
-            headless=True, args=LAUNCH_ARGS, viewport={"width": 1320, "height": 860})
-        try:
-            page = context.pages[0] if context.pages else context.new_page()
-            errors: list[str] = []
-            page.on("pageerror", lambda e: errors.append(str(e)))
-            yield page
-            assert errors == [], f"JavaScript errors on the page: {errors}"
-        finally:
-            context.close()
 
 
 def test_draw_submit_negative_and_monitor_in_chromium(tmp_path, browser_page):
@@ -203,47 +177,3 @@ def test_queue_and_class_keys_stay_put_between_polls_so_clicks_land(tmp_path, br
         assert "current" in item.get_attribute("class")
     finally:
         server.stop()
-
-
-def test_an_oracle_mission_run_with_monitor_shows_its_frame_tree_and_servo_error_in_chromium(tmp_path, browser_page):
-    """`clickbot run tidy-up --monitor` (the main job's flag) serves the monitor though no person annotates:
-    the simulated hand frame, the mission's own tree and a strip chart fed by Servo's error."""
-    import signal
-    import subprocess
-    import sys
-
-    from helpers import SMALL, free_endpoint
-
-    port = int(free_endpoint().rsplit(":", 1)[1])
-    # L+ given (-Z/f at the 0.72 m Find distance, the small camera's f): the mission goes straight to Servo
-    lplus = np.zeros((6, 2))
-    lplus[0, 0] = lplus[1, 1] = -0.72 / 102.75
-    np.save(tmp_path / "l.npy", lplus)
-    sets = [*SMALL, "mission.detector=oracle", "mission.sim_keep_targets=1", f"annotation.port={port}",
-            f"mission.lplus_file={tmp_path / 'l.npy'}", f"mission.swap_file={tmp_path / 'swap.json'}"]
-    cmd = [sys.executable, "-m", "app.cli", *[a for s in sets for a in ("--set", s)], "run", "tidy-up", "--monitor",
-           "--scene", "vosvs", "--seed", "0", "--store", str(tmp_path / "store"), "--no-log", "--max-seconds", "150"]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-                            start_new_session=True)
-    page = browser_page
-    try:
-        line = proc.stdout.readline()
-        while "live monitor:" not in line:
-            assert line, "the mission ended without serving the monitor"
-            line = proc.stdout.readline()
-        url = line.split("live monitor:")[1].strip()
-        assert url == f"http://127.0.0.1:{port}/monitor"
-        page.goto(url)
-        page.wait_for_function("document.getElementById('frame').naturalWidth === 320", timeout=60_000)
-        page.wait_for_selector("li[data-name='TidyUp'][data-status='RUNNING']", timeout=30_000)
-        page.wait_for_function("Number(document.getElementById('chart-error').dataset.points) >= 5",
-                               timeout=120_000)               # Servo ran: its error, point by point
-        assert "TFOD queue (images to annotate): 0" in page.inner_text("#counters")
-        page.screenshot(path=str(_shots_dir(tmp_path) / "mission_monitor.png"), full_page=True)
-    finally:
-        os.killpg(proc.pid, signal.SIGINT)                    # Ctrl-C: the mission stops the robot and ends
-        try:
-            proc.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()

@@ -30,7 +30,6 @@ import os
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 from types import SimpleNamespace
@@ -46,9 +45,6 @@ from app.tfod_store import TfodStore
 from app.trainer import Trainer
 
 ROOT = Path(__file__).resolve().parent.parent
-CHROMIUM = "/usr/bin/chromium"
-LAUNCH_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-               "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 
 
 def _views(n: int, shade: int = 90) -> list[np.ndarray]:
@@ -123,25 +119,6 @@ async def test_human_annotator_waits_for_the_whole_failure_or_a_settled_person(t
 
 # ---------------------------------------------------------------------------------------------
 # in Chromium
-
-@pytest.fixture()
-def browser(tmp_path):
-    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright not installed (pip install -e '.[test]')")
-    if not Path(CHROMIUM).exists():
-        pytest.skip(f"{CHROMIUM} missing and scripts/setup could not install Debian's chromium (apt-get)")
-    with sync_api.sync_playwright() as pw:
-        context = pw.chromium.launch_persistent_context(
-            user_data_dir=tempfile.mkdtemp(prefix="chromium-", dir=tmp_path), executable_path=CHROMIUM,
-            headless=True, args=LAUNCH_ARGS, viewport={"width": 1320, "height": 900})
-        errors: list[str] = []
-        try:
-            page = context.pages[0] if context.pages else context.new_page()
-            page.on("pageerror", lambda e: errors.append(str(e)))
-            yield SimpleNamespace(context=context, page=page, errors=errors)
-            assert errors == [], f"JavaScript errors on the page: {errors}"
-        finally:
-            context.close()
-
 
 class Hands:
     """A person's mouse on the annotation page, in image pixels of the shown image."""
@@ -242,7 +219,8 @@ def test_page_boxes_land_under_the_mouse_one_refit_per_failure_and_plain_monitor
         page.wait_for_selector("li[data-name='Find'][data-status='RUNNING']")
         page.wait_for_function("document.getElementById('frame').naturalWidth === 640")
         counters = page.locator("#counters [data-counter]").evaluate_all("ns => ns.map(n => n.dataset.counter)")
-        assert sorted(counters) == ["annotation s", "clicks", "examples (boxed + negative)", "picks"], counters
+        assert sorted(counters) == ["TFOD queue (images to annotate)", "annotation s", "clicks",
+                                    "examples (boxed + negative)", "picks"], counters
         assert "{" not in page.inner_text("#counters")
         assert page.inner_text("#detections-head") == "no detection on this frame"
         page.wait_for_function("document.getElementById('progress-state').textContent === 'done'")

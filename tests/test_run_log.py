@@ -1,5 +1,6 @@
-"""The mission's MCAP run log: what a short simulated mission writes decodes with the standard ROS 2 MCAP
-decoder (channels, schemas, counts, image sizes); a mission killed with SIGKILL leaves a log that reads
+"""The mission's MCAP run log and live monitor: a short simulated mission run with `--monitor` shows its
+frame, tree and servo error in Chromium, and its log decodes with the standard ROS 2 MCAP decoder
+(channels, schemas, counts, image sizes); a mission killed with SIGKILL leaves a log that reads
 up to its last complete chunk; a full writer queue drops and counts instead of blocking; a foreign or cut
 file is refused naming the file and the offset; `clickbot replay` re-detects the logged frames and
 reproduces the detections with the checkpoint that made them."""
@@ -16,7 +17,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import torch
-from helpers import FAST, SMALL, floor_with_square, make_store
+from helpers import FAST, SMALL, floor_with_square, free_endpoint, make_store
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
@@ -46,17 +47,46 @@ def decoded_messages(path: Path) -> list[tuple[str, str, object]]:
 
 
 def mission_cmd(tmp_path: Path, *extra: str) -> list[str]:
+    """A short oracle-boxes `vosvs` mission, L+ given (-Z/f at the 0.72 m Find distance, the small camera's f)
+    so that it goes straight to Servo."""
+    lplus = np.zeros((6, 2))
+    lplus[0, 0] = lplus[1, 1] = -0.72 / 102.75
+    np.save(tmp_path / "l.npy", lplus)
     sets = [*SMALL, "mission.detector=oracle", "mission.sim_keep_targets=1", f"mission.lplus_file={tmp_path / 'l.npy'}",
             f"mission.swap_file={tmp_path / 'swap.json'}", *extra]
     return [sys.executable, "-m", "app.cli", *[a for s in sets for a in ("--set", s)], "run", "tidy-up", "--scene",
             "vosvs", "--seed", "0", "--store", str(tmp_path / "store"), "--report", str(tmp_path / "report.json")]
 
 
-def test_a_short_sim_mission_logs_frames_state_commands_detections_and_the_tree_as_ros2_messages(tmp_path):
-    proc = subprocess.run(mission_cmd(tmp_path) + ["--max-seconds", "25"], cwd=ROOT, capture_output=True, text=True,
-                          timeout=240)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    log = tmp_path / "report.mcap"                     # beside the report
+def test_a_mission_shows_the_live_monitor_in_chromium_and_logs_ros2_messages(tmp_path, browser_page):
+    """`--monitor` (the main job's flag) serves the monitor though no person annotates: the hand frame, the
+    mission's tree and a strip chart fed by Servo's error; the MCAP log beside the report decodes with the
+    standard ROS 2 decoder: frames, state, commands, detections, tree, log lines."""
+    port = int(free_endpoint().rsplit(":", 1)[1])
+    proc = subprocess.Popen(mission_cmd(tmp_path, f"annotation.port={port}") + ["--monitor", "--max-seconds", "45"],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                            start_new_session=True)
+    page = browser_page
+    try:
+        line = proc.stdout.readline()
+        while "live monitor:" not in line:
+            assert line, "the mission ended without serving the monitor"
+            line = proc.stdout.readline()
+        url = line.split("live monitor:")[1].strip()
+        assert url == f"http://127.0.0.1:{port}/monitor"
+        page.goto(url)
+        page.wait_for_function("document.getElementById('frame').naturalWidth === 320", timeout=60_000)
+        page.wait_for_selector("li[data-name='TidyUp'][data-status='RUNNING']", timeout=30_000)
+        page.wait_for_function("Number(document.getElementById('chart-error').dataset.points) >= 5",
+                               timeout=120_000)               # Servo ran: its error, point by point
+        assert "TFOD queue (images to annotate): 0" in page.inner_text("#counters")
+        page.screenshot(path=str(tmp_path / "mission_monitor.png"), full_page=True)
+        assert proc.wait(timeout=120) == 0                    # --max-seconds: the mission ends, writes its report
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    log = tmp_path / "report.mcap"                            # beside the report
     messages = decoded_messages(log)
     schemas = {topic: schema for topic, schema, _ in messages}
     assert schemas[HAND] == "sensor_msgs/msg/CompressedImage"
@@ -68,16 +98,17 @@ def test_a_short_sim_mission_logs_frames_state_commands_detections_and_the_tree_
     count = {t: sum(1 for m in messages if m[0] == t) for t in schemas}
     report = json.loads((tmp_path / "report.json").read_text())
     assert count[HAND] >= report["ticks"] * 0.5 and count["/hsrb/joint_states"] > count[HAND]
-    image = next(m for t, _, m in messages if t == HAND)
-    assert image.format.endswith("jpeg compressed bgr8")
+    assert next(m for t, _, m in messages if t == HAND).format.endswith("jpeg compressed bgr8")
     rgb, _ = decode_compressed_image(next(_raw(log, HAND)))
-    assert rgb.shape == (240, 320, 3)                   # the configured hand camera
+    assert rgb.shape == (240, 320, 3)                          # the configured hand camera
     detections = [m for t, _, m in messages if t == "/clickbot/detections"]
     assert any(d["detections"] and d["task"] == "find" and d["leaf"] == "Find" for d in detections)
+    assert any(d["task"] == "servo" and d["target"] for d in detections)
     boxes = [m for t, _, m in messages if t == "/clickbot/hand/annotations" and m.points]
     assert boxes and len(boxes[0].points[0].points) == 4            # each box drawn as a closed outline
     tree = [m for t, _, m in messages if t == "/clickbot/tree"]
     assert tree[0]["tick"] == 1 and {c["to"] for c in tree[0]["changes"]} == {"RUNNING"}
+    assert any(s["name"] == "servo_error_px" for t, _, s in messages if t == "/clickbot/signals")
     assert any("Find" in line.msg for t, _, line in messages if t == "/rosout")
     assert report["run_log"]["dropped"] == {}
     finds = [s for s in report["spans"] if s["node"] == "Find"]      # the report's timeline
@@ -173,11 +204,9 @@ def test_replay_with_the_missions_checkpoint_reproduces_its_detections_and_names
         "frames": 3, "targets": 3, "found": 3, "lost": 0, "gained": 0, "same": 3}
     assert servo["box_iou"] > 0.6                             # JPEG frames: the same boxes, a few pixels off
 
-    other = make_store(tmp_path / "other", rng, [(60, (300, 200))], label="ball")
-    det2 = detector_from(cfg.detector)
-    det2.fit(other.examples().coco, other.image_dir, config=FitConfig(**FAST), show_progress=False)
+    detector.classes = ("ball",)                           # a checkpoint of other classes
     with pytest.raises(ReplayError, match=r"knows none of the log's labels .*\['ball'\].*\['block'\]"):
-        replay(cfg, tmp_path / "m.mcap", checkpoint=save_checkpoint(det2, tmp_path / "other-ckpt"))
+        replay(cfg, tmp_path / "m.mcap", checkpoint=save_checkpoint(detector, tmp_path / "other-ckpt"))
 
 
 def test_replay_refuses_a_missing_log_and_a_log_without_a_store(tmp_path):
