@@ -29,18 +29,20 @@ from app.bench import print_result
 from app.bench.depth_replay import replay_runs
 from app.bench.store_transfer import iou
 from app.run_log import LogError, ReplayError, decode_compressed_image, load_log
+from drivers import wire
 from models.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
 from models.depth import DepthEstimate
 from models.depth_methods import METHODS, depth_method
 
 
-def frame_images(log: dict) -> dict:
-    """{(camera, stamp): RGB image} of the logged frames."""
-    images = {}
+def frame_index(log: dict) -> dict:
+    """{(camera, stamp): the frame's CompressedImage payload}: decoded to pixels only when replayed (a
+    mission's frames decoded at once would take gigabytes)."""
+    index = {}
     for camera, data in log["frames"]:
-        image, stamp = decode_compressed_image(data)
-        images[(camera, round(stamp, 6))] = image
-    return images
+        msg = wire.TYPESTORE.deserialize_cdr(data, "sensor_msgs/msg/CompressedImage")
+        index[(camera, round(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9, 6))] = data
+    return index
 
 
 def checkpoint_for(log: dict, checkpoint: str | None) -> Path:
@@ -65,16 +67,16 @@ def matched(logged: list[dict], replayed: list) -> tuple[bool, list[float]]:
 
 def replay_detections(log: dict, detector, confidence: float, every: int = 1) -> tuple[int, dict]:
     """(frames replayed, per-task counts) of the log's detected frames, detected again by `detector`."""
-    images = frame_images(log)
+    frames = frame_index(log)
     tasks: dict[str, dict] = defaultdict(lambda: dict.fromkeys(("frames", "targets", "found", "lost", "gained",
                                                                 "same"), 0))
     ious: dict[str, list[float]] = defaultdict(list)
     replayed = 0
     for k, record in enumerate(log["detections"]):
-        image = images.get((record["camera"], round(float(record["stamp"]), 6)))
-        if image is None or k % every:
+        data = frames.get((record["camera"], round(float(record["stamp"]), 6)))
+        if data is None or k % every:
             continue
-        dets = [d for d in detector.predict(image) if d.score >= confidence]
+        dets = [d for d in detector.predict(decode_compressed_image(data)[0]) if d.score >= confidence]
         replayed += 1
         row = tasks[record.get("task") or "none"]
         row["frames"] += 1

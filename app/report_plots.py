@@ -61,10 +61,11 @@ def timeline(report: dict, path: Path) -> None:
     ax.set_xlabel("mission seconds (wall)")
     handles = [plt.Rectangle((0, 0), 1, 1, color=c) for c in ("#2e7d32", "#c62828", "#9e9e9e", "#ef6c00", "#ffb74d")]
     ax.legend(handles, ["succeeded", "failed (criterion or error)", "stopped", "annotation", "fit"], fontsize=7,
-              loc="lower right", ncol=5)
+              loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=5, frameon=False)
+    clicks = sum(u["boxes"] for u in report.get("updates", []))      # this mission's (a store may hold prior ones)
     ax.set_title(f"{report.get('mission', 'mission')} {report.get('scene', '')} seed {report.get('seed', '')}: "
                  f"{sum(o['placed'] for o in report['objects'])} / {len(report['objects'])} placed, "
-                 f"{report['clicks']} clicks, {report['wall_seconds']:.0f} s", fontsize=9)
+                 f"{clicks} clicks, {report['wall_seconds']:.0f} s", fontsize=9)
     ax.grid(axis="x", alpha=0.3)
     fig.tight_layout()
     _save(fig, path)
@@ -104,8 +105,7 @@ def clicks_figure(report: dict, path: Path) -> None:
     ax.bar([i - 0.2 for i in x], [clicks[t] for t in TASKS], width=0.4, label="clicks (boxes drawn)")
     ax.bar([i + 0.2 for i in x], [examples[t] for t in TASKS], width=0.4, label="examples (annotated images)")
     ax.set_xticks(list(x), TASKS)
-    ax.set_title(f"Task-focused annotation: {report['clicks']} clicks, {report['annotation_seconds']:.0f} s",
-                 fontsize=9)
+    ax.set_title(f"Task-focused annotation: {sum(clicks.values())} clicks in this mission", fontsize=9)
     ax.legend(fontsize=8)
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
