@@ -41,7 +41,8 @@ def build_report(mission_log, store, scored: dict | None = None, scene_objects=N
         "updates": [_update(u, runner) for u in mission_log.updates],
         "depth_runs": mission_log.depth_runs,
         "store": str(store.root),
-    }
+        "task_objects": list(scene_objects or []),   # the scene's objects to tidy (the others: the mission's own
+    }                                                 # detections of labels not in the scene)
     if runner is not None:
         report["passes"] = getattr(runner.root, "passes", None)
         report["ticks"] = runner.ticks

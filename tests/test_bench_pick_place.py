@@ -66,3 +66,13 @@ def test_no_tfod_refuses_a_prior_store_that_has_no_bin(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "app.cli", "bench", "pick-place", "--config", "no-tfod",
                            "--prior", str(prior)], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "has no 'bin' boxes" in proc.stderr
+
+
+def test_a_detected_label_that_is_not_in_the_scene_is_no_object_of_the_rates():
+    from app.bench.pick_place import scene_objects
+    report = {"task_objects": ["orange", "soup_can"],
+              "objects": [{"name": "orange"}, {"name": "soup_can"}, {"name": "bottle"}],   # bottle: a false box
+              "scored": {"objects": {"orange": {"servoed": True, "depth": True, "placed": True},
+                                     "soup_can": {"servoed": True}, "bottle": {}}}}
+    assert scene_objects(report) == [{"name": "orange", "vs": True, "de": True, "grasp": True},
+                                     {"name": "soup_can", "vs": True, "de": False, "grasp": False}]

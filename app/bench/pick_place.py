@@ -78,10 +78,16 @@ async def run_seed(cfg, config: str, scene: str, seed: int, folder: Path, prior:
                        max_seconds=max_seconds)
     report, cost = await mission_trial(spec, run_cfg, SimEvaluation(run_cfg), labels=(BIN,))
     cost["placement_clicks"] = cost.pop("clicks_by_label")[BIN]
+    return {"seed": seed, "objects": scene_objects(report), **cost}
+
+
+def scene_objects(report: dict) -> list[dict]:
+    """VS / DE / Grasp of each of the scene's task objects, as the simulator scored them. A label the
+    mission detected that is not in the scene (a prior class's false box) is no object of the rate."""
     scored = (report.get("scored") or {}).get("objects", {})
-    objects = [{"name": row["name"], **{k: bool(scored.get(row["name"], {}).get(stage)) for k, stage in STAGES.items()}}
-               for row in report["objects"]]
-    return {"seed": seed, "objects": objects, **cost}
+    names = report.get("task_objects") or [row["name"] for row in report["objects"]]
+    return [{"name": name, **{k: bool(scored.get(name, {}).get(stage)) for k, stage in STAGES.items()}}
+            for name in names]
 
 
 def summarise(runs: list[dict]) -> dict:
