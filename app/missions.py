@@ -317,10 +317,11 @@ class Mission:
         node = tip
         while node is not None and not isinstance(node, TfodOnFailure):
             node = node.parent
-        target = py_trees.blackboard.Blackboard.storage.get(f"{keys.NAMESPACE}/{keys.TARGET}")
+        task = node.task if node else None
+        key = keys.PLACEMENT if task == "place" else keys.TARGET        # Place looks for the bin, not the object
+        target = py_trees.blackboard.Blackboard.storage.get(f"{keys.NAMESPACE}/{key}")
         return {"detector_version": self.perception.version if self.perception else None,
-                "leaf": tip.name if tip else None, "task": node.task if node else None,
-                "target": getattr(target, "label", None)}
+                "leaf": tip.name if tip else None, "task": task, "target": getattr(target, "label", None)}
 
     def _log_signal(self, name: str, stamp: float, value: float) -> None:
         self.run_log.record("/clickbot/signals", {"name": name, "stamp": stamp, "value": value})

@@ -8,14 +8,17 @@ the newest checkpoint of the store the log names: the detector the mission ended
 `gained` (the reverse); over all its frames, `same` (the replay boxed the same labels, as many of
 each) and `box_iou` (mean IoU of each logged box with the replay's best of its label). Frames are JPEG
 in the log (`run_log.jpeg_quality`), so the mission's own checkpoint finds the same objects with boxes
-a few pixels off; the mission's second look on a zoomed crop is not replayed.
+a few pixels off; the mission's second look on a zoomed crop is not replayed. A mission's frames were
+detected by every version it fitted: `same_version` holds the counts over the frames detected with the
+replayed checkpoint's version (checkpoint files are named by version), where the replay should agree.
 
 Depth: every finished Depth on the log (its boxes and camera motion) is estimated again with
 `--depth-method` (default `depth.method`); when the log came from the simulator its scoring
 (/clickbot/scored, the true tops) gives each estimate's error (app/bench/depth_replay.py joins them).
 
 JSON: {"log", "frames", "checkpoint", "tasks": {task: {"frames", "targets", "found", "lost", "gained",
-"same", "box_iou"}}, "depths": [...], "truncated_at"}. A log cut short replays up to its last complete chunk.
+"same", "box_iou", "same_version"}}, "depths": [...], "truncated_at"}. A log cut short replays up to its
+last complete chunk.
 """
 from __future__ import annotations
 
@@ -30,9 +33,11 @@ from app.bench.depth_replay import replay_runs
 from app.bench.store_transfer import iou
 from app.run_log import LogError, ReplayError, decode_compressed_image, load_log
 from drivers import wire
-from models.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
+from models.checkpoint import CheckpointError, checkpoint_version, latest_checkpoint, load_checkpoint
 from models.depth import DepthEstimate
 from models.depth_methods import METHODS, depth_method
+
+COUNTS = ("frames", "targets", "found", "lost", "gained", "same")
 
 
 def frame_index(log: dict) -> dict:
@@ -65,11 +70,12 @@ def matched(logged: list[dict], replayed: list) -> tuple[bool, list[float]]:
     return labels, ious
 
 
-def replay_detections(log: dict, detector, confidence: float, every: int = 1) -> tuple[int, dict]:
-    """(frames replayed, per-task counts) of the log's detected frames, detected again by `detector`."""
+def replay_detections(log: dict, detector, confidence: float, every: int = 1,
+                      version: int | None = None) -> tuple[int, dict]:
+    """(frames replayed, per-task counts) of the log's detected frames, detected again by `detector`;
+    `same_version`: the same counts over the frames the mission detected with this checkpoint's version."""
     frames = frame_index(log)
-    tasks: dict[str, dict] = defaultdict(lambda: dict.fromkeys(("frames", "targets", "found", "lost", "gained",
-                                                                "same"), 0))
+    tasks: dict[str, dict] = defaultdict(lambda: dict.fromkeys(COUNTS, 0))
     ious: dict[str, list[float]] = defaultdict(list)
     replayed = 0
     for k, record in enumerate(log["detections"]):
@@ -78,19 +84,23 @@ def replay_detections(log: dict, detector, confidence: float, every: int = 1) ->
             continue
         dets = [d for d in detector.predict(decode_compressed_image(data)[0]) if d.score >= confidence]
         replayed += 1
-        row = tasks[record.get("task") or "none"]
-        row["frames"] += 1
+        task = record.get("task") or "none"
+        rows = [tasks[task]]
+        if version is not None and record.get("detector_version") == version:
+            rows.append(tasks[task].setdefault("same_version", dict.fromkeys(COUNTS, 0)))
         same, box_ious = matched(record["detections"], dets)
-        row["same"] += same
-        ious[record.get("task") or "none"] += box_ious
+        ious[task] += box_ious
         target = record.get("target")
-        if target:
-            before = any(d["label"] == target for d in record["detections"])
-            now = any(d.label == target for d in dets)
-            row["targets"] += 1
-            row["found"] += now
-            row["lost"] += before and not now
-            row["gained"] += now and not before
+        before = bool(target) and any(d["label"] == target for d in record["detections"])
+        now = bool(target) and any(d.label == target for d in dets)
+        for row in rows:
+            row["frames"] += 1
+            row["same"] += same
+            if target:
+                row["targets"] += 1
+                row["found"] += now
+                row["lost"] += before and not now
+                row["gained"] += now and not before
     for task, row in tasks.items():
         row["box_iou"] = round(float(np.mean(ious[task])), 3) if ious[task] else None
     return replayed, dict(tasks)
@@ -144,7 +154,11 @@ def run(cfg, log_path, checkpoint: str | None = None, method: str | None = None,
                   file=sys.stderr)
         out["checkpoint"] = str(path)
         out["missing_labels"] = missing
-        out["frames"], out["tasks"] = replay_detections(log, detector, cfg.detector.confidence, every)
+        try:
+            version = checkpoint_version(path)
+        except CheckpointError:                 # a checkpoint file named otherwise: no version to compare
+            version = None
+        out["frames"], out["tasks"] = replay_detections(log, detector, cfg.detector.confidence, every, version)
     name = method or cfg.depth.method
     if name not in METHODS:
         raise ReplayError(f"--depth-method {name!r}: one of {', '.join(METHODS)}")
