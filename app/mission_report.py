@@ -40,6 +40,7 @@ def build_report(mission_log, store, scored: dict | None = None, scene_objects=N
                        "wall_seconds": round(wall_seconds / n_obj, 2)},
         "updates": [_update(u, runner) for u in mission_log.updates],
         "depth_runs": mission_log.depth_runs,
+        "grasp_views": mission_log.grasp_views,
         "store": str(store.root),
         "task_objects": list(scene_objects or []),   # the scene's objects to tidy (the others: the mission's own
     }                                                 # detections of labels not in the scene)

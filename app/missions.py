@@ -158,7 +158,7 @@ class Mission:
         self.driver: RobotDriver | None = None
         self.connected_at: float | None = None      # monotonic time the robot answered
         self.run_log: RunLog | None = None
-        self._logged_depths = 0                     # depth runs already on the run log
+        self._logged: dict[str, int] = {}           # records of each list already on the run log, per topic
 
     # -- the run ---------------------------------------------------------------------------------
     async def run(self) -> int:
@@ -355,9 +355,11 @@ class Mission:
                 tip = runner.root.tip()
                 self.run_log.record("/clickbot/tree", {"tick": runner.ticks, "tip": tip.name if tip else None,
                                                        "changes": runner.last_changes})
-            for run in self.mission_log.depth_runs[self._logged_depths:]:
-                self.run_log.record("/clickbot/depth", run)
-            self._logged_depths = len(self.mission_log.depth_runs)
+            for topic, records in (("/clickbot/depth", self.mission_log.depth_runs),
+                                   ("/clickbot/grasp", self.mission_log.grasp_views)):
+                for record in records[self._logged.get(topic, 0):]:
+                    self.run_log.record(topic, record)
+                self._logged[topic] = len(records)
         if self.server is not None:
             f, dets = self.perception.latest
             picks = sum(1 for o in self.mission_log.objects.values() if o.placed)

@@ -15,10 +15,12 @@ replayed checkpoint's version (checkpoint files are named by version), where the
 Depth: every finished Depth on the log (its boxes and camera motion) is estimated again with
 `--depth-method` (default `depth.method`); when the log came from the simulator its scoring
 (/clickbot/scored, the true tops) gives each estimate's error (app/bench/depth_replay.py joins them).
+Grasp: every Grasp's rotation views are located again with the config's `grasp.locate_*` (`--set` them
+to try others), each top's distance to the true top where the log was scored.
 
 JSON: {"log", "frames", "checkpoint", "tasks": {task: {"frames", "targets", "found", "lost", "gained",
-"same", "box_iou", "same_version"}}, "depths": [...], "truncated_at"}. A log cut short replays up to its
-last complete chunk.
+"same", "box_iou", "same_version"}}, "depths": [...], "grasps": [...], "truncated_at"}. A log cut short
+replays up to its last complete chunk.
 """
 from __future__ import annotations
 
@@ -36,6 +38,7 @@ from drivers import wire
 from models.checkpoint import CheckpointError, checkpoint_version, latest_checkpoint, load_checkpoint
 from models.depth import DepthEstimate
 from models.depth_methods import METHODS, depth_method
+from models.grasp import NotLocated, locate_from_rotation
 
 COUNTS = ("frames", "targets", "found", "lost", "gained", "same")
 
@@ -129,6 +132,31 @@ def replay_depths(log: dict, method_name: str, camera) -> tuple[list[dict], list
     return out, problems
 
 
+def replay_grasps(log: dict, cfg) -> list[dict]:
+    """Each logged Grasp's rotation views located again with `grasp.locate_*` (models/grasp.py
+    locate_from_rotation); the error is the distance to the object's true top where the log was scored
+    (the top the simulator recorded at that label's last Depth)."""
+    g = cfg.grasp
+    scored = (log["scored"] or {}).get("objects", {})
+    out = []
+    for k, views in enumerate(log["grasp_views"]):
+        top = locate_from_rotation(views["boxes"], [np.asarray(c) for c in views["camera_poses"]],
+                                   cfg.robot.hand_camera, g.locate_min_baseline_m, g.locate_max_rms_px,
+                                   g.locate_max_rms_fraction)
+        point = None if isinstance(top, NotLocated) else [round(float(v), 4) for v in top.point]
+        row = {"label": views["label"], "grasp": k, "views": len(views["boxes"]), "mission_point": views["point"],
+               "replay_point": point, "reason": top.reason if isinstance(top, NotLocated) else None}
+        tops = scored.get(views["label"], {}).get("depth_tops") or []
+        if tops and tops[-1] is not None:
+            truth = np.asarray(tops[-1], dtype=float)
+            for name in ("mission", "replay"):
+                located = row[f"{name}_point"]
+                row[f"{name}_error_m"] = None if located is None else round(float(np.linalg.norm(
+                    np.asarray(located) - truth)), 4)
+        out.append(row)
+    return out
+
+
 def logged_labels(log: dict) -> set[str]:
     labels = {d["label"] for r in log["detections"] for d in r["detections"]}
     return labels | {r["target"] for r in log["detections"] if r.get("target")}
@@ -163,6 +191,7 @@ def run(cfg, log_path, checkpoint: str | None = None, method: str | None = None,
     if name not in METHODS:
         raise ReplayError(f"--depth-method {name!r}: one of {', '.join(METHODS)}")
     out["depths"], out["depth_problems"] = replay_depths(log, name, cfg.robot.hand_camera)
+    out["grasps"] = replay_grasps(log, cfg)
     return out
 
 

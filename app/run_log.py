@@ -20,7 +20,8 @@ Topics (schema: what):
 - JSON: /clickbot/detections (per detected frame: stamp, camera, detector version, leaf, task, target,
   boxes with label and score), /clickbot/tree (the tree after each tick in which a node's status
   changed), /clickbot/tfod (failure saved, annotation, fit: the checkpoint the mission loads next),
-  /clickbot/depth (each finished Depth's boxes and camera motion), /clickbot/scored (the simulator's
+  /clickbot/depth (each finished Depth's boxes and camera motion), /clickbot/grasp (each Grasp's
+  rotation views and the top they located), /clickbot/scored (the simulator's
   scoring at the end of a simulated mission: benchmark truth, for `clickbot replay`), /clickbot/signals
   (the leaves' live signals: servo error, depth estimate, against robot time; a Foxglove plot).
 - /rosout (rcl_interfaces/msg/Log): the mission's log lines.
@@ -90,6 +91,7 @@ JSON_CHANNELS = {
     "/clickbot/tree": "tick, tip (the running leaf), changes [{node, from, to}] of the tick",
     "/clickbot/tfod": "event (failure | annotation | fit) and its fields",
     "/clickbot/depth": "one finished Depth: label, boxes, movement, camera_pose, method, depth_m",
+    "/clickbot/grasp": "one Grasp's rotation views: label, boxes, camera_poses, point (the top they located)",
     "/clickbot/scored": "the simulator's scoring of the mission (the report's `scored` block)",
     "/clickbot/signals": "a leaf's live signal: name (servo_error_px, depth_estimate_m, ...), stamp, value",
 }
@@ -401,7 +403,7 @@ def load_log(path: str | Path) -> dict:
     if not path.is_file():
         raise ReplayError(f"{path}: no such run log")
     truncated: list[int] = []
-    frames, detections, depths, scored, metadata = [], [], [], None, {}
+    frames, detections, depths, grasps, scored, metadata = [], [], [], [], None, {}
     for m in read_log(path, truncated=truncated, metadata=metadata):
         if m.schema == "sensor_msgs/msg/CompressedImage":
             frames.append(("head" if "head" in m.topic else "hand", m.data))
@@ -409,7 +411,10 @@ def load_log(path: str | Path) -> dict:
             detections.append(m.decoded())
         elif m.topic == "/clickbot/depth":
             depths.append(m.decoded())
+        elif m.topic == "/clickbot/grasp":
+            grasps.append(m.decoded())
         elif m.topic == "/clickbot/scored":
             scored = m.decoded()
-    return {"path": path, "frames": frames, "detections": detections, "depth_runs": depths, "scored": scored,
+    return {"path": path, "frames": frames, "detections": detections, "depth_runs": depths, "grasp_views": grasps,
+            "scored": scored,
             "metadata": metadata, "truncated_at": truncated[0] if truncated else None}

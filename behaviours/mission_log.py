@@ -12,6 +12,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numpy as np
+
 log = logging.getLogger(__name__)
 
 STAGES = ("found", "servoed", "depth", "grasped", "placed")
@@ -46,6 +48,7 @@ class MissionLog:
     updates: list = field(default_factory=list)      # LearningOutcome per TFOD update
     events: list = field(default_factory=list)       # (wall time, event, label) for scorers and the monitor
     depth_runs: list = field(default_factory=list)   # each Depth's observations (`record_depth`)
+    grasp_views: list = field(default_factory=list)  # each Grasp's rotation views (`record_grasp_views`)
     current: str | None = None                       # label being manipulated
     # who wants the leaves' live signals (servo error, depth estimate): `listener(name, stamp, value)`
     listeners: list[Callable[[str, float, float], None]] = field(default_factory=list)
@@ -69,6 +72,15 @@ class MissionLog:
                                 "movement": [[round(float(v), 5) for v in m] for m in movement],
                                 "camera_pose": [[round(float(v), 6) for v in r] for r in camera_pose],
                                 "depth_m": round(float(depth_m), 4), "method": method})
+
+    def record_grasp_views(self, label: str, boxes, camera_poses, point) -> None:
+        """One Grasp's rotation views: each box (x1, y1, x2, y2 px) with its camera pose (odom) and the
+        top they triangulated to (odom, None when not located). Why: `clickbot replay` re-locates the top
+        with other settings and scores it against the simulator afterwards."""
+        self.grasp_views.append({"label": label, "boxes": [[round(float(v), 2) for v in b] for b in boxes],
+                                 "camera_poses": [np.round(np.asarray(c, dtype=float), 6).tolist()
+                                                  for c in camera_poses],
+                                 "point": None if point is None else [round(float(v), 5) for v in point]})
 
     def signal(self, name: str, stamp: float, value: float) -> None:
         """A leaf's live signal at robot time `stamp` (`servo_error_px`, `depth_estimate_m`, ...), for the

@@ -3,6 +3,7 @@ test leaves, a gated fit function, synthetic TFOD stores and camera poses."""
 from __future__ import annotations
 
 import json
+import math
 import socket
 import subprocess
 import sys
@@ -304,3 +305,23 @@ if __name__ == "__main__":
     import sys as _sys
     if _sys.argv[1] == "kill-mission":
         kill_mission_main(_sys.argv[2], _sys.argv[3])
+
+
+def rotation_views(top_odom, start_pose, cam, n=7, jitter_px=0.0, rng=None):
+    """Boxes (x1, y1, x2, y2) of a 4 cm top and the camera poses while the camera turns through pi/2
+    about the gripper axis, as Grasp turns it (behaviours/grasp.py rotation_about_axis)."""
+    from behaviours.grasp import grasp_offset_in_camera, rotation_about_axis
+    from drivers.se3 import exp6
+    offset = grasp_offset_in_camera()
+    boxes, poses = [], []
+    for k in range(n):
+        move = rotation_about_axis(k * (math.pi / 2) / (n - 1), offset)
+        pose = start_pose @ exp6(np.concatenate([move[:3], move[3:]])) if k else start_pose
+        q = np.linalg.inv(pose) @ np.append(top_odom, 1.0)
+        u, v = cam.cx + cam.fx * q[0] / q[2], cam.cy + cam.fy * q[1] / q[2]
+        if rng is not None:
+            u, v = u + rng.normal(0, jitter_px), v + rng.normal(0, jitter_px)
+        half = cam.fx * 0.02 / q[2]
+        boxes.append((u - half, v - half, u + half, v + half))
+        poses.append(pose)
+    return boxes, poses

@@ -3,7 +3,7 @@ import math
 
 import numpy as np
 import pytest
-from helpers import looking_down
+from helpers import looking_down, rotation_views
 
 from models.grasp import GraspPlan, NotGraspable, farthest_distance_from_growth, plan_grasp
 
@@ -131,26 +131,6 @@ def test_the_growth_over_a_descent_bounds_how_far_the_object_can_be():
 def hand_camera():
     from app.config import load_config
     return load_config().robot.hand_camera
-
-
-def rotation_views(top_odom, start_pose, cam, n=7, jitter_px=0.0, rng=None):
-    """Boxes (x1, y1, x2, y2) of a 4 cm top and the camera poses while the camera turns through pi/2
-    about the gripper axis, as Grasp turns it (behaviours/grasp.py rotation_about_axis)."""
-    from behaviours.grasp import grasp_offset_in_camera, rotation_about_axis
-    from drivers.se3 import exp6
-    offset = grasp_offset_in_camera()
-    boxes, poses = [], []
-    for k in range(n):
-        move = rotation_about_axis(k * (math.pi / 2) / (n - 1), offset)
-        pose = start_pose @ exp6(np.concatenate([move[:3], move[3:]])) if k else start_pose
-        q = np.linalg.inv(pose) @ np.append(top_odom, 1.0)
-        u, v = cam.cx + cam.fx * q[0] / q[2], cam.cy + cam.fy * q[1] / q[2]
-        if rng is not None:
-            u, v = u + rng.normal(0, jitter_px), v + rng.normal(0, jitter_px)
-        half = cam.fx * 0.02 / q[2]
-        boxes.append((u - half, v - half, u + half, v + half))
-        poses.append(pose)
-    return boxes, poses
 
 
 def test_the_rotation_views_locate_a_top_the_gripper_is_not_over():

@@ -243,3 +243,21 @@ def test_bench_run_log_at_camera_rate_writes_every_frame_and_a_tick_only_enqueue
     assert out["written_frames"] == 30 and out["dropped"] == {}
     assert out["offer_us"]["median"] < 1000              # enqueue only: no encoding on the caller's thread
     assert out["bytes_per_frame"] > 10_000               # 640x480 JPEG, not an empty record
+
+
+def test_replay_relocates_each_logged_grasp_and_scores_it_against_the_true_top(tmp_path):
+    from helpers import looking_down, rotation_views
+    cfg = load_config()
+    top = np.array([0.0, 0.06, 0.3])
+    boxes, poses = rotation_views(top, looking_down(0.5), cfg.robot.hand_camera)
+    run_log = RunLog(tmp_path / "g.mcap", cfg.robot.topics)
+    run_log.record("/clickbot/grasp", {"label": "mug", "boxes": [list(b) for b in boxes],
+                                       "camera_poses": [p.tolist() for p in poses], "point": [0.0, 0.06, 0.31]})
+    run_log.record("/clickbot/grasp", {"label": "mug", "boxes": [list(b) for b in boxes[:2]],
+                                       "camera_poses": [p.tolist() for p in poses[:2]], "point": None})
+    run_log.record("/clickbot/scored", {"objects": {"mug": {"depth_tops": [top.tolist()]}}})
+    run_log.close()
+    located, refused = replay(cfg, tmp_path / "g.mcap")["grasps"]
+    assert located["replay_error_m"] < 1e-4 and located["mission_error_m"] == pytest.approx(0.01, abs=1e-4)
+    assert located["views"] == 7 and located["reason"] is None
+    assert refused["replay_point"] is None and "3 or more" in refused["reason"]
