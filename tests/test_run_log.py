@@ -63,7 +63,7 @@ def test_a_mission_shows_the_live_monitor_in_chromium_and_logs_ros2_messages(tmp
     mission's tree and a strip chart fed by Servo's error; the MCAP log beside the report decodes with the
     standard ROS 2 decoder: frames, state, commands, detections, tree, log lines."""
     port = int(free_endpoint().rsplit(":", 1)[1])
-    proc = subprocess.Popen(mission_cmd(tmp_path, f"annotation.port={port}") + ["--monitor", "--max-seconds", "45"],
+    proc = subprocess.Popen(mission_cmd(tmp_path, f"annotation.port={port}") + ["--monitor", "--max-seconds", "120"],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
                             start_new_session=True)
     page = browser_page
@@ -81,7 +81,8 @@ def test_a_mission_shows_the_live_monitor_in_chromium_and_logs_ros2_messages(tmp
                                timeout=120_000)               # Servo ran: its error, point by point
         assert "TFOD queue (images to annotate): 0" in page.inner_text("#counters")
         page.screenshot(path=str(tmp_path / "mission_monitor.png"), full_page=True)
-        assert proc.wait(timeout=120) == 0                    # --max-seconds: the mission ends, writes its report
+        os.killpg(proc.pid, signal.SIGINT)                    # Ctrl-C: the mission stops, writes report and log
+        assert proc.wait(timeout=120) == 0
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
@@ -97,6 +98,7 @@ def test_a_mission_shows_the_live_monitor_in_chromium_and_logs_ros2_messages(tmp
     assert schemas["/rosout"] == "rcl_interfaces/msg/Log"
     count = {t: sum(1 for m in messages if m[0] == t) for t in schemas}
     report = json.loads((tmp_path / "report.json").read_text())
+    assert report["stopped"] == "SIGINT"
     assert count[HAND] >= report["ticks"] * 0.5 and count["/hsrb/joint_states"] > count[HAND]
     assert next(m for t, _, m in messages if t == HAND).format.endswith("jpeg compressed bgr8")
     rgb, _ = decode_compressed_image(next(_raw(log, HAND)))
