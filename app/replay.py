@@ -33,8 +33,7 @@ import numpy as np
 from app.bench import print_result
 from app.bench.depth_replay import replay_runs
 from app.bench.store_transfer import iou
-from app.run_log import LogError, ReplayError, decode_compressed_image, load_log
-from drivers import wire
+from app.run_log import LogError, ReplayError, compressed_image_stamp, decode_compressed_image, load_log
 from models.checkpoint import CheckpointError, checkpoint_version, latest_checkpoint, load_checkpoint
 from models.depth import DepthEstimate
 from models.depth_methods import METHODS, depth_method
@@ -46,11 +45,7 @@ COUNTS = ("frames", "targets", "found", "lost", "gained", "same")
 def frame_index(log: dict) -> dict:
     """{(camera, stamp): the frame's CompressedImage payload}: decoded to pixels only when replayed (a
     mission's frames decoded at once would take gigabytes)."""
-    index = {}
-    for camera, data in log["frames"]:
-        msg = wire.TYPESTORE.deserialize_cdr(data, "sensor_msgs/msg/CompressedImage")
-        index[(camera, round(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9, 6))] = data
-    return index
+    return {(camera, round(compressed_image_stamp(data), 6)): data for camera, data in log["frames"]}
 
 
 def checkpoint_for(log: dict, checkpoint: str | None) -> Path:

@@ -121,18 +121,13 @@ def _ros_msgdef(msgtype: str) -> bytes:
     return text.encode()
 
 
-def _time(stamp: float):
-    sec = int(stamp)
-    return _T["builtin_interfaces/msg/Time"](sec=sec, nanosec=int(round((stamp - sec) * 1e9)) % 1_000_000_000)
-
-
 def compressed_image(image: np.ndarray, stamp: float, frame_id: str, quality: int) -> bytes:
     """sensor_msgs/CompressedImage (JPEG) of an HxWx3 RGB image, CDR."""
     ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(np.asarray(image), cv2.COLOR_RGB2BGR),
                            [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
     if not ok:
         raise ValueError("JPEG encoding failed")
-    msg = _T[COMPRESSED_IMAGE](header=_T["std_msgs/msg/Header"](stamp=_time(stamp), frame_id=frame_id),
+    msg = _T[COMPRESSED_IMAGE](header=_T["std_msgs/msg/Header"](stamp=wire.stamp_msg(stamp), frame_id=frame_id),
                                format="rgb8; jpeg compressed bgr8", data=np.frombuffer(jpg.tobytes(), np.uint8))
     return bytes(wire.TYPESTORE.serialize_cdr(msg, COMPRESSED_IMAGE))
 
@@ -141,6 +136,12 @@ def depth_millimetres(depth_m: np.ndarray) -> np.ndarray:
     """A float depth image in metres as 16UC1 millimetres (0: no return), the HSR's depth encoding."""
     d = np.nan_to_num(np.asarray(depth_m, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
     return np.clip(np.round(d * 1000.0), 0, 65535).astype(np.uint16)
+
+
+def compressed_image_stamp(payload: bytes) -> float:
+    """The stamp of a logged CompressedImage, without decoding its pixels."""
+    stamp = wire.TYPESTORE.deserialize_cdr(payload, COMPRESSED_IMAGE).header.stamp
+    return stamp.sec + stamp.nanosec * 1e-9
 
 
 def decode_compressed_image(payload: bytes) -> tuple[np.ndarray, float]:
@@ -155,7 +156,7 @@ def decode_compressed_image(payload: bytes) -> tuple[np.ndarray, float]:
 def image_annotations(detections: list[dict], stamp: float) -> bytes:
     """foxglove_msgs/ImageAnnotations: each box as a closed outline, its label and score as text."""
     colour, back = _T["foxglove_msgs/msg/Color"], _T["foxglove_msgs/msg/Color"](r=0.0, g=0.0, b=0.0, a=0.6)
-    green, t = colour(r=0.1, g=1.0, b=0.2, a=1.0), _time(stamp)
+    green, t = colour(r=0.1, g=1.0, b=0.2, a=1.0), wire.stamp_msg(stamp)
     point = _T["foxglove_msgs/msg/Point2"]
     points, texts = [], []
     for d in detections:
@@ -175,7 +176,7 @@ _LEVELS = {logging.DEBUG: 10, logging.INFO: 20, logging.WARNING: 30, logging.ERR
 
 def ros_log(record: logging.LogRecord, message: str) -> bytes:
     """rcl_interfaces/Log of one log record (what Foxglove's Log panel lists)."""
-    msg = _T[ROS_LOG](stamp=_time(record.created), level=_LEVELS.get(record.levelno, 20), name=record.name,
+    msg = _T[ROS_LOG](stamp=wire.stamp_msg(record.created), level=_LEVELS.get(record.levelno, 20), name=record.name,
                       msg=message, file=record.pathname or "", function=record.funcName or "",
                       line=int(record.lineno or 0))
     return bytes(wire.TYPESTORE.serialize_cdr(msg, ROS_LOG))
@@ -405,7 +406,7 @@ def load_log(path: str | Path) -> dict:
     truncated: list[int] = []
     frames, detections, depths, grasps, scored, metadata = [], [], [], [], None, {}
     for m in read_log(path, truncated=truncated, metadata=metadata):
-        if m.schema == "sensor_msgs/msg/CompressedImage":
+        if m.schema == COMPRESSED_IMAGE:
             frames.append(("head" if "head" in m.topic else "hand", m.data))
         elif m.topic == "/clickbot/detections":
             detections.append(m.decoded())

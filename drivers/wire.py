@@ -58,7 +58,8 @@ class MalformedMessage(ValueError):
 
 
 # -- helpers ---------------------------------------------------------------------------------
-def _stamp_msg(stamp: float):
+def stamp_msg(stamp: float):
+    """builtin_interfaces/Time of a robot time in seconds (ValueError unless finite and >= 0)."""
     if not np.isfinite(stamp) or stamp < 0:
         raise ValueError(f"stamp must be a finite non-negative time in seconds, got {stamp!r}")
     sec = int(stamp)
@@ -69,7 +70,7 @@ def _stamp_msg(stamp: float):
 
 
 def _header(stamp: float, frame_id: str = ""):
-    return _Header(stamp=_stamp_msg(stamp), frame_id=frame_id)
+    return _Header(stamp=stamp_msg(stamp), frame_id=frame_id)
 
 
 def _stamp_of(header) -> float:
