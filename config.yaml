@@ -92,6 +92,7 @@ find:                       # Find task (owned by behaviours/config.py)
   pose: find_floor          # named arm/head pose of the first sweep image
   yaw_step_rad: 0.7853981633974483 # rad, base turn between sweep images (8 x 45 deg looks all around)
   home_tolerance_m: 0.05    # m: pose 0 drives the base back to the mission's first position when farther than this
+  home_back_off_m: 0.2      # m: when the straight way back is blocked, the base first steps back this far (0 = off)
   camera: hand              # hand: the base-turn sweep of the hand camera | head: the head RGB-D sweep and map,
                             # which replaces Depth (the paper's dynamic experiments; behaviours/head_find.py)
   head_poses: [[0.0, -0.7], [0.9, -0.6], [-0.9, -0.6], [1.7, -0.5], [-1.8, -0.5]] # rad (pan, tilt): head Find's n poses

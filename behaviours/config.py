@@ -19,6 +19,7 @@ class FindConfig(Section):
     pose: str = "find_floor"                           # named pose of the first sweep image
     yaw_step_rad: float = Field(math.pi / 4, gt=0)     # base turn between sweep images (8 x 45 deg = all around)
     home_tolerance_m: float = Field(0.05, gt=0)        # pose 0 drives back to the first base position beyond this
+    home_back_off_m: float = Field(0.2, ge=0)          # blocked on the way back: step back this far first (0 = off)
     camera: Literal["hand", "head"] = "hand"           # head: the head RGB-D sweep and map (behaviours/head_find.py)
     head_poses: tuple[tuple[float, float], ...] = ((0.0, -0.7), (0.9, -0.6), (-0.9, -0.6), (1.7, -0.5), (-1.8, -0.5))
     head_arm_pose: str = "go"                          # named arm pose out of the head camera's view

@@ -20,6 +20,7 @@ from behaviours.async_task import AsyncTask
 from behaviours.failure import TaskAborted, TaskFailure
 from behaviours.placement_labels import is_placement_label, placement_labels_for
 from behaviours.target import Target, failure_image, inside
+from drivers.interface import BaseBlocked
 from models.servo import box_centre, nearest_detection
 
 log = logging.getLogger(__name__)
@@ -54,6 +55,22 @@ class Find(AsyncTask):
         """The mission's first base pose in the current base frame."""
         return np.linalg.inv(np.asarray(self.driver.base_pose(), dtype=float)) @ self.home()
 
+    async def drive_home(self, turn: bool = False) -> None:
+        """The base back to the mission's first position (and heading, with `turn`). When the straight
+        way is blocked - the base left beside the bin it placed into, the bin's corner in the way - it
+        steps back `find.home_back_off_m` along its own -x, away from what it faced, and goes on from there."""
+        for attempt in range(2):
+            back = self.home_in_base()
+            try:
+                await self.driver.move_base_relative(float(back[0, 3]), float(back[1, 3]),
+                                                     wrap_angle(base_yaw(back)) if turn else 0.0)
+                return
+            except BaseBlocked as exc:
+                if attempt or not self.cfg.find.home_back_off_m:
+                    raise
+                log.info("%s: %s; stepping back %.2f m first", self.name, exc, self.cfg.find.home_back_off_m)
+                await self.driver.move_base_relative(-self.cfg.find.home_back_off_m, 0.0, 0.0)
+
     async def move_to_sweep_pose(self, i: int) -> None:
         """Pose i: the find arm pose at the mission's first base position, the base turned i steps
         from its first heading (odometry), so every sweep looks from the same n kinematic poses.
@@ -65,7 +82,7 @@ class Find(AsyncTask):
             await self.driver.go_to_pose(cfg.pose)
             back = self.home_in_base()
             if float(np.hypot(back[0, 3], back[1, 3])) > cfg.home_tolerance_m:
-                await self.driver.move_base_relative(float(back[0, 3]), float(back[1, 3]), 0.0)
+                await self.drive_home()
         yaw = base_yaw(self.driver.base_pose())
         turn = wrap_angle(base_yaw(home) + i * cfg.yaw_step_rad - yaw)
         if abs(turn) > 0.01:

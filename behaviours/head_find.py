@@ -133,13 +133,12 @@ class HeadFind(Find):
     async def go_home(self) -> bool:
         """Back to the mission's first base position and heading (from where the configured head poses
         look all around the scene); False when the base is there already."""
-        driver = self.driver
         back = self.home_in_base()
         turn = wrap_angle(base_yaw(back))
         if float(np.hypot(back[0, 3], back[1, 3])) <= self.cfg.find.home_tolerance_m and abs(turn) < 0.1:
             return False
         try:
-            await driver.move_base_relative(float(back[0, 3]), float(back[1, 3]), turn)
+            await self.drive_home(turn=True)
         except TimeoutError as exc:        # something in the way: look from where it got to
             log.warning("%s: %s; sweeping from here", self.name, exc)
         return True

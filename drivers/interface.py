@@ -26,6 +26,11 @@ import numpy as np
 Camera = Literal["hand", "head"]
 
 
+class BaseBlocked(TimeoutError):
+    """move_base_relative made no progress: something is in the base's way (a TimeoutError, like a
+    move that ran out of time)."""
+
+
 @dataclass(frozen=True)
 class Frame:
     """One camera image with where the camera was when it was taken."""
@@ -149,7 +154,8 @@ class RobotDriver(abc.ABC):
 
     @abc.abstractmethod
     async def move_base_relative(self, dx: float, dy: float, dyaw: float, timeout: float = 30.0) -> None:
-        """Move the omnidirectional base by (dx, dy, dyaw) in its own frame."""
+        """Move the omnidirectional base by (dx, dy, dyaw) in its own frame; BaseBlocked when something
+        stops it, TimeoutError when it takes longer than `timeout` s."""
 
     @abc.abstractmethod
     async def set_head(self, pan: float, tilt: float) -> None:

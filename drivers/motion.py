@@ -17,7 +17,7 @@ import numpy as np
 
 from drivers import kinematics, wire
 from drivers.config import Control, Gripper
-from drivers.interface import GraspResult
+from drivers.interface import BaseBlocked, GraspResult
 from drivers.robot_state import RobotNotResponding, RobotState
 from drivers.se3 import exp6, relative
 from drivers.whole_body_qp import WholeBodyQP
@@ -278,8 +278,8 @@ class MotionControl:
             if blocked or not 0 <= now - t0 <= timeout:
                 self._publish_base(0.0, 0.0, 0.0)
                 why = f"blocked (no progress for {2 * ctl.stall_s:g} s)" if blocked else f"after {timeout:g} s"
-                raise TimeoutError(f"move_base_relative: {np.hypot(ex, ey):.3f} m / {eyaw:.3f} rad short "
-                                   f"of the goal, {why}")
+                raise (BaseBlocked if blocked else TimeoutError)(
+                    f"move_base_relative: {np.hypot(ex, ey):.3f} m / {eyaw:.3f} rad short of the goal, {why}")
             v = ctl.gain * np.array([ex, ey])
             if np.linalg.norm(v) > vmax:
                 v *= vmax / np.linalg.norm(v)

@@ -1,20 +1,24 @@
-"""Find on the real leaf lifecycle against a real zenoh robot process (the synthetic robot).
+"""Find on the real leaf lifecycle against a real zenoh robot process (the synthetic robot, and the
+simulator where the base meets something).
 
 Every sweep starts from the same kinematic pose: pose 0 drives the base back to where the mission
-started (a placement can leave the base pressed against the bin, where the next servo stalls), and
-a detection there ends Find with the target on the blackboard.
+started (a placement can leave the base pressed against the bin, where the next servo stalls; when the
+bin is in the straight way back, the base steps back from it first), and a detection there ends Find
+with the target on the blackboard.
 """
 import asyncio
 
 import numpy as np
 import py_trees
-from helpers import synthetic_robot
+import pytest
+from helpers import SMALL, sim_process, synthetic_robot
 
 from app.config import load_config
 from behaviours import keys
 from behaviours.blackboard import init_blackboard
 from behaviours.find import Find
 from behaviours.services import MissionServices, Perception
+from drivers.interface import BaseBlocked
 from drivers.zenoh_driver import ZenohDriver
 from models.detector import Detection
 
@@ -30,6 +34,18 @@ class OneObject:
         return [Detection((w / 2 - 10, h / 2 - 10, w / 2 + 10, h / 2 + 10), "cube", 0.99)]
 
 
+async def run_find(driver, services, ticks=600) -> Find:
+    find = Find()
+    tree = py_trees.trees.BehaviourTree(find)
+    tree.setup(services=services)
+    for _ in range(ticks):
+        tree.tick()
+        if find.status != py_trees.common.Status.RUNNING:
+            break
+        await asyncio.sleep(0.05)
+    return find
+
+
 async def test_find_drives_the_base_back_to_the_first_position_then_finds_the_object():
     cfg = load_config(None, ["robot.frame_timeout_s=10"])
     with synthetic_robot() as endpoint:
@@ -40,14 +56,7 @@ async def test_find_drives_the_base_back_to_the_first_position_then_finds_the_ob
             home = services.extra["home_pose"][:2, 3].copy()
             await driver.move_base_relative(0.3, -0.2, 0.0)                                # e.g. placing moved it
             assert np.linalg.norm(driver.base_pose()[:2, 3] - home) > 0.25
-            find = Find()
-            tree = py_trees.trees.BehaviourTree(find)
-            tree.setup(services=services)
-            for _ in range(600):
-                tree.tick()
-                if find.status != py_trees.common.Status.RUNNING:
-                    break
-                await asyncio.sleep(0.05)
+            find = await run_find(driver, services)
             assert find.status == py_trees.common.Status.SUCCESS, find.error
             assert np.linalg.norm(driver.base_pose()[:2, 3] - home) < cfg.find.home_tolerance_m
             reader = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
@@ -73,3 +82,30 @@ async def test_weak_detections_reach_the_tracker_that_asked_but_not_the_monitor(
     assert [d.score for d in await perception.detect(FakeFrame(), ["cube"], min_score=0.5)] == [0.95, 0.6]
     assert [d.score for d in perception.latest[1]] == [0.95]
     assert [d.score for d in await perception.detect(FakeFrame(), ["cube"])] == [0.95]
+
+
+async def test_a_bin_in_the_straight_way_back_is_stepped_back_from_and_the_base_gets_home():
+    """The base beside the bin it placed into, as in a clutter mission (the empty scene's bin, 0.32 m
+    square 0.8 m ahead; the base, 0.215 m in radius, 7 mm off the bin's corner, as seen from the corner
+    0.18 m back and 0.13 m to the right), the mission's start 0.8 m to its left: the straight way back
+    runs into the corner; Find steps back and gets home."""
+    with sim_process(scene="empty", mode="lockstep", overrides=SMALL) as proc:
+        cfg = proc.cfg
+        async with ZenohDriver(cfg.robot, cfg.zenoh, proc.endpoint) as driver:
+            init_blackboard()
+            services = MissionServices(cfg=cfg, driver=driver, perception=Perception(OneObject()), learner=None)
+            await driver.move_base_relative(0.46, -0.29, 0.0)            # placed: beside the bin's corner
+            start = np.asarray(driver.base_pose(), dtype=float)
+            services.extra["home_pose"] = start @ np.array([[1, 0, 0, 0], [0, 1, 0, 0.8], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+            with pytest.raises(BaseBlocked):                              # the bin is in the straight way
+                await driver.move_base_relative(0.0, 0.8, 0.0)
+            find = await run_find(driver, services)
+            assert find.status == py_trees.common.Status.SUCCESS, find.error
+            home = services.extra["home_pose"][:2, 3]
+            assert np.linalg.norm(driver.base_pose()[:2, 3] - home) < cfg.find.home_tolerance_m
+
+            services.cfg = cfg.model_copy(update={"find": cfg.find.model_copy(update={"home_back_off_m": 0.0})})
+            await driver.move_base_relative(-0.2, -0.8, 0.0)              # beside the bin again, the way it went
+            await driver.move_base_relative(0.2, 0.0, 0.0)
+            find = await run_find(driver, services)                       # without stepping back: stuck
+            assert find.status == py_trees.common.Status.FAILURE and isinstance(find.error, BaseBlocked), find.error
