@@ -25,24 +25,22 @@ from pathlib import Path
 from typing import Literal, Protocol
 
 import numpy as np
-import py_trees
 from py_trees.common import Status
 
 from app.annotation_server import Monitor, start_server
 from app.annotators import Annotator, HumanAnnotator
 from app.hot_swap import SwapListener
 from app.mission_detector import MissionDetector
+from app.mission_recording import MissionRecording, detection_context, run_log_path
 from app.mission_report import build_report
 from app.recorder import FrameRecorder
-from app.run_log import RunLog
 from app.runner import MissionRunner
 from app.tfod_store import TfodStore
 from app.trainer import Trainer
-from behaviours import keys
 from behaviours.mission_loop import LoopLimits
 from behaviours.place import build_place
 from behaviours.services import DetectorSource, MissionServices, Perception
-from behaviours.tfod import TfodLearner, TfodOnFailure
+from behaviours.tfod import TfodLearner
 from behaviours.tree import init_blackboard, sentry_tree, tidy_up_tree, vosvs_tree
 from drivers.atomic_file import write_json_atomic
 from drivers.factory import make_driver
@@ -117,23 +115,14 @@ def default_store_dir(cfg, kind: MissionKind) -> Path:
     return Path(cfg.tfod.store_dir) / mission_name(cfg, kind)
 
 
-def open_run_log(spec: MissionSpec, cfg, store: Path) -> RunLog | None:
+def open_recording(spec: MissionSpec, cfg, store: Path) -> MissionRecording | None:
     """The mission's run log (None when `run_log.enabled` is off and the spec names none)."""
     if spec.log is None and not cfg.run_log.enabled:
         return None
-    if spec.log is not None:
-        path = spec.log
-    elif spec.report is not None:                 # beside the report: runs/x.json -> runs/x.mcap
-        path = spec.report.with_suffix(".mcap")
-    else:
-        path = Path(cfg.run_log.folder) / mission_name(cfg, spec.kind) / "mission.mcap"
-    c = cfg.run_log
-    return RunLog(path, cfg.robot.topics, jpeg_quality=c.jpeg_quality, queue_size=c.queue_size,
-                  chunk_kib=c.chunk_kib, metadata={"mission": spec.kind, "scene": cfg.sim.scene, "seed": cfg.sim.seed,
-                                                   "robot": cfg.robot.kind, "detector": cfg.mission.detector,
-                                                   "store": str(store),
-                                                   "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                                                   "config": cfg.model_dump_json()})
+    name = mission_name(cfg, spec.kind)
+    return MissionRecording(run_log_path(cfg, spec.report, spec.log, name), cfg,
+                            {"mission": spec.kind, "scene": cfg.sim.scene, "seed": cfg.sim.seed,
+                             "robot": cfg.robot.kind, "detector": cfg.mission.detector, "store": str(store)})
 
 
 class Mission:
@@ -157,23 +146,22 @@ class Mission:
         self.scene_objects: list[str] = []
         self.driver: RobotDriver | None = None
         self.connected_at: float | None = None      # monotonic time the robot answered
-        self.run_log: RunLog | None = None
-        self._logged: dict[str, int] = {}           # records of each list already on the run log, per topic
+        self.recording: MissionRecording | None = None
 
     # -- the run ---------------------------------------------------------------------------------
     async def run(self) -> int:
         """Run the mission to its end; 0 when the tree succeeded, 1 when the robot was stuck."""
-        self.run_log = open_run_log(self.spec, self.cfg, self.store.root)
-        handler = self.run_log.handler() if self.run_log else None
+        self.recording = open_recording(self.spec, self.cfg, self.store.root)
+        handler = self.recording.log.handler() if self.recording else None
         if handler:
             logging.getLogger().addHandler(handler)
-            log.info("run log: %s", self.run_log.path)
+            log.info("run log: %s", self.recording.path)
         try:
             return await self._run()
         finally:
             if handler:
                 logging.getLogger().removeHandler(handler)
-                self.run_log.close()
+                self.recording.close()
 
     async def _run(self) -> int:
         if self.store.examples().coco["annotations"]:
@@ -183,9 +171,9 @@ class Mission:
             self._tfod_event("fit", reason="prior annotation", version=self.detector.version)
         t_start = time.monotonic()
         driver = self.driver = self._driver()
-        if self.run_log:
-            driver.add_tap(self.run_log.wire)
-            self.mission_log.listeners.append(self._log_signal)
+        if self.recording:
+            driver.add_tap(self.recording.log.wire)
+            self.mission_log.listeners.append(self.recording.signal)
         try:
             await driver.connect()
             self.connected_at = time.monotonic()
@@ -244,8 +232,9 @@ class Mission:
                                     cfg.detector.zoom_below_px)
         if self.evaluation is not None:
             perception.observers.append(self.evaluation.remember)
-        if self.run_log:
-            perception.observers.append(lambda frame, dets: self.run_log.detections(frame, dets, **self._context()))
+        if self.recording:
+            perception.observers.append(lambda frame, dets: self.recording.log.detections(
+                frame, dets, **detection_context(self.runner, self.perception)))
         if self.spec.record:
             recorder = FrameRecorder(self.spec.record)
 
@@ -279,8 +268,10 @@ class Mission:
     def _services(self, driver: RobotDriver, annotator: Annotator) -> MissionServices:
         self.perception = self._perception()
         # the robot waits for the person and the fit: in a stepped simulation that takes no robot time
-        learner = TfodLearner(save=self._logged_save(store_saver(self.store)),
-                              annotate=_holding_time(driver, self._logged_annotate(annotator.annotate)),
+        save, annotate = store_saver(self.store), annotator.annotate
+        if self.recording:
+            save, annotate = self.recording.saving(save), self.recording.annotating(annotate)
+        learner = TfodLearner(save=save, annotate=_holding_time(driver, annotate),
                               refit=_holding_time(driver, self._refit),
                               detector_version=lambda: self.detector.version, robot_pose=driver.base_pose,
                               enabled=self.cfg.tfod.updates)
@@ -310,56 +301,13 @@ class Mission:
             return 1
         return 0
 
-    # -- the run log ------------------------------------------------------------------------------
-    def _context(self) -> dict:
-        """What a detection was for: the detector version, the running leaf, its TFOD task, the target."""
-        tip = self.runner.root.tip() if self.runner is not None else None
-        node = tip
-        while node is not None and not isinstance(node, TfodOnFailure):
-            node = node.parent
-        task = node.task if node else None
-        key = keys.PLACEMENT if task == "place" else keys.TARGET        # Place looks for the bin, not the object
-        target = py_trees.blackboard.Blackboard.storage.get(f"{keys.NAMESPACE}/{key}")
-        return {"detector_version": self.perception.version if self.perception else None,
-                "leaf": tip.name if tip else None, "task": task, "target": getattr(target, "label", None)}
-
-    def _log_signal(self, name: str, stamp: float, value: float) -> None:
-        self.run_log.record("/clickbot/signals", {"name": name, "stamp": stamp, "value": value})
-
     def _tfod_event(self, event: str, **fields) -> None:
-        if self.run_log:
-            self.run_log.record("/clickbot/tfod", {"event": event, **fields})
-
-    def _logged_save(self, save):
-        def logged(failure, robot_pose, version):
-            ids = save(failure, robot_pose, version)
-            self._tfod_event("failure", task=failure.task, reason=failure.reason, labels=list(failure.labels),
-                             image_ids=list(ids), detector_version=version)
-            return ids
-        return logged
-
-    def _logged_annotate(self, annotate):
-        async def logged(ids, failure, *args):
-            result = await annotate(ids, failure, *args)
-            self._tfod_event("annotation", task=failure.task, annotated=list(result.annotated),
-                             negatives=list(result.negatives), boxes=result.boxes, seconds=result.seconds,
-                             labels=list(result.labels), unanswered=result.unanswered)
-            return result
-        return logged
+        if self.recording:
+            self.recording.tfod_event(event, **fields)
 
     def _on_tick(self, runner: MissionRunner, frame) -> None:
-        if self.run_log:
-            if frame is not None:
-                self.run_log.image(frame)
-            if runner.last_changes:
-                tip = runner.root.tip()
-                self.run_log.record("/clickbot/tree", {"tick": runner.ticks, "tip": tip.name if tip else None,
-                                                       "changes": runner.last_changes})
-            for topic, records in (("/clickbot/depth", self.mission_log.depth_runs),
-                                   ("/clickbot/grasp", self.mission_log.grasp_views)):
-                for record in records[self._logged.get(topic, 0):]:
-                    self.run_log.record(topic, record)
-                self._logged[topic] = len(records)
+        if self.recording:
+            self.recording.tick(runner, frame, self.mission_log)
         if self.server is not None:
             f, dets = self.perception.latest
             picks = sum(1 for o in self.mission_log.objects.values() if o.placed)
@@ -391,10 +339,8 @@ class Mission:
                                      "annotator": self.spec.annotator, "detector": cfg.mission.detector,
                                      "detector_fits": self.detector.fits, "link": self._link(),
                                      "perception": self._perception_stats()})
-        if self.run_log:                # the log is closed first, so the report holds its counts
-            if scored is not None:
-                self.run_log.record("/clickbot/scored", scored)
-            report["run_log"] = self.run_log.close()
+        if self.recording:              # the log is closed first, so the report holds its counts
+            report["run_log"] = self.recording.close(scored)
         write_json_atomic(self.spec.report, report)
         print(json.dumps({k: report[k] for k in ("examples", "clicks", "annotation_seconds", "robot_seconds",
                                                    "training_seconds", "wall_seconds")}), flush=True)
