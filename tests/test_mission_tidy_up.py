@@ -1,17 +1,20 @@
 """`clickbot run tidy-up` end to end on the real simulator with the sim oracle annotator.
 
-Default suite (CI-sized, about 3-4 min here): one vosvs object, the fast detector recipe, a
+Default suite (CI-sized, about 1 min here): one vosvs object, the fast detector recipe, a
 wall-time cap. From zero annotation the mission's first Find must fail, get annotated by the
-oracle (one image, 7 s per box), re-fit the detector and go on; the report must carry the paper's
-table columns and the store must verify. (Whether the object gets placed within the cap depends on
-the detector learning it from a few boxes — the slow test below and the README give the full runs.)
+oracle (one image, 7 s per box) and re-fit the detector; then the mission is stopped with Ctrl-C.
+The report must carry the paper's table columns and the store must verify. (Whether the object gets placed
+depends on the detector learning it from a few boxes — the slow test below and the README give the full runs.)
 
 Slow: the full pick-and-place of one object with the oracle-boxes ablation (sim ground-truth boxes
 as detections) must be scored by the simulator as found, servoed, depth, grasped and placed.
 """
 import json
+import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -23,7 +26,8 @@ COLUMNS = ("objects", "examples", "clicks", "annotation_seconds", "robot_seconds
            "wall_seconds")
 
 
-def run_tidy_up(tmp_path, *overrides, max_seconds=200, timeout=400):
+def run_tidy_up(tmp_path, *overrides, max_seconds=200, timeout=400, until=None):
+    """The mission as a user runs it; `until`: a log line after which it is stopped with Ctrl-C."""
     report = tmp_path / "report.json"
     store = tmp_path / "store"
     sets = ["mission.sim_keep_targets=1", "mission.fit_recipe=fast", "vs_learning.max_updates=8",
@@ -32,13 +36,28 @@ def run_tidy_up(tmp_path, *overrides, max_seconds=200, timeout=400):
     cmd = [sys.executable, "-m", "app.cli", *sum((["--set", s] for s in sets), []), "run", "tidy-up",
            "--scene", "vosvs", "--seed", "0", "--store", str(store), "--report", str(report),
            "--max-seconds", str(max_seconds)]
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
-    assert proc.returncode == 0, proc.stderr[-4000:]
-    return json.loads(report.read_text()), TfodStore(store), proc
+    out, err = tmp_path / "stdout.txt", tmp_path / "stderr.txt"
+    with out.open("w") as stdout, err.open("w") as stderr:
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=stdout, stderr=stderr, text=True, start_new_session=True)
+        try:
+            deadline = time.monotonic() + timeout
+            while until and proc.poll() is None and until not in err.read_text():
+                assert time.monotonic() < deadline, f"no {until!r} within {timeout} s"
+                time.sleep(0.5)
+            if proc.poll() is None and until:
+                os.killpg(proc.pid, signal.SIGINT)
+            proc.wait(timeout=max(deadline - time.monotonic(), 60))
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+    done = subprocess.CompletedProcess(cmd, proc.returncode, out.read_text(), err.read_text())
+    assert done.returncode == 0, done.stderr[-4000:]
+    return json.loads(report.read_text()), TfodStore(store), done
 
 
 def test_tidy_up_learns_from_zero_annotation_with_the_oracle(tmp_path):
-    data, store, proc = run_tidy_up(tmp_path, "find.n_poses=4", max_seconds=120)
+    data, store, proc = run_tidy_up(tmp_path, "find.n_poses=4", until="TFOD update: find")
     for column in COLUMNS:
         assert column in data, column
     assert len(data["objects"]) == 1 and set(data["objects"][0]) >= {"name", "found", "servoed", "depth",
