@@ -197,6 +197,7 @@ mission:                    # missions (owned by app/config.py)
                             # the robot; stepped: time moves only when the mission is done reacting, so a run
                             # does not depend on the machine's load - `bench missions --stepped`)
   fit_recipe: full          # detector recipe per TFOD update: full (detector section) | fast (CI-sized missions)
+  pause_camera_to_fit: true # the hand-camera stream stops while the detector fits (a simulator renders nothing meanwhile)
   sim_keep_targets: 0       # sim only: keep this many task objects, move the rest away (0 = all)
   sim_keep_labels: []       # sim only: keep just these task objects, e.g. [domino]
   detector: learned         # learned (TFOD) | oracle (sim ground-truth boxes: benchmark ablation of detection)

@@ -40,6 +40,7 @@ class MissionConfig(Section):
     # the simulator a mission starts: realtime, like the robot; stepped: the same run however busy the machine
     sim_mode: Literal["lockstep", "realtime", "stepped"] = "realtime"
     fit_recipe: Literal["full", "fast"] = "full"       # detector recipe per TFOD update; fast = CI-sized missions
+    pause_camera_to_fit: bool = True                   # the hand camera stream stops while the detector fits
     sim_keep_targets: int = Field(0, ge=0)             # sim only: keep this many task objects (0 = all), for CI
     sim_keep_labels: list[str] = []                    # sim only: keep just these task objects (focused runs)
     detector: Literal["learned", "oracle"] = "learned"  # oracle: sim ground-truth boxes (benchmark ablation only)

@@ -267,12 +267,13 @@ class Mission:
 
     def _services(self, driver: RobotDriver, annotator: Annotator) -> MissionServices:
         self.perception = self._perception()
-        # the robot waits for the person and the fit: in a stepped simulation that takes no robot time
+        # the robot waits for the person and the fit: in a stepped simulation that takes no robot time;
+        # while it fits, the hand camera may pause (no frame is needed; a simulator's renderer is idle)
         save, annotate = store_saver(self.store), annotator.annotate
         if self.recording:
             save, annotate = self.recording.saving(save), self.recording.annotating(annotate)
-        learner = TfodLearner(save=save, annotate=_holding_time(driver, annotate),
-                              refit=_holding_time(driver, self._refit),
+        refit = _holding_time(driver, self._refit, pause_camera=self.cfg.mission.pause_camera_to_fit)
+        learner = TfodLearner(save=save, annotate=_holding_time(driver, annotate), refit=refit,
                               detector_version=lambda: self.detector.version, robot_pose=driver.base_pose,
                               enabled=self.cfg.tfod.updates)
         return MissionServices(cfg=self.cfg, driver=driver, perception=self.perception, learner=learner,
@@ -351,9 +352,13 @@ async def run_mission(spec: MissionSpec, cfg, evaluation: Evaluation | None = No
     return await Mission(spec, cfg, evaluation).run()
 
 
-def _holding_time(driver: RobotDriver, step):
-    """The coroutine function `step`, run with robot time held (`RobotDriver.hold_time`)."""
+def _holding_time(driver: RobotDriver, step, pause_camera: bool = False):
+    """The coroutine function `step`, run with robot time held (`RobotDriver.hold_time`) and, with
+    `pause_camera`, the hand camera paused (`RobotDriver.camera_paused`: a simulator leaves the CPU to a fit)."""
     async def held(*args, **kwargs):
         async with driver.hold_time():
-            return await step(*args, **kwargs)
+            if not pause_camera:
+                return await step(*args, **kwargs)
+            async with driver.camera_paused():
+                return await step(*args, **kwargs)
     return held

@@ -177,7 +177,8 @@ class MissionRunner:
                         continue
                     # no frame (robot busy or CPU starved by a refit): tick anyway, the leaves have their
                     # own frame timeouts; a robot gone for good ends the mission below
-                    if driver.clock_held:      # robot time stands still while the robot waits (a stepped sim)
+                    # robot time stands still while the robot waits (a stepped sim), or its camera is paused for a fit
+                    if driver.clock_held or driver.camera_is_paused:
                         self.last_frame = time.monotonic()
                     else:
                         self.frame_gaps += 1

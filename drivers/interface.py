@@ -123,6 +123,18 @@ class RobotDriver(abc.ABC):
         by default this does nothing."""
         return contextlib.nullcontext()
 
+    def camera_paused(self) -> contextlib.AbstractAsyncContextManager:
+        """`async with driver.camera_paused():` the robot waits for work that needs no frames (a
+        detector fit): the driver may stop the hand-camera stream meanwhile (a simulator then renders
+        nothing and leaves the CPU to the fit) and restarts it before the block ends. By default
+        the stream goes on."""
+        return contextlib.nullcontext()
+
+    @property
+    def camera_is_paused(self) -> bool:
+        """Whether the hand-camera stream is stopped (`camera_paused`): no frame is due."""
+        return False
+
     def add_tap(self, callback) -> bool:
         """Hand `callback(stream, payload)` every raw ROS 2 message the driver receives (joint states,
         odometry) or sends (commands), CDR bytes as on the wire, for a run log; False where the driver

@@ -57,6 +57,15 @@ class ZenohDriver(RobotDriver):
         self.transport.add_tap(callback)
         return True
 
+    def camera_paused(self):
+        """The hand image unsubscribed (`ZenohTransport.hand_paused`), except while robot time is held:
+        a held stepped simulator renders nothing anyway."""
+        return self.transport.hand_paused() if not self.clock_held else super().camera_paused()
+
+    @property
+    def camera_is_paused(self) -> bool:
+        return self.transport.hand_is_paused
+
     # -- lifecycle ---------------------------------------------------------------------------
     async def connect(self) -> None:
         await self.transport.open()

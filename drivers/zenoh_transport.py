@@ -5,7 +5,8 @@ Data in: subscribers on the hand image, head RGB and depth, joint states and odo
 counted per topic in `stats` and logged once per topic and reason) and keep the newest sample,
 then hand over to asyncio with `loop.call_soon_threadsafe`. The head RGB-D streams are subscribed
 only once someone asks for a head frame: a simulator renders only the cameras someone subscribes
-to, and rendering is its main cost. Frames have latest-frame semantics:
+to, and rendering is its main cost. For the same reason `hand_paused()` unsubscribes the hand image
+while the robot waits for work that needs no frames (a detector fit). Frames have latest-frame semantics:
 `latest_frame()` and `frames()` give the newest frame, never a backlog, each with the camera pose
 from the kinematics of the joint state and odometry nearest the image stamp (`RobotState`).
 
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import contextlib
 import json
 import logging
 import threading
@@ -95,6 +97,8 @@ class ZenohTransport:
         self._session = None
         self._subs: list = []
         self._head_subscribed = False
+        self._hand_sub = None
+        self.hand_is_paused = False                # hand_paused(): the hand image unsubscribed for a while
         self._pubs: dict = {}
         self._command_keys: dict[str, str] = {}
         self.sent: collections.Counter = collections.Counter()   # commands published, per zenoh key
@@ -124,9 +128,8 @@ class ZenohTransport:
         self._session = await self._loop.run_in_executor(None, open_session, self.zenoh_cfg, "driver",
                                                          [self.endpoint, *self.extra_endpoints])
         r, t = self.robot, self.robot.topics
-        self._subscribe({t.hand_image: lambda s: self._on_image("hand", "hand_image", s),
-                         t.joint_states: self._on_joint_state,
-                         t.odom: self._on_odom})
+        self._subscribe({t.joint_states: self._on_joint_state, t.odom: self._on_odom})
+        self._subscribe_hand()
         # commands: small, latency-critical: sent at once (express), ahead of bulk traffic
         self._command_keys = {name: key(r, getattr(t, name)) for name in COMMANDS}
         self._pubs = {name: self._session.declare_publisher(k, express=True, priority=zenoh.Priority.INTERACTIVE_HIGH)
@@ -134,6 +137,36 @@ class ZenohTransport:
 
     def _subscribe(self, callbacks: dict) -> None:
         self._subs += [self._session.declare_subscriber(key(self.robot, topic), cb) for topic, cb in callbacks.items()]
+
+    def _subscribe_hand(self) -> None:
+        self._hand_sub = self._session.declare_subscriber(key(self.robot, self.robot.topics.hand_image),
+                                                          lambda s: self._on_image("hand", "hand_image", s))
+        self._subs.append(self._hand_sub)
+
+    @contextlib.asynccontextmanager
+    async def hand_paused(self):
+        """`async with transport.hand_paused():` the hand image unsubscribed for the block (a simulator
+        renders none meanwhile, a robot's images stop crossing the link); subscribed again at its end,
+        which waits up to robot.frame_timeout_s for a frame stamped after the pause began."""
+        self.require_connected()
+        if self.hand_is_paused:
+            yield
+            return
+        latest = self._latest["hand"]
+        sub, self._hand_sub = self._hand_sub, None
+        self._subs.remove(sub)
+        self.hand_is_paused = True
+        await asyncio.get_running_loop().run_in_executor(None, sub.undeclare)
+        try:
+            yield
+        finally:
+            if self._session is not None:
+                self._subscribe_hand()
+                try:
+                    await self.latest_frame("hand", newer_than=None if latest is None else latest.stamp)
+                except RobotNotResponding as exc:     # the leaves have their own frame timeouts
+                    log.warning("hand camera resubscribed, no frame yet: %s", exc)
+            self.hand_is_paused = False
 
     def _subscribe_head(self) -> None:
         """The head RGB-D streams, from the first call that wants a head frame on."""
@@ -175,6 +208,7 @@ class ZenohTransport:
                 pass
         self._subs = []
         self._head_subscribed = False
+        self._hand_sub = None
         await asyncio.get_running_loop().run_in_executor(None, session.close)
 
     def put(self, name: str, payload: bytes) -> None:

@@ -151,6 +151,25 @@ async def test_frames_continue_across_a_sim_reset(sim, services):
                                                           np.eye(4))[:3, 3], atol=0.02)
 
 
+async def test_a_paused_hand_camera_is_not_rendered_and_streams_again_after(sim, services):
+    """While the robot waits for a fit the driver unsubscribes the hand image: the simulator renders and
+    publishes no hand frame meanwhile (its CPU goes to the fit); at the end frames come again, newer."""
+    def published() -> int:
+        return next(n for k, n in services.status().published.items() if k.endswith("hand_camera/image_raw"))
+
+    async with SimDriver(sim.cfg.robot, sim.cfg.zenoh, endpoint=sim.endpoint, start_sim=False) as driver:
+        before = await driver.latest_frame("hand")
+        async with driver.camera_paused():
+            assert driver.camera_is_paused
+            await asyncio.sleep(0.5)                                  # the unsubscription reaches the simulator
+            n0, t0 = published(), services.status().sim_time
+            await asyncio.sleep(1.5)
+            assert published() == n0 and services.status().sim_time > t0 + 0.5   # time goes on, no frame
+        assert not driver.camera_is_paused
+        after = await driver.latest_frame("hand", newer_than=before.stamp, timeout=1.0)   # there already
+        assert after.stamp > before.stamp and published() > n0
+
+
 async def test_the_head_streams_are_subscribed_on_demand(sim):
     """A driver takes the head RGB-D only once asked for a head frame (the simulator renders only
     what someone subscribes to)."""
