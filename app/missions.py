@@ -17,6 +17,7 @@ outside; nothing here imports it.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
 import time
@@ -356,9 +357,6 @@ def _holding_time(driver: RobotDriver, step, pause_camera: bool = False):
     """The coroutine function `step`, run with robot time held (`RobotDriver.hold_time`) and, with
     `pause_camera`, the hand camera paused (`RobotDriver.camera_paused`: a simulator leaves the CPU to a fit)."""
     async def held(*args, **kwargs):
-        async with driver.hold_time():
-            if not pause_camera:
-                return await step(*args, **kwargs)
-            async with driver.camera_paused():
-                return await step(*args, **kwargs)
+        async with driver.hold_time(), (driver.camera_paused() if pause_camera else contextlib.nullcontext()):
+            return await step(*args, **kwargs)
     return held
