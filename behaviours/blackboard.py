@@ -12,7 +12,7 @@ def init_blackboard(lplus=None) -> MissionLog:
     bb = py_trees.blackboard.Client(name="mission", namespace=keys.NAMESPACE)
     mission_log = MissionLog()
     for key, value in ((keys.TARGET, None), (keys.PLACEMENT, None), (keys.LPLUS, lplus), (keys.DEPTH, None),
-                       (keys.HOLDING, None), (keys.SCENE_CLEAR, False), (keys.SKIP_LABELS, {}),
+                       (keys.HOLDING, None), (keys.LOWERED, 0.0), (keys.SCENE_CLEAR, False), (keys.SKIP_LABELS, {}),
                        (keys.LOG, mission_log)):
         bb.register_key(key=key, access=py_trees.common.Access.WRITE)
         bb.set(key, value)

@@ -14,7 +14,9 @@ the rest of the way is moved open loop from its last box (pinhole at the rim-dep
 counting as a detection failure. Before the release the gripper is lowered to
 place.release_above_rim_m over the rim, whose depth is triangulated from the servo's own sideways
 motion (models/depth.py triangulate_from_motion): dropped from the find pose, objects fell 0.5 m
-and bounced out of the bin.
+and bounced out of the bin. After the release (or finding the fingers empty) the hand rises back by
+what it was lowered: left low over the bin, the next Find's arm motion caught on the bin and stopped
+0.065 rad short of its pose, five passes in a row, in a clutter mission.
 """
 from __future__ import annotations
 
@@ -46,8 +48,10 @@ class GoToPlacement(AsyncTask):
     task_name = "place"
     swap_guard = True
     reads = (keys.LPLUS, keys.PLACEMENT, keys.HOLDING)
+    writes = (keys.LOWERED,)
 
     async def run(self) -> None:
+        self.bb.set(keys.LOWERED, 0.0)
         placement = self.bb.get(keys.PLACEMENT)
         if placement is None:
             raise TaskAborted("place", "no placement target on the blackboard")
@@ -90,6 +94,7 @@ class GoToPlacement(AsyncTask):
             return
         drop = lowering_to_rim(rim, cfg.place.release_above_rim_m)
         made = await self.driver.move_camera_by(np.array([0.0, 0.0, drop, 0.0, 0.0, 0.0])) if drop > 0 else np.zeros(6)
+        self.bb.set(keys.LOWERED, max(0.0, float(made[2])))
         log.info("%s: %s rim %.2f m below the camera: lowered %.2f of %.2f m", self.name, placement.label, rim,
                  float(made[2]), drop)
 
@@ -156,11 +161,12 @@ def final_approach(box, s_drop, depth_m: float, cam) -> np.ndarray:
 
 class Release(AsyncTask):
     """Open the gripper over the placement target; the object is placed (unless the fingers had
-    already closed on nothing: then it was lost on the way and the task aborts)."""
+    already closed on nothing: then it was lost on the way and the task aborts). Either way the
+    hand then rises back by what GoToPlacement lowered it."""
 
     task_name = "place"
     swap_guard = True
-    writes = (keys.HOLDING,)
+    writes = (keys.HOLDING, keys.LOWERED)
 
     async def run(self) -> None:
         holding = self.bb.get(keys.HOLDING)
@@ -171,11 +177,21 @@ class Release(AsyncTask):
             # the fingers closed on nothing: the object slipped out on the way (a 4 cm brick fell during the
             # placement Find's base turns); it is not placed, the next pass finds and picks it again
             self.bb.set(keys.HOLDING, None)
+            await self.rise_back()
             raise TaskAborted("place", f"{holding} was lost on the way (gripper opening {opening * 1000:.0f} mm)")
         await self.driver.open_gripper()
         self.bb.set(keys.HOLDING, None)
         self.mission_log.mark(holding, "placed")
         await self.emit("placed", holding)
+        await self.rise_back()
+
+    async def rise_back(self) -> None:
+        """Move the hand back up by what GoToPlacement lowered it over the target."""
+        lowered = float(self.bb.get(keys.LOWERED) or 0.0)
+        if lowered > 0:
+            made = await self.driver.move_camera_by(np.array([0.0, 0.0, -lowered, 0.0, 0.0, 0.0]))
+            log.info("%s: rose %.2f of %.2f m", self.name, -float(made[2]), lowered)
+        self.bb.set(keys.LOWERED, 0.0)
 
 
 class PutDownHeld(AsyncTask):

@@ -156,7 +156,7 @@ async def test_place_servos_over_the_bin_then_lowers_to_the_triangulated_rim():
             detector = VirtualBin(bin_xy, rim_z, gripper_pixel(grasp_offset_in_camera(), 0.5, CAM))
             init_blackboard()
             bb = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
-            for key in (keys.LPLUS, keys.PLACEMENT, keys.HOLDING):
+            for key in (keys.LPLUS, keys.PLACEMENT, keys.HOLDING, keys.LOWERED):
                 bb.register_key(key=key, access=py_trees.common.Access.WRITE)
             z = start[2, 3] - rim_z
             lplus = np.zeros((6, 2))
@@ -181,16 +181,22 @@ async def test_place_servos_over_the_bin_then_lowers_to_the_triangulated_rim():
             fingertips_z = end[2, 3] - 0.10                                     # the optical axis points down
             assert fingertips_z == pytest.approx(rim_z + cfg.place.release_above_rim_m, abs=0.02)
             assert start[2, 3] - end[2, 3] > 0.3                                # lowered from the find pose
+            assert bb.get(keys.LOWERED) == pytest.approx(start[2, 3] - end[2, 3], abs=0.02)   # for Release
 
 
 class Hand(NullDriver):
-    """A driver whose fingers stand `opening_m` apart."""
+    """A driver whose fingers stand `opening_m` apart; it records the camera moves asked of it."""
 
     def __init__(self, opening_m: float):
         super().__init__()
         from drivers import kinematics
 
         self.position = {"hand_motor_joint": kinematics.hand_motor_position(opening_m)}
+        self.moves = []
+
+    async def move_camera_by(self, delta, speed=None, timeout=20.0):
+        self.moves.append(np.asarray(delta, dtype=float))
+        return self.moves[-1]
 
     def joint_state(self):
         import types
@@ -198,13 +204,17 @@ class Hand(NullDriver):
 
 
 @pytest.mark.parametrize("opening_m, placed", [(0.04, True), (0.0, False)])
-async def test_release_places_only_an_object_still_between_the_fingers(opening_m, placed):
+async def test_release_places_only_an_object_still_between_the_fingers_then_rises(opening_m, placed):
+    """Placed or found lost, the hand rises by what GoToPlacement lowered it: left low over the bin,
+    the next Find's arm motion caught on it five passes in a row (clutter seed 5)."""
     from behaviours.place import Release
 
     mission_log = init_blackboard()
     bb = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
-    bb.register_key(key=keys.HOLDING, access=py_trees.common.Access.WRITE)
+    for key in (keys.HOLDING, keys.LOWERED):
+        bb.register_key(key=key, access=py_trees.common.Access.WRITE)
     bb.set(keys.HOLDING, "lego_brick")
+    bb.set(keys.LOWERED, 0.31)
     driver = Hand(opening_m)
     leaf = Release("Release")
     tree = py_trees.trees.BehaviourTree(leaf)
@@ -215,6 +225,8 @@ async def test_release_places_only_an_object_still_between_the_fingers(opening_m
     assert leaf.status == (Status.SUCCESS if placed else Status.FAILURE)
     assert mission_log.obj("lego_brick").placed is placed and bb.get(keys.HOLDING) is None
     assert driver.opened == (1 if placed else 0)
+    assert len(driver.moves) == 1 and np.allclose(driver.moves[0], [0, 0, -0.31, 0, 0, 0])   # up the optical axis
+    assert bb.get(keys.LOWERED) == 0.0
 
 
 @pytest.mark.parametrize("holding, after_one_failure", [("soup_can", Status.RUNNING), (None, Status.FAILURE)])
