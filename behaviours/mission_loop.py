@@ -13,6 +13,8 @@ give those objects up: annotated again and again, they are never found (an objec
 bin is taken as already tidied), and each update would annotate the same view for ever. Likewise an
 object whose passes end `max_updates_in_row` times in a row in a TFOD update of the same task
 (Servo losing it again and again, annotated each time) is skipped: the annotations are not paying.
+Its passes count in a row however other objects' passes come between them (in clutter the loop
+turns from object to object: a rock's five Grasp updates came between other objects' passes).
 
 In sentry mode (`sentry_period_s` set) nothing ever ends the loop: when Find sees nothing the loop
 waits the sentry period (RUNNING, without ticking the child) before looking again.
@@ -49,7 +51,7 @@ class MissionLoop(py_trees.decorators.Decorator):
                  name: str = "MissionLoop"):
         super().__init__(name=name, child=child)
         self.max_updates_in_row = max_updates_in_row
-        self._updates_in_row: tuple[tuple[str, str] | None, int] = (None, 0)   # (label, task), count
+        self._updates_in_row: dict[str, tuple[str, int]] = {}   # label -> (task, updates in a row)
         self.skip_done = skip_done       # a placed object's label is not looked for again (False: labels repeat,
                                          # several cups of one colour; Find knows tidied ones by where they lie)
         self.max_attempts = max_attempts
@@ -86,7 +88,7 @@ class MissionLoop(py_trees.decorators.Decorator):
         label = mission_log.current
         if status == Status.SUCCESS:
             self.errors_in_row = 0
-            self._updates_in_row = (None, 0)
+            self._updates_in_row.pop(label, None)
             self.picked += 1
             if label is not None:
                 rec = mission_log.obj(label)
@@ -174,21 +176,20 @@ class MissionLoop(py_trees.decorators.Decorator):
             self._find_repeats = (frozenset(), 0)
 
     def _count_updates_in_row(self, label: str | None, outcome) -> bool:
-        """After a failed pass: give `label` up (True) when its last `max_updates_in_row` passes all ended
-        in a TFOD update of the same task, annotated each time and never got past it."""
+        """After a failed pass: give `label` up (True) when its last `max_updates_in_row` updates all
+        were of the same task, annotated each time and never got past it (passes on other objects
+        between them, or its own passes that learned nothing, do not break the row)."""
         if outcome is None or label is None or outcome.task == "find":
-            self._updates_in_row = (None, 0)
             return False
-        key = (label, outcome.task)
-        last, n = self._updates_in_row
-        n = n + 1 if key == last else 1
-        self._updates_in_row = (key, n)
+        last, n = self._updates_in_row.get(label, (None, 0))
+        n = n + 1 if outcome.task == last else 1
+        self._updates_in_row[label] = (outcome.task, n)
         if n < self.max_updates_in_row:
             return False
         log.warning("%s: %s: %d %s updates in a row did not get it past %s; skipping it (the annotations do not pay)",
                     self.name, label, n, outcome.task, outcome.task)
         self._skip(label, f"{n} {outcome.task} updates without progress")
-        self._updates_in_row = (None, 0)
+        del self._updates_in_row[label]
         return True
 
     def _skip(self, label: str, why: str) -> None:

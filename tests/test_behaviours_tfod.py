@@ -336,3 +336,29 @@ async def test_an_object_annotated_again_and_again_for_one_task_is_given_up(robo
         tree.interrupt()
     assert storage[skip_key] == {"domino": "3 servo updates without progress"}
     assert learner.updates == 3 and servo.runs == 3
+
+
+async def test_updates_on_one_object_count_in_a_row_when_other_objects_passes_come_between(robot):
+    """A clutter run: the rock's five Grasp updates came between other objects' passes, and the row
+    started again at every other object."""
+    class FindsInTurn(ScriptedTask):
+        async def run(self):
+            await super().run()
+            self.mission_log.current = ("rock", "domino")[self.runs % 2]
+
+    cfg = load_config()
+    init_blackboard()
+    async with ZenohDriver(cfg.robot, cfg.zenoh, robot) as driver:
+        grasp = ScriptedTask("Grasp", "grasp", fail_times=99)
+        root = MissionLoop(py_trees.composites.Sequence("Pass", memory=True, children=[
+            FindsInTurn("Find", "find", fail_times=0), TfodOnFailure("grasp", grasp)]), max_updates_in_row=3)
+        learner = SameBoxesLearner(["rock", "domino"])
+        tree = py_trees.trees.BehaviourTree(root)
+        tree.setup(services=MissionServices(cfg=cfg, driver=driver, perception=None, learner=learner))
+        storage = py_trees.blackboard.Blackboard.storage
+        skip_key = f"{keys.NAMESPACE}/{keys.SKIP_LABELS}"
+        await tick_until(tree, lambda: len(storage.get(skip_key) or {}) == 2, timeout=20.0, period=0.01)
+        tree.interrupt()
+    assert storage[skip_key] == {"rock": "3 grasp updates without progress",
+                                 "domino": "3 grasp updates without progress"}
+    assert learner.updates == 6
