@@ -317,13 +317,15 @@ class Mission:
                                        counters={**self.store.counters(), "picks": picks})
 
     def _link(self) -> dict | None:
-        """What arrived from the robot (drivers/zenoh_transport.py DriverStats) and the hand-camera rate."""
+        """What arrived from the robot (drivers/zenoh_transport.py DriverStats) and the hand-camera rate
+        while it streamed (the fits' camera pauses left out)."""
         stats = getattr(self.driver, "stats", None)
         if stats is None or self.connected_at is None:
             return None
         seconds = time.monotonic() - self.connected_at
+        streaming = seconds - stats.hand_paused_s
         return {**stats.as_dict(), "seconds": round(seconds, 1),
-                "hand_rate_hz": round(stats.received["hand_image"] / max(seconds, 1e-9), 2)}
+                "hand_rate_hz": round(stats.received["hand_image"] / max(streaming, 1e-9), 2)}
 
     def _perception_stats(self) -> dict | None:
         """Detector calls and the wall time they took (the zoomed second looks included)."""

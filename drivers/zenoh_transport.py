@@ -55,7 +55,8 @@ class DriverStats:
     publisher's own drops or the transport's); `superseded` frames were replaced by a newer one
     before anyone read them (latest-frame semantics, not a loss). `latency_ms[kind]` holds
     publish -> decoded-in-the-callback times for samples that carry a publish time, and
-    `latency_ms["hand_frame"]` publish -> Frame ready on the asyncio side."""
+    `latency_ms["hand_frame"]` publish -> Frame ready on the asyncio side; `hand_paused_s` the
+    seconds the hand image was unsubscribed (`ZenohTransport.hand_paused`)."""
 
     received: collections.Counter = field(default_factory=collections.Counter)
     malformed: collections.Counter = field(default_factory=collections.Counter)
@@ -63,11 +64,12 @@ class DriverStats:
     gaps: collections.Counter = field(default_factory=collections.Counter)
     superseded: collections.Counter = field(default_factory=collections.Counter)
     latency_ms: dict[str, collections.deque] = field(default_factory=dict)
+    hand_paused_s: float = 0.0
 
     def as_dict(self) -> dict:
         return {"received": dict(self.received), "malformed": dict(self.malformed),
                 "malformed_reasons": dict(self.malformed_reasons), "gaps": dict(self.gaps),
-                "superseded": dict(self.superseded)}
+                "superseded": dict(self.superseded), "hand_paused_s": round(self.hand_paused_s, 1)}
 
 
 @dataclass
@@ -156,10 +158,12 @@ class ZenohTransport:
         sub, self._hand_sub = self._hand_sub, None
         self._subs.remove(sub)
         self.hand_is_paused = True
+        paused_at = time.monotonic()
         await asyncio.get_running_loop().run_in_executor(None, sub.undeclare)
         try:
             yield
         finally:
+            self.stats.hand_paused_s += time.monotonic() - paused_at
             if self._session is not None:
                 self._subscribe_hand()
                 try:

@@ -168,6 +168,7 @@ async def test_a_paused_hand_camera_is_not_rendered_and_streams_again_after(sim,
         assert not driver.camera_is_paused
         after = await driver.latest_frame("hand", newer_than=before.stamp, timeout=1.0)   # there already
         assert after.stamp > before.stamp and published() > n0
+        assert driver.stats.hand_paused_s >= 2.0              # the mission's hand rate leaves the pause out
 
 
 async def test_the_head_streams_are_subscribed_on_demand(sim):
