@@ -232,8 +232,8 @@ class NotLocated:
 
 
 def locate_from_rotation(boxes: Sequence[Sequence[float]], camera_poses: Sequence[np.ndarray], cam,
-                         min_baseline_m: float, max_rms_px: float,
-                         max_rms_fraction: float = 0.0) -> LocatedTop | NotLocated:
+                         min_baseline_m: float, max_rms_px: float, max_rms_fraction: float = 0.0,
+                         max_rms_worst_out_px: float = 0.0) -> LocatedTop | NotLocated:
     """Triangulate the box centre from the rotation views (models/depth.py triangulate_from_motion).
 
     Why: the camera rotates about the gripper's axis, 6 cm beside it, so the rotation's views are up
@@ -245,8 +245,11 @@ def locate_from_rotation(boxes: Sequence[Sequence[float]], camera_poses: Sequenc
     centre sits a few pixels toward it in every view and the point comes out somewhat deeper than
     the top (the safe side: the lowering stops on contact). The centres agree when they reproject
     within max_rms_px, or within max_rms_fraction of the median box size (sqrt(w h)) where that is
-    more: a partial box's error, and the side faces' share of a tall object's box, grow with it
-    (the runs: docs/experiments/config-rationale.md, grasp.locate_*)."""
+    more: a partial box's error, and the side faces' share of a tall object's box, grow with it.
+    Views that do not agree so are still located by their best fit without one view where that is
+    within max_rms_worst_out_px: a few-shot detector's close-up boxes jitter by 5-14 px rms, yet
+    their fits lay 0.2-1.6 cm beside the true top (the runs: docs/experiments/config-rationale.md,
+    grasp.locate_*)."""
     from models.depth import CannotEstimate, triangulate_from_motion
 
     centres = [((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0) for b in boxes]
@@ -267,6 +270,8 @@ def locate_from_rotation(boxes: Sequence[Sequence[float]], camera_poses: Sequenc
         if not good:
             return NotLocated(whole.reason)
         result, keep = min(good, key=lambda fit: fit[0].rms_px)
+        if len(keeps) > 1:
+            max_rms_px = max(max_rms_px, max_rms_worst_out_px)
     if result.rms_px > max_rms_px:
         without = " even without their worst view" if len(keeps) > 1 else ""
         return NotLocated(f"box centres {result.rms_px:.1f} px rms off one point{without} (over {max_rms_px:.1f} px)",

@@ -192,6 +192,29 @@ def test_big_boxes_may_disagree_by_a_share_of_their_size():
     assert isinstance(located, LocatedTop) and np.linalg.norm(located.point - top) < 0.02
 
 
+def test_jittering_boxes_are_located_without_their_worst_view_within_the_looser_bound():
+    """A few-shot detector's close-up boxes: 6 px of jitter per axis and one box 30 px off. Refused at
+    4 px (every such Grasp in clutter became a TFOD update), located near the top at 12 px without
+    the off view; boxes jittering by 20 px still disagree."""
+    from models.grasp import LocatedTop, NotLocated, locate_from_rotation
+    cam, start, top = hand_camera(), looking_down(0.5), np.array([0.0, 0.06, 0.3])
+    boxes, poses = rotation_views(top, start, cam)
+    rng = np.random.default_rng(3)
+
+    def jittered(px: float):
+        out = [tuple(np.asarray(b) + np.tile(rng.choice([-1.0, 1.0], 2) * px, 2)) for b in boxes]
+        out[2] = tuple(np.asarray(out[2]) + 30.0)
+        return out
+
+    views = jittered(6.0)
+    assert isinstance(locate_from_rotation(views, poses, cam, 0.03, 4.0), NotLocated)
+    located = locate_from_rotation(views, poses, cam, 0.03, 4.0, max_rms_worst_out_px=12.0)
+    assert isinstance(located, LocatedTop) and located.views == len(boxes) - 1
+    assert np.linalg.norm(located.point[:2] - top[:2]) < 0.02
+    far = locate_from_rotation(jittered(20.0), poses, cam, 0.03, 4.0, max_rms_worst_out_px=12.0)
+    assert isinstance(far, NotLocated) and far.boxes_disagree
+
+
 def test_the_turning_twist_keeps_the_gripper_axis_fixed_while_the_camera_turns():
     """Grasp streams this twist while it collects rotation views: a point on the gripper axis must
     stay put (the object stays under the gripper), and the camera must turn by rate * time."""
