@@ -64,7 +64,7 @@ class GraspConfig(Section):
     locate_min_baseline_m: float = Field(0.03, gt=0)   # ... only from views this far apart across the line of sight,
     locate_max_rms_px: float = Field(4.0, gt=0)        # ... whose box centres reproject to one point within this,
     locate_max_rms_fraction: float = Field(0.04, ge=0)  # ... or within this share of the median box size if more,
-    locate_max_rms_worst_out_px: float = Field(12.0, ge=0)  # ... or, leaving their worst view out, within this
+    locate_max_rms_worst_out_px: float = Field(0.0, ge=0)  # ... or, leaving their worst view out, within this (0: off)
     locate_max_shift_m: float = Field(0.3, gt=0)       # ... and only when the fix moves the gripper less than this
     relocate_beyond_m: float = Field(0.05, gt=0)       # a top located this far below above_m: go over it, look again
     disagreeing_views_fail: bool = True                # rotation boxes that triangulate to no point: failure F (TFOD)

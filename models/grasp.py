@@ -246,10 +246,10 @@ def locate_from_rotation(boxes: Sequence[Sequence[float]], camera_poses: Sequenc
     the top (the safe side: the lowering stops on contact). The centres agree when they reproject
     within max_rms_px, or within max_rms_fraction of the median box size (sqrt(w h)) where that is
     more: a partial box's error, and the side faces' share of a tall object's box, grow with it.
-    Views that do not agree so are still located by their best fit without one view where that is
-    within max_rms_worst_out_px: a few-shot detector's close-up boxes jitter by 5-14 px rms, yet
-    their fits lay 0.2-1.6 cm beside the true top (the runs: docs/experiments/config-rationale.md,
-    grasp.locate_*)."""
+    max_rms_worst_out_px (0: off) accepts, beyond that, the best fit without one view up to that rms:
+    a few-shot detector's close-up boxes jitter by 5-14 px, and in some clutter runs such fits still
+    lay within 2 cm of the top, in others (partial boxes) 3-8 cm above it (the runs:
+    docs/experiments/config-rationale.md, grasp.locate_*)."""
     from models.depth import CannotEstimate, triangulate_from_motion
 
     centres = [((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0) for b in boxes]
