@@ -314,51 +314,47 @@ async def test_find_failing_on_the_same_boxes_gives_them_up_and_the_mission_ends
         assert learner.updates == 4 and find.runs == 4     # 3 alike, given up; the 4th boxes only that: clear
 
 
-async def test_an_object_annotated_again_and_again_for_one_task_is_given_up(robot):
-    """A clutter run: Servo lost the domino eleven times, each loss annotated (6-7 clicks) and refitted."""
-    class FindsDomino(ScriptedTask):
-        async def run(self):
-            await super().run()
-            self.mission_log.current = "domino"
+class FindsInTurn(ScriptedTask):
+    """A Find that succeeds on `labels` in turn, one per pass (the mission's current object)."""
 
+    def __init__(self, labels):
+        super().__init__("Find", "find", fail_times=0)
+        self.labels = labels
+
+    async def run(self):
+        await super().run()
+        self.mission_log.current = self.labels[(self.runs - 1) % len(self.labels)]
+
+
+async def passes_until_skipped(robot, labels, task: str):
+    """Passes of Find (`labels` in turn) then TFOD(`task`) whose task always fails, each failure an update,
+    until every label is skipped; (the skipped labels with why, the learner, the failing leaf)."""
     cfg = load_config()
     init_blackboard()
     async with ZenohDriver(cfg.robot, cfg.zenoh, robot) as driver:
-        servo = ScriptedTask("Servo", "servo", fail_times=99)
+        failing = ScriptedTask(task.capitalize(), task, fail_times=99)
         root = MissionLoop(py_trees.composites.Sequence("Pass", memory=True, children=[
-            FindsDomino("Find", "find", fail_times=0), TfodOnFailure("servo", servo)]), max_updates_in_row=3)
-        learner = SameBoxesLearner(["domino"])
+            FindsInTurn(labels), TfodOnFailure(task, failing)]), max_updates_in_row=3)
+        learner = SameBoxesLearner(list(labels))
         tree = py_trees.trees.BehaviourTree(root)
         tree.setup(services=MissionServices(cfg=cfg, driver=driver, perception=None, learner=learner))
         storage = py_trees.blackboard.Blackboard.storage
         skip_key = f"{keys.NAMESPACE}/{keys.SKIP_LABELS}"
-        await tick_until(tree, lambda: storage.get(skip_key), timeout=20.0, period=0.01)
+        await tick_until(tree, lambda: len(storage.get(skip_key) or {}) == len(labels), timeout=20.0, period=0.01)
         tree.interrupt()
-    assert storage[skip_key] == {"domino": "3 servo updates without progress"}
+    return storage[skip_key], learner, failing
+
+
+async def test_an_object_annotated_again_and_again_for_one_task_is_given_up(robot):
+    """A clutter run: Servo lost the domino eleven times, each loss annotated (6-7 clicks) and refitted."""
+    skipped, learner, servo = await passes_until_skipped(robot, ("domino",), "servo")
+    assert skipped == {"domino": "3 servo updates without progress"}
     assert learner.updates == 3 and servo.runs == 3
 
 
 async def test_updates_on_one_object_count_in_a_row_when_other_objects_passes_come_between(robot):
     """A clutter run: the rock's five Grasp updates came between other objects' passes, and the row
     started again at every other object."""
-    class FindsInTurn(ScriptedTask):
-        async def run(self):
-            await super().run()
-            self.mission_log.current = ("rock", "domino")[self.runs % 2]
-
-    cfg = load_config()
-    init_blackboard()
-    async with ZenohDriver(cfg.robot, cfg.zenoh, robot) as driver:
-        grasp = ScriptedTask("Grasp", "grasp", fail_times=99)
-        root = MissionLoop(py_trees.composites.Sequence("Pass", memory=True, children=[
-            FindsInTurn("Find", "find", fail_times=0), TfodOnFailure("grasp", grasp)]), max_updates_in_row=3)
-        learner = SameBoxesLearner(["rock", "domino"])
-        tree = py_trees.trees.BehaviourTree(root)
-        tree.setup(services=MissionServices(cfg=cfg, driver=driver, perception=None, learner=learner))
-        storage = py_trees.blackboard.Blackboard.storage
-        skip_key = f"{keys.NAMESPACE}/{keys.SKIP_LABELS}"
-        await tick_until(tree, lambda: len(storage.get(skip_key) or {}) == 2, timeout=20.0, period=0.01)
-        tree.interrupt()
-    assert storage[skip_key] == {"rock": "3 grasp updates without progress",
-                                 "domino": "3 grasp updates without progress"}
+    skipped, learner, _ = await passes_until_skipped(robot, ("rock", "domino"), "grasp")
+    assert skipped == {"rock": "3 grasp updates without progress", "domino": "3 grasp updates without progress"}
     assert learner.updates == 6
