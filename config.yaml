@@ -186,7 +186,8 @@ place:                      # Place task (owned by behaviours/config.py)
   standoff_m: 0.55          # m: head map: GoToMapped stops the hand camera this far beside a placement target
 
 mission:                    # missions (owned by app/config.py)
-  max_attempts: 3           # passes in a row without a TFOD update before an object is skipped
+  max_attempts: 3           # an object's failed passes without a TFOD update (in all, updates between
+                            # do not reset it) before it is skipped
   max_passes_per_object: 12 # passes in all before an object is skipped
   max_errors_in_row: 5      # passes in a row failed on a robot error (a move timed out) end the mission
   max_updates_in_row: 3     # TFOD updates of the same task in a row on one object (annotated each time, never

@@ -30,7 +30,7 @@ DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "config.yaml"
 
 
 class MissionConfig(Section):
-    max_attempts: int = Field(3, ge=1)                 # passes in a row without a TFOD update before skipping an object
+    max_attempts: int = Field(3, ge=1)                 # failed passes without an update (in all): skip the object
     max_passes_per_object: int = Field(12, ge=1)
     max_errors_in_row: int = Field(5, ge=1)           # passes in a row failed on a robot error end the mission
     max_updates_in_row: int = Field(3, ge=1)          # TFOD updates of one task in a row on one object: skip it

@@ -3,8 +3,9 @@
 `MissionLoop` re-runs its child (Find -> Servo -> Depth -> Grasp -> Place) until the TFOD Find
 decorator reports the scene clear. A pass that ends in SUCCESS finished one object; a pass that ends
 in FAILURE is retried from Find (after a TFOD update the detector is better; after a non-detection
-failure the robot simply tries again), and an object that fails `max_attempts` passes in a row without a
-TFOD update (or `max_passes_per_object` passes in all) is skipped, so one unreachable object cannot
+failure the robot simply tries again), and an object whose task fails `max_attempts` passes without a
+TFOD update (counted over all its passes: passes that learned come between without resetting it), or
+that took `max_passes_per_object` passes in all, is skipped, so one unreachable object cannot
 stall the mission. A pass that fails on a robot error (a move that timed out, a lost link) is
 retried without counting against an object, but `max_errors_in_row` such passes in a row, with
 nothing learned or done between them, end the mission: the robot is stuck, and retrying forever
@@ -38,7 +39,7 @@ log = logging.getLogger(__name__)
 class LoopLimits:
     """When the loop gives an object up, or the mission: the app's `mission` config section sets them."""
 
-    max_attempts: int = 3              # passes in a row without a TFOD update before an object is skipped
+    max_attempts: int = 3              # an object's failed passes without a TFOD update before it is skipped
     max_passes_per_object: int = 12
     max_errors_in_row: int = 5         # passes in a row that failed on a robot error end the mission
     max_updates_in_row: int = 3        # TFOD updates of one task in a row on one object before it is skipped
