@@ -137,13 +137,15 @@ class ZenohTransport:
         self._pubs = {name: self._session.declare_publisher(k, express=True, priority=zenoh.Priority.INTERACTIVE_HIGH)
                       for name, k in self._command_keys.items()}
 
-    def _subscribe(self, callbacks: dict) -> None:
-        self._subs += [self._session.declare_subscriber(key(self.robot, topic), cb) for topic, cb in callbacks.items()]
+    def _subscribe(self, callbacks: dict) -> list:
+        """Subscribe each topic's callback; the new subscribers (also kept in `_subs`)."""
+        subs = [self._session.declare_subscriber(key(self.robot, topic), cb) for topic, cb in callbacks.items()]
+        self._subs += subs
+        return subs
 
     def _subscribe_hand(self) -> None:
-        self._hand_sub = self._session.declare_subscriber(key(self.robot, self.robot.topics.hand_image),
-                                                          lambda s: self._on_image("hand", "hand_image", s))
-        self._subs.append(self._hand_sub)
+        self._hand_sub, = self._subscribe({self.robot.topics.hand_image:
+                                           lambda s: self._on_image("hand", "hand_image", s)})
 
     @contextlib.asynccontextmanager
     async def hand_paused(self):
