@@ -45,6 +45,17 @@ HANDLERS = {
 }
 
 
+def seed(text: str) -> int:
+    """argparse type of --seed / --seeds: a scene or trial seed, an integer >= 0 (numpy's generators refuse others)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value}: a seed is an integer >= 0")
+    return value
+
+
 def mission_bench_options(p) -> None:
     """--detector and --stepped of the benchmarks that run simulated missions (app/bench mission_overrides)."""
     p.add_argument("--detector", choices=["learned", "oracle"], default=None, help="default: mission.detector")
@@ -62,7 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("sim", help="run the pybullet HSR simulation as a zenoh node (headless)")
     p.add_argument("--scene", default=None, help="scene name (config sim.scene)")
-    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--seed", type=seed, default=None)
     p.add_argument("--mode", choices=["lockstep", "realtime", "stepped"], default=None)
     p.add_argument("--namespace", default=None, help="zenoh key prefix, e.g. bot1")
     p.set_defaults(handler="sim")
@@ -77,7 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
                        ("sentry", "repeated Find without its failure criterion; manipulate what is found")):
         p = run.add_parser(name, help=text)
         p.add_argument("--scene", default=None)
-        p.add_argument("--seed", type=int, default=None)
+        p.add_argument("--seed", type=seed, default=None)
         p.add_argument("--annotator", choices=["oracle", "web"], default="oracle")
         p.add_argument("--report", default=None, help="write the mission report JSON here")
         p.add_argument("--store", default=None, help="TFOD store folder (config tfod.store_dir)")
@@ -132,7 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = bench.add_parser("sim", help="the simulator on the wire: sim speed, frame rates, render time, latency")
     p.add_argument("--seconds", type=float, default=10.0)
     p.add_argument("--scene", default=None)
-    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--seed", type=seed, default=None)
     p.add_argument("--mode", choices=["lockstep", "realtime", "stepped"], default=None)
     p.add_argument("--json", default=None, help="also write the JSON here")
     p.set_defaults(handler="bench sim")
@@ -185,7 +196,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = bench.add_parser("missions", help="one simulated tidy-up per seed from zero annotation, scored and summed up")
     p.add_argument("--scene", default="vosvs")
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--seeds", type=seed, nargs="+", default=[0, 1, 2])
     p.add_argument("--out", default="runs/bench-missions", help="a folder per run: its TFOD store and report")
     p.add_argument("--max-seconds", type=float, default=None, help="stop each mission after this much wall time")
     mission_bench_options(p)
@@ -193,7 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(handler="bench missions")
 
     p = bench.add_parser("vosvs", help="the paper's VOSVS benchmark: 8 trials over 4 object sets, VS and DE success")
-    p.add_argument("--seed", type=int, default=0, help="draws the trials' objects and supports")
+    p.add_argument("--seed", type=seed, default=0, help="draws the trials' objects and supports")
     p.add_argument("--trials", type=int, default=8, help="the first N of the 8 trials")
     p.add_argument("--out", default="runs/bench-vosvs", help="the shared TFOD store, each trial's report, trials.json")
     p.add_argument("--max-minutes", type=float, default=30.0, help="stop a trial's mission after this much wall time")
@@ -205,7 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", dest="ablation", choices=["zero", "prior", "no-tfod"], required=True,
                    help="the configuration (after `pick-place`; before it, --config FILE is the config file)")
     p.add_argument("--scene", choices=["vosvs", "clutter"], default="vosvs")
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 4, 5], help="vosvs: s %% 4 = 0 tool, 1 food")
+    p.add_argument("--seeds", type=seed, nargs="+", default=[0, 1, 4, 5], help="vosvs: s %% 4 = 0 tool, 1 food")
     p.add_argument("--prior", default="runs/bench-vosvs/store", help="prior: the TFOD store of a finished bench vosvs")
     p.add_argument("--out", default=None, help="default: runs/bench-pick-place/<config>-<scene>")
     p.add_argument("--max-minutes", type=float, default=45.0, help="stop a mission after this much wall time")
@@ -219,7 +230,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sample-seconds", type=float, default=30.0)
     p.add_argument("--warmup-minutes", type=float, default=5.0, help="growth is measured from this point on")
     p.add_argument("--scene", default="empty")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--stepped", action="store_true", help="a stepped simulator (mission.sim_mode=stepped)")
     p.add_argument("--out", default="runs/bench-soak", help="the mission's TFOD store and report")
     p.add_argument("--json", default=None)
@@ -234,7 +245,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--down-s", type=float, default=3.0, help="how long the killed simulator stays down")
     p.add_argument("--max-minutes", type=float, default=25.0, help="the mission's wall-time cap")
     p.add_argument("--scene", default="vosvs")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--out", default="runs/bench-faults", help="the stores and the mission's report")
     p.add_argument("--json", default=None)
     p.set_defaults(handler="bench faults")
@@ -242,7 +253,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = bench.add_parser("dynamic", help="head RGB-D map pick-and-place, the bins or the person moved after every "
                          "placement: picks/hour")
     p.add_argument("--scene", default="cups", help="cups | person")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--no-move-bins", action="store_true", help="cups: leave the bins where they are")
     p.add_argument("--handovers", type=int, default=10, help="person: releases per pass")
     p.add_argument("--max-minutes", type=float, default=30.0, help="each pass's wall-time cap")

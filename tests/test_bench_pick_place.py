@@ -76,3 +76,9 @@ def test_a_detected_label_that_is_not_in_the_scene_is_no_object_of_the_rates():
                                      "soup_can": {"servoed": True}, "bottle": {}}}}
     assert scene_objects(report) == [{"name": "orange", "vs": True, "de": True, "grasp": True},
                                      {"name": "soup_can", "vs": True, "de": False, "grasp": False}]
+
+
+def test_a_negative_seed_is_refused_by_name_before_anything_runs():
+    proc = subprocess.run([sys.executable, "-m", "app.cli", "bench", "pick-place", "--config", "zero", "--seeds", "4",
+                           "-1"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "--seeds: -1: a seed is an integer >= 0" in proc.stderr, proc.stderr
