@@ -54,3 +54,18 @@ def test_every_scene_object_can_be_grasped_in_some_orientation():
         assert all(any(v) for v in results.values()), {k: v for k, v in results.items() if not any(v)}
     finally:
         w.close()
+
+
+def test_the_scorer_measures_the_closing_from_the_narrow_side_whatever_the_object_heading():
+    from scipy.spatial.transform import Rotation
+
+    from app.evaluation.scorer import closing_off_narrow_deg
+
+    sponge = (0.11, 0.07, 0.03)                                   # narrow side along its local y
+    turned = Rotation.from_euler("z", 30, degrees=True).as_quat()
+    assert closing_off_narrow_deg((0.0, 1.0, 0.0), (0, 0, 0, 1), sponge) < 1e-6
+    assert abs(closing_off_narrow_deg((0.0, 1.0, 0.0), turned, sponge) - 30.0) < 1e-6
+    assert abs(closing_off_narrow_deg((1.0, 0.0, 0.0), turned, sponge) - 60.0) < 1e-6
+    # lying on its side (rolled about x): local z is now horizontal and narrower than x
+    rolled = Rotation.from_euler("x", 90, degrees=True).as_quat()
+    assert closing_off_narrow_deg((0.0, 1.0, 0.0), rolled, sponge) < 1e-6   # local z points along world y

@@ -84,7 +84,9 @@ class MissionScorer:
             rec["hit_support"] = hit_support
             rec["closed_offset_m"] = self._grasp_offset(label)
             rec.setdefault("closings", []).append({"on_object": on_object, "hit_support": hit_support,
-                                                   "offset_m": rec["closed_offset_m"]})
+                                                   "offset_m": rec["closed_offset_m"],
+                                                   "opening_m": round(float(c.opening_m), 4),
+                                                   "off_narrow_deg": self._closing_off_narrow(label)})
         elif stage == "grasped":
             ids, _, _ = self._ids(label)
             rec["grasped"] = rec["grasped"] or self.sim.contacts().held in ids
@@ -124,6 +126,16 @@ class MissionScorer:
         return [round(float(centre[0] - tips[0]), 4), round(float(centre[1] - tips[1]), 4),
                 round(float(hi[2] - tips[2]), 4)]
 
+    def _closing_off_narrow(self, label: str) -> float | None:
+        """How far (deg, 0-90) the fingers' closing direction is turned from the object's narrower
+        horizontal side (diagnosis of a miss: a flat box closed on across its diagonal slips out)."""
+        poses = self.sim.object_poses()
+        obj = _task_object(poses, label)
+        if obj is None:
+            return None
+        palm = kinematics.link_pose("hand_palm_link", poses.joints, kinematics.base_pose_matrix(*poses.base))
+        return round(closing_off_narrow_deg(palm[:3, 1], obj.quaternion, obj.size), 1)
+
     def summary(self) -> dict:
         n = len(self.scores)
         rate = {s: (sum(1 for r in self.scores.values() if r.get(s)) / n if n else None)
@@ -146,6 +158,23 @@ def yaw_of(quaternion) -> float:
     """The heading (rad) of an (x, y, z, w) quaternion."""
     x, y, z, w = quaternion
     return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+
+
+def closing_off_narrow_deg(closing_world, quaternion, size) -> float:
+    """Angle (deg, 0-90) between a horizontal closing direction and an object's narrower horizontal
+    side: of the object's three axes the most vertical is its up; the narrower of the other two
+    (by `size`, its local extents) is the side a parallel gripper should close across."""
+    x, y, z, w = quaternion
+    rot = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                    [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                    [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    up = int(np.argmax(np.abs(rot[2])))
+    flat = [k for k in range(3) if k != up]
+    narrow = min(flat, key=lambda k: size[k])
+    d = np.asarray(closing_world, dtype=float)[:2]
+    a = rot[:2, narrow]
+    cos = abs(float(d @ a)) / max(float(np.linalg.norm(d) * np.linalg.norm(a)), 1e-9)
+    return float(np.degrees(np.arccos(min(cos, 1.0))))
 
 
 def in_frame_of(position, body) -> tuple[float, float]:
