@@ -20,7 +20,7 @@ class SimConfig(Section):
     """Config section `sim`: the scene, the clock and what the simulator renders and publishes."""
 
     scene: str = "vosvs"
-    seed: int = 0
+    seed: int = Field(0, ge=0)
     # lockstep: as fast as rendering allows (capped by max_speed); realtime: follows the wall clock;
     # stepped: advances only when its driver steps it (sim/step), so a run does not depend on the load
     mode: Literal["lockstep", "realtime", "stepped"] = "lockstep"

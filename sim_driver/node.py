@@ -475,6 +475,9 @@ def main(args, cfg: SimNodeConfig) -> int:
     if scene not in SCENES:
         print(f"clickbot sim: unknown scene {scene!r}; known: {', '.join(SCENES)}", file=sys.stderr)
         return 2
+    if seed < 0:
+        print(f"clickbot sim: --seed {seed}: a scene seed is an integer >= 0", file=sys.stderr)
+        return 2
     try:
         node = SimNode(cfg, scene, seed, mode)
     except ConnectionError as exc:

@@ -375,3 +375,12 @@ def test_a_camera_nobody_subscribes_to_is_not_rendered():
             assert got["head"] >= 3                         # someone listens now: it is rendered
         finally:
             session.close()
+
+
+def test_a_negative_seed_or_a_bad_sim_field_is_refused_by_name_before_the_node_starts(capsys):
+    from sim_driver.__main__ import main
+
+    assert main(["--seed", "-3"]) == 2
+    assert "--seed -3" in capsys.readouterr().err
+    assert main(["--set", "sim.seed=-1"]) == 2
+    assert "sim.seed" in capsys.readouterr().err
