@@ -143,6 +143,8 @@ grasp:                      # Grasp task (owned by behaviours/config.py)
   held_min_opening_m: 0.005 # m: after the lift, fingers farther apart than this = held
   tip_below_top_m: 0.015    # m: lowered to the estimated depth, the fingertips pass it by this ...
   depth_error_px: 4.0       # px: ... plus depth * this / (box size at the end of Depth, px) (0 = flat tip_below_top_m)
+  reach_width_fraction: 0.5 # ... and at least tip_below_top_m + this * the planned closing width (0 = off), up to
+                            # 1 cm short of the finger length
   floor_clearance_m: 0.005  # m: ... but the fingertips stay this far above the floor (odom z = 0)
   contact_tolerance_m: 0.002 # m: a lowering that ends this much short stopped on contact (support or object top) ...
   contact_backoff_m: 0.005  # m: ... and backs off to this above the stop before closing,

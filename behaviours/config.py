@@ -54,6 +54,7 @@ class GraspConfig(Section):
     held_min_opening_m: float = Field(0.005, ge=0)     # after the lift, fingers further apart than this = held
     tip_below_top_m: float = Field(0.015, ge=0)       # lowered so the fingertips pass the estimated depth by this
     depth_error_px: float = Field(4.0, ge=0)          # ... plus the depth error this box size error makes
+    reach_width_fraction: float = Field(0.5, ge=0, le=1)  # ... and at least this much of the closing width past it
     floor_clearance_m: float = Field(0.005, ge=0)     # ... but the fingertips stay this far above the floor (odom z 0)
     contact_tolerance_m: float = Field(0.002, gt=0)    # lowering that ends this much short stopped on contact
     contact_backoff_m: float = Field(0.005, ge=0)      # ... then the gripper backs off this far before closing,

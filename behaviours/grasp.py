@@ -39,10 +39,13 @@ from models.grasp import (
     locate_from_rotation,
     lowering_above_floor,
     plan_grasp,
+    reach_past_equator_m,
 )
 from models.servo import box_centre, box_size_px, nearest_detection, track_candidates, track_gate_px
 
 log = logging.getLogger(__name__)
+
+PALM_CLEARANCE_M = 0.01     # the deepest reach leaves the palm this far above the object's top
 
 
 def grasp_offset_in_camera() -> np.ndarray:
@@ -290,6 +293,9 @@ class Grasp(AsyncTask):
             log.info("%s: %s: top at %.3f m: moved %.0f mm sideways over it", self.name, label, d,
                      float(np.linalg.norm(made[:2])) * 1000)
             reach = fingertip_pass_m(cfg.grasp.tip_below_top_m, d, box_size_px(views[-1][1]), cfg.grasp.depth_error_px)
+        # a round object is held at its widest line: the fingertips pass it (models/grasp.py reach_past_equator_m)
+        reach = max(reach, reach_past_equator_m(cfg.grasp.tip_below_top_m, plan.width_m, cfg.grasp.reach_width_fraction,
+                                                kinematics.FINGER_LENGTH - PALM_CLEARANCE_M))
         lower = lowering_above_floor(d + reach - tips, driver.camera_pose("hand"), tips,
                                      cfg.grasp.floor_clearance_m)
         log.info("%s: %s: closing across %.0f mm (%d views, %s side at %.2f rad), fingertips %.0f mm past the "

@@ -180,6 +180,18 @@ def fingertip_pass_m(base_m: float, depth_m: float, box_px: float, error_px: flo
     return base_m + depth_m * error_px / box_px
 
 
+def reach_past_equator_m(base_m: float, width_m: float, fraction: float, max_m: float) -> float:
+    """The least reach past the estimated top for a closing across width_m: fraction of it plus base_m,
+    at most max_m (where the palm would meet the top).
+
+    Why: a parallel gripper holds a round object at its widest line, half its width below the top;
+    closing above it squeezes the object out. In clutter seed 7 a bottle lying on its side (64 mm
+    across) slipped out of closings 12 and 14 mm below its top, and every held closing of the clutter
+    runs of seeds 1-7 had its fingertips 15 mm or more below the top (the runs:
+    docs/experiments/config-rationale.md, grasp.reach_width_fraction)."""
+    return min(base_m + fraction * max(width_m, 0.0), max_m)
+
+
 def lowering_above_floor(lower_m: float, camera_pose: np.ndarray, fingertip_depth_m: float,
                          clearance_m: float) -> float:
     """The camera's lowering along its optical axis, cut so that the fingertips stay clearance_m

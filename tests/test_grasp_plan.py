@@ -87,6 +87,18 @@ def test_fingertips_reach_deeper_where_the_depth_rests_on_a_small_box():
     assert fingertip_pass_m(0.015, 0.2, 0.0, 4.0) > domino       # unknown box size: the deepest
 
 
+def test_a_closing_across_a_round_object_reaches_past_its_widest_line():
+    """Clutter seed 7's lying bottle (64 mm across) slipped out of closings 12 and 14 mm below its
+    top: the reach for a closing across 64 mm passes the 32 mm to its widest line; a thin object's
+    stays the base reach's order, and no reach puts the palm on the top."""
+    from models.grasp import reach_past_equator_m
+
+    assert reach_past_equator_m(0.015, 0.064, 0.5, 0.06) > 0.032 + 0.01
+    assert reach_past_equator_m(0.015, 0.010, 0.5, 0.06) < 0.025
+    assert reach_past_equator_m(0.015, 0.135, 0.5, 0.06) == 0.06
+    assert reach_past_equator_m(0.015, 0.064, 0.0, 0.06) == 0.015           # 0: off, the base reach
+
+
 def test_the_lowering_keeps_the_fingertips_above_the_floor():
     """A 2 cm marker on the floor: the deeper reach would have put the fingertips 1 cm into it."""
     from models.grasp import lowering_above_floor
