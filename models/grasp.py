@@ -187,7 +187,7 @@ def reach_past_equator_m(base_m: float, width_m: float, fraction: float, max_m: 
     Why: a parallel gripper holds a round object at its widest line, half its width below the top;
     closing above it squeezes the object out. In clutter seed 7 a bottle lying on its side (64 mm
     across) slipped out of closings 12 and 14 mm below its top, and every held closing of the clutter
-    runs of seeds 1-7 had its fingertips 15 mm or more below the top (the runs:
+    runs of seeds 1-7 had its fingertips 14.8 mm or more below the top (the runs:
     docs/experiments/config-rationale.md, grasp.reach_width_fraction)."""
     return min(base_m + fraction * max(width_m, 0.0), max_m)
 
