@@ -1,4 +1,5 @@
-"""Every object the scenes use can be force-grasped and lifted by the simulated gripper (slow sweep)."""
+"""Every object the scenes use can be force-grasped and lifted by the simulated gripper (slow sweep), and
+the scorer measures how far a closing is turned from an object's narrow side."""
 from __future__ import annotations
 
 import math

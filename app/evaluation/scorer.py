@@ -16,6 +16,7 @@ import logging
 import time
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from drivers import kinematics
 
@@ -164,10 +165,7 @@ def closing_off_narrow_deg(closing_world, quaternion, size) -> float:
     """Angle (deg, 0-90) between a horizontal closing direction and an object's narrower horizontal
     side: of the object's three axes the most vertical is its up; the narrower of the other two
     (by `size`, its local extents) is the side a parallel gripper should close across."""
-    x, y, z, w = quaternion
-    rot = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                    [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                    [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    rot = Rotation.from_quat(quaternion).as_matrix()           # x, y, z, w, as pybullet's
     up = int(np.argmax(np.abs(rot[2])))
     flat = [k for k in range(3) if k != up]
     narrow = min(flat, key=lambda k: size[k])
