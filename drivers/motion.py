@@ -338,8 +338,15 @@ class MotionControl:
                               10.0, "head pose")
 
     # -- gripper -----------------------------------------------------------------------------------
-    async def _wait_gripper_still(self, timeout: float = 5.0, still_s: float = 0.3) -> float:
-        """Wait (robot time) until hand_motor_joint stops moving; returns its position."""
+    async def _wait_gripper_still(self, timeout: float = 5.0, still_s: float = 0.3, moved_from: float | None = None,
+                                  start_s: float = 1.5) -> float:
+        """Wait (robot time) until hand_motor_joint stops moving; returns its position. Given
+        `moved_from` (its position when commanded), stillness counts only once it has left it, or
+        after start_s (a motor that does not move: already there, or held).
+
+        Why: the simulated gripper started 0.5-0.8 s after some commands of a clutter mission; still
+        before it started, the grasp looked done at full opening, the hand lifted, and the fingers
+        closed under the object (docs/experiments/2026-12-17-paper-experiments.md, seed 9)."""
         t0 = self.state.robot_time()
         last, still_since = None, None
         while 0 <= self.state.robot_time() - t0 < timeout:
@@ -348,7 +355,9 @@ class MotionControl:
             q = js.position.get("hand_motor_joint")
             if q is None:
                 raise RuntimeError("joint states carry no hand_motor_joint: cannot read the gripper")
-            if last is not None and abs(q - last) < 1e-3:
+            started = (moved_from is None or abs(q - moved_from) >= 1e-3
+                       or self.state.robot_time() - t0 >= start_s)
+            if started and last is not None and abs(q - last) < 1e-3:
                 still_since = js.stamp if still_since is None else still_since
                 if js.stamp - still_since > still_s:
                     return q
@@ -372,8 +381,9 @@ class MotionControl:
         if not force > 0 or not np.isfinite(force):
             raise ValueError(f"grasp force must be > 0 N, got {force_n!r}")
         self.require_connected()
+        before = self.state.joint_state().position.get("hand_motor_joint")
         self.publish("gripper_grasp", wire.encode_float64(force))
         await self.state.wait_robot_seconds(0.2)
-        q = await self._wait_gripper_still()
+        q = await self._wait_gripper_still(moved_from=before)
         opening = kinematics.gripper_opening_m(q)
         return GraspResult(held=opening >= self.ctl.held_min_opening_m, opening_m=opening)
