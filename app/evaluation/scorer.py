@@ -44,8 +44,8 @@ class MissionScorer:
         return self.scores.setdefault(label, {"found": False, "servoed": False, "depth": False,
                                               "grasped": False, "placed": False})
 
-    def _ids(self, label: str) -> tuple[list[int], list[int], list]:
-        poses = self.sim.object_poses()
+    def _ids(self, label: str, poses=None) -> tuple[list[int], list[int], list]:
+        poses = self.sim.object_poses() if poses is None else poses
         ids = [o.id for o in poses.objects if o.label == label]
         supports = [o.id for o in poses.objects if o.kind == "support"]
         return ids, supports, poses.objects
@@ -76,18 +76,19 @@ class MissionScorer:
             rec["depth_true_m"] = _camera_to_top(poses, top)
             rec.setdefault("depth_tops", []).append(top)   # `clickbot bench depth-replay` truth
         elif stage == "closed":
-            ids, supports, _ = self._ids(label)
+            poses = self.sim.object_poses()            # one snapshot for every measure of this closing
+            ids, supports, _ = self._ids(label, poses)
             c = self.sim.contacts()
             on_object = any(i in c.between_fingers or (i in c.left_finger and i in c.right_finger) for i in ids)
             hit_support = any(s in c.left_finger or s in c.right_finger for s in supports)
             rec["depth"] = rec["depth"] or (on_object and not hit_support)
             rec["closed_on_object"] = on_object
             rec["hit_support"] = hit_support
-            rec["closed_offset_m"] = self._grasp_offset(label)
+            rec["closed_offset_m"] = self._grasp_offset(poses, label)
             rec.setdefault("closings", []).append({"on_object": on_object, "hit_support": hit_support,
                                                    "offset_m": rec["closed_offset_m"],
                                                    "opening_m": round(float(c.opening_m), 4),
-                                                   "off_narrow_deg": self._closing_off_narrow(label)})
+                                                   "off_narrow_deg": self._closing_off_narrow(poses, label)})
         elif stage == "grasped":
             ids, _, _ = self._ids(label)
             rec["grasped"] = rec["grasped"] or self.sim.contacts().held in ids
@@ -114,10 +115,10 @@ class MissionScorer:
         b = _nearest(bins, tips)
         return [round(float(tips[i] - b.position[i]), 3) for i in range(3)]
 
-    def _grasp_offset(self, label: str) -> list[float] | None:
+    @staticmethod
+    def _grasp_offset(poses, label: str) -> list[float] | None:
         """Where the closing fingers were relative to the object (diagnosis of a miss): the object's
         centre minus the grasp centre in the world frame, and the object's top minus the fingertips' z."""
-        poses = self.sim.object_poses()
         obj = _task_object(poses, label)
         if obj is None:
             return None
@@ -127,15 +128,14 @@ class MissionScorer:
         return [round(float(centre[0] - tips[0]), 4), round(float(centre[1] - tips[1]), 4),
                 round(float(hi[2] - tips[2]), 4)]
 
-    def _closing_off_narrow(self, label: str) -> float | None:
+    @staticmethod
+    def _closing_off_narrow(poses, label: str) -> float | None:
         """How far (deg, 0-90) the fingers' closing direction is turned from the object's narrower
         horizontal side (diagnosis of a miss: a flat box closed on across its diagonal slips out)."""
-        poses = self.sim.object_poses()
         obj = _task_object(poses, label)
         if obj is None:
             return None
-        palm = kinematics.link_pose("hand_palm_link", poses.joints, kinematics.base_pose_matrix(*poses.base))
-        return round(closing_off_narrow_deg(palm[:3, 1], obj.quaternion, obj.size), 1)
+        return round(closing_off_narrow_deg(_palm(poses)[:3, 1], obj.quaternion, obj.size), 1)
 
     def summary(self) -> dict:
         n = len(self.scores)
@@ -218,9 +218,14 @@ def _camera_to_top(poses, top) -> float | None:
     return round(float((np.asarray(top) - cam[:3, 3]) @ cam[:3, 2]), 4)
 
 
+def _palm(poses) -> np.ndarray:
+    """The palm's world pose (4x4) from the simulator's joints and base."""
+    return kinematics.link_pose("hand_palm_link", poses.joints, kinematics.base_pose_matrix(*poses.base))
+
+
 def _fingertips(poses) -> np.ndarray:
     """World position of the fingertips (palm + finger length along the approach axis, palm z)."""
-    palm = kinematics.link_pose("hand_palm_link", poses.joints, kinematics.base_pose_matrix(*poses.base))
+    palm = _palm(poses)
     return palm[:3, 3] + palm[:3, 2] * kinematics.FINGER_LENGTH
 
 
