@@ -149,6 +149,8 @@ grasp:                      # Grasp task (owned by behaviours/config.py)
   contact_tolerance_m: 0.002 # m: a lowering that ends this much short stopped on contact (support or object top) ...
   contact_backoff_m: 0.005  # m: ... and backs off to this above the stop before closing,
   contact_clear_m: 0.02     # m: ... lifting this far clear first
+  blocked_within_m: 0.005   # m: a closing that moves the fingers less than this is blocked (what is between them
+                            # is as wide as the opening): open, rise contact_clear_m, turn a quarter, close again
   descent_error_px: 6.0     # px: box-size error allowed when the box's growth checks the descent to above_m
 
   locate_top: true          # triangulate the object's top from the rotation views, go over it and lower to its depth

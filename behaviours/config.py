@@ -59,6 +59,7 @@ class GraspConfig(Section):
     contact_tolerance_m: float = Field(0.002, gt=0)    # lowering that ends this much short stopped on contact
     contact_backoff_m: float = Field(0.005, ge=0)      # ... then the gripper backs off this far before closing,
     contact_clear_m: float = Field(0.02, gt=0)         # ... lifting this far clear of the contact first
+    blocked_within_m: float = Field(0.005, ge=0)      # fingers that close less than this did not close: again turned
     descent_error_px: float = Field(6.0, ge=0)         # box size error the descent check allows (models/grasp.py)
     locate_top: bool = True                            # triangulate the box centre from the rotation views and move the
                                                        # gripper over it, lowered to its depth (models/grasp.py)

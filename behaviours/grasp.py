@@ -7,8 +7,9 @@ turned to it and (ours) moved over the object's top as the rotation views triang
 camera turns about the gripper axis 6 cm beside it, so the views' parallax says where the top is,
 which Depth's estimate on noisy boxes did not (grasp.locate_top). It is lowered to that depth, or
 Depth's when the views do not agree (fingertips grasp.tip_below_top_m past it), closed
-with force (backing off a few mm first when the lowering stopped short on contact), lifted; the
-grasp succeeded if the fingers stay apart. Failure F: the detection disappears -> the last image is
+with force (backing off a few mm first when the lowering stopped short on contact; ours: fingers that
+do not close at all close again a quarter turn round), lifted; the grasp succeeded if the fingers
+stay apart. Failure F: the detection disappears -> the last image is
 saved; or (ours, not the paper's) the box grew so much over the descent that the object must be
 nearer than the fingertips -> the camera goes back up and Depth's last image and this one are
 saved. A grasp that closes on nothing is no detection failure (TaskAborted: retry from Find, no
@@ -19,6 +20,7 @@ Where the gripper is relative to the camera comes from the robot description (dr
 from __future__ import annotations
 
 import logging
+import math
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -29,6 +31,7 @@ from behaviours.failure import TaskAborted, TaskFailure
 from behaviours.servo import servo_to
 from behaviours.target import failure_image
 from drivers import kinematics
+from drivers.interface import GraspResult
 from drivers.se3 import exp6, relative
 from models.grasp import (
     NotGraspable,
@@ -96,6 +99,22 @@ def move_along_lowering(before: np.ndarray, now: np.ndarray, along_m: float) -> 
     Why: pressing on a support tilts the wrist (1.4 deg seen on the HSR model); a back-off relative
     to the pressed pose keeps that tilt as its goal and fights the wrist relaxing."""
     return relative(now, before @ exp6(np.array([0.0, 0.0, along_m, 0.0, 0.0, 0.0])))
+
+
+def fingers_blocked(opening_m: float, opened_m: float, within_m: float) -> bool:
+    """A force closing that left the fingers within `within_m` of where they were opened did not close:
+    what lies between them is as wide as the opening across this side (a teddy closed on along its arms),
+    or a neighbour presses them from outside. Lifted so, they close under the object or pinch its top."""
+    return opening_m >= opened_m - within_m
+
+
+def quarter_turn(wrist_roll: float | None) -> float:
+    """A quarter turn of the gripper about its axis (+-pi/2), the way that leaves wrist_roll_joint
+    farther inside its limits (+pi/2 where the joint is not reported)."""
+    if wrist_roll is None:
+        return math.pi / 2
+    lower, upper = kinematics.joint_limits("wrist_roll_joint")
+    return max((math.pi / 2, -math.pi / 2), key=lambda a: min(wrist_roll + a - lower, upper - wrist_roll - a))
 
 
 def expected_box(box, centre, scale: float) -> tuple[float, float, float, float]:
@@ -312,8 +331,10 @@ class Grasp(AsyncTask):
             # pressed pose stalled while the pressed wrist relaxed
             for along in (float(made[2]) - cfg.grasp.contact_clear_m, float(made[2]) - cfg.grasp.contact_backoff_m):
                 await driver.move_camera_by(move_along_lowering(before, driver.camera_pose("hand"), along))
-        result = await driver.grasp(cfg.robot.gripper.grasp_force_n)
-        await self.emit("closed", label)
+        result = await self.close(label)
+        if result is None:
+            raise TaskAborted("grasp", f"the fingers did not close on {label} across either side (blocked at "
+                                       f"{gripper_opening(driver) * 1000:.0f} mm)")
         await driver.move_camera_by(np.array([0, 0, -cfg.grasp.lift_m, 0, 0, 0]))
         opening = gripper_opening(driver)
         if not result.held or opening < cfg.grasp.held_min_opening_m:
@@ -323,3 +344,30 @@ class Grasp(AsyncTask):
         self.mission_log.mark(label, "grasped")
         await self.emit("grasped", label)
         log.info("%s: holding %s (opening %.0f mm)", self.name, label, opening * 1000)
+
+    async def close(self, label: str) -> GraspResult | None:
+        """Close with force where the fingers are; fingers that do not close (fingers_blocked) open, rise
+        grasp.contact_clear_m, turn a quarter about the gripper axis, go back down and close again
+        across the other side. None when they are blocked that way too: the gripper is then open and
+        up by grasp.lift_m (the next pass's arm motions start clear of the objects)."""
+        cfg, driver = self.cfg, self.driver
+        offset = grasp_offset_in_camera()
+        for turn in (0, 1):
+            opened = gripper_opening(driver)
+            result = await driver.grasp(cfg.robot.gripper.grasp_force_n)
+            await self.emit("closed", label)
+            if not fingers_blocked(result.opening_m, opened, cfg.grasp.blocked_within_m):
+                return result
+            await driver.open_gripper()
+            clear = np.array([0, 0, -cfg.grasp.contact_clear_m, 0, 0, 0])
+            await driver.move_camera_by(clear)
+            if turn:
+                await driver.move_camera_by(np.array([0, 0, cfg.grasp.contact_clear_m - cfg.grasp.lift_m, 0, 0, 0]))
+                return None
+            angle = quarter_turn(driver.joint_state().position.get("wrist_roll_joint"))
+            log.info("%s: %s: the fingers did not close (%.0f of %.0f mm opened): what is between them is as "
+                     "wide across this side, or a neighbour presses them; closing again turned %+.0f deg",
+                     self.name, label, result.opening_m * 1000, opened * 1000, math.degrees(angle))
+            await driver.move_camera_by(rotation_about_axis(angle, offset))
+            await driver.move_camera_by(-clear)
+        return None

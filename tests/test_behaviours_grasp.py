@@ -164,6 +164,9 @@ class RotatingWorld:
         self.width, self.height = width_m, height_m
         self.stamp, self.q, self.closed_at, self.held = 0.0, 0.0, None, False
         self.partial_boxes = False                         # half boxes in 4 of the 7 rotation views
+        self.blocked = 0                                   # this many closings leave the fingers where they opened
+        self.closings = []                                 # (camera yaw, fingertip point) of every closing
+        self.aborted = None                                # the TaskAborted Grasp ended in
 
     def camera_pose(self, camera="hand"):
         return self.pose.copy()
@@ -206,19 +209,23 @@ class RotatingWorld:
     async def grasp(self, force_n=None):
         tips = (self.pose @ np.append(grasp_offset_in_camera()[:2].tolist() + [fingertip_depth_in_camera()], 1.0))[:3]
         self.closed_at = tips - self.top
+        self.closings.append((float(np.arctan2(self.pose[1, 0], self.pose[0, 0])), tips))
+        if self.blocked:
+            self.blocked -= 1
+            return GraspResult(held=True, opening_m=kinematics.gripper_opening_m(self.q))
         between = np.all(np.abs(self.closed_at[:2]) < self.width / 2)
         held = self.held = bool(between and -self.height < self.closed_at[2] < 0)
         self.q = kinematics.hand_motor_position(self.width if held else 0.0)
         return GraspResult(held=held, opening_m=self.width if held else 0.0)
 
 
-async def grasp_after_a_short_depth(locate_top: bool, partial_boxes=False, fail_on_disagreement=True):
+async def grasp_after_a_short_depth(locate_top: bool, partial_boxes=False, fail_on_disagreement=True, blocked=0):
     """Depth said 0.20 m for a top 0.26 m below the camera (learned clutter boxes gave Depths up to 26 cm
     short): run the whole Grasp in the rotating world; (world, the TaskFailure or None)."""
     cfg = load_config(overrides=[f"grasp.locate_top={str(locate_top).lower()}",
                                  f"grasp.disagreeing_views_fail={str(fail_on_disagreement).lower()}"])
     world = RotatingWorld(camera_height_m=0.30)
-    world.partial_boxes = partial_boxes
+    world.partial_boxes, world.blocked = partial_boxes, blocked
     init_blackboard(lplus=np.vstack([np.diag([-0.7 / CAM.fx, -0.7 / CAM.fy]), np.zeros((4, 2))]))
     bb = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
     for key in (keys.TARGET, keys.DEPTH):
@@ -232,8 +239,8 @@ async def grasp_after_a_short_depth(locate_top: bool, partial_boxes=False, fail_
     leaf.emit = lambda stage, label: asyncio.sleep(0)
     try:
         await leaf.run()
-    except TaskAborted:
-        pass
+    except TaskAborted as aborted:
+        world.aborted = aborted
     except TaskFailure as failure:
         return world, failure
     return world, None
@@ -256,3 +263,21 @@ async def test_rotation_boxes_that_disagree_are_a_grasp_failure_with_a_view_to_a
     assert len(failure.images) == 1 and failure.labels == ("block",) and world.closed_at is None   # never closed
     world, failure = await grasp_after_a_short_depth(locate_top=True, partial_boxes=True, fail_on_disagreement=False)
     assert failure is None and world.closed_at is not None                        # closed by Depth's estimate
+
+
+async def test_fingers_that_do_not_close_close_again_a_quarter_turn_round_at_the_same_height():
+    # seed 10's teddy: closed on along its arms, the fingers stayed at 135 mm, and lifted so they pinched it
+    world, _ = await grasp_after_a_short_depth(locate_top=True, blocked=1)
+    assert world.held and world.aborted is None and len(world.closings) == 2, world.closings
+    (yaw0, tips0), (yaw1, tips1) = world.closings
+    assert abs(abs(yaw1 - yaw0) - np.pi / 2) < 0.02, (yaw0, yaw1)
+    assert np.linalg.norm(tips1 - tips0) < 0.002, (tips0, tips1)           # the same point, not lifted
+
+
+async def test_fingers_blocked_across_both_sides_abort_open_and_lifted():
+    world, _ = await grasp_after_a_short_depth(locate_top=True, blocked=2)
+    assert not world.held and len(world.closings) == 2
+    assert isinstance(world.aborted, TaskAborted) and "did not close" in world.aborted.reason
+    assert kinematics.gripper_opening_m(world.q) == pytest.approx(0.1)      # opened again
+    tips_now = (world.pose @ np.append(grasp_offset_in_camera()[:2].tolist() + [fingertip_depth_in_camera()], 1.0))[:3]
+    assert tips_now[2] - world.closings[-1][1][2] == pytest.approx(CFG.grasp.lift_m, abs=1e-6)
