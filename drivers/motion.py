@@ -344,9 +344,11 @@ class MotionControl:
         `moved_from` (its position when commanded), stillness counts only once it has left it, or
         after start_s (a motor that does not move: already there, or held).
 
-        Why: the simulated gripper started 0.5-0.8 s after some commands of a clutter mission; still
-        before it started, the grasp looked done at full opening, the hand lifted, and the fingers
-        closed under the object (docs/experiments/2026-12-17-paper-experiments.md, seed 9)."""
+        Why: in clutter missions the fingers sometimes stayed at full opening 0.5-2 s after the
+        command, held by what they touched (in free space the simulated fingers move within one
+        step); read as still before they started, the grasp looked done at full opening
+        (docs/experiments/2026-12-17-paper-experiments.md, seeds 9 and 10). Fingers that stay blocked
+        are Grasp's to handle (behaviours/grasp.py fingers_blocked)."""
         t0 = self.state.robot_time()
         last, still_since = None, None
         while 0 <= self.state.robot_time() - t0 < timeout:
