@@ -332,9 +332,6 @@ class Grasp(AsyncTask):
             for along in (float(made[2]) - cfg.grasp.contact_clear_m, float(made[2]) - cfg.grasp.contact_backoff_m):
                 await driver.move_camera_by(move_along_lowering(before, driver.camera_pose("hand"), along))
         result = await self.close(label)
-        if result is None:
-            raise TaskAborted("grasp", f"the fingers did not close on {label} across either side (blocked at "
-                                       f"{gripper_opening(driver) * 1000:.0f} mm)")
         await driver.move_camera_by(np.array([0, 0, -cfg.grasp.lift_m, 0, 0, 0]))
         opening = gripper_opening(driver)
         if not result.held or opening < cfg.grasp.held_min_opening_m:
@@ -345,29 +342,30 @@ class Grasp(AsyncTask):
         await self.emit("grasped", label)
         log.info("%s: holding %s (opening %.0f mm)", self.name, label, opening * 1000)
 
-    async def close(self, label: str) -> GraspResult | None:
-        """Close with force where the fingers are; fingers that do not close (fingers_blocked) open, rise
-        grasp.contact_clear_m, turn a quarter about the gripper axis, go back down and close again
-        across the other side. None when they are blocked that way too: the gripper is then open and
-        up by grasp.lift_m (the next pass's arm motions start clear of the objects)."""
+    async def close(self, label: str) -> GraspResult:
+        """Close with force where the fingers are. Fingers that do not close (fingers_blocked) open,
+        rise grasp.contact_clear_m, turn a quarter about the gripper axis, go back down and close
+        across the other side; blocked that way too, the grasp aborts with the gripper open and up by
+        grasp.lift_m (the next pass's arm motions start clear of the objects)."""
         cfg, driver = self.cfg, self.driver
-        offset = grasp_offset_in_camera()
-        for turn in (0, 1):
+        clear = np.array([0, 0, -cfg.grasp.contact_clear_m, 0, 0, 0])
+        turned = False
+        while True:
             opened = gripper_opening(driver)
             result = await driver.grasp(cfg.robot.gripper.grasp_force_n)
             await self.emit("closed", label)
             if not fingers_blocked(result.opening_m, opened, cfg.grasp.blocked_within_m):
                 return result
             await driver.open_gripper()
-            clear = np.array([0, 0, -cfg.grasp.contact_clear_m, 0, 0, 0])
             await driver.move_camera_by(clear)
-            if turn:
+            if turned:
                 await driver.move_camera_by(np.array([0, 0, cfg.grasp.contact_clear_m - cfg.grasp.lift_m, 0, 0, 0]))
-                return None
+                raise TaskAborted("grasp", f"the fingers did not close on {label} across either side (blocked at "
+                                           f"{result.opening_m * 1000:.0f} mm)")
             angle = quarter_turn(driver.joint_state().position.get("wrist_roll_joint"))
             log.info("%s: %s: the fingers did not close (%.0f of %.0f mm opened): what is between them is as "
                      "wide across this side, or a neighbour presses them; closing again turned %+.0f deg",
                      self.name, label, result.opening_m * 1000, opened * 1000, math.degrees(angle))
-            await driver.move_camera_by(rotation_about_axis(angle, offset))
+            await driver.move_camera_by(rotation_about_axis(angle, grasp_offset_in_camera()))
             await driver.move_camera_by(-clear)
-        return None
+            turned = True
