@@ -357,11 +357,11 @@ class Grasp(AsyncTask):
             if not fingers_blocked(result.opening_m, opened, cfg.grasp.blocked_within_m):
                 return result
             await driver.open_gripper()
-            await driver.move_camera_by(clear)
             if turned:
-                await driver.move_camera_by(np.array([0, 0, cfg.grasp.contact_clear_m - cfg.grasp.lift_m, 0, 0, 0]))
+                await driver.move_camera_by(np.array([0, 0, -cfg.grasp.lift_m, 0, 0, 0]))
                 raise TaskAborted("grasp", f"the fingers did not close on {label} across either side (blocked at "
                                            f"{result.opening_m * 1000:.0f} mm)")
+            await driver.move_camera_by(clear)
             angle = quarter_turn(driver.joint_state().position.get("wrist_roll_joint"))
             log.info("%s: %s: the fingers did not close (%.0f of %.0f mm opened): what is between them is as "
                      "wide across this side, or a neighbour presses them; closing again turned %+.0f deg",

@@ -206,8 +206,12 @@ class RotatingWorld:
             x2 = (x1 + x2) / 2                            # a partial box: the block's left half
         return [Detection(box=(x1, y1, x2, y2), label="block", score=0.95)]
 
+    def fingertips(self) -> np.ndarray:
+        """Where the closing fingertips are (world), from the camera pose."""
+        return (self.pose @ np.append(grasp_offset_in_camera()[:2].tolist() + [fingertip_depth_in_camera()], 1.0))[:3]
+
     async def grasp(self, force_n=None):
-        tips = (self.pose @ np.append(grasp_offset_in_camera()[:2].tolist() + [fingertip_depth_in_camera()], 1.0))[:3]
+        tips = self.fingertips()
         self.closed_at = tips - self.top
         self.closings.append((float(np.arctan2(self.pose[1, 0], self.pose[0, 0])), tips))
         if self.blocked:
@@ -279,5 +283,4 @@ async def test_fingers_blocked_across_both_sides_abort_open_and_lifted():
     assert not world.held and len(world.closings) == 2
     assert isinstance(world.aborted, TaskAborted) and "did not close" in world.aborted.reason
     assert kinematics.gripper_opening_m(world.q) == pytest.approx(0.1)      # opened again
-    tips_now = (world.pose @ np.append(grasp_offset_in_camera()[:2].tolist() + [fingertip_depth_in_camera()], 1.0))[:3]
-    assert tips_now[2] - world.closings[-1][1][2] == pytest.approx(CFG.grasp.lift_m, abs=1e-6)
+    assert world.fingertips()[2] - world.closings[-1][1][2] == pytest.approx(CFG.grasp.lift_m, abs=1e-6)

@@ -10,7 +10,8 @@ from drivers.motion import MotionControl
 
 class LateGripper:
     """Joint states at 50 Hz of a gripper that starts closing `delay_s` after the command and stops
-    at `stop_rad` (the simulated gripper started 0.5-0.8 s late in a clutter mission)."""
+    at `stop_rad` (in clutter missions the fingers stayed at full opening 0.5-2 s, held by what they
+    touched, before they closed)."""
 
     def __init__(self, delay_s: float, stop_rad: float = 0.3):
         self.t, self.commanded, self.delay, self.stop = 0.0, None, delay_s, stop_rad
