@@ -10,13 +10,14 @@ After the target is found the robot servos it under the gripper (done at place.t
 soon as the gripper is over the inner half of the target's box) and opens the gripper. Arriving under
 the gripper, the target passes behind the held object (the hand camera looks past the fingers): when
 it vanishes within one box size of the gripper pixel, or at the edge of the held object's own box,
-the rest of the way is moved open loop from its last box (pinhole at the rim-depth guess) instead of
-counting as a detection failure. Before the release the gripper is lowered to
-place.release_above_rim_m over the rim, whose depth is triangulated from the servo's own sideways
-motion (models/depth.py triangulate_from_motion): dropped from the find pose, objects fell 0.5 m
-and bounced out of the bin. After the release (or finding the fingers empty) the hand rises back by
-what it was lowered: left low over the bin, the next Find's arm motion caught on the bin and stopped
-0.065 rad short of its pose, five passes in a row, in a clutter mission.
+the rest of the way is moved open loop from its last box (pinhole at the rim-depth guess; the centre
+from the box's far edges, which the held object does not hide) instead of counting as a detection
+failure. Before the release the gripper is lowered to place.release_above_rim_m over the rim, whose
+depth is triangulated from the servo's own sideways motion (models/depth.py triangulate_from_motion):
+dropped from the find pose, objects fell 0.5 m and bounced out of the bin. After the release (or
+finding the fingers empty) the hand rises back by what it was lowered: left low over the bin, the
+next Find's arm motion caught on the bin and stopped 0.065 rad short of its pose, five passes in a
+row, in a clutter mission.
 """
 from __future__ import annotations
 
@@ -83,10 +84,12 @@ class GoToPlacement(AsyncTask):
             hidden = seen[-1][0]
         rim = rim_depth(seen, cfg)  # the open-loop move below adds no view: one triangulation serves both
         if hidden is not None:
-            made = await self.driver.move_camera_by(final_approach(hidden, s_drop, rim or depth_guess,
+            centre = centre_from_far_edges(seen, s_drop)
+            made = await self.driver.move_camera_by(final_approach(centre, s_drop, rim or depth_guess,
                                                                    cfg.robot.hand_camera))
-            log.info("%s: %s hidden under the held object %.0f px from the gripper: moved the last %.2f m open loop",
-                     self.name, placement.label, float(np.linalg.norm(box_centre(hidden) - s_drop)),
+            log.info("%s: %s hidden under the held object %.0f px from the gripper (its box's centre %.0f px "
+                     "farther): moved the last %.2f m open loop", self.name, placement.label,
+                     float(np.linalg.norm(centre - s_drop)), float(np.linalg.norm(box_centre(hidden) - centre)),
                      float(np.linalg.norm(made[:2])))
         if rim is None:
             log.info("%s: too little sideways motion to triangulate the %s rim: releasing from here",
@@ -111,8 +114,8 @@ def rim_depth(seen, cfg) -> float | None:
     and views with the far edges on other sides than in most views are left out."""
     cam = cfg.robot.hand_camera
     pixels, poses, sides = [], [], []
-    for (x1, y1, x2, y2), pose, (h, w) in seen:
-        if x1 <= 1 or y1 <= 1 or x2 >= w - 1 or y2 >= h - 1:
+    for (x1, y1, x2, y2), pose, image_size in seen:
+        if cut_by_border((x1, y1, x2, y2), image_size):
             continue
         right, below = (x1 + x2) / 2 > cam.cx, (y1 + y2) / 2 > cam.cy
         pixels.append((x2 if right else x1, y2 if below else y1))
@@ -152,10 +155,36 @@ def hidden_by_held_object(box, s_drop, held_box=None) -> bool:
     return x1 - margin <= hx2 and hx1 <= x2 + margin and y1 - margin <= hy2 and hy1 <= y2 + margin
 
 
-def final_approach(box, s_drop, depth_m: float, cam) -> np.ndarray:
-    """Camera displacement that brings the last-seen box centre under the gripper (pinhole at
+def cut_by_border(box, image_size) -> bool:
+    """The box touches the image border (the object goes on outside the view)."""
+    (x1, y1, x2, y2), (h, w) = box, image_size
+    return x1 <= 1 or y1 <= 1 or x2 >= w - 1 or y2 >= h - 1
+
+
+def centre_from_far_edges(seen, s_drop) -> np.ndarray:
+    """Centre of the target whose last box (`seen[-1]`) has its near side hidden by the held object.
+
+    The held object covers the view round the gripper pixel: as the target arrives under it, its box
+    edge nearer the gripper pixel stops at the held object's outline while the far edge moves on, so
+    the box centre lags on the far side (a bin a third hidden under a lying bottle: the open-loop move
+    from its box centre overshot by 13 cm and the bottle fell over the bin's edge). The far edges are
+    the target's own; on each axis the centre is the far edge less half the target's extent, the
+    largest extent of its boxes not cut by the image border (seen: the servo's (box, camera pose,
+    image size), all from one height)."""
+    box = seen[-1][0]
+    whole = [b for b, _, image_size in seen if not cut_by_border(b, image_size)]
+    centre = box_centre(box)
+    for axis in (0, 1):
+        near, far = (box[axis], box[axis + 2]) if centre[axis] > s_drop[axis] else (box[axis + 2], box[axis])
+        extent = max([b[axis + 2] - b[axis] for b in whole] + [box[axis + 2] - box[axis]])
+        centre[axis] = far - np.sign(far - near) * extent / 2
+    return centre
+
+
+def final_approach(centre, s_drop, depth_m: float, cam) -> np.ndarray:
+    """Camera displacement that brings the target's centre pixel under the gripper (pinhole at
     `depth_m`: a camera move of +dx shifts the image by -f dx / Z)."""
-    e = box_centre(box) - np.asarray(s_drop, dtype=float)
+    e = np.asarray(centre, dtype=float) - np.asarray(s_drop, dtype=float)
     return np.array([e[0] * depth_m / cam.fx, e[1] * depth_m / cam.fy, 0.0, 0.0, 0.0, 0.0])
 
 

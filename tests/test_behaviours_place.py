@@ -38,8 +38,8 @@ def test_a_target_vanishing_next_to_the_gripper_is_hidden_far_away_is_not():
 
 def test_final_approach_moves_the_camera_like_the_servo_law_by_the_pinhole_distance():
     s_drop = np.array([320.0, 220.0])
-    box = (340.0, 200.0, 440.0, 300.0)              # centre (390, 250): 70 px right, 30 px down of the gripper
-    move = final_approach(box, s_drop, 0.6, CAM)
+    centre = (390.0, 250.0)                         # 70 px right, 30 px down of the gripper
+    move = final_approach(centre, s_drop, 0.6, CAM)
     assert move[0] == pytest.approx(70 * 0.6 / CAM.fx) and move[1] == pytest.approx(30 * 0.6 / CAM.fy)
     assert not np.any(move[2:])
     lplus = np.zeros((6, 2))
@@ -115,15 +115,17 @@ def test_the_rim_is_triangulated_from_sideways_motion_even_with_a_turned_camera(
 class VirtualBin:
     """Detects a 0.32 m bin standing on the floor with its rim `rim_z` high: the box around its eight
     corners projected from the frame's kinematic camera pose (so its walls widen the box, as in the
-    sim); it vanishes near the gripper pixel, as behind a held object."""
+    sim); it vanishes near the gripper pixel, as behind a held object. `held_columns` (u1, u2): a
+    held object (detected) covering those image columns top to bottom, like a lying bottle: the bin's
+    box is cut at its outline and is lost once less than half its width shows."""
 
     classes = ["bin"]
     version = 1
 
-    def __init__(self, centre_xy, rim_z: float, hide_near, hide_px: float = 45.0):
+    def __init__(self, centre_xy, rim_z: float, hide_near, hide_px: float = 45.0, held_columns=None):
         self.corners = np.array([[centre_xy[0] + sx * 0.16, centre_xy[1] + sy * 0.16, z, 1.0]
                                  for sx in (-1, 1) for sy in (-1, 1) for z in (0.0, rim_z)])
-        self.hide_near, self.hide_px = np.asarray(hide_near, float), hide_px
+        self.hide_near, self.hide_px, self.held_columns = np.asarray(hide_near, float), hide_px, held_columns
 
     def predict_frame(self, frame):
         from models.detector import Detection
@@ -134,10 +136,20 @@ class VirtualBin:
         centre = np.array([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2])
         if np.linalg.norm(centre - self.hide_near) < self.hide_px or box[2] < 0 or box[0] > 2 * CAM.cx:
             return []
-        return [Detection(box, "bin", 0.99)]
+        if self.held_columns is None:
+            return [Detection(box, "bin", 0.99)]
+        u1, u2 = self.held_columns
+        held = [Detection((u1, 0.0, u2, 2 * CAM.cy), "soup_can", 0.95)]
+        pieces = [(box[0], min(box[2], u1)), (max(box[0], u2), box[2])]      # left and right of the held object
+        left, right = max(pieces, key=lambda piece: piece[1] - piece[0])
+        if right - left < 0.5 * (box[2] - box[0]):
+            return held
+        return held + [Detection((left, box[1], right, box[3]), "bin", 0.99)]
 
 
-async def test_place_servos_over_the_bin_then_lowers_to_the_triangulated_rim():
+async def place_over_virtual_bin(offset_xy, **bin_kwargs):
+    """GoToPlacement toward a VirtualBin `offset_xy` from the find pose's camera, on the synthetic robot;
+    returns (bin centre, gripper axis point at the end, start camera pose, end camera pose, LOWERED)."""
     from helpers import synthetic_robot
 
     from behaviours.grasp import grasp_offset_in_camera, gripper_pixel
@@ -151,9 +163,9 @@ async def test_place_servos_over_the_bin_then_lowers_to_the_triangulated_rim():
         async with ZenohDriver(cfg.robot, cfg.zenoh, endpoint) as driver:
             await driver.go_to_pose("find_floor")
             start = np.asarray(driver.camera_pose("hand"))
-            bin_xy = start[:2, 3] + np.array([0.30, -0.40])               # off to a corner of the view
+            bin_xy = start[:2, 3] + np.asarray(offset_xy)
             rim_z = 0.14
-            detector = VirtualBin(bin_xy, rim_z, gripper_pixel(grasp_offset_in_camera(), 0.5, CAM))
+            detector = VirtualBin(bin_xy, rim_z, gripper_pixel(grasp_offset_in_camera(), 0.5, CAM), **bin_kwargs)
             init_blackboard()
             bb = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
             for key in (keys.LPLUS, keys.PLACEMENT, keys.HOLDING, keys.LOWERED):
@@ -164,7 +176,7 @@ async def test_place_servos_over_the_bin_then_lowers_to_the_triangulated_rim():
             bb.set(keys.LPLUS, lplus)
             bb.set(keys.HOLDING, "soup_can")
             frame = await driver.latest_frame("hand", timeout=10)
-            first = detector.predict_frame(frame)[0]
+            first = next(d for d in detector.predict_frame(frame) if d.label == "bin")
             bb.set(keys.PLACEMENT, Target("bin", first.box, first.score, frame.stamp, np.asarray(frame.camera_pose)))
             leaf = GoToPlacement("GoToPlacement")
             tree = py_trees.trees.BehaviourTree(leaf)
@@ -177,11 +189,39 @@ async def test_place_servos_over_the_bin_then_lowers_to_the_triangulated_rim():
             assert leaf.status == Status.SUCCESS, leaf.error
             end = np.asarray(driver.camera_pose("hand"))
             gripper = (end @ np.append(grasp_offset_in_camera(), 1.0))[:3]
-            assert np.linalg.norm(gripper[:2] - bin_xy) < 0.05                  # over the bin
-            fingertips_z = end[2, 3] - 0.10                                     # the optical axis points down
-            assert fingertips_z == pytest.approx(rim_z + cfg.place.release_above_rim_m, abs=0.02)
-            assert start[2, 3] - end[2, 3] > 0.3                                # lowered from the find pose
-            assert bb.get(keys.LOWERED) == pytest.approx(start[2, 3] - end[2, 3], abs=0.02)   # for Release
+            return bin_xy, gripper, start, end, bb.get(keys.LOWERED)
+
+
+async def test_place_servos_over_the_bin_then_lowers_to_the_triangulated_rim():
+    cfg = load_config()
+    bin_xy, gripper, start, end, lowered = await place_over_virtual_bin([0.30, -0.40])   # off to a corner
+    assert np.linalg.norm(gripper[:2] - bin_xy) < 0.05                  # over the bin
+    fingertips_z = end[2, 3] - 0.10                                     # the optical axis points down
+    assert fingertips_z == pytest.approx(0.14 + cfg.place.release_above_rim_m, abs=0.02)
+    assert start[2, 3] - end[2, 3] > 0.3                                # lowered from the find pose
+    assert lowered == pytest.approx(start[2, 3] - end[2, 3], abs=0.02)  # for Release
+
+
+async def test_a_bin_half_hidden_under_a_lying_held_object_is_approached_from_its_far_edges():
+    """A held object lying across the view (image columns 250-390 round the gripper pixel) hides the
+    bin's near side as it arrives: the open-loop rest from the cut box's centre overshot (the bin's
+    centre lay nearer the gripper than the visible part's)."""
+    bin_xy, gripper, *_ = await place_over_virtual_bin([0.30, -0.40], hide_px=0.0, held_columns=(250.0, 390.0))
+    assert np.linalg.norm(gripper[:2] - bin_xy) < 0.04
+
+
+def test_the_far_edges_give_the_centre_of_a_box_cut_on_its_near_side():
+    from behaviours.place import centre_from_far_edges
+
+    s_drop = np.array([320.0, 220.0])
+    size = (480, 640)
+    whole = [((500.0, 300.0, 620.0, 420.0), None, size), ((470.0, 280.0, 590.0, 400.0), None, size),
+             ((560.0, 380.0, 640.0, 480.0), None, size)]           # cut by the border: not its extent
+    cut = (400.0, 250.0, 470.0, 370.0)                                 # the true box is 350-470: 50 px hidden
+    centre = centre_from_far_edges(whole + [(cut, None, size)], s_drop)
+    assert centre == pytest.approx([410.0, 310.0])
+    left_of_it = (200.0, 100.0, 260.0, 220.0)                         # hidden on its right (near) side
+    assert centre_from_far_edges(whole + [(left_of_it, None, size)], s_drop) == pytest.approx([260.0, 160.0])
 
 
 class Hand(NullDriver):
