@@ -186,6 +186,8 @@ place:                      # Place task (owned by behaviours/config.py)
   hidden_steps: 3           # frames: target gone this many next to the gripper = hidden by the held object
   release_above_rim_m: 0.08 # m: fingertips lowered to this above the triangulated rim before opening
   min_baseline_m: 0.03      # m: less sideways motion than this gives no rim depth: release where the servo ended
+  check_landing: true       # after a release into a bin the risen hand camera looks: an object seen only outside
+                            # the bin's box is not placed, and the next pass picks it again
   bin_radius_m: 0.2         # m: head map: an object mapped this near a bin is in it (tidied)
   standoff_m: 0.55          # m: head map: GoToMapped stops the hand camera this far beside a placement target
 

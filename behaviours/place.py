@@ -191,11 +191,18 @@ def final_approach(centre, s_drop, depth_m: float, cam) -> np.ndarray:
 class Release(AsyncTask):
     """Open the gripper over the placement target; the object is placed (unless the fingers had
     already closed on nothing: then it was lost on the way and the task aborts). Either way the
-    hand then rises back by what GoToPlacement lowered it."""
+    hand then rises back by what GoToPlacement lowered it. With `check_landing` (a bin, and
+    place.check_landing), the risen hand camera then looks: an object seen only outside the target's
+    box missed it and is not placed (the task aborts; the next pass picks it again)."""
 
     task_name = "place"
     swap_guard = True
+    reads = (keys.PLACEMENT,)
     writes = (keys.HOLDING, keys.LOWERED)
+
+    def __init__(self, name: str = "Release", check_landing: bool = True):
+        super().__init__(name)
+        self.check_landing = check_landing
 
     async def run(self) -> None:
         holding = self.bb.get(keys.HOLDING)
@@ -210,9 +217,34 @@ class Release(AsyncTask):
             raise TaskAborted("place", f"{holding} was lost on the way (gripper opening {opening * 1000:.0f} mm)")
         await self.driver.open_gripper()
         self.bb.set(keys.HOLDING, None)
-        self.mission_log.mark(holding, "placed")
-        await self.emit("placed", holding)
+        await self.emit("placed", holding)     # the release (the sim's scorer judges where it comes to rest)
         await self.rise_back()
+        placement = self.bb.get(keys.PLACEMENT)
+        if self.check_landing and self.cfg.place.check_landing and placement is not None:
+            missed = await self.landed_outside(holding, placement.label)
+            if missed is not None:
+                raise TaskAborted("place", f"{holding} landed outside the {placement.label}: {missed}")
+        self.mission_log.mark(holding, "placed")
+
+    async def landed_outside(self, label: str, target: str) -> str | None:
+        """Why `label` is seen to have missed `target` in a fresh hand frame (None: it is in it, or
+        either is out of sight). Missed: no box of `label` is centred inside a box of `target`, and one
+        is seen elsewhere. Why: a bottle released 17.5 cm off the bin's centre rolled 0.8 m away and
+        the mission counted it placed (clutter seed 12)."""
+        frame = await self.driver.latest_frame("hand", newer_than=self.driver.joint_state().stamp,
+                                               timeout=self.cfg.robot.frame_timeout_s)
+        dets = await self.services.perception.detect(frame, [label, target])
+        objects, targets = label_boxes(dets, label), label_boxes(dets, target)
+        if not objects or not targets:
+            return None
+        def inside(obj, tgt) -> bool:
+            (cx, cy), (x1, y1, x2, y2) = box_centre(obj.box), tgt.box
+            return x1 <= cx <= x2 and y1 <= cy <= y2
+        if any(inside(o, t) for o in objects for t in targets):
+            return None
+        seen = min(objects, key=lambda o: min(float(np.linalg.norm(box_centre(o.box) - box_centre(t.box)))
+                                             for t in targets))
+        return f"its box {[round(v) for v in seen.box]} outside every {target} box"
 
     async def rise_back(self) -> None:
         """Move the hand back up by what GoToPlacement lowered it over the target."""
@@ -274,7 +306,7 @@ def build_place(variant: str, cfg) -> py_trees.behaviour.Behaviour:
     seq = py_trees.composites.Sequence(name=f"Place[{variant}]", memory=True, children=[
         *find,
         GoToPlacement(name="GoToPlacement"),
-        Release(name="Release"),
+        Release(name="Release", check_landing=variant != "person"),
     ])
     node = PlaceRetry(name=f"PlaceRetry[{variant}]", child=TfodOnFailure("place", seq),
                       num_failures=cfg.place.max_attempts)

@@ -243,6 +243,20 @@ def make_store(root, rng, squares, label="block", extra_label=None) -> TfodStore
     return store
 
 
+def projected_box(corners_odom: np.ndarray, camera_pose, cam) -> tuple[float, float, float, float]:
+    """The image box (x1, y1, x2, y2) round 3D points (n x 4, homogeneous, odom) seen from
+    `camera_pose` (optical frame -> odom) through the pinhole `cam` (fx, fy, cx, cy)."""
+    p = (np.linalg.inv(np.asarray(camera_pose, dtype=float)) @ np.asarray(corners_odom, dtype=float).T).T
+    u, v = cam.cx + cam.fx * p[:, 0] / p[:, 2], cam.cy + cam.fy * p[:, 1] / p[:, 2]
+    return float(u.min()), float(v.min()), float(u.max()), float(v.max())
+
+
+def cuboid_corners(centre_xy, half_xy: float, top_z: float) -> np.ndarray:
+    """The eight corners (homogeneous, odom) of a square cuboid standing on the floor."""
+    return np.array([[centre_xy[0] + sx * half_xy, centre_xy[1] + sy * half_xy, z, 1.0]
+                     for sx in (-1, 1) for sy in (-1, 1) for z in (0.0, top_z)])
+
+
 def looking_down(height_m=0.5):
     """A camera pose in odom looking straight down from `height_m` (image x along odom x)."""
     pose = np.diag([1.0, -1.0, -1.0, 1.0])

@@ -123,16 +123,17 @@ class VirtualBin:
     version = 1
 
     def __init__(self, centre_xy, rim_z: float, hide_near, hide_px: float = 45.0, held_columns=None):
-        self.corners = np.array([[centre_xy[0] + sx * 0.16, centre_xy[1] + sy * 0.16, z, 1.0]
-                                 for sx in (-1, 1) for sy in (-1, 1) for z in (0.0, rim_z)])
+        from helpers import cuboid_corners
+
+        self.corners = cuboid_corners(centre_xy, 0.16, rim_z)
         self.hide_near, self.hide_px, self.held_columns = np.asarray(hide_near, float), hide_px, held_columns
 
     def predict_frame(self, frame):
+        from helpers import projected_box
+
         from models.detector import Detection
 
-        p = (np.linalg.inv(np.asarray(frame.camera_pose)) @ self.corners.T).T
-        u, v = CAM.cx + CAM.fx * p[:, 0] / p[:, 2], CAM.cy + CAM.fy * p[:, 1] / p[:, 2]
-        box = (float(u.min()), float(v.min()), float(u.max()), float(v.max()))
+        box = projected_box(self.corners, frame.camera_pose, CAM)
         centre = np.array([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2])
         if np.linalg.norm(centre - self.hide_near) < self.hide_px or box[2] < 0 or box[0] > 2 * CAM.cx:
             return []
@@ -240,7 +241,21 @@ class Hand(NullDriver):
 
     def joint_state(self):
         import types
-        return types.SimpleNamespace(position=self.position)
+        return types.SimpleNamespace(position=self.position, stamp=0.0)
+
+    async def latest_frame(self, camera="hand", newer_than=None, timeout=None):
+        from drivers.interface import Frame
+        return Frame(np.zeros((CAM.height, CAM.width, 3), np.uint8), 1.0, np.eye(4), camera=camera)
+
+
+class Seen:
+    """A perception that sees the same boxes in every frame, filtered by label like the real one."""
+
+    def __init__(self, *detections):
+        self.detections = detections
+
+    async def detect(self, frame, labels=None, min_score=None, near=None):
+        return [d for d in self.detections if labels is None or d.label in labels]
 
 
 @pytest.mark.parametrize("opening_m, placed", [(0.04, True), (0.0, False)])
@@ -281,3 +296,36 @@ def test_place_is_retried_only_while_the_gripper_holds_the_object(holding, after
     node = PlaceRetry("PlaceRetry[bin]", py_trees.behaviours.Failure(name="Place"), num_failures=3)
     node.tick_once()
     assert node.status == after_one_failure
+
+
+@pytest.mark.parametrize("brick_box, placed", [
+    ((300, 200, 340, 240), True),                  # its centre inside the bin's box
+    ((520, 40, 560, 80), False),                   # beside the bin: it fell over the edge
+    (None, True),                                  # out of sight: nothing says it missed
+])
+async def test_release_looks_after_rising_and_an_object_beside_the_bin_is_not_placed(brick_box, placed):
+    from behaviours.place import Release
+    from behaviours.target import Target
+    from models.detector import Detection
+
+    mission_log = init_blackboard()
+    bb = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
+    for key in (keys.HOLDING, keys.PLACEMENT):
+        bb.register_key(key=key, access=py_trees.common.Access.WRITE)
+    bb.set(keys.HOLDING, "lego_brick")
+    bb.set(keys.PLACEMENT, Target("bin", (200, 150, 420, 330), 0.99, 0.0, np.eye(4)))
+    seen = [Detection((200, 150, 420, 330), "bin", 0.98), Detection((0, 0, 40, 40), "mug", 0.97)]
+    if brick_box is not None:
+        seen.append(Detection(brick_box, "lego_brick", 0.95))
+    driver = Hand(0.04)
+    leaf = Release("Release")
+    tree = py_trees.trees.BehaviourTree(leaf)
+    tree.setup(services=MissionServices(cfg=load_config(), driver=driver, perception=Seen(*seen), learner=None))
+    tree.tick()
+    await asyncio.sleep(0.05)
+    tree.tick()
+    assert driver.opened == 1 and bb.get(keys.HOLDING) is None          # released either way
+    assert leaf.status == (Status.SUCCESS if placed else Status.FAILURE)
+    assert mission_log.obj("lego_brick").placed is placed
+    if not placed:
+        assert "landed outside the bin" in str(leaf.error)
