@@ -111,6 +111,10 @@ servo:                      # visual servo (owned by models/config.py)
   max_steps: 400            # servo steps before giving up (no example)
   stall_steps: 60           # steps: give up (no example) when ||e|| has not shrunk by 10 % for this many
   hold_when_missing: true   # a step without detection keeps s_{t-1} (paper) and holds the camera still
+  lost_small_px: 20.0       # px: Servo only: a target lost while its box (sqrt(w h)) was smaller than this is
+                            # approached along the optical axis instead (0 = always hold still)
+  lost_approach_m: 0.25     # m: ... at most this far (at servo.max_speed_m_s), while it stays missing
+  lost_floor_m: 0.35        # m: ... and never nearer the floor than this along the optical axis
 
 vs_learning:                # learning L+ (owned by models/config.py)
   alpha: 0.5                # update rate of the L+ update, 0-1 (paper)

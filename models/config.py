@@ -40,6 +40,9 @@ class ServoConfig(Section):
     max_steps: int = Field(400, ge=1)
     stall_steps: int = Field(60, ge=1)                 # give up (no example) when ||e|| stops shrinking this long
     hold_when_missing: bool = True                     # no detection this step: s_{t-1} is kept, the camera waits
+    lost_small_px: float = Field(20.0, ge=0)           # Servo: a target lost while its box was smaller than this
+    lost_approach_m: float = Field(0.25, ge=0)         # ... is approached along the optical axis at most this far
+    lost_floor_m: float = Field(0.35, gt=0)            # ... while the floor stays farther than this along the axis
 
 
 class VsLearningConfig(Section):
