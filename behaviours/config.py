@@ -83,6 +83,6 @@ class PlaceConfig(Section):
     hidden_steps: int = Field(3, ge=1)                 # target gone this long by the gripper: hidden by the held object
     release_above_rim_m: float = Field(0.08, ge=0)     # lower the fingertips to this above the target's rim, release
     min_baseline_m: float = Field(0.03, gt=0)          # sideways camera motion that triangulates the rim
-    check_landing: bool = True                         # after a release into a bin, look: an object seen outside it is not placed
+    check_landing: bool = True                         # after a release into a bin, look: seen outside, not placed
     bin_radius_m: float = Field(0.2, gt=0)             # head map: an object mapped this near a bin is in it (tidied)
     standoff_m: float = Field(0.55, ge=0)              # head map: the hand camera stops this far beside a target
