@@ -16,6 +16,7 @@ the first one taken after `--warmup-minutes` (caches and the detector's sessions
 from __future__ import annotations
 
 import asyncio
+import logging
 import os
 import random
 import sys
@@ -28,7 +29,10 @@ import numpy as np
 from app.bench import NotSimulated, percentiles, print_result, refused, simulated
 from app.evaluation import SimEvaluation
 from app.evaluation.scorer import in_bin_footprint
+from app.evaluation.sim_services import SimServiceError
 from app.missions import Mission, MissionSpec
+
+log = logging.getLogger(__name__)
 
 # objects the harness puts down, in this order (sim_driver/objects.py): each is new to the sentry
 NEW_OBJECTS = ("soup_can", "apple", "toy_cube", "wood_block", "sponge", "orange", "gelatin_box", "tumbler",
@@ -92,7 +96,12 @@ class Soak:
                     self.samples.append(sample)
                 next_sample += self.sample_s
             if now >= next_change:
-                self.changes.append(await asyncio.to_thread(self._change, now - t0))
+                try:
+                    self.changes.append(await asyncio.to_thread(self._change, now - t0))
+                except SimServiceError:
+                    if not self.evaluation.sim.closed:
+                        raise
+                    log.info("soak: the mission is ending (its simulator connection closed): no more changes")
                 next_change += self.change_s
         code = await mission
         return self._result(code, t0)

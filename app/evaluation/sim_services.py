@@ -130,6 +130,11 @@ class SimServices:
             self._session.close()
             self._session = None
 
+    @property
+    def closed(self) -> bool:
+        """close() has run: the mission that opened the connection is ending."""
+        return self._session is None
+
     def __enter__(self) -> SimServices:
         return self
 
