@@ -167,7 +167,7 @@ def centre_from_far_edges(seen, s_drop) -> np.ndarray:
     The held object covers the view round the gripper pixel: as the target arrives under it, its box
     edge nearer the gripper pixel stops at the held object's outline while the far edge moves on, so
     the box centre lags on the far side (a bin a third hidden under a lying bottle: the open-loop move
-    from its box centre overshot by 13 cm and the bottle fell over the bin's edge). The far edges are
+    from its box centre went 14 cm too far and the bottle fell over the bin's edge). The far edges are
     the target's own; on each axis the centre is the far edge less half the target's extent, the
     largest extent of its boxes not cut by the image border (seen: the servo's (box, camera pose,
     image size), all from one height)."""
@@ -229,7 +229,7 @@ class Release(AsyncTask):
     async def landed_outside(self, label: str, target: str) -> str | None:
         """Why `label` is seen to have missed `target` in a fresh hand frame (None: it is in it, or
         either is out of sight). Missed: no box of `label` is centred inside a box of `target`, and one
-        is seen elsewhere. Why: a bottle released 17.5 cm off the bin's centre rolled 0.8 m away and
+        is seen elsewhere. Why: a bottle released 18.6 cm off the bin's centre rolled 0.8 m away and
         the mission counted it placed (clutter seed 12)."""
         frame = await self.driver.latest_frame("hand", newer_than=self.driver.joint_state().stamp,
                                                timeout=self.cfg.robot.frame_timeout_s)
