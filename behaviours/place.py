@@ -35,6 +35,7 @@ from behaviours.head_find import HeadFind
 from behaviours.mapped import GoToMapped
 from behaviours.placement_labels import VARIANTS
 from behaviours.servo import servo_to
+from behaviours.target import inside
 from behaviours.tfod import TfodOnFailure
 from models.depth import CannotEstimate, floor_depth, triangulate_from_motion
 from models.servo import box_centre, label_boxes, nearest_detection
@@ -237,10 +238,7 @@ class Release(AsyncTask):
         objects, targets = label_boxes(dets, label), label_boxes(dets, target)
         if not objects or not targets:
             return None
-        def inside(obj, tgt) -> bool:
-            (cx, cy), (x1, y1, x2, y2) = box_centre(obj.box), tgt.box
-            return x1 <= cx <= x2 and y1 <= cy <= y2
-        if any(inside(o, t) for o in objects for t in targets):
+        if any(inside(box_centre(o.box), t.box) for o in objects for t in targets):
             return None
         seen = min(objects, key=lambda o: min(float(np.linalg.norm(box_centre(o.box) - box_centre(t.box)))
                                              for t in targets))
