@@ -2,6 +2,7 @@
 test leaves, a gated fit function, synthetic TFOD stores and camera poses."""
 from __future__ import annotations
 
+import asyncio
 import json
 import math
 import socket
@@ -12,6 +13,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
+import py_trees
 
 from app.config import load_config
 from app.tfod_store import TfodStore
@@ -255,6 +257,21 @@ def cuboid_corners(centre_xy, half_xy: float, top_z: float) -> np.ndarray:
     """The eight corners (homogeneous, odom) of a square cuboid standing on the floor."""
     return np.array([[centre_xy[0] + sx * half_xy, centre_xy[1] + sy * half_xy, z, 1.0]
                      for sx in (-1, 1) for sy in (-1, 1) for z in (0.0, top_z)])
+
+
+async def run_leaf(leaf, services, seconds=60.0):
+    """Tick a tree of `leaf` alone (set up with `services`) until it ends; its status. AssertionError
+    when it still runs after `seconds`."""
+    tree = py_trees.trees.BehaviourTree(leaf)
+    tree.setup(services=services)
+    loop = asyncio.get_running_loop()
+    end = loop.time() + seconds
+    while loop.time() < end:
+        tree.tick()
+        if leaf.status != py_trees.common.Status.RUNNING:
+            return leaf.status
+        await asyncio.sleep(0.05)
+    raise AssertionError(f"{leaf.name} still running after {seconds} s")
 
 
 def looking_down(height_m=0.5):

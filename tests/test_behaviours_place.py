@@ -151,7 +151,7 @@ class VirtualBin:
 async def place_over_virtual_bin(offset_xy, **bin_kwargs):
     """GoToPlacement toward a VirtualBin `offset_xy` from the find pose's camera, on the synthetic robot;
     returns (bin centre, gripper axis point at the end, start camera pose, end camera pose, LOWERED)."""
-    from helpers import synthetic_robot
+    from helpers import run_leaf, synthetic_robot
 
     from behaviours.grasp import grasp_offset_in_camera, gripper_pixel
     from behaviours.place import GoToPlacement
@@ -180,13 +180,7 @@ async def place_over_virtual_bin(offset_xy, **bin_kwargs):
             first = next(d for d in detector.predict_frame(frame) if d.label == "bin")
             bb.set(keys.PLACEMENT, Target("bin", first.box, first.score, frame.stamp, np.asarray(frame.camera_pose)))
             leaf = GoToPlacement("GoToPlacement")
-            tree = py_trees.trees.BehaviourTree(leaf)
-            tree.setup(services=MissionServices(cfg=cfg, driver=driver, perception=Perception(detector), learner=None))
-            for _ in range(1200):
-                tree.tick()
-                if leaf.status != Status.RUNNING:
-                    break
-                await asyncio.sleep(0.05)
+            await run_leaf(leaf, MissionServices(cfg=cfg, driver=driver, perception=Perception(detector), learner=None))
             assert leaf.status == Status.SUCCESS, leaf.error
             end = np.asarray(driver.camera_pose("hand"))
             gripper = (end @ np.append(grasp_offset_in_camera(), 1.0))[:3]

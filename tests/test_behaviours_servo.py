@@ -1,7 +1,6 @@
 """Servo's loop on a lost target (behaviours/servo.py): a small target the detector loses as the
 camera centres it is approached along the optical axis, where it grows back into view; holding
 still (the paper's rule, and what Servo did) waits out the same view until failure F."""
-import asyncio
 
 import numpy as np
 import py_trees
@@ -46,7 +45,7 @@ class VanishingBlock:
 async def servo_on_vanishing_block(overrides=()):
     """Servo toward a VanishingBlock 0.2 m beside the point below the find pose's camera; returns the
     leaf, the start and end camera poses and the last box the detector gave."""
-    from helpers import synthetic_robot
+    from helpers import run_leaf, synthetic_robot
 
     from behaviours.servo import Servo
     from behaviours.target import Target
@@ -72,13 +71,7 @@ async def servo_on_vanishing_block(overrides=()):
             first = detector.predict_frame(frame)[0]
             bb.set(keys.TARGET, Target("domino", first.box, first.score, frame.stamp, np.asarray(frame.camera_pose)))
             leaf = Servo("Servo")
-            tree = py_trees.trees.BehaviourTree(leaf)
-            tree.setup(services=MissionServices(cfg=cfg, driver=driver, perception=perception, learner=None))
-            for _ in range(1200):
-                tree.tick()
-                if leaf.status != Status.RUNNING:
-                    break
-                await asyncio.sleep(0.05)
+            await run_leaf(leaf, MissionServices(cfg=cfg, driver=driver, perception=perception, learner=None))
             return leaf, start, np.asarray(driver.camera_pose("hand")), seen[-1]
 
 

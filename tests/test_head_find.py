@@ -3,13 +3,12 @@ object's surface where the simulator's geometry puts it, a mapped bin that moved
 went, a mapped bin that is not where the map has it is forgotten when the hand camera does not see it
 there, and a HeadFind that sees nothing saves one example per head image (camera `head`).
 """
-import asyncio
 import math
 
 import numpy as np
 import py_trees
 import pytest
-from helpers import sim_process
+from helpers import run_leaf, sim_process
 
 from app.evaluation.oracle import OracleBoxesDetector
 from app.evaluation.sim_services import SimServices
@@ -50,19 +49,6 @@ def ray_hits_cylinder(origin, direction, axis_xy, radius, height) -> np.ndarray:
     if hit[2] > height:                                 # above the side: it enters through the top
         hit = o + (height - o[2]) / d[2] * d
     return hit
-
-
-async def run_leaf(leaf, services, seconds=60.0):
-    tree = py_trees.trees.BehaviourTree(leaf)
-    tree.setup(services=services)
-    loop = asyncio.get_running_loop()
-    end = loop.time() + seconds
-    while loop.time() < end:
-        tree.tick()
-        if leaf.status != py_trees.common.Status.RUNNING:
-            return leaf.status
-        await asyncio.sleep(0.05)
-    raise AssertionError(f"{leaf.name} still running after {seconds} s")
 
 
 async def test_a_head_box_2_m_away_maps_to_the_object_surface_within_2_cm(sim, truth):
