@@ -143,7 +143,8 @@ grasp:                      # Grasp task (owned by behaviours/config.py)
   lift_m: 0.2               # m lifted after closing
   rotate_steps: 6           # views kept while rotating through rotate_rad (the frames nearest evenly spaced angles)
   rotate_speed_rad_s: 0.4   # rad/s: the camera turns through rotate_rad in one motion at this speed
-  max_missing: 3            # frames: failure F when the detection is gone this many in a row
+  max_missing: 3            # frames: failure F when the detection is gone this many in a row (servo under the gripper)
+  rotate_max_gap_rad: 0.5235987755982988 # rad: failure F while rotating when the object goes undetected over this much turn (pi/6)
   held_min_opening_m: 0.005 # m: after the lift, fingers farther apart than this = held
   tip_below_top_m: 0.015    # m: lowered to the estimated depth, the fingertips pass it by this ...
   depth_error_px: 4.0       # px: ... plus depth * this / (box size at the end of Depth, px) (0 = flat tip_below_top_m)

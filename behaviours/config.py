@@ -51,6 +51,7 @@ class GraspConfig(Section):
     rotate_steps: int = Field(6, ge=1)                 # views while rotating through rotate_rad
     rotate_speed_rad_s: float = Field(0.4, gt=0)       # the camera turns through rotate_rad at this speed, not stopping
     max_missing: int = Field(3, ge=1)                  # failure F: the detection is gone this many frames in a row
+    rotate_max_gap_rad: float = Field(math.pi / 6, gt=0)   # failure F while rotating: not detected over this much turn
     held_min_opening_m: float = Field(0.005, ge=0)     # after the lift, fingers further apart than this = held
     tip_below_top_m: float = Field(0.015, ge=0)       # lowered so the fingertips pass the estimated depth by this
     depth_error_px: float = Field(4.0, ge=0)          # ... plus the depth error this box size error makes

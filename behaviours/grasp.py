@@ -163,8 +163,14 @@ class Grasp(AsyncTask):
         """Turn the camera through grasp.rotate_rad (sense +1 or -1) about the gripper axis in one
         continuous motion at grasp.rotate_speed_rad_s, detecting the object in every frame on the way:
         (views [(angle, box)], their frames, the final angle). The views kept are the frames nearest
-        the grasp.rotate_steps + 1 evenly spaced angles. Failure F: the object is gone
-        grasp.max_missing frames in a row.
+        the grasp.rotate_steps + 1 evenly spaced angles. Failure F: the object is not detected over
+        grasp.rotate_max_gap_rad of the turn (the paper's "detection disappears", measured in turn: views
+        are missing, not frames).
+
+        Why a turn and not frames: at 0.4 rad/s and the mission's 5-8 detections a second, three missing
+        frames (grasp.max_missing, the rule before) were about 0.2 rad, less than one view step (pi/12),
+        and each such loss cost a Grasp update (2-3 per clutter mission); the angles on either side of a
+        short gap still give fit_footprint both sides of the box.
 
         Why continuous: stopping for each view (a closed-loop move, settling, a fresh frame) took
         1.5-3 s per view, 10-20 s per grasp (docs/experiments/2026-12-17-speed.md)."""
@@ -173,7 +179,9 @@ class Grasp(AsyncTask):
         start = np.asarray(driver.camera_pose("hand"), dtype=float)
         budget = total / cfg.grasp.rotate_speed_rad_s * 3.0 + 2.0          # s of robot time before giving up
         t0 = driver.joint_state().stamp
-        seen, missing, near, stamp = [], 0, start_box, t0
+        seen, near, stamp = [], start_box, t0
+        last_seen, missing, bridged = 0.0, 0, []    # the turn at the last detection; frames missed since;
+                                                    # gaps of grasp.max_missing frames or more seen across (rad)
         while True:
             frame = await driver.latest_frame("hand", newer_than=stamp, timeout=cfg.robot.frame_timeout_s)
             stamp = frame.stamp
@@ -184,21 +192,26 @@ class Grasp(AsyncTask):
                                     track_gate_px(near, cfg.servo.track_gate_px) if near is not None
                                     else cfg.servo.track_gate_px)   # just servoed there: tracked
             if dets:
-                missing = 0
+                if missing >= cfg.grasp.max_missing:
+                    bridged.append(turned - last_seen)
+                last_seen, missing = turned, 0
                 near = tuple(float(v) for v in nearest_detection(dets, s_grip).box)
                 seen.append((turned, near, frame))
             else:
                 missing += 1
-                if missing >= cfg.grasp.max_missing:
+                if turned - last_seen > cfg.grasp.rotate_max_gap_rad:
                     await driver.stop()
-                    raise TaskFailure("grasp", f"{label} not detected while rotating", [failure_image(frame)],
-                                      labels=(label,))
+                    raise TaskFailure("grasp", f"{label} not detected while rotating ({turned - last_seen:.2f} rad "
+                                               f"without it)", [failure_image(frame)], labels=(label,))
             remaining = total - turned
             if remaining <= cfg.robot.control.angle_tolerance_rad or stamp - t0 > budget:
                 break
             rate = sense * min(cfg.grasp.rotate_speed_rad_s, max(cfg.robot.control.gain * remaining, 0.05))
             await driver.move_camera(turning_twist(rate, offset))
         await driver.stop()
+        if bridged:
+            log.info("%s: %s: seen again after %d gap(s) of %s rad while rotating", self.name, label, len(bridged),
+                     ", ".join(f"{g:.2f}" for g in bridged))
         if stamp - t0 > budget:
             log.warning("%s: %s: the camera turned %.2f of %.2f rad in %.0f s", self.name, label, turned, total, budget)
         step = total / cfg.grasp.rotate_steps

@@ -164,6 +164,7 @@ class RotatingWorld:
         self.width, self.height = width_m, height_m
         self.stamp, self.q, self.closed_at, self.held = 0.0, 0.0, None, False
         self.partial_boxes = False                         # half boxes in 4 of the 7 rotation views
+        self.unseen = None                                 # (from, to) rad of the turn with no detection
         self.blocked = 0                                   # this many closings leave the fingers where they opened
         self.closings = []                                 # (camera yaw, fingertip point) of every closing
         self.aborted = None                                # the TaskAborted Grasp ended in
@@ -204,6 +205,8 @@ class RotatingWorld:
         turned = abs(float(np.arctan2(frame.camera_pose[1, 0], frame.camera_pose[0, 0])))
         if self.partial_boxes and (0.2 < turned < 0.6 or 1.0 < turned < 1.4):
             x2 = (x1 + x2) / 2                            # a partial box: the block's left half
+        if self.unseen is not None and self.unseen[0] < turned < self.unseen[1]:
+            return []
         return [Detection(box=(x1, y1, x2, y2), label="block", score=0.95)]
 
     def fingertips(self) -> np.ndarray:
@@ -223,13 +226,14 @@ class RotatingWorld:
         return GraspResult(held=held, opening_m=self.width if held else 0.0)
 
 
-async def grasp_after_a_short_depth(locate_top: bool, partial_boxes=False, fail_on_disagreement=True, blocked=0):
+async def grasp_after_a_short_depth(locate_top: bool, partial_boxes=False, fail_on_disagreement=True, blocked=0,
+                                    unseen=None):
     """Depth said 0.20 m for a top 0.26 m below the camera (learned clutter boxes gave Depths up to 26 cm
     short): run the whole Grasp in the rotating world; (world, the TaskFailure or None)."""
     cfg = load_config(overrides=[f"grasp.locate_top={str(locate_top).lower()}",
                                  f"grasp.disagreeing_views_fail={str(fail_on_disagreement).lower()}"])
     world = RotatingWorld(camera_height_m=0.30)
-    world.partial_boxes, world.blocked = partial_boxes, blocked
+    world.partial_boxes, world.blocked, world.unseen = partial_boxes, blocked, unseen
     init_blackboard(lplus=np.vstack([np.diag([-0.7 / CAM.fx, -0.7 / CAM.fy]), np.zeros((4, 2))]))
     bb = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
     for key in (keys.TARGET, keys.DEPTH):
@@ -267,6 +271,18 @@ async def test_rotation_boxes_that_disagree_are_a_grasp_failure_with_a_view_to_a
     assert len(failure.images) == 1 and failure.labels == ("block",) and world.closed_at is None   # never closed
     world, failure = await grasp_after_a_short_depth(locate_top=True, partial_boxes=True, fail_on_disagreement=False)
     assert failure is None and world.closed_at is not None                        # closed by Depth's estimate
+
+
+async def test_a_block_unseen_over_a_quarter_of_the_turn_is_still_held():
+    # 0.2-0.45 rad without a detection: about 15 frames here (the rule before failed after 3)
+    world, failure = await grasp_after_a_short_depth(locate_top=True, unseen=(0.2, 0.45))
+    assert failure is None and world.held and world.aborted is None, (failure, world.closed_at)
+
+
+async def test_a_block_unseen_for_more_than_rotate_max_gap_rad_is_a_grasp_failure():
+    world, failure = await grasp_after_a_short_depth(locate_top=True, unseen=(0.3, 2.0))
+    assert isinstance(failure, TaskFailure) and "not detected while rotating" in failure.reason
+    assert len(failure.images) == 1 and failure.labels == ("block",) and world.closed_at is None   # never closed
 
 
 async def test_fingers_that_do_not_close_close_again_a_quarter_turn_round_at_the_same_height():
