@@ -144,9 +144,6 @@ class TfodOnFailure(py_trees.decorators.Decorator):
                 raise exc              # a broken store/trainer must stop the mission, not loop
             outcome = task.result()
             self.last_outcome = outcome
-            mission_log = self.bb.get(keys.LOG)
-            mission_log.updates.append(outcome)
-            mission_log.training_seconds = self.learner.training_seconds
             if self.task == "find" and outcome.nothing_new and outcome.unanswered == 0:
                 self.bb.set(keys.SCENE_CLEAR, True)
             return Status.FAILURE
@@ -165,8 +162,17 @@ class TfodOnFailure(py_trees.decorators.Decorator):
             log.warning("%s: child failed as task %r; booked under %r", self.name, failure.task, self.task)
         self._learn_started = time.monotonic()
         done = tuple(self.bb.get(keys.SKIP_LABELS) or ())
-        self._learning = asyncio.get_running_loop().create_task(self.learner.learn(failure, done), name=self.name)
+        self._learning = asyncio.get_running_loop().create_task(self.learn_and_book(failure, done), name=self.name)
         return Status.RUNNING
+
+    async def learn_and_book(self, failure: TaskFailure, done_labels) -> LearningOutcome:
+        """Learn, and book the outcome in the mission log in the same step: a mission stopped between
+        the update's end and the next tick still reports the update it paid for (clicks, a fit)."""
+        outcome = await self.learner.learn(failure, done_labels)
+        mission_log = self.bb.get(keys.LOG)
+        mission_log.updates.append(outcome)
+        mission_log.training_seconds = self.learner.training_seconds
+        return outcome
 
     def terminate(self, new_status: Status) -> None:
         if new_status == Status.INVALID and self._learning is not None:

@@ -113,6 +113,24 @@ async def test_retry_after_annotation_succeeds(robot, tmp_path):
         assert counters["annotation_seconds"] == pytest.approx(7.0)
 
 
+async def test_an_update_that_ended_just_before_the_mission_stopped_is_in_the_mission_log(robot, tmp_path):
+    # the mission stopped (Ctrl-C) after the fit and before the next tick: the report still has the update
+    cfg = load_config()
+    store = TfodStore(tmp_path / "store")
+    versions = Versions()
+    mission_log = init_blackboard()
+    async with ZenohDriver(cfg.robot, cfg.zenoh, robot) as driver:
+        deco = TfodOnFailure("depth", ScriptedTask("Depth", "depth", fail_times=1))
+        tree = py_trees.trees.BehaviourTree(deco)
+        tree.setup(services=make_services(cfg, driver, store, HumanAnnotator(store, poll_s=0.05), versions))
+        await tick_until(tree, lambda: store.pending())
+        store.annotate(store.pending()[0]["id"], [(10, 10, 60, 50, "mug")])
+        while versions.version == 0 or not deco._learning.done():        # learned; no tick since
+            await asyncio.sleep(0.01)
+        tree.interrupt()
+        assert len(mission_log.updates) == 1 and mission_log.updates[0].annotated == 1
+
+
 async def test_find_failure_without_task_objects_ends_the_mission(robot, tmp_path):
     cfg = load_config()
     store = TfodStore(tmp_path / "store")
