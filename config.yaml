@@ -203,6 +203,8 @@ mission:                    # missions (owned by app/config.py)
   max_errors_in_row: 5      # passes in a row failed on a robot error (a move timed out) end the mission
   max_updates_in_row: 3     # TFOD updates of the same task in a row on one object (annotated each time, never
                             # getting past it; other objects' passes between do not break the row): skip it
+  revisit_skipped: true     # tidy-up: once the scene is clear, objects skipped for not progressing get one more
+                            # round with fresh limits and the detector as it is then (skipped again: final)
   lplus_file: runs/lplus.npy # learned L+ (6x2, .npy), learned once and reused
   swap_file: runs/swap_place.json # `clickbot swap place` writes here; the runner watches it
   oracle_min_visible: 0.3   # 0-1: the sim oracle boxes objects at least this visible

@@ -34,6 +34,7 @@ class MissionConfig(Section):
     max_passes_per_object: int = Field(12, ge=1)
     max_errors_in_row: int = Field(5, ge=1)           # passes in a row failed on a robot error end the mission
     max_updates_in_row: int = Field(3, ge=1)          # TFOD updates of one task in a row on one object: skip it
+    revisit_skipped: bool = True                       # tidy-up: objects skipped for not progressing get one more round
     lplus_file: str = "runs/lplus.npy"                 # learned L+ (6x2); learned once, reused by later missions
     swap_file: str = "runs/swap_place.json"            # `clickbot swap` writes here too; the runner watches it
     oracle_min_visible: float = Field(0.3, ge=0, le=1) # the sim oracle boxes objects at least this visible

@@ -286,7 +286,7 @@ class Mission:
         """Tick the mission's tree until it ends (hot-swaps of Place applied between ticks)."""
         cfg = self.cfg
         limits = LoopLimits(cfg.mission.max_attempts, cfg.mission.max_passes_per_object, cfg.mission.max_errors_in_row,
-                            cfg.mission.max_updates_in_row)
+                            cfg.mission.max_updates_in_row, cfg.mission.revisit_skipped)
         root = TREES[self.spec.kind](cfg, limits)
         swap_session = open_session(cfg.zenoh, "driver", driver.endpoint)
         swap = SwapListener(cfg, session=swap_session)

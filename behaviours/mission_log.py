@@ -28,13 +28,15 @@ class ObjectRecord:
     grasped: bool = False
     placed: bool = False
     attempts: int = 0
+    revisited: bool = False             # skipped once, then given a second round (MissionLoop.revisit_skipped)
     robot_seconds: float = 0.0
     first_seen_wall: float = field(default_factory=time.monotonic)
     done_wall: float | None = None
 
     def as_report(self) -> dict:
         out = {s: bool(getattr(self, s)) for s in STAGES}
-        out.update(name=self.name, attempts=self.attempts, robot_seconds=round(self.robot_seconds, 2))
+        out.update(name=self.name, attempts=self.attempts, revisited=self.revisited,
+                   robot_seconds=round(self.robot_seconds, 2))
         out["wall_seconds"] = None if self.done_wall is None else round(self.done_wall - self.first_seen_wall, 2)
         return out
 

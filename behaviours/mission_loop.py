@@ -17,6 +17,12 @@ object whose passes end `max_updates_in_row` times in a row in a TFOD update of 
 Its passes count in a row however other objects' passes come between them (in clutter the loop
 turns from object to object: a rock's five Grasp updates came between other objects' passes).
 
+With `revisit_skipped`, the scene's first "clear" is not the end while objects were skipped for not
+progressing (updates that did not pay, or failed passes): they are tried once more, with fresh limits,
+by the detector as every later update left it (each update annotates every object in its view, so a
+skipped object keeps being learned from). Skipped again, they stay skipped; "never found" objects are
+not revisited (Find's annotations of them did not pay before).
+
 In sentry mode (`sentry_period_s` set) nothing ever ends the loop: when Find sees nothing the loop
 waits the sentry period (RUNNING, without ticking the child) before looking again.
 """
@@ -43,14 +49,18 @@ class LoopLimits:
     max_passes_per_object: int = 12
     max_errors_in_row: int = 5         # passes in a row that failed on a robot error end the mission
     max_updates_in_row: int = 3        # TFOD updates of one task in a row on one object before it is skipped
+    revisit_skipped: bool = False      # the objects skipped for not progressing are tried once more at the end
 
 
 class MissionLoop(py_trees.decorators.Decorator):
     def __init__(self, child: py_trees.behaviour.Behaviour, max_attempts: int = 3,
                  max_passes_per_object: int = 12, sentry_period_s: float | None = None,
                  max_errors_in_row: int = 5, skip_done: bool = True, max_updates_in_row: int = 3,
-                 name: str = "MissionLoop"):
+                 revisit_skipped: bool = False, name: str = "MissionLoop"):
         super().__init__(name=name, child=child)
+        self.revisit_skipped = revisit_skipped
+        self.revisited: set[str] = set()          # labels given their second round (also in their ObjectRecord)
+        self._passes_before: dict[str, int] = {}  # label -> its passes before that round
         self.max_updates_in_row = max_updates_in_row
         self._updates_in_row: dict[str, tuple[str, int]] = {}   # label -> (task, updates in a row)
         self.skip_done = skip_done       # a placed object's label is not looked for again (False: labels repeat,
@@ -102,12 +112,16 @@ class MissionLoop(py_trees.decorators.Decorator):
             self._find_repeats = (frozenset(), 0)
             return Status.RUNNING
         # FAILURE
+        outcome = self._learned_last_pass()       # consumed here, or the next pass would count it as its own
         if self.bb.get(keys.SCENE_CLEAR):
+            if self.sentry_period_s is None and self._revisit():
+                self.bb.set(keys.SCENE_CLEAR, False)
+                self.bb.set(keys.TARGET, None)
+                return Status.RUNNING
             if self.sentry_period_s is None:
                 log.info("%s: scene clear after %d passes, %d objects", self.name, self.passes, self.picked)
                 return Status.SUCCESS
             self.bb.set(keys.SCENE_CLEAR, False)
-        outcome = self._learned_last_pass()
         learned = outcome is not None
         self._count_find_repeats(outcome)
         if self._count_updates_in_row(label, outcome):
@@ -123,7 +137,8 @@ class MissionLoop(py_trees.decorators.Decorator):
             counts = not learned and self._task_failed_last_pass()
             n = self._failures_in_row.get(label, 0) + (1 if counts else 0)
             self._failures_in_row[label] = n
-            if n >= self.max_attempts or rec.attempts >= self.max_passes_per_object:
+            passes = rec.attempts - self._passes_before.get(label, 0)
+            if n >= self.max_attempts or passes >= self.max_passes_per_object:
                 log.warning("%s: %s failed %d passes without learning (%d attempts); skipping it",
                             self.name, label, n, rec.attempts)
                 self._skip(label, "given up")
@@ -132,6 +147,31 @@ class MissionLoop(py_trees.decorators.Decorator):
             self._wait_until = time.monotonic() + self.sentry_period_s
         self.bb.set(keys.TARGET, None)
         return Status.RUNNING
+
+    def _revisit(self) -> bool:
+        """At the scene's first clear: un-skip the objects skipped for not progressing (not the done or
+        never-found ones) for a second round with fresh limits; whether there were any."""
+        if not self.revisit_skipped:
+            return False
+        skip = dict(self.bb.get(keys.SKIP_LABELS) or {})
+        again = sorted(label for label, why in skip.items()
+                       if why not in ("done", "never found") and label not in self.revisited)
+        if not again:
+            return False
+        mission_log = self.bb.get(keys.LOG)
+        for label in again:
+            del skip[label]
+            self.revisited.add(label)
+            self._failures_in_row.pop(label, None)
+            self._updates_in_row.pop(label, None)
+            self._passes_before[label] = mission_log.obj(label).attempts
+            mission_log.obj(label).revisited = True
+        self.bb.set(keys.SKIP_LABELS, skip)
+        mission_log.current = None
+        self._find_repeats = (frozenset(), 0)
+        log.info("%s: scene clear but for %s, skipped for not progressing: trying %s once more with the detector "
+                 "as it is now", self.name, ", ".join(again), "it" if len(again) == 1 else "them")
+        return True
 
     def _task_failed_last_pass(self) -> bool:
         """The pass failed because a task could not be done (TaskAborted), not because the robot or

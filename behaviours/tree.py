@@ -77,8 +77,10 @@ def mission_loop(child, limits: LoopLimits, name: str, **kwargs) -> MissionLoop:
 
 
 def tidy_up_tree(cfg, limits: LoopLimits, variant: str | None = None) -> MissionLoop:
+    """The tidy-up: skipped objects get a second round (the VOSVS protocol's loop does not: it removes
+    an object after its first full attempt)."""
     return mission_loop(pick_and_place(cfg, variant or cfg.place.variant), limits, "TidyUp",
-                        skip_done=cfg.find.camera != "head")
+                        skip_done=cfg.find.camera != "head", revisit_skipped=limits.revisit_skipped)
 
 
 def sentry_tree(cfg, limits: LoopLimits, variant: str | None = None) -> MissionLoop:

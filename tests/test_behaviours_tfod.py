@@ -376,3 +376,55 @@ async def test_updates_on_one_object_count_in_a_row_when_other_objects_passes_co
     skipped, learner, _ = await passes_until_skipped(robot, ("rock", "domino"), "grasp")
     assert skipped == {"rock": "3 grasp updates without progress", "domino": "3 grasp updates without progress"}
     assert learner.updates == 6
+
+
+class FindsTodo(ScriptedTask):
+    """A Find that finds the first of `labels` not skipped (done or given up), and fails its criterion F
+    when there is none (the learner then reports the scene clear)."""
+
+    def __init__(self, labels):
+        super().__init__("Find", "find", fail_times=0)
+        self.labels = labels
+
+    async def run(self):
+        skipped = py_trees.blackboard.Blackboard.storage.get(f"{keys.NAMESPACE}/{keys.SKIP_LABELS}") or {}
+        todo = [label for label in self.labels if label not in skipped]
+        if not todo:
+            self.fail_times = self.runs + 1             # fail this run: nothing left to find
+        await super().run()
+        self.mission_log.current = todo[0]
+
+
+async def tidy_up_with_a_grasp_failing(robot, grasp_failures: int, revisit: bool):
+    """Find (rock, then sponge) and a Grasp failing the rock's first `grasp_failures` runs, each an update,
+    under the mission loop until the scene is clear; (the loop, the skipped labels, the Grasp)."""
+    cfg = load_config()
+    mission_log = init_blackboard()
+    async with ZenohDriver(cfg.robot, cfg.zenoh, robot) as driver:
+        grasp = ScriptedTask("Grasp", "grasp", fail_times=grasp_failures)
+        root = MissionLoop(py_trees.composites.Sequence("Pass", memory=True, children=[
+            TfodOnFailure("find", FindsTodo(["rock", "sponge"])), TfodOnFailure("grasp", grasp)]),
+            max_updates_in_row=3, revisit_skipped=revisit)
+        tree = py_trees.trees.BehaviourTree(root)
+        tree.setup(services=MissionServices(cfg=cfg, driver=driver, perception=None,
+                                            learner=SameBoxesLearner(["rock", "sponge"])))
+        await tick_until(tree, lambda: root.status == Status.SUCCESS, timeout=20.0, period=0.01)
+    assert {label for label, rec in mission_log.objects.items() if rec.as_report()["revisited"]} == root.revisited
+    return root, py_trees.blackboard.Blackboard.storage[f"{keys.NAMESPACE}/{keys.SKIP_LABELS}"], grasp
+
+
+async def test_an_object_skipped_for_its_updates_is_tried_once_more_when_the_scene_is_clear(robot):
+    # three Grasp updates skip the rock; the sponge is done; the rock's second round, on the detector
+    # every later update left, is held: the mission ends with both done
+    root, skipped, grasp = await tidy_up_with_a_grasp_failing(robot, grasp_failures=3, revisit=True)
+    assert skipped == {"rock": "done", "sponge": "done"} and root.revisited == {"rock"}
+    assert grasp.runs == 5 and grasp.successes == 2
+    root, skipped, grasp = await tidy_up_with_a_grasp_failing(robot, grasp_failures=3, revisit=False)
+    assert skipped == {"rock": "3 grasp updates without progress", "sponge": "done"} and grasp.runs == 4
+
+
+async def test_an_object_skipped_again_in_its_second_round_stays_skipped(robot):
+    # a Grasp that never holds anything: both are skipped, tried once more each, skipped for good
+    root, skipped, grasp = await tidy_up_with_a_grasp_failing(robot, grasp_failures=99, revisit=True)
+    assert skipped == {"rock": "3 grasp updates without progress", "sponge": "3 grasp updates without progress"}
+    assert root.revisited == {"rock", "sponge"} and grasp.runs == 2 * (3 + 3) and grasp.successes == 0
