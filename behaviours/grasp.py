@@ -167,10 +167,10 @@ class Grasp(AsyncTask):
         grasp.rotate_max_gap_rad of the turn (the paper's "detection disappears", measured in turn: views
         are missing, not frames).
 
-        Why a turn and not frames: at 0.4 rad/s and the mission's 5-8 detections a second, three missing
-        frames (grasp.max_missing, the rule before) were about 0.2 rad, less than one view step (pi/12),
-        and each such loss cost a Grasp update (2-3 per clutter mission); the angles on either side of a
-        short gap still give fit_footprint both sides of the box.
+        Why a turn and not frames: at 0.4 rad/s and a mission's ~5 detections a second, three missing
+        frames (grasp.max_missing, the rule before) were about 0.24 rad, less than one view step (pi/12),
+        and each such loss cost a Grasp update; the angles on either side of a short gap still give
+        fit_footprint both sides of the box.
 
         Why continuous: stopping for each view (a closed-loop move, settling, a fresh frame) took
         1.5-3 s per view, 10-20 s per grasp (docs/experiments/2026-12-17-speed.md)."""
