@@ -59,7 +59,6 @@ class MissionLoop(py_trees.decorators.Decorator):
                  revisit_skipped: bool = False, name: str = "MissionLoop"):
         super().__init__(name=name, child=child)
         self.revisit_skipped = revisit_skipped
-        self.revisited: set[str] = set()          # labels given their second round (also in their ObjectRecord)
         self._passes_before: dict[str, int] = {}  # label -> its passes before that round
         self.max_updates_in_row = max_updates_in_row
         self._updates_in_row: dict[str, tuple[str, int]] = {}   # label -> (task, updates in a row)
@@ -114,14 +113,15 @@ class MissionLoop(py_trees.decorators.Decorator):
         # FAILURE
         outcome = self._learned_last_pass()       # consumed here, or the next pass would count it as its own
         if self.bb.get(keys.SCENE_CLEAR):
-            if self.sentry_period_s is None and self._revisit():
+            if self.sentry_period_s is not None:       # sentry: look again after the period
+                self.bb.set(keys.SCENE_CLEAR, False)
+            elif self._revisit():
                 self.bb.set(keys.SCENE_CLEAR, False)
                 self.bb.set(keys.TARGET, None)
                 return Status.RUNNING
-            if self.sentry_period_s is None:
+            else:
                 log.info("%s: scene clear after %d passes, %d objects", self.name, self.passes, self.picked)
                 return Status.SUCCESS
-            self.bb.set(keys.SCENE_CLEAR, False)
         learned = outcome is not None
         self._count_find_repeats(outcome)
         if self._count_updates_in_row(label, outcome):
@@ -148,24 +148,29 @@ class MissionLoop(py_trees.decorators.Decorator):
         self.bb.set(keys.TARGET, None)
         return Status.RUNNING
 
+    @property
+    def revisited(self) -> set[str]:
+        """The labels given their second round (their ObjectRecord says so)."""
+        return {label for label, rec in self.bb.get(keys.LOG).objects.items() if rec.revisited}
+
     def _revisit(self) -> bool:
         """At the scene's first clear: un-skip the objects skipped for not progressing (not the done or
         never-found ones) for a second round with fresh limits; whether there were any."""
         if not self.revisit_skipped:
             return False
         skip = dict(self.bb.get(keys.SKIP_LABELS) or {})
+        mission_log = self.bb.get(keys.LOG)
         again = sorted(label for label, why in skip.items()
-                       if why not in ("done", "never found") and label not in self.revisited)
+                       if why not in ("done", "never found") and not mission_log.obj(label).revisited)
         if not again:
             return False
-        mission_log = self.bb.get(keys.LOG)
         for label in again:
             del skip[label]
-            self.revisited.add(label)
+            rec = mission_log.obj(label)
+            rec.revisited = True
             self._failures_in_row.pop(label, None)
             self._updates_in_row.pop(label, None)
-            self._passes_before[label] = mission_log.obj(label).attempts
-            mission_log.obj(label).revisited = True
+            self._passes_before[label] = rec.attempts
         self.bb.set(keys.SKIP_LABELS, skip)
         mission_log.current = None
         self._find_repeats = (frozenset(), 0)

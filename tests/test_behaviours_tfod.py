@@ -409,7 +409,7 @@ async def tidy_up_with_a_grasp_failing(robot, grasp_failures: int, revisit: bool
         tree.setup(services=MissionServices(cfg=cfg, driver=driver, perception=None,
                                             learner=SameBoxesLearner(["rock", "sponge"])))
         await tick_until(tree, lambda: root.status == Status.SUCCESS, timeout=20.0, period=0.01)
-    assert {label for label, rec in mission_log.objects.items() if rec.as_report()["revisited"]} == root.revisited
+    assert all(rec.as_report()["revisited"] == rec.revisited for rec in mission_log.objects.values())   # reported
     return root, py_trees.blackboard.Blackboard.storage[f"{keys.NAMESPACE}/{keys.SKIP_LABELS}"], grasp
 
 
