@@ -25,9 +25,13 @@ class FailureImage:
 
 
 class TaskFailure(Exception):
-    """A task's failure criterion F fired: `images` are I_F, `labels` the labels the task wanted."""
+    """A task's failure criterion F fired: `images` are I_F, `labels` the labels the task wanted.
 
-    def __init__(self, task: str, reason: str, images: list[FailureImage], labels: tuple[str, ...] = ()):
+    missed: F fired because the detector saw none of `labels` in any of the images (a Find sweep
+    with nothing, a target lost), not because of the boxes it did see (a jump, boxes that disagree)."""
+
+    def __init__(self, task: str, reason: str, images: list[FailureImage], labels: tuple[str, ...] = (),
+                 missed: bool = False):
         if task not in TASKS:
             raise ValueError(f"unknown task {task!r}; expected one of {TASKS}")
         if not images:
@@ -37,6 +41,7 @@ class TaskFailure(Exception):
         self.reason = reason
         self.images = list(images)
         self.labels = tuple(labels)
+        self.missed = missed
 
 
 class TaskAborted(Exception):
@@ -61,6 +66,7 @@ class LearningOutcome:
     unanswered: int = 0          # images the annotator could not judge
     labels: list = field(default_factory=list)   # labels of the boxes drawn
     nothing_new: bool = False    # a Find failure whose boxes are all of tidied / given-up objects
+    target_unseen: bool = False  # a missed target that the person did not box either: the detector was right
     refitted: bool = False
     detector_version: int | None = None
     started: float | None = None  # time.monotonic() the update began and ended (the report's timeline)

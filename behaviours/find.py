@@ -125,7 +125,7 @@ class Find(AsyncTask):
         if self.sentry:
             raise TaskAborted(self.task_name, f"nothing in {len(images)} views (sentry mode)")
         raise TaskFailure(self.task_name, f"no detection in all {len(images)} find images", images,
-                          labels=tuple(self.wanted_labels()))
+                          labels=tuple(self.wanted_labels()), missed=True)
 
 
 def base_yaw(pose) -> float:

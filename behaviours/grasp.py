@@ -186,9 +186,9 @@ class Grasp(AsyncTask):
             frame = await driver.latest_frame("hand", newer_than=stamp, timeout=cfg.robot.frame_timeout_s)
             stamp = frame.stamp
             turned = sense * float(relative(start, np.asarray(frame.camera_pose, dtype=float))[5])
-            dets = await self.services.perception.detect(frame, [label], min_score=cfg.detector.track_confidence,
-                                                         near=near)
-            dets = track_candidates(dets, label, s_grip, cfg.detector.confidence,
+            raw = await self.services.perception.detect(frame, [label], min_score=cfg.detector.track_confidence,
+                                                        near=near)
+            dets = track_candidates(raw, label, s_grip, cfg.detector.confidence,
                                     track_gate_px(near, cfg.servo.track_gate_px) if near is not None
                                     else cfg.servo.track_gate_px)   # just servoed there: tracked
             if dets:
@@ -202,7 +202,8 @@ class Grasp(AsyncTask):
                 if turned - last_seen > cfg.grasp.rotate_max_gap_rad:
                     await driver.stop()
                     raise TaskFailure("grasp", f"{label} not detected while rotating ({turned - last_seen:.2f} rad "
-                                               f"without it)", [failure_image(frame)], labels=(label,))
+                                               f"without it)", [failure_image(frame)], labels=(label,),
+                                      missed=not any(d.label == label for d in raw))
             remaining = total - turned
             if remaining <= cfg.robot.control.angle_tolerance_rad or stamp - t0 > budget:
                 break

@@ -168,7 +168,7 @@ class HeadFind(Find):
             if self.sentry and not self.placement:
                 raise TaskAborted(self.task_name, f"nothing in {len(images)} head views (sentry mode)")
             raise TaskFailure(self.task_name, f"no detection in all {len(images)} head images", images,
-                              labels=tuple(labels))
+                              labels=tuple(labels), missed=True)
         entry = min(candidates, key=lambda e: float(np.hypot(*(e.point[:2] - here))))
         target = Target(label=entry.label, box=entry.box, score=entry.score, stamp=entry.stamp,
                         camera_pose=np.asarray(images[-1].camera_pose), point=entry.point.copy(), map_id=entry.id)

@@ -9,6 +9,7 @@ PLACEMENT = "placement"            # Target found by the placement Find (bin / p
 LPLUS = "lplus"                    # learned 6x2 pseudoinverse feature Jacobian L+ (numpy)
 DEPTH = "depth"                    # DepthResult: median depth for grasping and the camera pose it refers to
 HOLDING = "holding"                # label of the object in the gripper, or None
+VIEW_BLOCKERS = "view_blockers"    # held objects that hid the placement target from the hand camera (PlaceRetry)
 LOWERED = "lowered"                # metres GoToPlacement lowered the hand over the target (Release rises back)
 SCENE_CLEAR = "scene_clear"        # Find saw nothing and the annotator found no task object in its images
 SKIP_LABELS = "skip_labels"        # labels not to pick again (placed, or given up after repeated failures)

@@ -87,7 +87,7 @@ class GoToMapped(AsyncTask):
             if target.map_id is not None:
                 head_map(self.services).remove(target.map_id)
             raise TaskFailure(self.task_name, f"{target.label} not detected over its mapped place",
-                              [failure_image(frame)], labels=(target.label,))
+                              [failure_image(frame)], labels=(target.label,), missed=True)
         camera = PinholeCamera.hand(cfg.robot.hand_camera)
         pixel = camera.project(to_camera(target.point, frame.camera_pose))
         near = pixel if pixel is not None else (camera.cx, camera.cy)

@@ -49,7 +49,7 @@ class GoToPlacement(AsyncTask):
 
     task_name = "place"
     swap_guard = True
-    reads = (keys.LPLUS, keys.PLACEMENT, keys.HOLDING)
+    reads = (keys.LPLUS, keys.PLACEMENT, keys.HOLDING, keys.VIEW_BLOCKERS)
     writes = (keys.LOWERED,)
 
     async def run(self) -> None:
@@ -80,7 +80,8 @@ class GoToPlacement(AsyncTask):
             await servo_to(self, placement.label, s_drop, cfg.place.tolerance_px, "place", start_box=placement.box,
                            done_when=over_target, on_detection=remember, max_missing=cfg.place.hidden_steps)
         except TaskFailure:
-            if not seen or not hidden_by_held_object(seen[-1][0], s_drop, held_box.get("last")):
+            if not seen or not (hidden_by_held_object(seen[-1][0], s_drop, held_box.get("last"))
+                                or self.hides_view(holding, seen[-1])):
                 raise
             hidden = seen[-1][0]
         rim = rim_depth(seen, cfg)  # the open-loop move below adds no view: one triangulation serves both
@@ -101,6 +102,14 @@ class GoToPlacement(AsyncTask):
         self.bb.set(keys.LOWERED, max(0.0, float(made[2])))
         log.info("%s: %s rim %.2f m below the camera: lowered %.2f of %.2f m", self.name, placement.label, rim,
                  float(made[2]), drop)
+
+
+    def hides_view(self, holding: str | None, last_seen) -> bool:
+        """The held object hid the target before (PlaceRetry's keys.VIEW_BLOCKERS) and the target's last
+        box was whole (a target that left the view across the image border was not hidden)."""
+        blockers = self.bb.get(keys.VIEW_BLOCKERS) if self.bb.exists(keys.VIEW_BLOCKERS) else ()
+        box, _, image_size = last_seen
+        return holding in (blockers or ()) and not cut_by_border(box, image_size)
 
 
 def rim_depth(seen, cfg) -> float | None:
@@ -275,7 +284,14 @@ class PlaceRetry(py_trees.decorators.Retry):
     """Retries a failed Place attempt, but only while the gripper still holds the object: an object
     that slipped out on the way made each retry sweep for the bin and abort again ("nothing in the
     gripper to place", twice, in a clutter mission), so that failure goes up at once and the
-    mission picks the object again."""
+    mission picks the object again.
+
+    A Place update whose images the person saw no target in either (`target_unseen`: the target was
+    lost while the robot held an object) marks the held object as one that hides the view
+    (keys.VIEW_BLOCKERS): from then on GoToPlacement takes a loss of the target while holding it for
+    the held object covering it, and moves the rest of the way open loop. Why: a sugar box held across
+    91 mm covered the bin as the servo brought it in, 200 px from the gripper pixel, and Place failed
+    on it 12 times (clutter seed 19), each time with a failure image without a bin."""
 
     is_place_subtree = True
 
@@ -283,10 +299,22 @@ class PlaceRetry(py_trees.decorators.Retry):
         super().__init__(name=name, child=child, num_failures=num_failures)
         self.bb = self.attach_blackboard_client(name=name, namespace=keys.NAMESPACE)
         self.bb.register_key(key=keys.HOLDING, access=py_trees.common.Access.READ)
+        self.bb.register_key(key=keys.VIEW_BLOCKERS, access=py_trees.common.Access.WRITE)
+        self._seen_outcome = None
 
     def update(self) -> py_trees.common.Status:
-        if self.decorated.status == py_trees.common.Status.FAILURE and \
-                (not self.bb.exists(keys.HOLDING) or self.bb.get(keys.HOLDING) is None):
+        failed = self.decorated.status == py_trees.common.Status.FAILURE
+        holding = self.bb.get(keys.HOLDING) if self.bb.exists(keys.HOLDING) else None
+        outcome = getattr(self.decorated, "last_outcome", None)
+        if failed and outcome is not None and outcome is not self._seen_outcome:
+            self._seen_outcome = outcome
+            if outcome.target_unseen and holding is not None:
+                blockers = set(self.bb.get(keys.VIEW_BLOCKERS) if self.bb.exists(keys.VIEW_BLOCKERS) else ())
+                if holding not in blockers:
+                    log.info("%s: %s, and the person saw no placement target in the failure image(s) either: "
+                             "%s hides it from the hand camera", self.name, outcome.reason, holding)
+                self.bb.set(keys.VIEW_BLOCKERS, frozenset(blockers | {holding}))
+        if failed and holding is None:
             self.feedback_message = "nothing in the gripper: no retry"
             return py_trees.common.Status.FAILURE
         return super().update()

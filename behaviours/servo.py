@@ -82,7 +82,8 @@ async def servo_to(leaf: AsyncTask, label: str, s_star, tolerance_px: float, tas
         obs = track.update(dets)
         if obs.failure is not None:
             await driver.stop()
-            raise TaskFailure(task, obs.failure, [failure_image(frame)], labels=(label,))
+            raise TaskFailure(task, obs.failure, [failure_image(frame)], labels=(label,),
+                              missed=not any(d.label == label for d in dets))
         if on_detection is not None:
             finished = on_detection(frame, obs.box)
             if extra_twist is not None and finished:

@@ -13,6 +13,11 @@ Find failure ends the mission (nothing it could find is left).
 If a Find failure's images hold no task object that is not already tidied or given up (every
 image a true negative, or boxes only of those), the decorator sets `scene_clear`: the robot has
 looked everywhere and nothing is left to tidy.
+A failure that missed its target (no detection of it in its images) on images in which the person
+boxes none of it either is not a detection failure: the examples are stored and annotated, but D is
+not re-fitted for them (`target_unseen`; the next fit uses them). Why: Place lost a bin hidden by the
+held object 12 times in a clutter mission, each failure image without a bin, and refitted each time
+(about 80 s) with nothing new to learn.
 """
 from __future__ import annotations
 
@@ -77,7 +82,12 @@ class TfodLearner:
         outcome.unanswered = result.unanswered
         outcome.labels = sorted(set(result.labels))
         outcome.nothing_new = failure.task == "find" and not (set(result.labels) - set(done_labels))
-        if (result.annotated or result.negatives) and not outcome.nothing_new:
+        outcome.target_unseen = target_unseen(failure, result.labels)
+        if outcome.target_unseen:
+            log.info("TFOD: %s: no %s in the %d failure image(s) for the person either: the detector missed "
+                     "nothing, so no re-fit (the examples wait in the store for the next one)",
+                     failure.task, "/".join(failure.labels), len(ids))
+        if (result.annotated or result.negatives) and not (outcome.nothing_new or outcome.target_unseen):
             version, seconds = await self._refit()
             self.training_seconds += seconds
             outcome.refitted = True
@@ -88,6 +98,15 @@ class TfodLearner:
                  outcome.task, outcome.reason, outcome.annotated, outcome.negatives, outcome.boxes,
                  outcome.detector_version)
         return outcome
+
+
+def target_unseen(failure: TaskFailure, boxed_labels) -> bool:
+    """A failure that missed its target (no detection of `failure.labels` in its images) on images in
+    which the person boxed none of them either: the target was not in view (hidden by the held object,
+    out of sight), the detector was right on every image, and re-fitting on them cannot fix the task.
+    Not for the pick Find, which learns the objects it has no label for yet (`nothing_new`)."""
+    return (failure.task != "find" and failure.missed and bool(failure.labels)
+            and not set(boxed_labels) & set(failure.labels))
 
 
 def failure_in(subtree: py_trees.behaviour.Behaviour) -> TaskFailure | None:

@@ -148,9 +148,10 @@ class VirtualBin:
         return held + [Detection((left, box[1], right, box[3]), "bin", 0.99)]
 
 
-async def place_over_virtual_bin(offset_xy, **bin_kwargs):
-    """GoToPlacement toward a VirtualBin `offset_xy` from the find pose's camera, on the synthetic robot;
-    returns (bin centre, gripper axis point at the end, start camera pose, end camera pose, LOWERED)."""
+async def place_over_virtual_bin(offset_xy, blockers=(), expect=Status.SUCCESS, **bin_kwargs):
+    """GoToPlacement toward a VirtualBin `offset_xy` from the find pose's camera, on the synthetic robot,
+    holding a soup can (`blockers`: keys.VIEW_BLOCKERS); asserts the leaf ends `expect`; returns (bin
+    centre, gripper axis point at the end, start camera pose, end camera pose, LOWERED)."""
     from helpers import run_leaf, synthetic_robot
 
     from behaviours.grasp import grasp_offset_in_camera, gripper_pixel
@@ -169,8 +170,9 @@ async def place_over_virtual_bin(offset_xy, **bin_kwargs):
             detector = VirtualBin(bin_xy, rim_z, gripper_pixel(grasp_offset_in_camera(), 0.5, CAM), **bin_kwargs)
             init_blackboard()
             bb = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
-            for key in (keys.LPLUS, keys.PLACEMENT, keys.HOLDING, keys.LOWERED):
+            for key in (keys.LPLUS, keys.PLACEMENT, keys.HOLDING, keys.LOWERED, keys.VIEW_BLOCKERS):
                 bb.register_key(key=key, access=py_trees.common.Access.WRITE)
+            bb.set(keys.VIEW_BLOCKERS, frozenset(blockers))
             z = start[2, 3] - rim_z
             lplus = np.zeros((6, 2))
             lplus[0, 0] = lplus[1, 1] = -z / CAM.fx                     # what LearnServo learns (optical frame)
@@ -181,7 +183,7 @@ async def place_over_virtual_bin(offset_xy, **bin_kwargs):
             bb.set(keys.PLACEMENT, Target("bin", first.box, first.score, frame.stamp, np.asarray(frame.camera_pose)))
             leaf = GoToPlacement("GoToPlacement")
             await run_leaf(leaf, MissionServices(cfg=cfg, driver=driver, perception=Perception(detector), learner=None))
-            assert leaf.status == Status.SUCCESS, leaf.error
+            assert leaf.status == expect, leaf.error
             end = np.asarray(driver.camera_pose("hand"))
             gripper = (end @ np.append(grasp_offset_in_camera(), 1.0))[:3]
             return bin_xy, gripper, start, end, bb.get(keys.LOWERED)
@@ -202,6 +204,16 @@ async def test_a_bin_half_hidden_under_a_lying_held_object_is_approached_from_it
     bin's near side as it arrives: the open-loop rest from the cut box's centre overshot (the bin's
     centre lay nearer the gripper than the visible part's)."""
     bin_xy, gripper, *_ = await place_over_virtual_bin([0.30, -0.40], hide_px=0.0, held_columns=(250.0, 390.0))
+    assert np.linalg.norm(gripper[:2] - bin_xy) < 0.04
+
+
+async def test_a_bin_lost_far_from_the_gripper_is_hidden_only_behind_a_held_object_that_hid_it_before():
+    """A big held object (a sugar box held across 91 mm) covered the bin 200 px from the gripper pixel,
+    farther than one box size: taken for a detection failure, Place failed on it 12 times (clutter
+    seed 19). Here the bin (a box of about 120 px) vanishes 160 px from it. Once PlaceRetry knows the
+    held object hides the view, the rest is moved open loop."""
+    await place_over_virtual_bin([0.45, -0.60], expect=Status.FAILURE, hide_px=160.0)
+    bin_xy, gripper, *_ = await place_over_virtual_bin([0.45, -0.60], blockers={"soup_can"}, hide_px=160.0)
     assert np.linalg.norm(gripper[:2] - bin_xy) < 0.04
 
 
@@ -290,6 +302,25 @@ def test_place_is_retried_only_while_the_gripper_holds_the_object(holding, after
     node = PlaceRetry("PlaceRetry[bin]", py_trees.behaviours.Failure(name="Place"), num_failures=3)
     node.tick_once()
     assert node.status == after_one_failure
+
+
+@pytest.mark.parametrize("unseen, blockers", [(True, {"sugar_box"}), (False, set())])
+def test_a_place_update_the_person_saw_no_bin_in_marks_the_held_object_as_hiding_the_view(unseen, blockers):
+    from behaviours.failure import LearningOutcome
+    from behaviours.place import PlaceRetry
+
+    py_trees.blackboard.Blackboard.clear()
+    writer = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
+    for key in (keys.HOLDING, keys.VIEW_BLOCKERS):
+        writer.register_key(key=key, access=py_trees.common.Access.WRITE)
+    writer.set(keys.HOLDING, "sugar_box")
+    learned = py_trees.behaviours.Failure(name="TFOD(place)")
+    learned.last_outcome = LearningOutcome(task="place", reason="bin not detected for 3 consecutive steps",
+                                           negatives=1, target_unseen=unseen, refitted=not unseen)
+    node = PlaceRetry("PlaceRetry[bin]", learned, num_failures=3)
+    node.tick_once()
+    assert node.status == Status.RUNNING                        # retried
+    assert set(writer.get(keys.VIEW_BLOCKERS) if writer.exists(keys.VIEW_BLOCKERS) else ()) == blockers
 
 
 @pytest.mark.parametrize("brick_box, placed", [

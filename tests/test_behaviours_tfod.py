@@ -6,6 +6,7 @@ retried task succeeds; a Find failure whose images hold no task object ends the 
 """
 import asyncio
 
+import numpy as np
 import py_trees
 import pytest
 from helpers import ScriptedTask, synthetic_robot
@@ -129,6 +130,33 @@ async def test_an_update_that_ended_just_before_the_mission_stopped_is_in_the_mi
             await asyncio.sleep(0.01)
         tree.interrupt()
         assert len(mission_log.updates) == 1 and mission_log.updates[0].annotated == 1
+
+
+@pytest.mark.parametrize("task, missed, wanted, boxed, refits", [
+    ("place", True, ("bin",), [], False),            # a held sugar box hid the bin: nothing to learn
+    ("place", True, ("bin",), ["bin"], True),        # the bin was there and missed: learn it
+    ("place", False, ("bin",), [], True),            # F fired on the boxes it saw (a jump): they were wrong
+    ("servo", True, ("domino",), ["mug"], False),    # the domino out of view: boxes of others do not help
+    ("servo", True, ("domino",), ["domino"], True),
+    ("find", True, ("mug",), ["cup"], True),         # the pick Find learns objects it has no label for yet
+])
+async def test_a_missed_target_the_person_does_not_box_either_is_not_refitted_for(task, missed, wanted, boxed,
+                                                                                   refits):
+    from behaviours.failure import FailureImage, TaskFailure
+    from behaviours.tfod import AnnotationResult
+
+    versions = Versions()
+
+    async def annotate(ids, failure, done_labels):
+        return AnnotationResult(annotated=ids if boxed else [], negatives=[] if boxed else ids, boxes=len(boxed),
+                                seconds=7.0 * len(boxed), labels=list(boxed))
+
+    learner = TfodLearner(save=lambda failure, pose, version: [1], annotate=annotate, refit=versions.refit,
+                          detector_version=lambda: versions.version, robot_pose=lambda: None)
+    image = FailureImage(np.zeros((8, 8, 3), np.uint8), 0.0, np.eye(4))
+    outcome = await learner.learn(TaskFailure(task, "lost", [image], labels=wanted, missed=missed))
+    assert outcome.refitted is refits and versions.version == (1 if refits else 0)
+    assert outcome.target_unseen is (not refits)
 
 
 async def test_find_failure_without_task_objects_ends_the_mission(robot, tmp_path):
