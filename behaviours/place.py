@@ -289,9 +289,11 @@ class PlaceRetry(py_trees.decorators.Retry):
     A Place update whose images the person saw no target in either (`target_unseen`: the target was
     lost while the robot held an object) marks the held object as one that hides the view
     (keys.VIEW_BLOCKERS): from then on GoToPlacement takes a loss of the target while holding it for
-    the held object covering it, and moves the rest of the way open loop. Why: a sugar box held across
+    the held object covering it, and moves the rest of the way open loop; the failure that showed it
+    does not count against place.max_attempts (once per held object). Why: a sugar box held across
     91 mm covered the bin as the servo brought it in, 200 px from the gripper pixel, and Place failed
-    on it 12 times (clutter seed 19), each time with a failure image without a bin."""
+    on it 12 times (clutter seed 19), each time with a failure image without a bin; in seed 22 the
+    cracker box was marked at its last attempt and put down at once."""
 
     is_place_subtree = True
 
@@ -312,7 +314,8 @@ class PlaceRetry(py_trees.decorators.Retry):
                 blockers = set(self.bb.get(keys.VIEW_BLOCKERS) if self.bb.exists(keys.VIEW_BLOCKERS) else ())
                 if holding not in blockers:
                     log.info("%s: %s, and the person saw no placement target in the failure image(s) either: "
-                             "%s hides it from the hand camera", self.name, outcome.reason, holding)
+                             "%s hides it from the hand camera; one more attempt", self.name, outcome.reason, holding)
+                    self.failures -= 1        # not counted: the next attempt moves differently
                 self.bb.set(keys.VIEW_BLOCKERS, frozenset(blockers | {holding}))
         if failed and holding is None:
             self.feedback_message = "nothing in the gripper: no retry"

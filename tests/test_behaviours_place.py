@@ -304,8 +304,10 @@ def test_place_is_retried_only_while_the_gripper_holds_the_object(holding, after
     assert node.status == after_one_failure
 
 
-@pytest.mark.parametrize("unseen, blockers", [(True, {"sugar_box"}), (False, set())])
-def test_a_place_update_the_person_saw_no_bin_in_marks_the_held_object_as_hiding_the_view(unseen, blockers):
+@pytest.mark.parametrize("unseen, blockers, after", [(True, {"sugar_box"}, Status.RUNNING),
+                                                     (False, set(), Status.FAILURE)])
+def test_a_place_update_the_person_saw_no_bin_in_marks_the_held_object_as_hiding_the_view(unseen, blockers, after):
+    """Marked, the held object gets one attempt more than place.max_attempts (1 here): the next moves differently."""
     from behaviours.failure import LearningOutcome
     from behaviours.place import PlaceRetry
 
@@ -315,12 +317,18 @@ def test_a_place_update_the_person_saw_no_bin_in_marks_the_held_object_as_hiding
         writer.register_key(key=key, access=py_trees.common.Access.WRITE)
     writer.set(keys.HOLDING, "sugar_box")
     learned = py_trees.behaviours.Failure(name="TFOD(place)")
-    learned.last_outcome = LearningOutcome(task="place", reason="bin not detected for 3 consecutive steps",
-                                           negatives=1, target_unseen=unseen, refitted=not unseen)
-    node = PlaceRetry("PlaceRetry[bin]", learned, num_failures=3)
-    node.tick_once()
-    assert node.status == Status.RUNNING                        # retried
+
+    def fail_once():
+        learned.last_outcome = LearningOutcome(task="place", reason="bin not detected for 3 consecutive steps",
+                                               negatives=1, target_unseen=unseen, refitted=not unseen)
+        node.tick_once()
+
+    node = PlaceRetry("PlaceRetry[bin]", learned, num_failures=1)
+    fail_once()
+    assert node.status == after
     assert set(writer.get(keys.VIEW_BLOCKERS) if writer.exists(keys.VIEW_BLOCKERS) else ()) == blockers
+    fail_once()                                                 # hidden again: this one counts
+    assert node.status == Status.FAILURE
 
 
 @pytest.mark.parametrize("brick_box, placed", [
