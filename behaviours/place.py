@@ -103,13 +103,12 @@ class GoToPlacement(AsyncTask):
         log.info("%s: %s rim %.2f m below the camera: lowered %.2f of %.2f m", self.name, placement.label, rim,
                  float(made[2]), drop)
 
-
     def hides_view(self, holding: str | None, last_seen) -> bool:
         """The held object hid the target before (PlaceRetry's keys.VIEW_BLOCKERS) and the target's last
         box was whole (a target that left the view across the image border was not hidden)."""
-        blockers = self.bb.get(keys.VIEW_BLOCKERS) if self.bb.exists(keys.VIEW_BLOCKERS) else ()
+        blockers = (self.bb.get(keys.VIEW_BLOCKERS) if self.bb.exists(keys.VIEW_BLOCKERS) else None) or ()
         box, _, image_size = last_seen
-        return holding in (blockers or ()) and not cut_by_border(box, image_size)
+        return holding in blockers and not cut_by_border(box, image_size)
 
 
 def rim_depth(seen, cfg) -> float | None:
