@@ -44,7 +44,7 @@ from models.grasp import (
     plan_grasp,
     reach_past_equator_m,
 )
-from models.servo import box_centre, box_size_px, nearest_detection, track_candidates, track_gate_px
+from models.servo import box_centre, box_size_px, label_boxes, nearest_detection, track_candidates, track_gate_px
 
 log = logging.getLogger(__name__)
 
@@ -203,7 +203,7 @@ class Grasp(AsyncTask):
                     await driver.stop()
                     raise TaskFailure("grasp", f"{label} not detected while rotating ({turned - last_seen:.2f} rad "
                                                f"without it)", [failure_image(frame)], labels=(label,),
-                                      missed=not any(d.label == label for d in raw))
+                                      missed=not label_boxes(raw, label))
             remaining = total - turned
             if remaining <= cfg.robot.control.angle_tolerance_rad or stamp - t0 > budget:
                 break

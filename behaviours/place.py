@@ -106,9 +106,8 @@ class GoToPlacement(AsyncTask):
     def hides_view(self, holding: str | None, last_seen) -> bool:
         """The held object hid the target before (PlaceRetry's keys.VIEW_BLOCKERS) and the target's last
         box was whole (a target that left the view across the image border was not hidden)."""
-        blockers = (self.bb.get(keys.VIEW_BLOCKERS) if self.bb.exists(keys.VIEW_BLOCKERS) else None) or ()
         box, _, image_size = last_seen
-        return holding in blockers and not cut_by_border(box, image_size)
+        return holding in self.bb.get(keys.VIEW_BLOCKERS) and not cut_by_border(box, image_size)
 
 
 def rim_depth(seen, cfg) -> float | None:
@@ -310,12 +309,12 @@ class PlaceRetry(py_trees.decorators.Retry):
         if failed and outcome is not None and outcome is not self._seen_outcome:
             self._seen_outcome = outcome
             if outcome.target_unseen and holding is not None:
-                blockers = set(self.bb.get(keys.VIEW_BLOCKERS) if self.bb.exists(keys.VIEW_BLOCKERS) else ())
+                blockers = self.bb.get(keys.VIEW_BLOCKERS)
                 if holding not in blockers:
                     log.info("%s: %s, and the person saw no placement target in the failure image(s) either: "
                              "%s hides it from the hand camera; one more attempt", self.name, outcome.reason, holding)
                     self.failures -= 1        # not counted: the next attempt moves differently
-                self.bb.set(keys.VIEW_BLOCKERS, frozenset(blockers | {holding}))
+                self.bb.set(keys.VIEW_BLOCKERS, blockers | {holding})
         if failed and holding is None:
             self.feedback_message = "nothing in the gripper: no retry"
             return py_trees.common.Status.FAILURE

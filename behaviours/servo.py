@@ -26,7 +26,15 @@ from behaviours.failure import TaskAborted, TaskFailure
 from behaviours.target import failure_image
 from drivers.interface import Frame
 from models.depth import floor_depth
-from models.servo import FeatureTracker, box_size_px, control, feature_error, learned_depth, lplus_at_depth
+from models.servo import (
+    FeatureTracker,
+    box_size_px,
+    control,
+    feature_error,
+    label_boxes,
+    learned_depth,
+    lplus_at_depth,
+)
 
 log = logging.getLogger(__name__)
 
@@ -83,7 +91,7 @@ async def servo_to(leaf: AsyncTask, label: str, s_star, tolerance_px: float, tas
         if obs.failure is not None:
             await driver.stop()
             raise TaskFailure(task, obs.failure, [failure_image(frame)], labels=(label,),
-                              missed=not any(d.label == label for d in dets))
+                              missed=not label_boxes(dets, label))
         if on_detection is not None:
             finished = on_detection(frame, obs.box)
             if extra_twist is not None and finished:

@@ -311,7 +311,7 @@ def test_a_place_update_the_person_saw_no_bin_in_marks_the_held_object_as_hiding
     from behaviours.failure import LearningOutcome
     from behaviours.place import PlaceRetry
 
-    py_trees.blackboard.Blackboard.clear()
+    init_blackboard()
     writer = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
     for key in (keys.HOLDING, keys.VIEW_BLOCKERS):
         writer.register_key(key=key, access=py_trees.common.Access.WRITE)
@@ -326,7 +326,7 @@ def test_a_place_update_the_person_saw_no_bin_in_marks_the_held_object_as_hiding
     node = PlaceRetry("PlaceRetry[bin]", learned, num_failures=1)
     fail_once()
     assert node.status == after
-    assert set(writer.get(keys.VIEW_BLOCKERS) if writer.exists(keys.VIEW_BLOCKERS) else ()) == blockers
+    assert writer.get(keys.VIEW_BLOCKERS) == blockers
     fail_once()                                                 # hidden again: this one counts
     assert node.status == Status.FAILURE
 
