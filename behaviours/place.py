@@ -10,11 +10,14 @@ After the target is found the robot servos it under the gripper (done at place.t
 soon as the gripper is over the inner half of the target's box) and opens the gripper. Arriving under
 the gripper, the target passes behind the held object (the hand camera looks past the fingers): when
 it vanishes within one box size of the gripper pixel, or at the edge of the held object's own box,
-the rest of the way is moved open loop from its last box (pinhole at the rim-depth guess; the centre
-from the box's far edges, which the held object does not hide) instead of counting as a detection
-failure. Before the release the gripper is lowered to place.release_above_rim_m over the rim, whose
-depth is triangulated from the servo's own sideways motion (models/depth.py triangulate_from_motion):
-dropped from the find pose, objects fell 0.5 m and bounced out of the bin. After the release (or
+the rest of the way is moved open loop (pinhole at the rim's depth) instead of counting as a detection
+failure; so it is when the servo ends on a box under detector.confidence (tracked only: often a
+piece of the target). The centre then comes from the target's last sure box (at or above
+detector.confidence): its far edges, which the held object does not hide, and its rim's extent,
+carried into the current view by the camera's own motion. Before the release the gripper is
+lowered to place.release_above_rim_m over the rim, whose depth is triangulated from the servo's
+own sideways motion (models/depth.py triangulate_from_motion, sure boxes only): dropped from the
+find pose, objects fell 0.5 m and bounced out of the bin. After the release (or
 finding the fingers empty) the hand rises back by what it was lowered: left low over the bin, the
 next Find's arm motion caught on the bin and stopped 0.065 rad short of its pose, five passes in a
 row, in a clutter mission.
@@ -28,6 +31,7 @@ import py_trees
 
 from behaviours import keys
 from behaviours.async_task import AsyncTask
+from behaviours.close_at_depth import point_on_ray
 from behaviours.failure import TaskAborted, TaskFailure
 from behaviours.find import Find
 from behaviours.grasp import fingertip_depth_in_camera, grasp_offset_in_camera, gripper_opening, gripper_pixel
@@ -66,32 +70,40 @@ class GoToPlacement(AsyncTask):
             return x1 + mx <= s_drop[0] <= x2 - mx and y1 + my <= s_drop[1] <= y2 - my
 
         seen: list = []             # (box, camera pose, image size) of every detection: the rim's parallax
+        sure: list[int] = []        # which of them were at or above detector.confidence (not only tracked)
         held_box: dict = {}         # the held object's box nearest the gripper at the last detection
         holding = self.bb.get(keys.HOLDING)
 
         def remember(frame, box) -> None:
             if box is not None:
                 seen.append((box, np.asarray(frame.camera_pose, dtype=float), frame.image.shape[:2]))
-                held = nearest_detection(label_boxes(self.services.perception.latest[1], holding), s_drop)
+                monitored = self.services.perception.latest[1]       # the detections over detector.confidence
+                if any(np.allclose(d.box, box) for d in label_boxes(monitored, placement.label)):
+                    sure.append(len(seen) - 1)
+                held = nearest_detection(label_boxes(monitored, holding), s_drop)
                 held_box["last"] = held.box if held is not None else None
 
-        hidden = None               # the target's last box when it vanished behind the held object
+        how = None                  # why the rest of the way is moved open loop, if it is
         try:
             await servo_to(self, placement.label, s_drop, cfg.place.tolerance_px, "place", start_box=placement.box,
                            done_when=over_target, on_detection=remember, max_missing=cfg.place.hidden_steps)
+            if sure and sure[-1] != len(seen) - 1:
+                how = "ended on a weaker box"
         except TaskFailure:
             if not seen or not (hidden_by_held_object(seen[-1][0], s_drop, held_box.get("last"))
                                 or self.hides_view(holding, seen[-1])):
                 raise
-            hidden = seen[-1][0]
-        rim = rim_depth(seen, cfg)  # the open-loop move below adds no view: one triangulation serves both
-        if hidden is not None:
-            centre = centre_from_far_edges(seen, s_drop)
-            made = await self.driver.move_camera_by(final_approach(centre, s_drop, rim or depth_guess,
-                                                                   cfg.robot.hand_camera))
-            log.info("%s: %s hidden under the held object %.0f px from the gripper (its box's centre %.0f px "
-                     "farther): moved the last %.2f m open loop", self.name, placement.label,
-                     float(np.linalg.norm(centre - s_drop)), float(np.linalg.norm(box_centre(hidden) - centre)),
+            how = "hidden under the held object"
+        rim = rim_depth([seen[k] for k in sure] if sure else seen, cfg)   # a weaker box's far edges are no rim's
+        if how is not None:
+            cam = cfg.robot.hand_camera
+            centre = hidden_centre(seen, sure, s_drop, np.asarray(self.driver.camera_pose("hand"), dtype=float),
+                                   rim or depth_guess, cam)
+            made = await self.driver.move_camera_by(final_approach(centre, s_drop, rim or depth_guess, cam))
+            log.info("%s: %s %s, %d weaker boxes after its last sure one: its centre %.0f px from the gripper "
+                     "(the last box's %.0f px from it): moved the last %.2f m open loop", self.name, placement.label,
+                     how, len(seen) - 1 - (sure[-1] if sure else len(seen) - 1),
+                     float(np.linalg.norm(centre - s_drop)), float(np.linalg.norm(box_centre(seen[-1][0]) - centre)),
                      float(np.linalg.norm(made[:2])))
         if rim is None:
             log.info("%s: too little sideways motion to triangulate the %s rim: releasing from here",
@@ -169,7 +181,7 @@ def cut_by_border(box, image_size) -> bool:
     return x1 <= 1 or y1 <= 1 or x2 >= w - 1 or y2 >= h - 1
 
 
-def centre_from_far_edges(seen, s_drop) -> np.ndarray:
+def centre_from_far_edges(seen, s_drop, rim_m: float | None = None, cam=None) -> np.ndarray:
     """Centre of the target whose last box (`seen[-1]`) has its near side hidden by the held object.
 
     The held object covers the view round the gripper pixel: as the target arrives under it, its box
@@ -178,15 +190,67 @@ def centre_from_far_edges(seen, s_drop) -> np.ndarray:
     from its box centre went 14 cm too far and the bottle fell over the bin's edge). The far edges are
     the target's own; on each axis the centre is the far edge less half the target's extent, the
     largest extent of its boxes not cut by the image border (seen: the servo's (box, camera pose,
-    image size), all from one height)."""
-    box = seen[-1][0]
-    whole = [b for b, _, image_size in seen if not cut_by_border(b, image_size)]
+    image size), all from one height). With the rim's depth `rim_m` (and `cam`), each box is first
+    narrowed to its rim's (`rim_box`), so the extent is the rim's, not the rim's and a wall's."""
+    def rim_of(box, pose):
+        floor = None if rim_m is None or pose is None else floor_depth(pose)
+        return box if floor is None else rim_box(box, rim_m, floor, cam)
+    box = rim_of(*seen[-1][:2])
+    whole = [rim_of(b, pose) for b, pose, image_size in seen if not cut_by_border(b, image_size)]
     centre = box_centre(box)
     for axis in (0, 1):
         near, far = (box[axis], box[axis + 2]) if centre[axis] > s_drop[axis] else (box[axis + 2], box[axis])
         extent = max([b[axis + 2] - b[axis] for b in whole] + [box[axis + 2] - box[axis]])
         centre[axis] = far - np.sign(far - near) * extent / 2
     return centre
+
+
+def rim_box(box, rim_m: float, floor_m: float, cam) -> tuple[float, float, float, float]:
+    """The box of a container's rim within its detected box, the container standing on the floor
+    `floor_m` ahead of a camera that looks down on its rim `rim_m` ahead.
+
+    Seen from above and off to one side, a container shows the outer face of its wall nearer the
+    principal point, down to the floor: the box edge on that side is the wall's foot, nearer the
+    principal point than the rim above it (the deeper point projects nearer). On each axis where the
+    box lies to one side of the principal point, that edge is moved out to where the rim projects:
+    scaled about the principal point by floor_m / rim_m. The far edges are the rim's already (the
+    sim's bin: its box centre lay 10-15 px nearer the principal point than its rim's centre)."""
+    out = [float(v) for v in box]
+    scale = max(1.0, floor_m / rim_m)
+    for axis, c in ((0, cam.cx), (1, cam.cy)):
+        lo, hi = out[axis], out[axis + 2]
+        if lo > c:
+            out[axis] = min(hi, c + (lo - c) * scale)
+        elif hi < c:
+            out[axis + 2] = max(lo, c + (hi - c) * scale)
+    return out[0], out[1], out[2], out[3]
+
+
+def hidden_centre(seen, sure, s_drop, pose_now: np.ndarray, depth_m: float, cam) -> np.ndarray:
+    """The hidden target's centre pixel in the current view (camera at `pose_now`): the far-edge
+    centre (centre_from_far_edges) of its last box at or above the detector's confidence (`sure`:
+    indices into `seen`), carried into the current view by the camera's own motion since
+    (carried_into_view, on the rim's plane `depth_m` ahead). Without a sure box, the last box's.
+
+    Why: weaker boxes keep the tracker on a target the held object begins to cover, but their edges
+    are not the target's: the last ones before a bin vanished were 62 x 39 and 83 x 74 px pieces of a
+    bin seen at 130-160 px, their far-edge centres 50-60 px short of the bin's, and two releases
+    landed 0.2-0.3 m off it (clutter seed 21)."""
+    k = sure[-1] if sure else len(seen) - 1
+    centre = centre_from_far_edges(seen[:k + 1], s_drop, depth_m, cam)
+    return carried_into_view(centre, seen[k][1], pose_now, depth_m, cam)
+
+
+def carried_into_view(pixel, pose_then: np.ndarray, pose_now: np.ndarray, depth_m: float, cam) -> np.ndarray:
+    """Where a point seen at `pixel` from the camera at `pose_then` appears from `pose_now`, the point
+    lying on the plane `depth_m` ahead of the camera at `pose_now`, square to its optical axis (a bin's
+    rim seen from above). Pinhole; the poses are camera-to-world."""
+    ray = pose_then[:3, :3] @ point_on_ray(pixel, 1.0, cam)
+    normal, origin = pose_now[:3, 2], pose_then[:3, 3]
+    on_plane = pose_now[:3, 3] + depth_m * normal
+    point = origin + ray * float(np.dot(normal, on_plane - origin) / np.dot(normal, ray))
+    p = pose_now[:3, :3].T @ (point - pose_now[:3, 3])
+    return np.array([cam.cx + cam.fx * p[0] / p[2], cam.cy + cam.fy * p[1] / p[2]])
 
 
 def final_approach(centre, s_drop, depth_m: float, cam) -> np.ndarray:

@@ -117,16 +117,20 @@ class VirtualBin:
     corners projected from the frame's kinematic camera pose (so its walls widen the box, as in the
     sim); it vanishes near the gripper pixel, as behind a held object. `held_columns` (u1, u2): a
     held object (detected) covering those image columns top to bottom, like a lying bottle: the bin's
-    box is cut at its outline and is lost once less than half its width shows."""
+    box is cut at its outline and is lost once less than half its width shows. `weak_within_px`:
+    nearer the gripper pixel than this the bin is detected only weakly (0.5), as a piece of its box
+    on the gripper's side (two fifths of each side), like a bin the held object begins to cover."""
 
     classes = ["bin"]
     version = 1
 
-    def __init__(self, centre_xy, rim_z: float, hide_near, hide_px: float = 45.0, held_columns=None):
+    def __init__(self, centre_xy, rim_z: float, hide_near, hide_px: float = 45.0, held_columns=None,
+                 weak_within_px: float = 0.0):
         from helpers import cuboid_corners
 
         self.corners = cuboid_corners(centre_xy, 0.16, rim_z)
         self.hide_near, self.hide_px, self.held_columns = np.asarray(hide_near, float), hide_px, held_columns
+        self.weak_within_px = weak_within_px
 
     def predict_frame(self, frame):
         from helpers import projected_box
@@ -137,6 +141,12 @@ class VirtualBin:
         centre = np.array([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2])
         if np.linalg.norm(centre - self.hide_near) < self.hide_px or box[2] < 0 or box[0] > 2 * CAM.cx:
             return []
+        if np.linalg.norm(centre - self.hide_near) < self.weak_within_px:
+            piece = [box[k] if centre[k % 2] > self.hide_near[k % 2] else box[k + 2] for k in (0, 1)]
+            far = [p + 0.4 * (box[k + 2] - box[k]) * np.sign(centre[k] - self.hide_near[k])
+                   for k, p in enumerate(piece)]
+            return [Detection((min(piece[0], far[0]), min(piece[1], far[1]), max(piece[0], far[0]),
+                               max(piece[1], far[1])), "bin", 0.5)]
         if self.held_columns is None:
             return [Detection(box, "bin", 0.99)]
         u1, u2 = self.held_columns
@@ -182,7 +192,8 @@ async def place_over_virtual_bin(offset_xy, blockers=(), expect=Status.SUCCESS, 
             first = next(d for d in detector.predict_frame(frame) if d.label == "bin")
             bb.set(keys.PLACEMENT, Target("bin", first.box, first.score, frame.stamp, np.asarray(frame.camera_pose)))
             leaf = GoToPlacement("GoToPlacement")
-            await run_leaf(leaf, MissionServices(cfg=cfg, driver=driver, perception=Perception(detector), learner=None))
+            perception = Perception(detector, cfg.detector.confidence)     # weaker boxes reach the tracker only
+            await run_leaf(leaf, MissionServices(cfg=cfg, driver=driver, perception=perception, learner=None))
             assert leaf.status == expect, leaf.error
             end = np.asarray(driver.camera_pose("hand"))
             gripper = (end @ np.append(grasp_offset_in_camera(), 1.0))[:3]
@@ -215,6 +226,28 @@ async def test_a_bin_lost_far_from_the_gripper_is_hidden_only_behind_a_held_obje
     await place_over_virtual_bin([0.45, -0.60], expect=Status.FAILURE, hide_px=160.0)
     bin_xy, gripper, *_ = await place_over_virtual_bin([0.45, -0.60], blockers={"soup_can"}, hide_px=160.0)
     assert np.linalg.norm(gripper[:2] - bin_xy) < 0.04
+
+
+async def test_a_bin_seen_only_weakly_as_it_vanishes_is_approached_from_its_last_sure_box():
+    """Within 120 px of the gripper pixel the bin is seen only as a weak piece of itself on the gripper's
+    side, then vanishes 45 px from it: the servo brings the piece under the gripper, or the far edges
+    of the piece put the bin's centre short of it, and the release missed the bin (clutter seed 21).
+    The last sure box, carried by the camera's own motion, does not."""
+    bin_xy, gripper, *_ = await place_over_virtual_bin([0.45, -0.60], weak_within_px=120.0)
+    assert np.linalg.norm(gripper[:2] - bin_xy) < 0.04
+
+
+def test_a_point_seen_before_a_sideways_move_is_carried_into_the_new_view():
+    from behaviours.place import carried_into_view
+    from drivers.kinematics import axis_angle_matrix, transform
+
+    then = transform(axis_angle_matrix((0, 0, 1), 0.0), (0.0, 0.0, 1.0))
+    now = transform(axis_angle_matrix((0, 0, 1), 0.3), (0.10, -0.05, 1.0))   # moved and turned about the axis
+    world = np.array([0.2, 0.1, 1.5])                                   # 0.5 m ahead of both cameras (axis +z)
+    def seen_from(pose):
+        p = np.linalg.inv(pose) @ np.append(world, 1.0)
+        return np.array([CAM.cx + CAM.fx * p[0] / p[2], CAM.cy + CAM.fy * p[1] / p[2]])
+    assert carried_into_view(seen_from(then), then, now, 0.5, CAM) == pytest.approx(seen_from(now), abs=1e-6)
 
 
 def test_the_far_edges_give_the_centre_of_a_box_cut_on_its_near_side():
