@@ -208,6 +208,8 @@ mission:                    # missions (owned by app/config.py)
   lplus_file: runs/lplus.npy # learned L+ (6x2, .npy), learned once and reused
   swap_file: runs/swap_place.json # `clickbot swap place` writes here; the runner watches it
   oracle_min_visible: 0.3   # 0-1: the sim oracle boxes objects at least this visible
+  oracle_boxes_placed: false # true: the sim oracle boxes objects already placed too; false: it leaves them
+                            # unboxed, and the fit takes them for unknown there, not for background
   sim_mode: realtime        # lockstep | realtime | stepped: mode of the simulator a mission starts (realtime, like
                             # the robot; stepped: time moves only when the mission is done reacting, so a run
                             # does not depend on the machine's load - `bench missions --stepped`)

@@ -23,9 +23,10 @@ log = logging.getLogger(__name__)
 
 class Annotator(abc.ABC):
     @abc.abstractmethod
-    async def annotate(self, image_ids: list[int], failure, done_labels=()) -> AnnotationResult:
+    async def annotate(self, image_ids: list[int], failure, done_labels=(), placed_labels=()) -> AnnotationResult:
         """Annotate (some of) the failure images `image_ids` already in the store. done_labels: the
-        objects the mission has already tidied or given up (a person boxes a view with one still to do)."""
+        objects the mission has already tidied or given up (a person boxes a view with one still to do);
+        placed_labels: those of them placed (a person may leave them unboxed: the store's `unboxed`)."""
 
 
 def task_labels(task: str, label: str, place_cfg) -> bool:
@@ -34,32 +35,37 @@ def task_labels(task: str, label: str, place_cfg) -> bool:
     return placement if task == "place" else not placement
 
 
-def with_label_scope(coco: dict, place_cfg) -> dict:
+def with_label_scope(coco: dict, place_cfg, by_task: bool = True) -> dict:
     """E with what each failure image was annotated for: an annotator boxes the task objects of
     an image (task_labels), so a Servo image's unboxed bin and a Place image's unboxed mug are not
     known background. Each image with a task gets LVIS's `neg_category_ids`: the task's classes
     it has no box of (models/coco.py); the fit then teaches it nothing about the other classes.
-    Images without a task (plain COCO) stay exhaustive. A malformed E is left for the fit's
-    checks (models/coco.py) to name."""
+    Images without a task (plain COCO) stay exhaustive. Whether by task or not (`by_task`), the
+    labels an image's person left unboxed (its `unboxed_labels`: objects already placed) are no
+    known background either. E comes back as it is when no image needs a scope; a malformed E is
+    left for the fit's checks (models/coco.py) to name."""
     if not isinstance(coco.get("images"), list):
         return coco
     boxed: dict[int, set[int]] = {}
     for a in coco.get("annotations", []):
         boxed.setdefault(a.get("image_id"), set()).add(a.get("category_id"))
-    images = []
+    images, scoped = [], False
     for image in coco["images"]:
-        task = image.get("task")
-        if task is not None:
+        task = image.get("task") if by_task else None
+        unboxed = set(image.get("unboxed_labels", ()))
+        if task is not None or unboxed:
             neg = [c["id"] for c in coco.get("categories", [])
-                   if task_labels(task, c["name"], place_cfg) and c["id"] not in boxed.get(image["id"], ())]
-            image = {**image, "neg_category_ids": neg}
+                   if c["id"] not in boxed.get(image["id"], ()) and c["name"] not in unboxed
+                   and (task is None or task_labels(task, c["name"], place_cfg))]
+            image, scoped = {**image, "neg_category_ids": neg}, True
         images.append(image)
-    return {**coco, "images": images}
+    return {**coco, "images": images} if scoped else coco
 
 
 def training_examples(coco: dict, cfg) -> dict:
-    """E as the detector is fitted on it: with each image's label scope when detector.label_scope is on."""
-    return with_label_scope(coco, cfg.place) if cfg.detector.label_scope else coco
+    """E as the detector is fitted on it: each image's label scope by task when detector.label_scope
+    is on, and without the objects its person left unboxed (with_label_scope)."""
+    return with_label_scope(coco, cfg.place, by_task=cfg.detector.label_scope)
 
 
 class HumanAnnotator(Annotator):
@@ -79,7 +85,7 @@ class HumanAnnotator(Annotator):
         self.timeout_s = timeout_s
         self.settle_s = settle_s
 
-    async def annotate(self, image_ids: list[int], failure, done_labels=()) -> AnnotationResult:
+    async def annotate(self, image_ids: list[int], failure, done_labels=(), placed_labels=()) -> AnnotationResult:
         ids = [int(i) for i in image_ids]
         log.info("waiting for annotation of %s failure images %s on the annotation page", failure.task, ids)
         loop = asyncio.get_running_loop()

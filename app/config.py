@@ -38,6 +38,7 @@ class MissionConfig(Section):
     lplus_file: str = "runs/lplus.npy"                 # learned L+ (6x2); learned once, reused by later missions
     swap_file: str = "runs/swap_place.json"            # `clickbot swap` writes here too; the runner watches it
     oracle_min_visible: float = Field(0.3, ge=0, le=1) # the sim oracle boxes objects at least this visible
+    oracle_boxes_placed: bool = False                  # the sim oracle boxes objects already placed too
     # the simulator a mission starts: realtime, like the robot; stepped: the same run however busy the machine
     sim_mode: Literal["lockstep", "realtime", "stepped"] = "realtime"
     fit_recipe: Literal["full", "fast"] = "full"       # detector recipe per TFOD update; fast = CI-sized missions

@@ -385,12 +385,15 @@ class TfodStore:
                 return image
         raise UnknownImage(f"image id {image_id!r} is not in the store")
 
-    def annotate(self, image_id: int, boxes: Iterable[Any], seconds: float | None = None) -> dict:
+    def annotate(self, image_id: int, boxes: Iterable[Any], seconds: float | None = None,
+                 unboxed: Iterable[str] = ()) -> dict:
         """Set the boxes of one image (replacing any it had); the image becomes `annotated`.
 
         boxes: (x1, y1, x2, y2, label[, seconds]) tuples, dicts with those keys, or Box.
         seconds: time the person spent on this image; None books seconds_per_box per box (or the
-        sum of the boxes' own seconds when all of them carry one). Returns the image entry.
+        sum of the boxes' own seconds when all of them carry one). unboxed: labels in view the person
+        left unboxed (objects already placed): the image's `unboxed_labels`, which a fit treats as
+        unknown there, not as absent (app/annotators.py training_examples). Returns the image entry.
         Raises UnknownImage / InvalidBox / UnknownClass and leaves the store unchanged.
         """
         boxes = list(boxes)
@@ -398,6 +401,9 @@ class TfodStore:
             raise InvalidBox("no boxes given: use mark_negative for an image without task objects")
         if seconds is not None:
             seconds = _finite_number(seconds, "seconds", 0.0)
+        unboxed = sorted(set(unboxed))
+        if not all(isinstance(label, str) and label for label in unboxed):
+            raise InvalidBox(f"unboxed labels must be non-empty strings, got {unboxed!r}")
         with self._transaction() as data:
             image = self._image(data, image_id)
             checked = self._validate_boxes(data, image, boxes)
@@ -415,6 +421,9 @@ class TfodStore:
                 per_box = [b.seconds for b in checked]
                 seconds = sum(per_box) if all(s is not None for s in per_box) else self.seconds_per_box * len(checked)
             image.update(state="annotated", seconds=float(seconds), annotated_at=time.time())
+            image.pop("unboxed_labels", None)
+            if unboxed:
+                image["unboxed_labels"] = unboxed
             return dict(image)
 
     def mark_negative(self, image_id: int, seconds: float = 0.0) -> dict:
@@ -424,6 +433,7 @@ class TfodStore:
             image = self._image(data, image_id)
             data["annotations"] = [a for a in data["annotations"] if a["image_id"] != image["id"]]
             image.update(state="negative", seconds=seconds, annotated_at=time.time())
+            image.pop("unboxed_labels", None)
             return dict(image)
 
     # -- reading ---------------------------------------------------------------------------

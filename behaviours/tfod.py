@@ -69,13 +69,14 @@ class TfodLearner:
         self.updates: list[LearningOutcome] = []
         self.training_seconds = 0.0
 
-    async def learn(self, failure: TaskFailure, done_labels=()) -> LearningOutcome:
+    async def learn(self, failure: TaskFailure, done_labels=(), placed_labels=()) -> LearningOutcome:
         """done_labels: objects already tidied or given up; a Find failure whose boxes are all of
-        those brings nothing new (the mission is over), so D is not re-fitted for it."""
+        those brings nothing new (the mission is over), so D is not re-fitted for it. placed_labels:
+        those of them placed, for the annotator (which may leave them unboxed)."""
         outcome = LearningOutcome(task=failure.task, reason=failure.reason, started=time.monotonic())
         ids = await asyncio.to_thread(self._save, failure, self._robot_pose(), self._detector_version())
         outcome.image_ids = list(ids)
-        result = await self._annotate(ids, failure, tuple(done_labels))
+        result = await self._annotate(ids, failure, tuple(done_labels), placed_labels=tuple(placed_labels))
         outcome.annotated = len(result.annotated)
         outcome.negatives = len(result.negatives)
         outcome.boxes = result.boxes
@@ -180,14 +181,16 @@ class TfodOnFailure(py_trees.decorators.Decorator):
         if failure.task != self.task:
             log.warning("%s: child failed as task %r; booked under %r", self.name, failure.task, self.task)
         self._learn_started = time.monotonic()
-        done = tuple(self.bb.get(keys.SKIP_LABELS) or ())
-        self._learning = asyncio.get_running_loop().create_task(self.learn_and_book(failure, done), name=self.name)
+        skip = dict(self.bb.get(keys.SKIP_LABELS) or {})        # label -> why: "done" once placed
+        self._learning = asyncio.get_running_loop().create_task(
+            self.learn_and_book(failure, tuple(skip), tuple(label for label, why in skip.items() if why == "done")),
+            name=self.name)
         return Status.RUNNING
 
-    async def learn_and_book(self, failure: TaskFailure, done_labels) -> LearningOutcome:
+    async def learn_and_book(self, failure: TaskFailure, done_labels, placed_labels=()) -> LearningOutcome:
         """Learn, and book the outcome in the mission log in the same step: a mission stopped between
         the update's end and the next tick still reports the update it paid for (clicks, a fit)."""
-        outcome = await self.learner.learn(failure, done_labels)
+        outcome = await self.learner.learn(failure, done_labels, placed_labels)
         mission_log = self.bb.get(keys.LOG)
         mission_log.updates.append(outcome)
         mission_log.training_seconds = self.learner.training_seconds

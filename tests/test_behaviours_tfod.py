@@ -147,7 +147,7 @@ async def test_a_missed_target_the_person_does_not_box_either_is_not_refitted_fo
 
     versions = Versions()
 
-    async def annotate(ids, failure, done_labels):
+    async def annotate(ids, failure, done_labels, placed_labels=()):
         return AnnotationResult(annotated=ids if boxed else [], negatives=[] if boxed else ids, boxes=len(boxed),
                                 seconds=7.0 * len(boxed), labels=list(boxed))
 
@@ -261,6 +261,47 @@ async def test_a_find_view_of_only_tidied_objects_costs_no_click(tmp_path):
     assert result.boxes == 0 and oracle.clicks == 0 and result.annotated == [] and result.labels == []
     servo = types.SimpleNamespace(task="servo", images=failure.images)   # other tasks box what they see
     assert (await oracle.annotate(ids, servo, ("lego_brick", "domino"))).boxes == 2
+
+
+async def test_the_oracle_leaves_objects_already_placed_unboxed_and_unknown_to_the_fit(tmp_path):
+    """Late in a clutter mission a Grasp view holds the objects already in the bin beside the one to
+    pick: only the latter is boxed (one click, not three), the image says which it left unboxed, and
+    the fit takes those for unknown there, not for background. A view of placed objects alone is
+    neither annotated nor a negative. With mission.oracle_boxes_placed every object is boxed."""
+    import types
+
+    from app.annotators import training_examples
+    from app.evaluation.oracle import OracleAnnotator
+
+    truth = {1.0: [("lego_brick", (10, 10, 60, 50)), ("domino", (100, 10, 140, 60)), ("mug", (300, 300, 360, 380))],
+             2.0: [("lego_brick", (10, 10, 60, 50))]}
+
+    class Sim:
+        def boxes(self, stamp, camera):
+            return types.SimpleNamespace(boxes=[{"label": label, "box": box, "kind": "object"}
+                                                for label, box in truth[stamp]])
+
+    image = np.zeros((480, 640, 3), np.uint8)
+    failure = types.SimpleNamespace(task="grasp", images=[types.SimpleNamespace(stamp=1.0),
+                                                          types.SimpleNamespace(stamp=2.0)])
+    placed = ("lego_brick", "domino")
+    cfg = load_config()
+    store = TfodStore(tmp_path / "store")
+    ids = store.add_failure([image, image], "grasp", "boxes disagree", stamp=2.0, robot_pose=np.eye(4),
+                            detector_version=1)
+    result = await OracleAnnotator(store, Sim(), cfg).annotate(ids, failure, placed + ("sponge",), placed)
+    assert result.boxes == 1 and result.labels == ["mug"] and result.annotated == [ids[0]]
+    assert result.negatives == [] and store.image(ids[1])["state"] == "pending"
+    assert store.image(ids[0])["unboxed_labels"] == ["domino", "lego_brick"]
+    coco = training_examples(store.examples().coco, cfg)
+    names = {c["id"]: c["name"] for c in coco["categories"]}
+    (scoped,) = [i for i in coco["images"] if i["id"] == ids[0]]
+    assert "mug" in names.values() and not {"lego_brick", "domino"} & {names[c] for c in scoped["neg_category_ids"]}
+    boxing_all = load_config(None, ["mission.oracle_boxes_placed=true"])
+    other = TfodStore(tmp_path / "other")
+    ids = other.add_failure([image, image], "grasp", "r", stamp=2.0, robot_pose=np.eye(4), detector_version=1)
+    result = await OracleAnnotator(other, Sim(), boxing_all).annotate(ids, failure, placed, placed)
+    assert result.boxes == 3 and "unboxed_labels" not in other.image(ids[0])
 
 
 def test_each_failure_image_is_trained_as_annotated_for_its_tasks_objects_only(tmp_path):

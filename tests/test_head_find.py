@@ -201,7 +201,7 @@ async def test_a_head_find_that_sees_nothing_saves_one_example_per_head_image(si
     cfg = sim.cfg
     store = TfodStore(tmp_path / "store")
 
-    async def no_one_answers(ids, failure, done_labels=()):
+    async def no_one_answers(ids, failure, done_labels=(), placed_labels=()):
         return AnnotationResult(annotated=[], negatives=[], boxes=0, seconds=0.0, unanswered=len(ids))
 
     async def never_refit():

@@ -269,3 +269,20 @@ def test_two_processes_writing_at_once_lose_nothing(tmp_path):
     assert sorted(store.classes) == ["cupa", "cupb"] and store.counters()["clicks"] == 30
     for image in images:                              # each image kept its own writer's box
         assert store.boxes(image["id"])[0].label == "cup" + image["reason"]
+
+
+def test_an_image_keeps_the_labels_its_person_left_unboxed_until_judged_again(tmp_path):
+    store = TfodStore(tmp_path / "store")
+    (image_id,) = store.add_failure([np.zeros((48, 64, 3), np.uint8)], "servo", "lost", stamp=1.0,
+                                    robot_pose=np.eye(4))
+    store.add_classes(["mug", "domino"])
+    store.annotate(image_id, [(4, 4, 20, 20, "mug")], unboxed=["domino"])
+    assert store.image(image_id)["unboxed_labels"] == ["domino"]
+    with pytest.raises(InvalidBox):
+        store.annotate(image_id, [(4, 4, 20, 20, "mug")], unboxed=[""])
+    assert store.image(image_id)["unboxed_labels"] == ["domino"]              # a refused call changes nothing
+    store.annotate(image_id, [(4, 4, 20, 20, "mug")])                         # boxed again, everything in it
+    assert "unboxed_labels" not in store.image(image_id)
+    store.annotate(image_id, [(4, 4, 20, 20, "mug")], unboxed=["domino"])
+    store.mark_negative(image_id)
+    assert "unboxed_labels" not in store.image(image_id)

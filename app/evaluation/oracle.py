@@ -83,7 +83,12 @@ class OracleAnnotator(Annotator):
             out.append((x1, y1, x2, y2, label))
         return out
 
-    async def annotate(self, image_ids: list[int], failure, done_labels=()) -> AnnotationResult:
+    async def annotate(self, image_ids: list[int], failure, done_labels=(), placed_labels=()) -> AnnotationResult:
+        """Box the task objects of the failure's most informative image(s), those of `placed_labels`
+        only with mission.oracle_boxes_placed (else they are left unboxed: the image's `unboxed`, and
+        a view of placed objects alone is neither annotated nor negative); views without any task
+        object become negatives. Why: late in a clutter mission the views round the bin hold the
+        objects already in it, and each update boxed five to seven of them (seed 22: 112 clicks)."""
         per_update = self.cfg.tfod.images_per_update
         annotated, negatives, boxes_drawn = [], [], 0
         unanswered = 0
@@ -99,6 +104,10 @@ class OracleAnnotator(Annotator):
                 unanswered += 1                            # stamp too old for the sim's history: left pending
                 continue
             judged.append((image_id, self._task_boxes(truth, failure.task)))
+        skipped = set() if self.cfg.mission.oracle_boxes_placed else set(placed_labels)
+        unboxed = {image_id: sorted({b[4] for b in boxes} & skipped) for image_id, boxes in judged}
+        everything = dict(judged)                          # every task object in view, boxed or not
+        judged = [(image_id, [b for b in boxes if b[4] not in skipped]) for image_id, boxes in judged]
         # the person annotates the most informative images (most objects still to do, most task objects,
         # then most area); a view of only tidied objects first would end the mission with one still out ...
         done = set(done_labels)
@@ -109,12 +118,13 @@ class OracleAnnotator(Annotator):
             # says so without drawing a box (the mission then ends 'scene clear')
             ranked = []
         for image_id, boxes in ranked[:per_update]:
-            await asyncio.to_thread(self.store.annotate, image_id, boxes, self.cfg.tfod.seconds_per_box * len(boxes))
+            await asyncio.to_thread(self.store.annotate, image_id, boxes, self.cfg.tfod.seconds_per_box * len(boxes),
+                                    unboxed[image_id])
             annotated.append(image_id)
             boxes_drawn += len(boxes)
         # ... and adds the views without any task object as true negatives
         if self.cfg.tfod.add_negatives:
-            for image_id, boxes in judged:
+            for image_id, boxes in everything.items():
                 if not boxes:
                     await asyncio.to_thread(self.store.mark_negative, image_id, 0.0)
                     negatives.append(image_id)
