@@ -215,7 +215,7 @@ async def test_a_bin_half_hidden_under_a_lying_held_object_is_approached_from_it
     bin's near side as it arrives: the open-loop rest from the cut box's centre overshot (the bin's
     centre lay nearer the gripper than the visible part's)."""
     bin_xy, gripper, *_ = await place_over_virtual_bin([0.30, -0.40], hide_px=0.0, held_columns=(250.0, 390.0))
-    assert np.linalg.norm(gripper[:2] - bin_xy) < 0.04
+    assert np.linalg.norm(gripper[:2] - bin_xy) < 0.04, np.linalg.norm(gripper[:2] - bin_xy)
 
 
 async def test_a_bin_lost_far_from_the_gripper_is_hidden_only_behind_a_held_object_that_hid_it_before():
@@ -225,7 +225,7 @@ async def test_a_bin_lost_far_from_the_gripper_is_hidden_only_behind_a_held_obje
     held object hides the view, the rest is moved open loop."""
     await place_over_virtual_bin([0.45, -0.60], expect=Status.FAILURE, hide_px=160.0)
     bin_xy, gripper, *_ = await place_over_virtual_bin([0.45, -0.60], blockers={"soup_can"}, hide_px=160.0)
-    assert np.linalg.norm(gripper[:2] - bin_xy) < 0.04
+    assert np.linalg.norm(gripper[:2] - bin_xy) < 0.02, np.linalg.norm(gripper[:2] - bin_xy)
 
 
 async def test_a_bin_seen_only_weakly_as_it_vanishes_is_approached_from_its_last_sure_box():
@@ -234,7 +234,7 @@ async def test_a_bin_seen_only_weakly_as_it_vanishes_is_approached_from_its_last
     of the piece put the bin's centre short of it, and the release missed the bin (clutter seed 21).
     The last sure box, carried by the camera's own motion, does not."""
     bin_xy, gripper, *_ = await place_over_virtual_bin([0.45, -0.60], weak_within_px=120.0)
-    assert np.linalg.norm(gripper[:2] - bin_xy) < 0.04
+    assert np.linalg.norm(gripper[:2] - bin_xy) < 0.02, np.linalg.norm(gripper[:2] - bin_xy)
 
 
 def test_a_point_seen_before_a_sideways_move_is_carried_into_the_new_view():
