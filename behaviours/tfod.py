@@ -76,7 +76,7 @@ class TfodLearner:
         outcome = LearningOutcome(task=failure.task, reason=failure.reason, started=time.monotonic())
         ids = await asyncio.to_thread(self._save, failure, self._robot_pose(), self._detector_version())
         outcome.image_ids = list(ids)
-        result = await self._annotate(ids, failure, tuple(done_labels), placed_labels=tuple(placed_labels))
+        result = await self._annotate(ids, failure, tuple(done_labels), tuple(placed_labels))
         outcome.annotated = len(result.annotated)
         outcome.negatives = len(result.negatives)
         outcome.boxes = result.boxes

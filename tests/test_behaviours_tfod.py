@@ -376,7 +376,7 @@ class SameBoxesLearner:
     def __init__(self, labels):
         self.labels, self.updates = list(labels), 0
 
-    async def learn(self, failure, done_labels=()):
+    async def learn(self, failure, done_labels=(), placed_labels=()):
         from behaviours.failure import LearningOutcome
 
         self.updates += 1
