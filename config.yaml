@@ -163,6 +163,7 @@ grasp:                      # Grasp task (owned by behaviours/config.py)
   locate_max_rms_px: 4.0    # px: ... whose box centres reproject to one point within this (else Depth's estimate),
   locate_max_rms_fraction: 0.04 # 0-1: ... or within this share of the median box size where that is more,
   locate_max_rms_worst_out_px: 0.0 # px: ... or, leaving their worst view out, within this (0: off; over it they disagree)
+  locate_max_left_out: 3    # views: ... leaving out up to this many whose boxes are off (at least 4 views kept)
   locate_max_shift_m: 0.3   # m: ... and only when the fix moves the gripper less than this
   relocate_beyond_m: 0.05   # m: a top located this much below above_m: go over it, down to above_m, and look again
   disagreeing_views_fail: true # rotation boxes that locate no point (locate_max_rms_*): failure F

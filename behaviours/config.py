@@ -68,6 +68,7 @@ class GraspConfig(Section):
     locate_max_rms_px: float = Field(4.0, gt=0)        # ... whose box centres reproject to one point within this,
     locate_max_rms_fraction: float = Field(0.04, ge=0)  # ... or within this share of the median box size if more,
     locate_max_rms_worst_out_px: float = Field(0.0, ge=0)  # ... or, leaving their worst view out, within this (0: off)
+    locate_max_left_out: int = Field(3, ge=0)          # ... leaving out up to this many off views (at least 4 kept)
     locate_max_shift_m: float = Field(0.3, gt=0)       # ... and only when the fix moves the gripper less than this
     relocate_beyond_m: float = Field(0.05, gt=0)       # a top located this far below above_m: go over it, look again
     disagreeing_views_fail: bool = True                # rotation boxes that triangulate to no point: failure F (TFOD)

@@ -245,7 +245,8 @@ class Grasp(AsyncTask):
             return None
         top = locate_from_rotation([box for _, box in views], [f.camera_pose for f in frames],
                                    self.cfg.robot.hand_camera, cfg.locate_min_baseline_m, cfg.locate_max_rms_px,
-                                   cfg.locate_max_rms_fraction, cfg.locate_max_rms_worst_out_px)
+                                   cfg.locate_max_rms_fraction, cfg.locate_max_rms_worst_out_px,
+                                   cfg.locate_max_left_out)
         if self.mission_log is not None:
             self.mission_log.record_grasp_views(label, [box for _, box in views], [f.camera_pose for f in frames],
                                                 None if isinstance(top, NotLocated) else top.point)

@@ -11,6 +11,7 @@ explicit NotGraspable instead of an attempt that cannot succeed.
 """
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -245,20 +246,23 @@ class NotLocated:
 
 def locate_from_rotation(boxes: Sequence[Sequence[float]], camera_poses: Sequence[np.ndarray], cam,
                          min_baseline_m: float, max_rms_px: float, max_rms_fraction: float = 0.0,
-                         max_rms_worst_out_px: float = 0.0) -> LocatedTop | NotLocated:
+                         max_rms_worst_out_px: float = 0.0, max_left_out: int = 1) -> LocatedTop | NotLocated:
     """Triangulate the box centre from the rotation views (models/depth.py triangulate_from_motion).
 
     Why: the camera rotates about the gripper's axis, 6 cm beside it, so the rotation's views are up
     to 8.5 cm apart: a baseline half the 0.16 m depth. An object the servo put under the gripper
     at a wrong depth is not on the gripper axis (the gripper pixel depends on the depth), and its box
     moves as the camera turns; that parallax says where it is, where Depth on a learned detector's
-    boxes can be far off (`clickbot bench depth-replay`). One view whose box is off (a partial box)
-    is left out when the rest agree. A tall object's box takes in the side face nearest the image centre, so the
-    centre sits a few pixels toward it in every view and the point comes out somewhat deeper than
+    boxes can be far off (`clickbot bench depth-replay`). Views whose boxes are off (a partial box, a
+    box over a neighbour too) are left out when the rest agree: up to `max_left_out` of them, keeping
+    at least four views (the most views that agree win; among as many, the smallest rms), each
+    subset from views at least `min_baseline_m` apart (clutter runs: docs/experiments, "Grasp's views
+    that agree"). A tall object's box takes in the side face nearest the image centre, so the centre
+    sits a few pixels toward it in every view and the point comes out somewhat deeper than
     the top (the safe side: the lowering stops on contact). The centres agree when they reproject
     within max_rms_px, or within max_rms_fraction of the median box size (sqrt(w h)) where that is
     more: a partial box's error, and the side faces' share of a tall object's box, grow with it.
-    max_rms_worst_out_px (0: off) accepts, beyond that, the best fit without one view up to that rms:
+    max_rms_worst_out_px (0: off) accepts, beyond that, the best fit without views up to that rms:
     a few-shot detector's close-up boxes jitter by 5-14 px, and in some clutter runs such fits still
     lay within 2 cm of the top, in others (partial boxes) 3-8 cm above it (the runs:
     docs/experiments/config-rationale.md, grasp.locate_*)."""
@@ -269,24 +273,32 @@ def locate_from_rotation(boxes: Sequence[Sequence[float]], camera_poses: Sequenc
     max_rms_px = max(max_rms_px, max_rms_fraction * float(np.median(sizes))) if sizes else max_rms_px
     if len(centres) < 3:
         return NotLocated(f"{len(centres)} rotation views: the top is located from 3 or more")
-    keeps = [list(range(len(centres)))]
-    if len(centres) >= 5:                       # every view but one, for a single off box
-        keeps += [[k for k in range(len(centres)) if k != out] for out in range(len(centres))]
-    fits = [(triangulate_from_motion([centres[k] for k in keep], [camera_poses[k] for k in keep],
-                                     cam.fx, cam.fy, cam.cx, cam.cy), keep) for keep in keeps]
-    whole = fits[0][0]
-    if not isinstance(whole, CannotEstimate) and whole.rms_px <= max_rms_px:
-        result, keep = fits[0]                  # all views agree
-    else:
-        good = [(r, k) for r, k in fits if not isinstance(r, CannotEstimate)]
-        if not good:
-            return NotLocated(whole.reason)
-        result, keep = min(good, key=lambda fit: fit[0].rms_px)
-        if len(keeps) > 1:
-            max_rms_px = max(max_rms_px, max_rms_worst_out_px)
-    if result.rms_px > max_rms_px:
-        without = " even without their worst view" if len(keeps) > 1 else ""
-        return NotLocated(f"box centres {result.rms_px:.1f} px rms off one point{without} (over {max_rms_px:.1f} px)",
+
+    def fit(keep):
+        return triangulate_from_motion([centres[k] for k in keep], [camera_poses[k] for k in keep],
+                                       cam.fx, cam.fy, cam.cx, cam.cy), list(keep)
+
+    whole, keep = fit(range(len(centres)))
+    if isinstance(whole, CannotEstimate):
+        return NotLocated(whole.reason)
+    result, limit = whole, max_rms_px
+    most_out = min(max_left_out, len(centres) - 4)
+    if whole.rms_px > max_rms_px and most_out >= 1:
+        looser = max(max_rms_px, max_rms_worst_out_px)
+        for left_out in range(1, most_out + 1):    # the most views that agree
+            fits = [(r, k) for r, k in (fit(kept) for kept in itertools.combinations(range(len(centres)),
+                                                                                     len(centres) - left_out))
+                    if not isinstance(r, CannotEstimate) and r.baseline_m >= min_baseline_m]
+            if not fits:
+                continue
+            best, kept = min(fits, key=lambda f: f[0].rms_px)
+            if left_out == 1 or best.rms_px <= looser:
+                result, keep, limit = best, kept, looser   # the best without one view names the refusal
+            if best.rms_px <= looser:
+                break
+    if result.rms_px > limit:
+        without = " even without their worst view" if most_out >= 1 else ""
+        return NotLocated(f"box centres {result.rms_px:.1f} px rms off one point{without} (over {limit:.1f} px)",
                           boxes_disagree=True)
     if result.baseline_m < min_baseline_m:
         return NotLocated(f"views {result.baseline_m * 100:.1f} cm apart, under {min_baseline_m * 100:.1f} cm")

@@ -188,6 +188,22 @@ def test_one_off_view_is_left_out_but_views_that_disagree_or_barely_move_locate_
     assert "apart" in near.reason and not near.boxes_disagree
 
 
+def test_up_to_max_left_out_off_views_are_left_out_while_four_views_agree():
+    """Boxes over a neighbour in two or three of the seven views (clutter): the other views still locate
+    the top. Four off views leave three, too few to tell which agree."""
+    from models.grasp import LocatedTop, NotLocated, locate_from_rotation
+    cam, start, top = hand_camera(), looking_down(0.5), np.array([0.0, 0.06, 0.3])
+    boxes, poses = rotation_views(top, start, cam)
+    for k, shift in ((1, 35.0), (3, 40.0), (5, -30.0)):
+        boxes[k] = tuple(v + shift for v in boxes[k])
+    assert isinstance(locate_from_rotation(boxes, poses, cam, 0.03, 4.0), NotLocated)       # one at most
+    three_out = locate_from_rotation(boxes, poses, cam, 0.03, 4.0, max_left_out=3)
+    assert isinstance(three_out, LocatedTop) and three_out.views == 4 and np.linalg.norm(three_out.point - top) < 1e-6
+    boxes[0] = tuple(v - 45.0 for v in boxes[0])
+    four_off = locate_from_rotation(boxes, poses, cam, 0.03, 4.0, max_left_out=3)
+    assert isinstance(four_off, NotLocated) and four_off.boxes_disagree
+
+
 def test_big_boxes_may_disagree_by_a_share_of_their_size():
     """4 px of jitter per axis on 160 px boxes: refused at a flat 4 px, located at 4 % of the box size (6.4 px)."""
     from models.grasp import LocatedTop, NotLocated, locate_from_rotation
