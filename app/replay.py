@@ -137,7 +137,7 @@ def replay_grasps(log: dict, cfg) -> list[dict]:
     for k, views in enumerate(log["grasp_views"]):
         top = locate_from_rotation(views["boxes"], [np.asarray(c) for c in views["camera_poses"]],
                                    cfg.robot.hand_camera, g.locate_min_baseline_m, g.locate_max_rms_px,
-                                   g.locate_max_rms_fraction, g.locate_max_rms_worst_out_px)
+                                   g.locate_max_rms_fraction, g.locate_max_rms_worst_out_px, g.locate_max_left_out)
         point = None if isinstance(top, NotLocated) else [round(float(v), 4) for v in top.point]
         row = {"label": views["label"], "grasp": k, "views": len(views["boxes"]), "mission_point": views["point"],
                "replay_point": point, "reason": top.reason if isinstance(top, NotLocated) else None}
