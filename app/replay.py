@@ -25,7 +25,7 @@ replays up to its last complete chunk.
 from __future__ import annotations
 
 import sys
-from collections import defaultdict
+from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
@@ -129,10 +129,13 @@ def replay_depths(log: dict, method_name: str, camera) -> tuple[list[dict], list
 
 def replay_grasps(log: dict, cfg) -> list[dict]:
     """Each logged Grasp's rotation views located again with `grasp.locate_*` (models/grasp.py
-    locate_from_rotation); the error is the distance to the object's true top where the log was scored
-    (the top the simulator recorded at that label's last Depth)."""
+    locate_from_rotation); the error is the distance to the object's true top where the log was scored:
+    the top the simulator recorded at that Grasp's own Depth when the label has as many Grasps as Depths
+    (the n-th with the n-th), else at the label's last Depth (an object picked again may have moved)."""
     g = cfg.grasp
     scored = (log["scored"] or {}).get("objects", {})
+    grasps = Counter(views["label"] for views in log["grasp_views"])
+    nth: Counter = Counter()
     out = []
     for k, views in enumerate(log["grasp_views"]):
         top = locate_from_rotation(views["boxes"], [np.asarray(c) for c in views["camera_poses"]],
@@ -142,8 +145,10 @@ def replay_grasps(log: dict, cfg) -> list[dict]:
         row = {"label": views["label"], "grasp": k, "views": len(views["boxes"]), "mission_point": views["point"],
                "replay_point": point, "reason": top.reason if isinstance(top, NotLocated) else None}
         tops = scored.get(views["label"], {}).get("depth_tops") or []
-        if tops and tops[-1] is not None:
-            truth = np.asarray(tops[-1], dtype=float)
+        own = tops[nth[views["label"]]] if len(tops) == grasps[views["label"]] else (tops[-1] if tops else None)
+        nth[views["label"]] += 1
+        if own is not None:
+            truth = np.asarray(own, dtype=float)
             for name in ("mission", "replay"):
                 located = row[f"{name}_point"]
                 row[f"{name}_error_m"] = None if located is None else round(float(np.linalg.norm(

@@ -263,3 +263,18 @@ def test_replay_relocates_each_logged_grasp_and_scores_it_against_the_true_top(t
     assert located["replay_error_m"] < 1e-4 and located["mission_error_m"] == pytest.approx(0.01, abs=1e-4)
     assert located["views"] == 7 and located["reason"] is None
     assert refused["replay_point"] is None and "3 or more" in refused["reason"]
+
+
+def test_replay_scores_each_grasp_against_its_own_depths_top_when_the_object_moved_between(tmp_path):
+    from helpers import looking_down, rotation_views
+    cfg = load_config()
+    tops = [np.array([0.0, 0.06, 0.3]), np.array([0.05, 0.0, 0.3])]        # pushed 8 cm by the first grasp
+    run_log = RunLog(tmp_path / "g.mcap", cfg.robot.topics)
+    for top in tops:
+        boxes, poses = rotation_views(top, looking_down(0.5), cfg.robot.hand_camera)
+        run_log.record("/clickbot/grasp", {"label": "mug", "boxes": [list(b) for b in boxes],
+                                           "camera_poses": [p.tolist() for p in poses], "point": top.tolist()})
+    run_log.record("/clickbot/scored", {"objects": {"mug": {"depth_tops": [t.tolist() for t in tops]}}})
+    run_log.close()
+    first, second = replay(cfg, tmp_path / "g.mcap")["grasps"]
+    assert first["replay_error_m"] < 1e-4 and second["replay_error_m"] < 1e-4
