@@ -12,9 +12,10 @@ the gripper, the target passes behind the held object (the hand camera looks pas
 it vanishes within one box size of the gripper pixel, or at the edge of the held object's own box,
 the rest of the way is moved open loop (pinhole at the rim's depth) instead of counting as a detection
 failure; so it is when the servo ends on a box under detector.confidence (tracked only: often a
-piece of the target). The centre then comes from the target's last sure box (at or above
-detector.confidence): its far edges, which the held object does not hide, and its rim's extent,
-carried into the current view by the camera's own motion. Before the release the gripper is
+piece of the target) or on one narrower than the target's whole rim (place.whole_box_share). The
+centre then comes from the target's last sure box (at or above detector.confidence) that showed its
+whole rim (else from the last sure box's far edges, which the held object does not hide), carried
+into the current view by the camera's own motion. Before the release the gripper is
 lowered to place.release_above_rim_m over the rim, whose depth is triangulated from the servo's
 own sideways motion (models/depth.py triangulate_from_motion, sure boxes only): dropped from the
 find pose, objects fell 0.5 m and bounced out of the bin. After the release (or
@@ -95,10 +96,12 @@ class GoToPlacement(AsyncTask):
                 raise
             how = "hidden under the held object"
         rim = rim_depth([seen[k] for k in sure] if sure else seen, cfg)   # a weaker box's far edges are no rim's
+        if how is None and sure and not shows_whole_rim(seen, sure, sure[-1], rim or depth_guess, cfg):
+            how = "ended on a box that shows part of it"
         if how is not None:
             cam = cfg.robot.hand_camera
             centre = hidden_centre(seen, sure, s_drop, np.asarray(self.driver.camera_pose("hand"), dtype=float),
-                                   rim or depth_guess, cam)
+                                   rim or depth_guess, cfg)
             made = await self.driver.move_camera_by(final_approach(centre, s_drop, rim or depth_guess, cam))
             log.info("%s: %s %s, %d weaker boxes after its last sure one: its centre %.0f px from the gripper "
                      "(the last box's %.0f px from it): moved the last %.2f m open loop", self.name, placement.label,
@@ -192,11 +195,8 @@ def centre_from_far_edges(seen, s_drop, rim_m: float | None = None, cam=None) ->
     largest extent of its boxes not cut by the image border (seen: the servo's (box, camera pose,
     image size), all from one height). With the rim's depth `rim_m` (and `cam`), each box is first
     narrowed to its rim's (`rim_box`), so the extent is the rim's, not the rim's and a wall's."""
-    def rim_of(box, pose):
-        floor = None if rim_m is None or pose is None else floor_depth(pose)
-        return box if floor is None else rim_box(box, rim_m, floor, cam)
-    box = rim_of(*seen[-1][:2])
-    whole = [rim_of(b, pose) for b, pose, image_size in seen if not cut_by_border(b, image_size)]
+    box = rim_of(*seen[-1][:2], rim_m, cam)
+    whole = [rim_of(b, pose, rim_m, cam) for b, pose, image_size in seen if not cut_by_border(b, image_size)]
     centre = box_centre(box)
     for axis in (0, 1):
         near, far = (box[axis], box[axis + 2]) if centre[axis] > s_drop[axis] else (box[axis + 2], box[axis])
@@ -226,18 +226,54 @@ def rim_box(box, rim_m: float, floor_m: float, cam) -> tuple[float, float, float
     return out[0], out[1], out[2], out[3]
 
 
-def hidden_centre(seen, sure, s_drop, pose_now: np.ndarray, depth_m: float, cam) -> np.ndarray:
-    """The hidden target's centre pixel in the current view (camera at `pose_now`): the far-edge
-    centre (centre_from_far_edges) of its last box at or above the detector's confidence (`sure`:
-    indices into `seen`), carried into the current view by the camera's own motion since
-    (carried_into_view, on the rim's plane `depth_m` ahead). Without a sure box, the last box's.
+def rim_of(box, pose, rim_m: float | None, cam):
+    """`rim_box` of a box seen from `pose` (the floor's depth from the pose); the box itself without a
+    rim depth or a pose, or where the camera does not look down."""
+    floor = None if rim_m is None or pose is None else floor_depth(pose)
+    return box if floor is None else rim_box(box, rim_m, floor, cam)
+
+
+def whole_rim_views(seen, sure, rim_m: float | None, cfg) -> list[int]:
+    """Which sure boxes (indices into `seen`) show the target's whole rim: not cut by the image border,
+    and their rim box (`rim_of`) at least place.whole_box_share of the widest such on both axes (a box
+    the held object cuts is narrower on the side it covers; the rim box's extent does not change with
+    the view, as the box's own does with the wall it shows)."""
+    cam = cfg.robot.hand_camera
+    rims = {k: rim_of(seen[k][0], seen[k][1], rim_m, cam) for k in sure if not cut_by_border(seen[k][0], seen[k][2])}
+    if not rims:
+        return []
+    widest = [max(r[axis + 2] - r[axis] for r in rims.values()) for axis in (0, 1)]
+    share = cfg.place.whole_box_share
+    return [k for k, r in rims.items() if all(r[axis + 2] - r[axis] >= share * widest[axis] for axis in (0, 1))]
+
+
+def shows_whole_rim(seen, sure, k: int, rim_m: float | None, cfg) -> bool:
+    """Whether sure box `k` shows the target's whole rim (`whole_rim_views`)."""
+    return k in whole_rim_views(seen, sure, rim_m, cfg)
+
+
+def hidden_centre(seen, sure, s_drop, pose_now: np.ndarray, depth_m: float, cfg) -> np.ndarray:
+    """The hidden target's centre pixel in the current view (camera at `pose_now`): the rim-box centre
+    of its last box at or above the detector's confidence (`sure`: indices into `seen`) that shows the
+    whole rim (`whole_rim_views`), carried into the current view by the camera's own motion since
+    (carried_into_view, on the rim's plane `depth_m` ahead). Without one, the far-edge centre
+    (centre_from_far_edges) of the last sure box, carried; without a sure box, the last box's.
 
     Why: weaker boxes keep the tracker on a target the held object begins to cover, but their edges
     are not the target's: the last ones before a bin vanished were 62 x 39 and 83 x 74 px pieces of a
     bin seen at 130-160 px, their far-edge centres 50-60 px short of the bin's, and two releases
-    landed 0.2-0.3 m off it (clutter seed 21)."""
-    k = sure[-1] if sure else len(seen) - 1
-    centre = centre_from_far_edges(seen[:k + 1], s_drop, depth_m, cam)
+    landed 0.2-0.3 m off it (clutter seed 21). Nor is the side the held object covers always the one
+    nearer the gripper pixel, which the far edges take it for: a held tumbler hid the lower half of a
+    bin whose box straddled the gripper pixel, and the far-edge centre put the bin 60 px above its
+    centre; the tumbler landed 25 cm off (seed 24)."""
+    cam = cfg.robot.hand_camera
+    whole = whole_rim_views(seen, sure, depth_m, cfg)
+    if whole:
+        k = whole[-1]
+        centre = box_centre(rim_of(seen[k][0], seen[k][1], depth_m, cam))
+    else:
+        k = sure[-1] if sure else len(seen) - 1
+        centre = centre_from_far_edges(seen[:k + 1], s_drop, depth_m, cam)
     return carried_into_view(centre, seen[k][1], pose_now, depth_m, cam)
 
 

@@ -115,21 +115,21 @@ def test_the_rim_is_triangulated_from_sideways_motion_even_with_a_turned_camera(
 class VirtualBin:
     """Detects a 0.32 m bin standing on the floor with its rim `rim_z` high: the box around its eight
     corners projected from the frame's kinematic camera pose (so its walls widen the box, as in the
-    sim); it vanishes near the gripper pixel, as behind a held object. `held_columns` (u1, u2): a
-    held object (detected) covering those image columns top to bottom, like a lying bottle: the bin's
-    box is cut at its outline and is lost once less than half its width shows. `weak_within_px`:
+    sim); it vanishes near the gripper pixel, as behind a held object. `held_region` (u1, v1, u2, v2):
+    a held object (detected) covering that part of the image (all rows: a lying bottle): the bin's
+    box is cut at its outline to the largest piece outside it and is lost once less than half shows. `weak_within_px`:
     nearer the gripper pixel than this the bin is detected only weakly (0.5), as a piece of its box
     on the gripper's side (two fifths of each side), like a bin the held object begins to cover."""
 
     classes = ["bin"]
     version = 1
 
-    def __init__(self, centre_xy, rim_z: float, hide_near, hide_px: float = 45.0, held_columns=None,
+    def __init__(self, centre_xy, rim_z: float, hide_near, hide_px: float = 45.0, held_region=None,
                  weak_within_px: float = 0.0):
         from helpers import cuboid_corners
 
         self.corners = cuboid_corners(centre_xy, 0.16, rim_z)
-        self.hide_near, self.hide_px, self.held_columns = np.asarray(hide_near, float), hide_px, held_columns
+        self.hide_near, self.hide_px, self.held_region = np.asarray(hide_near, float), hide_px, held_region
         self.weak_within_px = weak_within_px
 
     def predict_frame(self, frame):
@@ -147,15 +147,21 @@ class VirtualBin:
                    for k, p in enumerate(piece)]
             return [Detection((min(piece[0], far[0]), min(piece[1], far[1]), max(piece[0], far[0]),
                                max(piece[1], far[1])), "bin", 0.5)]
-        if self.held_columns is None:
+        if self.held_region is None:
             return [Detection(box, "bin", 0.99)]
-        u1, u2 = self.held_columns
-        held = [Detection((u1, 0.0, u2, 2 * CAM.cy), "soup_can", 0.95)]
-        pieces = [(box[0], min(box[2], u1)), (max(box[0], u2), box[2])]      # left and right of the held object
-        left, right = max(pieces, key=lambda piece: piece[1] - piece[0])
-        if right - left < 0.5 * (box[2] - box[0]):
+        u1, v1, u2, v2 = self.held_region
+        held = [Detection((u1, v1, u2, v2), "soup_can", 0.95)]
+        x1, y1, x2, y2 = box
+        if not (x1 < u2 and u1 < x2 and y1 < v2 and v1 < y2):
+            return held + [Detection(box, "bin", 0.99)]
+
+        def area(b):
+            return max(0.0, b[2] - b[0]) * max(0.0, b[3] - b[1])
+        piece = max([(x1, y1, min(x2, u1), y2), (max(x1, u2), y1, x2, y2),      # left, right of it, above, below
+                     (x1, y1, x2, min(y2, v1)), (x1, max(y1, v2), x2, y2)], key=area)
+        if area(piece) < 0.5 * area(box):
             return held
-        return held + [Detection((left, box[1], right, box[3]), "bin", 0.99)]
+        return held + [Detection(piece, "bin", 0.99)]
 
 
 async def place_over_virtual_bin(offset_xy, blockers=(), expect=Status.SUCCESS, **bin_kwargs):
@@ -214,8 +220,20 @@ async def test_a_bin_half_hidden_under_a_lying_held_object_is_approached_from_it
     """A held object lying across the view (image columns 250-390 round the gripper pixel) hides the
     bin's near side as it arrives: the open-loop rest from the cut box's centre overshot (the bin's
     centre lay nearer the gripper than the visible part's)."""
-    bin_xy, gripper, *_ = await place_over_virtual_bin([0.30, -0.40], hide_px=0.0, held_columns=(250.0, 390.0))
+    bin_xy, gripper, *_ = await place_over_virtual_bin([0.30, -0.40], hide_px=0.0,
+                                                   held_region=(250.0, 0.0, 390.0, 2 * CAM.cy))
     assert np.linalg.norm(gripper[:2] - bin_xy) < 0.04, np.linalg.norm(gripper[:2] - bin_xy)
+
+
+async def test_a_bin_half_hidden_on_its_far_side_is_placed_from_its_last_whole_box():
+    """A held tumbler hid the lower half of the bin as its box came under the gripper pixel: the servo
+    ended on the half it saw, and the far edges took the covered side for the near one (seed 24: the
+    tumbler landed 25 cm off). Here a held object below the gripper pixel covers the bin's lower part
+    as it comes up under it: the servo ends over the part it sees, 8 cm off the bin's centre on the old
+    code. The rest is moved from the last box that showed the whole bin, carried by the camera's motion."""
+    bin_xy, gripper, *_ = await place_over_virtual_bin([0.15, 0.40], hide_px=0.0,
+                                                       held_region=(200.0, 250.0, 440.0, 2 * CAM.cy))
+    assert np.linalg.norm(gripper[:2] - bin_xy) < 0.02, np.linalg.norm(gripper[:2] - bin_xy)
 
 
 async def test_a_bin_lost_far_from_the_gripper_is_hidden_only_behind_a_held_object_that_hid_it_before():
