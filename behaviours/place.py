@@ -96,7 +96,7 @@ class GoToPlacement(AsyncTask):
                 raise
             how = "hidden under the held object"
         rim = rim_depth([seen[k] for k in sure] if sure else seen, cfg)   # a weaker box's far edges are no rim's
-        if how is None and sure and not shows_whole_rim(seen, sure, sure[-1], rim or depth_guess, cfg):
+        if how is None and sure and sure[-1] not in whole_rim_views(seen, sure, rim or depth_guess, cfg):
             how = "ended on a box that shows part of it"
         if how is not None:
             cam = cfg.robot.hand_camera
@@ -245,11 +245,6 @@ def whole_rim_views(seen, sure, rim_m: float | None, cfg) -> list[int]:
     widest = [max(r[axis + 2] - r[axis] for r in rims.values()) for axis in (0, 1)]
     share = cfg.place.whole_box_share
     return [k for k, r in rims.items() if all(r[axis + 2] - r[axis] >= share * widest[axis] for axis in (0, 1))]
-
-
-def shows_whole_rim(seen, sure, k: int, rim_m: float | None, cfg) -> bool:
-    """Whether sure box `k` shows the target's whole rim (`whole_rim_views`)."""
-    return k in whole_rim_views(seen, sure, rim_m, cfg)
 
 
 def hidden_centre(seen, sure, s_drop, pose_now: np.ndarray, depth_m: float, cfg) -> np.ndarray:
