@@ -15,13 +15,12 @@ failure; so it is when the servo ends on a box under detector.confidence (tracke
 piece of the target) or on one narrower than the target's whole rim (place.whole_box_share). The
 centre then comes from the target's last sure box (at or above detector.confidence) that showed its
 whole rim (else from the last sure box's far edges, which the held object does not hide), carried
-into the current view by the camera's own motion. Before the release the gripper is
-lowered to place.release_above_rim_m over the rim, whose depth is triangulated from the servo's
-own sideways motion (models/depth.py triangulate_from_motion, sure boxes only): dropped from the
-find pose, objects fell 0.5 m and bounced out of the bin. After the release (or
-finding the fingers empty) the hand rises back by what it was lowered: left low over the bin, the
-next Find's arm motion caught on the bin and stopped 0.065 rad short of its pose, five passes in a
-row, in a clutter mission.
+into the current view by the camera's own motion. Before the release the gripper is lowered to
+place.release_above_rim_m over the rim, whose depth is triangulated from the servo's own sideways
+motion (models/depth.py triangulate_from_motion, sure boxes only): dropped from the find pose,
+objects fell 0.5 m and bounced out of the bin. After the release (or finding the fingers empty) the
+hand rises back by what it was lowered: left low over the bin, the next Find's arm motion caught on
+the bin and stopped 0.065 rad short of its pose, five passes in a row, in a clutter mission.
 """
 from __future__ import annotations
 
@@ -96,13 +95,15 @@ class GoToPlacement(AsyncTask):
                 raise
             how = "hidden under the held object"
         rim = rim_depth([seen[k] for k in sure] if sure else seen, cfg)   # a weaker box's far edges are no rim's
-        if how is None and sure and sure[-1] not in whole_rim_views(seen, sure, rim or depth_guess, cfg):
+        depth = rim or depth_guess
+        whole = whole_rim_views(seen, sure, depth, cfg)
+        if how is None and sure and sure[-1] not in whole:
             how = "ended on a box that shows part of it"
         if how is not None:
             cam = cfg.robot.hand_camera
-            centre = hidden_centre(seen, sure, s_drop, np.asarray(self.driver.camera_pose("hand"), dtype=float),
-                                   rim or depth_guess, cfg)
-            made = await self.driver.move_camera_by(final_approach(centre, s_drop, rim or depth_guess, cam))
+            pose_now = np.asarray(self.driver.camera_pose("hand"), dtype=float)
+            centre = hidden_centre(seen, sure, whole, s_drop, pose_now, depth, cam)
+            made = await self.driver.move_camera_by(final_approach(centre, s_drop, depth, cam))
             log.info("%s: %s %s, %d weaker boxes after its last sure one: its centre %.0f px from the gripper "
                      "(the last box's %.0f px from it): moved the last %.2f m open loop", self.name, placement.label,
                      how, len(seen) - 1 - (sure[-1] if sure else len(seen) - 1),
@@ -247,10 +248,10 @@ def whole_rim_views(seen, sure, rim_m: float | None, cfg) -> list[int]:
     return [k for k, r in rims.items() if all(r[axis + 2] - r[axis] >= share * widest[axis] for axis in (0, 1))]
 
 
-def hidden_centre(seen, sure, s_drop, pose_now: np.ndarray, depth_m: float, cfg) -> np.ndarray:
+def hidden_centre(seen, sure, whole, s_drop, pose_now: np.ndarray, depth_m: float, cam) -> np.ndarray:
     """The hidden target's centre pixel in the current view (camera at `pose_now`): the rim-box centre
     of its last box at or above the detector's confidence (`sure`: indices into `seen`) that shows the
-    whole rim (`whole_rim_views`), carried into the current view by the camera's own motion since
+    whole rim (`whole`: `whole_rim_views`), carried into the current view by the camera's own motion since
     (carried_into_view, on the rim's plane `depth_m` ahead). Without one, the far-edge centre
     (centre_from_far_edges) of the last sure box, carried; without a sure box, the last box's.
 
@@ -261,8 +262,6 @@ def hidden_centre(seen, sure, s_drop, pose_now: np.ndarray, depth_m: float, cfg)
     nearer the gripper pixel, which the far edges take it for: a held tumbler hid the lower half of a
     bin whose box straddled the gripper pixel, and the far-edge centre put the bin 60 px above its
     centre; the tumbler landed 25 cm off (seed 24)."""
-    cam = cfg.robot.hand_camera
-    whole = whole_rim_views(seen, sure, depth_m, cfg)
     if whole:
         k = whole[-1]
         centre = box_centre(rim_of(seen[k][0], seen[k][1], depth_m, cam))

@@ -256,8 +256,8 @@ def locate_from_rotation(boxes: Sequence[Sequence[float]], camera_poses: Sequenc
     boxes can be far off (`clickbot bench depth-replay`). Views whose boxes are off (a partial box, a
     box over a neighbour too) are left out when the rest agree: up to `max_left_out` of them, keeping
     at least four views (the most views that agree win; among as many, the smallest rms), each
-    subset from views at least `min_baseline_m` apart (clutter runs: docs/experiments, "Grasp's views
-    that agree"). A tall object's box takes in the side face nearest the image centre, so the centre
+    subset from views at least `min_baseline_m` apart (the replay: docs/experiments/config-rationale.md,
+    grasp.locate_max_left_out). A tall object's box takes in the side face nearest the image centre, so the centre
     sits a few pixels toward it in every view and the point comes out somewhat deeper than
     the top (the safe side: the lowering stops on contact). The centres agree when they reproject
     within max_rms_px, or within max_rms_fraction of the median box size (sqrt(w h)) where that is

@@ -116,10 +116,11 @@ class VirtualBin:
     """Detects a 0.32 m bin standing on the floor with its rim `rim_z` high: the box around its eight
     corners projected from the frame's kinematic camera pose (so its walls widen the box, as in the
     sim); it vanishes near the gripper pixel, as behind a held object. `held_region` (u1, v1, u2, v2):
-    a held object (detected) covering that part of the image (all rows: a lying bottle): the bin's
-    box is cut at its outline to the largest piece outside it and is lost once less than half shows. `weak_within_px`:
-    nearer the gripper pixel than this the bin is detected only weakly (0.5), as a piece of its box
-    on the gripper's side (two fifths of each side), like a bin the held object begins to cover."""
+    a held object (detected) covering that part of the image (columns across every row: a lying
+    bottle): the bin's box is cut at its outline to the largest piece outside it and is lost once
+    less than half of it shows. `weak_within_px`: nearer the gripper pixel than this the bin is
+    detected only weakly (0.5), as a piece of its box on the gripper's side (two fifths of each
+    side), like a bin the held object begins to cover."""
 
     classes = ["bin"]
     version = 1
