@@ -168,6 +168,7 @@ grasp:                      # Grasp task (owned by behaviours/config.py)
   relocate_beyond_m: 0.05   # m: a top located this much below above_m: go over it, down to above_m, and look again
   disagreeing_views_fail: true # rotation boxes that locate no point (locate_max_rms_*): failure F
   close_reach_m: 0.012      # m: CloseAtDepth (bench vosvs) closes with the fingertips this far past the estimated top
+  close_locate_top: true    # CloseAtDepth closes where Grasp would: over the top its quarter turn locates (false: Depth's estimate)
 
 tfod:                       # TFOD store (owned by app/config.py)
   store_dir: runs/tfod      # folder of the TFOD store (images/, store.json, checkpoints/)

@@ -74,6 +74,8 @@ class GraspConfig(Section):
     disagreeing_views_fail: bool = True                # rotation boxes that triangulate to no point: failure F (TFOD)
     close_reach_m: float = Field(0.012, ge=0)          # CloseAtDepth (VOSVS benchmark): fingertips this far past the
                                                        # estimated top when the gripper closes
+    close_locate_top: bool = True                      # CloseAtDepth first makes Grasp's approach (turn, located top);
+                                                       # off: it closes at Depth's estimate over Depth's box
 
 
 class PlaceConfig(Section):

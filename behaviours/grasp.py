@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -34,6 +35,7 @@ from drivers import kinematics
 from drivers.interface import GraspResult
 from drivers.se3 import exp6, relative
 from models.grasp import (
+    GraspPlan,
     NotGraspable,
     NotLocated,
     farthest_distance_from_growth,
@@ -125,11 +127,24 @@ def expected_box(box, centre, scale: float) -> tuple[float, float, float, float]
     return (centre[0] - hw, centre[1] - hh, centre[0] + hw, centre[1] + hh)
 
 
+@dataclass(frozen=True)
+class Approach:
+    """Where Grasp's approach left the open gripper: turned to `plan`'s side over the object's top."""
+
+    depth_m: float              # the top's depth along the camera's axis from here
+    plan: GraspPlan | NotGraspable      # NotGraspable only where the task closes on it anyway
+    rests_on_depth_m: float     # the depth and box size (px) that estimate rests on (fingertip_pass_m)
+    rests_on_box_px: float
+    located: bool               # from the rotation views (else Depth's estimate)
+    descended_m: float          # how far the camera went down on the way
+
+
 class Grasp(AsyncTask):
     task_name = "grasp"
     swap_guard = True
     reads = (keys.LPLUS, keys.TARGET, keys.DEPTH)
     writes = (keys.HOLDING,)
+    closes_on_ungraspable = False       # approach(): an object too wide to grasp is no reason to stop
 
     def descent_check(self, label: str, depth, tips_m: float):
         """The servo's on_detection: the first box after the descent must not have grown so much that
@@ -269,12 +284,12 @@ class Grasp(AsyncTask):
                  top.views, len(views), top.baseline_m * 1000, top.rms_px)
         return top, sideways, located
 
-    async def run(self) -> None:
-        target = self.bb.get(keys.TARGET)
-        depth = self.bb.get(keys.DEPTH)
-        if target is None or depth is None:
-            raise TaskAborted("grasp", "no target or depth on the blackboard")
-        cfg, driver, label = self.cfg, self.driver, target.label
+    async def approach(self, label: str, depth) -> Approach:
+        """Steps 1-4 of the grasp: the open gripper turned to the narrowest side over the object's top,
+        not yet lowered (what Grasp and the VOSVS benchmark's CloseAtDepth share). An object wider
+        than the gripper opens ends the grasp (TaskAborted), unless `closes_on_ungraspable`: then the
+        gripper stays as the turn left it."""
+        cfg, driver = self.cfg, self.driver
         cam = cfg.robot.hand_camera
         offset = grasp_offset_in_camera()
         await driver.open_gripper()
@@ -306,6 +321,7 @@ class Grasp(AsyncTask):
                                                              0.0, 0.0, 0.0]))
                 log.info("%s: %s: top located %.0f mm below where Depth put it: moved over it, %.0f mm down, to "
                          "look again", self.name, label, (located - d) * 1000, float(made[2]) * 1000)
+                descended += float(made[2])
                 d = located - float(made[2])
                 s_grip = gripper_pixel(offset, d, cam)
                 views, frames, angle = await self.rotation_views(
@@ -313,27 +329,40 @@ class Grasp(AsyncTask):
                 fix = self.located_top(label, views, frames, offset, d)
         plan = plan_grasp(views, depth_m=d, fx=cam.fx, fy=cam.fy, max_opening_m=cfg.robot.gripper.max_opening_m)
         if isinstance(plan, NotGraspable):
-            raise TaskAborted("grasp", f"not graspable: {plan.reason}")
-        # 4. align the open gripper with the narrowest side, over the located top, lower to its depth
-        # (Depth's where the views did not locate it), close with force, lift
-        await driver.move_camera_by(rotation_about_axis(plan.gripper_angle - angle, offset))
-        if fix is None:
-            # lowered to Depth's estimate: the fingertips go grasp.tip_below_top_m past the box plane,
-            # more where the depth rests on a small box (models/grasp.py fingertip_pass_m)
-            reach = fingertip_pass_m(cfg.grasp.tip_below_top_m, depth.depth_m, depth.box_px, cfg.grasp.depth_error_px)
+            if not self.closes_on_ungraspable:
+                raise TaskAborted("grasp", f"not graspable: {plan.reason}")
+            log.info("%s: %s: not graspable (%s): closing as turned", self.name, label, plan.reason)
         else:
-            sideways, d = gripper_correction(fix[0].point, driver.camera_pose("hand"), offset)   # turned since
-            made = await driver.move_camera_by(np.array([sideways[0], sideways[1], 0.0, 0.0, 0.0, 0.0]))
-            log.info("%s: %s: top at %.3f m: moved %.0f mm sideways over it", self.name, label, d,
-                     float(np.linalg.norm(made[:2])) * 1000)
-            reach = fingertip_pass_m(cfg.grasp.tip_below_top_m, d, box_size_px(views[-1][1]), cfg.grasp.depth_error_px)
+            # 4. align the open gripper with the narrowest side, over the located top (Depth's
+            # estimate where the views did not locate it)
+            await driver.move_camera_by(rotation_about_axis(plan.gripper_angle - angle, offset))
+        if fix is None:
+            return Approach(d, plan, depth.depth_m, depth.box_px, located=False, descended_m=descended)
+        sideways, d = gripper_correction(fix[0].point, driver.camera_pose("hand"), offset)   # turned since
+        made = await driver.move_camera_by(np.array([sideways[0], sideways[1], 0.0, 0.0, 0.0, 0.0]))
+        log.info("%s: %s: top at %.3f m: moved %.0f mm sideways over it", self.name, label, d,
+                 float(np.linalg.norm(made[:2])) * 1000)
+        return Approach(d, plan, d, box_size_px(views[-1][1]), located=True, descended_m=descended)
+
+    async def run(self) -> None:
+        target = self.bb.get(keys.TARGET)
+        depth = self.bb.get(keys.DEPTH)
+        if target is None or depth is None:
+            raise TaskAborted("grasp", "no target or depth on the blackboard")
+        cfg, driver, label = self.cfg, self.driver, target.label
+        ready = await self.approach(label, depth)
+        d, plan, tips = ready.depth_m, ready.plan, fingertip_depth_in_camera()
+        # lowered to the top: the fingertips go grasp.tip_below_top_m past it, more where the depth
+        # rests on a small box (models/grasp.py fingertip_pass_m)
+        reach = fingertip_pass_m(cfg.grasp.tip_below_top_m, ready.rests_on_depth_m, ready.rests_on_box_px,
+                                 cfg.grasp.depth_error_px)
         # a round object is held at its widest line: the fingertips pass it (models/grasp.py reach_past_equator_m)
         reach = max(reach, reach_past_equator_m(cfg.grasp.tip_below_top_m, plan.width_m, cfg.grasp.reach_width_fraction,
                                                 kinematics.FINGER_LENGTH - PALM_CLEARANCE_M))
         lower = lowering_above_floor(d + reach - tips, driver.camera_pose("hand"), tips,
                                      cfg.grasp.floor_clearance_m)
-        log.info("%s: %s: closing across %.0f mm (%d views, %s side at %.2f rad), fingertips %.0f mm past the "
-                 "estimated top (lowering %.0f mm)", self.name, label, plan.width_m * 1000, len(views), plan.side,
+        log.info("%s: %s: closing across %.0f mm (%s side at %.2f rad), fingertips %.0f mm past the "
+                 "estimated top (lowering %.0f mm)", self.name, label, plan.width_m * 1000, plan.side,
                  plan.view_angle, (lower + tips - d) * 1000, lower * 1000)
         before = driver.camera_pose("hand")
         made = await driver.move_camera_by(np.array([0, 0, lower, 0, 0, 0]))

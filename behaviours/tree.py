@@ -24,7 +24,7 @@ The VOSVS benchmark's tree (`clickbot bench vosvs`, the paper's protocol) stops 
         TFOD(find)   Find
         TFOD(servo)  LearnServo, Servo
         TFOD(depth)  Depth
-        CloseAtDepth                     the gripper closed at the estimated depth, opened, lifted back
+        TFOD(grasp)  CloseAtDepth        Grasp's approach (turn, located top), closed there, opened, lifted back
 
 Sentry mode is the same tree with Find's failure criterion discontinued, looking again every
 find.sentry_period_s.
@@ -94,6 +94,6 @@ def vosvs_tree(cfg, limits: LoopLimits, variant: str | None = None) -> MissionLo
         TfodOnFailure("find", Find(name="Find")),
         TfodOnFailure("servo", servo_task(cfg)),
         TfodOnFailure("depth", Depth(name="Depth")),
-        CloseAtDepth(name="CloseAtDepth"),
+        TfodOnFailure("grasp", CloseAtDepth(name="CloseAtDepth")),
     ])
     return mission_loop(attempt, limits, "Vosvs")

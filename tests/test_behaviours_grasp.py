@@ -12,7 +12,7 @@ from types import SimpleNamespace
 import numpy as np
 import py_trees
 import pytest
-from helpers import looking_down
+from helpers import RotatingWorld
 
 from app.config import load_config
 from behaviours import keys
@@ -23,8 +23,7 @@ from behaviours.grasp import Grasp, fingertip_depth_in_camera, grasp_offset_in_c
 from behaviours.services import MissionServices
 from behaviours.target import Target
 from drivers import kinematics
-from drivers.interface import Frame, GraspResult
-from drivers.se3 import exp6
+from drivers.interface import Frame
 from models.detector import Detection
 
 CFG = load_config()
@@ -152,87 +151,13 @@ async def test_grasp_measures_its_descent_from_where_the_camera_went_after_depth
     assert world.z == pytest.approx(CFG.grasp.above_m)           # 0.16 m above the top, not 0.136
 
 
-class RotatingWorld:
-    """Robot and detector in one: a camera looking straight down (pose in odom, moved as commanded) over
-    a square-topped block standing on the floor; every detection is the box of the block's top face.
-    The gripper holds the block when the fingertips close within its top face and between its top and
-    its bottom."""
-
-    def __init__(self, camera_height_m: float, top_xy=(0.0, 0.06), width_m=0.05, height_m=0.04):
-        self.pose = looking_down(camera_height_m)
-        self.top = np.array([top_xy[0], top_xy[1], height_m])
-        self.width, self.height = width_m, height_m
-        self.stamp, self.q, self.closed_at, self.held = 0.0, 0.0, None, False
-        self.partial_boxes = False                         # half boxes in 4 of the 7 rotation views
-        self.unseen = None                                 # (from, to) rad of the turn with no detection
-        self.blocked = 0                                   # this many closings leave the fingers where they opened
-        self.closings = []                                 # (camera yaw, fingertip point) of every closing
-        self.aborted = None                                # the TaskAborted Grasp ended in
-
-    def camera_pose(self, camera="hand"):
-        return self.pose.copy()
-
-    async def move_camera_by(self, delta, speed=None, timeout=20.0):
-        self.pose = self.pose @ exp6(np.asarray(delta, dtype=float))
-        return np.asarray(delta, dtype=float)
-
-    async def move_camera(self, v):
-        self.pose = self.pose @ exp6(0.04 * np.asarray(v, dtype=float))   # held for one frame period (25 Hz)
-
-    async def stop(self):
-        pass
-
-    async def open_gripper(self, width_m=None):
-        self.q = kinematics.hand_motor_position(0.1)
-
-    def joint_state(self):
-        return SimpleNamespace(stamp=self.stamp, position={"hand_motor_joint": self.q})
-
-    async def latest_frame(self, camera, newer_than=None, timeout=None):
-        self.stamp += 0.04
-        return Frame(image=np.zeros((CAM.height, CAM.width, 3), np.uint8), stamp=self.stamp,
-                     camera_pose=self.camera_pose())
-
-    def box(self, pose):
-        half = self.width / 2
-        corners = [self.top + [sx * half, sy * half, 0.0] for sx in (-1, 1) for sy in (-1, 1)]
-        q = np.array([(np.linalg.inv(pose) @ np.append(c, 1.0))[:3] for c in corners])
-        u, v = CAM.cx + CAM.fx * q[:, 0] / q[:, 2], CAM.cy + CAM.fy * q[:, 1] / q[:, 2]
-        return (u.min(), v.min(), u.max(), v.max())
-
-    async def detect(self, frame, labels=None, min_score=None, near=None):
-        x1, y1, x2, y2 = self.box(frame.camera_pose)
-        turned = abs(float(np.arctan2(frame.camera_pose[1, 0], frame.camera_pose[0, 0])))
-        if self.partial_boxes and (0.2 < turned < 0.6 or 1.0 < turned < 1.4):
-            x2 = (x1 + x2) / 2                            # a partial box: the block's left half
-        if self.unseen is not None and self.unseen[0] < turned < self.unseen[1]:
-            return []
-        return [Detection(box=(x1, y1, x2, y2), label="block", score=0.95)]
-
-    def fingertips(self) -> np.ndarray:
-        """Where the closing fingertips are (world), from the camera pose."""
-        return (self.pose @ np.append(grasp_offset_in_camera()[:2].tolist() + [fingertip_depth_in_camera()], 1.0))[:3]
-
-    async def grasp(self, force_n=None):
-        tips = self.fingertips()
-        self.closed_at = tips - self.top
-        self.closings.append((float(np.arctan2(self.pose[1, 0], self.pose[0, 0])), tips))
-        if self.blocked:
-            self.blocked -= 1
-            return GraspResult(held=True, opening_m=kinematics.gripper_opening_m(self.q))
-        between = np.all(np.abs(self.closed_at[:2]) < self.width / 2)
-        held = self.held = bool(between and -self.height < self.closed_at[2] < 0)
-        self.q = kinematics.hand_motor_position(self.width if held else 0.0)
-        return GraspResult(held=held, opening_m=self.width if held else 0.0)
-
-
 async def grasp_after_a_short_depth(locate_top: bool, partial_boxes=False, fail_on_disagreement=True, blocked=0,
                                     unseen=None):
     """Depth said 0.20 m for a top 0.26 m below the camera (learned clutter boxes gave Depths up to 26 cm
     short): run the whole Grasp in the rotating world; (world, the TaskFailure or None)."""
     cfg = load_config(overrides=[f"grasp.locate_top={str(locate_top).lower()}",
                                  f"grasp.disagreeing_views_fail={str(fail_on_disagreement).lower()}"])
-    world = RotatingWorld(camera_height_m=0.30)
+    world = RotatingWorld(CAM, camera_height_m=0.30)
     world.partial_boxes, world.blocked, world.unseen = partial_boxes, blocked, unseen
     init_blackboard(lplus=np.vstack([np.diag([-0.7 / CAM.fx, -0.7 / CAM.fy]), np.zeros((4, 2))]))
     bb = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)

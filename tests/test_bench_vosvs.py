@@ -44,14 +44,14 @@ def test_the_summary_rates_are_over_all_objects_and_the_table_lists_each():
         return {"name": name, "support_m": 0.0, "vs": vs, "de": de, "clicks": 1}
     trials = [{"set": "tool", "objects": [obj("a", True, True), obj("b", True, False)], "clicks": 4,
                "annotation_seconds": 28.0, "robot_seconds": 100.0, "training_seconds": 50.0,
-               "examples": {"find": 2, "servo": 1, "depth": 0}},
+               "examples": {"find": 2, "servo": 1, "depth": 0, "grasp": 1}},
               {"set": "food", "objects": [obj("c", False, False), obj("d", True, True)], "clicks": 2,
                "annotation_seconds": 14.0, "robot_seconds": 60.0, "training_seconds": 30.0,
                "examples": {"find": 1, "servo": 0, "depth": 1}}]
     s = summarise(trials)
     assert s["objects"] == 4 and s["vs_rate"] == 0.75 and s["de_rate"] == 0.5
     assert s["clicks_per_object"] == 1.5 and s["robot_s_per_object"] == 40.0
-    assert s["examples_per_object"] == {"find": 0.75, "servo": 0.25, "depth": 0.25}
+    assert s["examples_per_object"] == {"find": 0.75, "servo": 0.25, "depth": 0.25, "grasp": 0.25}
     table = markdown({"trials": trials, "summary": s})
     assert table.count("\n| ") >= 4 + 3 and "| 75.0 % | 50.0 % |" in table
 

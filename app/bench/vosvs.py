@@ -18,7 +18,7 @@ own three objects are parked far away and the trial's three spawned onto the sup
 Finished trials are kept in --out/trials.json; the same command resumes an interrupted run.
 JSON: {"trials": [{"set", "objects": [{"name", "support_m", "vs", "de", "clicks", ...}], ...}],
 "summary": {"objects", "vs_rate", "de_rate", "clicks_per_object", "annotation_s_per_object",
-"robot_s_per_object", "training_s_per_object", "examples_per_object": {"find", "servo", "depth"}}};
+"robot_s_per_object", "training_s_per_object", "examples_per_object": {"find", "servo", "depth", "grasp"}}};
 --out/vosvs.md holds the same as the paper's two tables in Markdown.
 """
 from __future__ import annotations
@@ -45,7 +45,7 @@ HEIGHTS = (0.0, 0.125, 0.25)                       # sim_driver/scenes.py VOSVS_
 SUPPORT_TOP_M = 0.2                                # an object wider than this goes on the floor (tops: 0.24 m)
 PARKING = (30.0, 30.0)                             # removed objects wait here, far from everything
 REMOVE_AFTER_S = 1.0                               # after the closing: the gripper has opened again
-TASKS = ("find", "servo", "depth")
+TASKS = ("find", "servo", "depth", "grasp")           # grasp: CloseAtDepth's approach (its quarter turn)
 
 
 def trial_plan(seed: int) -> list[dict]:
@@ -164,7 +164,8 @@ def summarise(trials: list[dict]) -> dict:
             "annotation_s_per_object": round(total["annotation_seconds"] / n, 1),
             "robot_s_per_object": round(total["robot_seconds"] / n, 1),
             "training_s_per_object": round(total["training_seconds"] / n, 1),
-            "examples_per_object": {t: round(sum(tr["examples"][t] for tr in trials) / n, 2) for t in TASKS}}
+            "examples_per_object": {t: round(sum(tr["examples"].get(t, 0) for tr in trials) / n, 2)
+                                    for t in TASKS}}
 
 
 def markdown(result: dict) -> str:
@@ -179,10 +180,10 @@ def markdown(result: dict) -> str:
     lines += ["", "| objects | VS | DE | clicks / object | annotation s / object |", "|---|---|---|---|---|",
               f"| {s['objects']} | {100 * s['vs_rate']:.1f} % | {100 * s['de_rate']:.1f} % | {s['clicks_per_object']} "
               f"| {s['annotation_s_per_object']} |",
-              "", "| examples per object: find / servo / depth | clicks | robot s / object | training s / object |",
-              "|---|---|---|---|",
-              f"| {ex['find']} / {ex['servo']} / {ex['depth']} | {s['clicks_per_object']} | {s['robot_s_per_object']} "
-              f"| {s['training_s_per_object']} |"]
+              "", "| examples per object: find / servo / depth / grasp | clicks | robot s / object "
+              "| training s / object |", "|---|---|---|---|",
+              f"| {ex['find']} / {ex['servo']} / {ex['depth']} / {ex['grasp']} | {s['clicks_per_object']} "
+              f"| {s['robot_s_per_object']} | {s['training_s_per_object']} |"]
     return "\n".join(lines) + "\n"
 
 
