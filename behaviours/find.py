@@ -75,11 +75,19 @@ class Find(AsyncTask):
         """Pose i: the find arm pose at the mission's first base position, the base turned i steps
         from its first heading (odometry), so every sweep looks from the same n kinematic poses.
         Going back to that position first also frees a base that the last task left pressed
-        against something (e.g. the bin it just placed into)."""
+        against something (e.g. the bin it just placed into); an arm that does not reach the find
+        pose beside something is given a second try from there."""
         cfg = self.cfg.find
         home = self.home()
         if i == 0:
-            await self.driver.go_to_pose(cfg.pose)
+            try:
+                await self.driver.go_to_pose(cfg.pose)
+            except TimeoutError as exc:
+                # the arm held on its way up by what the base stands beside (the bench vosvs supports:
+                # after a Depth failure low over one, arm_roll stayed 0.07 rad off for five Finds)
+                log.info("%s: %s; driving home first", self.name, exc)
+                await self.drive_home()
+                await self.driver.go_to_pose(cfg.pose)
             back = self.home_in_base()
             if float(np.hypot(back[0, 3], back[1, 3])) > cfg.home_tolerance_m:
                 await self.drive_home()

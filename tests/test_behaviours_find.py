@@ -65,6 +65,31 @@ async def test_find_drives_the_base_back_to_the_first_position_then_finds_the_ob
             assert mission_log.task_seconds["Find"] == mission_log.robot_seconds > 0.3   # the drive home: Find's
 
 
+async def test_an_arm_held_beside_a_support_reaches_the_find_pose_from_home():
+    """bench vosvs seed 1, trial 2: after a Depth failure low over a support the arm stayed 0.07 rad off
+    the find pose (held by what the base stood beside) and five Finds in a row timed out there. Here the
+    pose cannot be reached while the base is away from home: Find drives home and tries again."""
+    cfg = load_config(None, ["robot.frame_timeout_s=10"])
+    with synthetic_robot() as endpoint:
+        async with ZenohDriver(cfg.robot, cfg.zenoh, endpoint) as driver:
+            init_blackboard()
+            services = MissionServices(cfg=cfg, driver=driver, perception=Perception(OneObject()), learner=None)
+            services.extra["home_pose"] = np.asarray(driver.base_pose(), dtype=float)
+            home = services.extra["home_pose"][:2, 3].copy()
+            reach, tries = driver.go_to_pose, []
+
+            async def held_away_from_home(name, timeout=20.0):
+                tries.append(float(np.linalg.norm(driver.base_pose()[:2, 3] - home)))
+                if tries[-1] > cfg.find.home_tolerance_m:
+                    raise TimeoutError(f"pose {name!r} (arm) not reached after 20 s; off by arm_roll_joint -0.070")
+                await reach(name, timeout)
+            driver.go_to_pose = held_away_from_home
+            await driver.move_base_relative(0.3, -0.2, 0.0)
+            find = await run_find(driver, services)
+            assert find.status == py_trees.common.Status.SUCCESS, find.error
+            assert len(tries) == 2 and tries[0] > 0.25 and tries[1] < cfg.find.home_tolerance_m, tries
+
+
 async def test_weak_detections_reach_the_tracker_that_asked_but_not_the_monitor():
     """A tracker asks for boxes down to 0.5; the monitor, recorder and Place read `latest`, which
     keeps the detector's 0.9 cut."""
