@@ -27,6 +27,19 @@ FRAME_HISTORY = 200
 REUSE_TOLERANCE = 2e-4     # m / rad / quaternion units: far below what a pixel shows at these ranges
 
 
+def between_fingers(corners_in_palm: np.ndarray, opening_m: float) -> bool:
+    """Whether an object stands between the fingers, from its bounding box's corners in the palm frame
+    (x across the fingers, y the closing direction, z along them from the palm to the fingertips at
+    FINGER_LENGTH): its centre within the opening along y and within the fingers' width (plus its own
+    half size) along x, and some of its height within the fingers' reach along z. A tall object closed
+    on 12 mm below its top is between them; one closed on from above its top is not."""
+    lo, hi = corners_in_palm.min(axis=0), corners_in_palm.max(axis=0)
+    centre = (lo + hi) / 2
+    return bool(abs(centre[0]) < kin.FINGER_WIDTH / 2 + (hi[0] - lo[0]) / 2
+                and abs(centre[1]) < opening_m / 2
+                and lo[2] < kin.FINGER_LENGTH and hi[2] > 0.0)
+
+
 @dataclass
 class Frame:
     camera: str
@@ -218,9 +231,10 @@ class SimWorld:
         for b, o in self._objects.items():
             pos, orn = pb.getBasePositionAndOrientation(b, physicsClientId=self.cid)
             r = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
-            centre = palm_inv @ np.r_[r @ o.center_offset + np.asarray(pos), 1.0]
-            if (abs(centre[0]) < kin.FINGER_WIDTH / 2 + o.half_extents.max()
-                    and abs(centre[1]) < st.opening_m / 2 and -0.01 < centre[2] < kin.FINGER_LENGTH + 0.01):
+            corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * o.half_extents
+            world = (r @ (corners + o.center_offset).T).T + np.asarray(pos)
+            in_palm = (palm_inv @ np.c_[world, np.ones(len(world))].T).T[:, :3]
+            if between_fingers(in_palm, st.opening_m):
                 between.append(b)
         on: dict[str, list] = {}
         held = None

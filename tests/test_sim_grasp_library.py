@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pybullet as pb
 import pytest
 
@@ -70,3 +71,55 @@ def test_the_scorer_measures_the_closing_from_the_narrow_side_whatever_the_objec
     # lying on its side (rolled about x): local z is now horizontal and narrower than x
     rolled = Rotation.from_euler("x", 90, degrees=True).as_quat()
     assert closing_off_narrow_deg((0.0, 1.0, 0.0), rolled, sponge) < 1e-6   # local z points along world y
+
+
+def _box_corners(centre, size):
+    half = np.asarray(size) / 2
+    return np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half + centre
+
+
+def test_a_tall_object_is_between_the_fingers_once_they_reach_below_its_top_not_before():
+    from sim_driver.world import between_fingers
+
+    pot = (0.12, 0.12, 0.10)                       # palm frame: z from the palm down along the fingers
+    tips = kin.FINGER_LENGTH
+    below_top = lambda d: (0.0, 0.0, tips - d + pot[2] / 2)   # noqa: E731 -- fingertips d below its top
+    assert between_fingers(_box_corners(below_top(0.012), pot), opening_m=0.121)
+    assert not between_fingers(_box_corners(below_top(-0.005), pot), opening_m=0.121)     # closed above it
+    beside = np.add(below_top(0.012), (0.0, 0.07, 0.0))
+    assert not between_fingers(_box_corners(beside, pot), opening_m=0.121)                 # off the opening
+
+
+def test_the_simulator_reports_a_pot_between_fingers_closed_12_mm_below_its_top():
+    """4 mm off the gripper's centre, the 3 kg pot stops the geared fingers when the first one touches
+    it (as on the benchmark's pot and mug): contact on one side only, and the pot is between the
+    fingers by its height (the scorer's DE test); fingers closed above its top are not around it."""
+    w = SimWorld(load_config(None, TINY), "empty", 0)
+    try:
+        w.reset("empty", 0)
+        s = ob.spec("cast_iron_pot")
+        o = ob.spawn(s, w.cid, (0.0, 0.0))
+        w._objects[o.body] = o
+        results = {}
+        for below in (0.012, -0.01):
+            q = kin.pose_joints("find_floor")
+            q["arm_lift_joint"] = 0.0
+            tip0 = kin.link_pose("hand_palm_link", q)[2, 3] - kin.FINGER_LENGTH
+            q["arm_lift_joint"] = 2 * o.half_extents[2] - below - tip0
+            g = kin.link_pose("hand_grasp_frame", q)[:3, 3]
+            pb.resetBasePositionAndOrientation(o.body, [g[0], g[1] + 0.004, o.half_extents[2] + 0.001], [0, 0, 0, 1],
+                                               physicsClientId=w.cid)
+            w.robot.set_gripper_opening(kin.MAX_OPENING_M)
+            w.robot.set_joint_trajectory(w.sim_time, list(kin.ARM_JOINTS), [(3.0, [q[n] for n in kin.ARM_JOINTS])])
+            for _ in range(240 * 4):
+                w.step()
+            w.robot.grasp(10.0)
+            for _ in range(240):
+                w.step()
+            results[below] = w.contacts()
+        closed = results[0.012]
+        assert o.body in closed["between_fingers"], closed
+        assert (o.body in closed["left_finger"]) != (o.body in closed["right_finger"]), closed   # one side
+        assert o.body not in results[-0.01]["between_fingers"], results[-0.01]
+    finally:
+        w.close()

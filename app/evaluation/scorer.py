@@ -88,7 +88,11 @@ class MissionScorer:
             rec.setdefault("closings", []).append({"on_object": on_object, "hit_support": hit_support,
                                                    "offset_m": rec["closed_offset_m"],
                                                    "opening_m": round(float(c.opening_m), 4),
-                                                   "off_narrow_deg": self._closing_off_narrow(poses, label)})
+                                                   "touched_by": [side for side, f in (("left", c.left_finger),
+                                                                                       ("right", c.right_finger))
+                                                                  if any(i in f for i in ids)],
+                                                   "off_narrow_deg": self._closing_off_narrow(poses, label),
+                                                   "in_palm_m": self._in_palm(poses, label)})
         elif stage == "grasped":
             ids, _, _ = self._ids(label)
             rec["grasped"] = rec["grasped"] or self.sim.contacts().held in ids
@@ -127,6 +131,18 @@ class MissionScorer:
         centre = (lo + hi) / 2
         return [round(float(centre[0] - tips[0]), 4), round(float(centre[1] - tips[1]), 4),
                 round(float(hi[2] - tips[2]), 4)]
+
+    @staticmethod
+    def _in_palm(poses, label: str) -> list[float] | None:
+        """The object's bounding-box centre in the palm frame (x across the fingers, y the closing
+        direction, z along the fingers from the palm; the fingertips at z = FINGER_LENGTH) and the
+        box's half height (diagnosis of a miss: where the object stood in the closing hand)."""
+        obj = _task_object(poses, label)
+        if obj is None:
+            return None
+        lo, hi = np.asarray(obj.aabb[0]), np.asarray(obj.aabb[1])
+        centre = np.linalg.inv(_palm(poses)) @ np.r_[(lo + hi) / 2, 1.0]
+        return [round(float(v), 4) for v in centre[:3]] + [round(float(hi[2] - lo[2]) / 2, 4)]
 
     @staticmethod
     def _closing_off_narrow(poses, label: str) -> float | None:
