@@ -42,7 +42,7 @@ from behaviours.servo import servo_to
 from behaviours.target import inside
 from behaviours.tfod import TfodOnFailure
 from models.depth import CannotEstimate, floor_depth, triangulate_from_motion
-from models.servo import box_centre, label_boxes, nearest_detection
+from models.servo import box_centre, cut_by_border, label_boxes, nearest_detection
 
 log = logging.getLogger(__name__)
 
@@ -177,12 +177,6 @@ def hidden_by_held_object(box, s_drop, held_box=None) -> bool:
     hx1, hy1, hx2, hy2 = held_box
     margin = 0.25 * max(x2 - x1, y2 - y1)
     return x1 - margin <= hx2 and hx1 <= x2 + margin and y1 - margin <= hy2 and hy1 <= y2 + margin
-
-
-def cut_by_border(box, image_size) -> bool:
-    """The box touches the image border (the object goes on outside the view)."""
-    (x1, y1, x2, y2), (h, w) = box, image_size
-    return x1 <= 1 or y1 <= 1 or x2 >= w - 1 or y2 >= h - 1
 
 
 def centre_from_far_edges(seen, s_drop, rim_m: float | None = None, cam=None) -> np.ndarray:

@@ -20,6 +20,7 @@ from typing import Literal
 import numpy as np
 
 from models.depth import floor_depth
+from models.servo import cut_by_border
 
 
 @dataclass(frozen=True)
@@ -265,9 +266,17 @@ def locate_from_rotation(boxes: Sequence[Sequence[float]], camera_poses: Sequenc
     max_rms_worst_out_px (0: off) accepts, beyond that, the best fit without views up to that rms:
     a few-shot detector's close-up boxes jitter by 5-14 px, and in some clutter runs such fits still
     lay within 2 cm of the top, in others (partial boxes) 3-8 cm above it (the runs:
-    docs/experiments/config-rationale.md, grasp.locate_*)."""
+    docs/experiments/config-rationale.md, grasp.locate_*). A box cut by the image border is not the
+    object's outline (a 0.3 m tray under the gripper at 0.16 m fills the view): its centre moves with
+    the border, not the object, and put the tray's top 96-142 mm below its true one, so those views are
+    left out, and with fewer than 3 whole ones the top is not located (Grasp goes by Depth's estimate)."""
     from models.depth import CannotEstimate, triangulate_from_motion
 
+    whole = [k for k, b in enumerate(boxes) if not cut_by_border(b, (cam.height, cam.width))]
+    if len(whole) < 3:
+        return NotLocated(f"{len(boxes) - len(whole)} of {len(boxes)} rotation boxes cut by the image border: "
+                          "the top is located from 3 or more whole ones")
+    boxes, camera_poses = [boxes[k] for k in whole], [camera_poses[k] for k in whole]
     centres = [((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0) for b in boxes]
     sizes = [math.sqrt(max(b[2] - b[0], 0.0) * max(b[3] - b[1], 0.0)) for b in boxes]
     max_rms_px = max(max_rms_px, max_rms_fraction * float(np.median(sizes))) if sizes else max_rms_px

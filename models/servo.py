@@ -32,6 +32,13 @@ def box_size_px(box) -> float:
     return float(np.sqrt(max(x2 - x1, 0.0) * max(y2 - y1, 0.0)))
 
 
+def cut_by_border(box, image_size) -> bool:
+    """The box touches the border of an image of `image_size` (h, w): the object goes on outside the
+    view, so the box is not its whole outline and its centre is not the object's."""
+    (x1, y1, x2, y2), (h, w) = box, image_size
+    return x1 <= 1 or y1 <= 1 or x2 >= w - 1 or y2 >= h - 1
+
+
 def label_boxes(detections: Iterable[Any], label: str) -> list[Any]:
     """The detections of `label`; others are ignored (eq. boxfeat)."""
     return [d for d in detections if d.label == label]

@@ -188,6 +188,29 @@ def test_one_off_view_is_left_out_but_views_that_disagree_or_barely_move_locate_
     assert "apart" in near.reason and not near.boxes_disagree
 
 
+def test_boxes_cut_by_the_image_border_locate_nothing_and_whole_ones_still_do():
+    """A 0.3 m tray under the gripper at 0.16 m overfills the view: its boxes, clipped to the image, have
+    centres that follow the border, not the tray, so they locate no top (Grasp goes by Depth's
+    estimate); this is not the views disagreeing (no TFOD failure). A small top's boxes, two of them
+    cut, are located from the five whole ones."""
+    from behaviours.grasp import grasp_offset_in_camera, gripper_pixel
+    from models.grasp import LocatedTop, NotLocated, locate_from_rotation
+    cam, start = hand_camera(), looking_down(0.5)
+    u, v = gripper_pixel(grasp_offset_in_camera(), 0.16, cam)     # the servo put the tray's centre there
+    top = (start @ np.array([(u - cam.cx) / cam.fx * 0.16, (v - cam.cy) / cam.fy * 0.16, 0.16, 1.0]))[:3]
+    boxes, poses = rotation_views(top, start, cam)
+    half = cam.fx * 0.15 / 0.16
+    clip = lambda u, v: (max(u - half, 0.0), max(v - half, 0.0),            # noqa: E731
+                         min(u + half, cam.width - 1.0), min(v + half, cam.height - 1.0))
+    tray = [clip((b[0] + b[2]) / 2, (b[1] + b[3]) / 2) for b in boxes]
+    cut = locate_from_rotation(tray, poses, cam, 0.03, 4.0, max_rms_fraction=0.04)
+    assert isinstance(cut, NotLocated) and "cut by the image border" in cut.reason and not cut.boxes_disagree
+    boxes[2] = (0.0,) + tuple(boxes[2][1:])
+    boxes[4] = tuple(boxes[4][:2]) + (boxes[4][2], cam.height - 1.0)
+    whole = locate_from_rotation(boxes, poses, cam, 0.03, 4.0)
+    assert isinstance(whole, LocatedTop) and whole.views <= 5 and np.linalg.norm(whole.point - top) < 1e-6
+
+
 def test_up_to_max_left_out_off_views_are_left_out_while_four_views_agree():
     """Boxes over a neighbour in two or three of the seven views (clutter): the other views still locate
     the top. Four off views leave three, too few to tell which agree."""
