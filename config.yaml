@@ -99,6 +99,8 @@ find:                       # Find task (owned by behaviours/config.py)
   head_arm_pose: go         # named arm pose of a head Find: the arm out of the head camera's view
   merge_radius_m: 0.15      # m: a head sighting this near a mapped one of its label is that one seen again
   approach_height_m: 0.45   # m: GoToMapped lowers the hand camera to this above the mapped point
+  targets: []               # class names Find looks for, the task's objects (empty: every class the detector knows
+                            # but the placement labels); bench vosvs sets each trial's three
 
 servo:                      # visual servo (owned by models/config.py)
   discontinuity_px: 150.0   # px: failure F when ||s - s_{t-1}||_1 is above this (paper)

@@ -25,6 +25,7 @@ class FindConfig(Section):
     head_arm_pose: str = "go"                          # named arm pose out of the head camera's view
     merge_radius_m: float = Field(0.15, gt=0)          # a sighting this near a mapped one of its label is that one
     approach_height_m: float = Field(0.45, gt=0)       # GoToMapped: the hand camera this far above the mapped point
+    targets: tuple[str, ...] = ()                      # the classes Find looks for (empty: all the detector knows)
 
 
 class DepthConfig(Section):

@@ -45,7 +45,9 @@ class Find(AsyncTask):
             holding = self.bb.get(keys.HOLDING)
             return placement_labels_for(self.variant or cfg.place.variant, classes, holding, cfg.place)
         skip = self.bb.get(keys.SKIP_LABELS) or {}
-        return [c for c in classes if not is_placement_label(c, cfg.place) and c not in skip]
+        targets = set(cfg.find.targets)
+        return [c for c in classes if not is_placement_label(c, cfg.place) and c not in skip
+                and (not targets or c in targets)]
 
     def home(self) -> np.ndarray:
         """The mission's first base pose (odom), remembered on first use."""
@@ -128,7 +130,8 @@ class Find(AsyncTask):
                 return
             log.info("%s: pose %d/%d: nothing of %s (%d detections)", self.name, i + 1, cfg.find.n_poses,
                      labels or ("(no classes yet)" if not self.services.perception.classes
-                                else "(no class left to look for: placed, skipped or placement labels)"), len(dets))
+                                else "(no class left to look for: placed, skipped, placement labels or not a target)"),
+                     len(dets))
             images.append(failure_image(frame))
         if self.sentry:
             raise TaskAborted(self.task_name, f"nothing in {len(images)} views (sentry mode)")

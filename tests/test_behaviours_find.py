@@ -34,6 +34,19 @@ class OneObject:
         return [Detection((w / 2 - 10, h / 2 - 10, w / 2 + 10, h / 2 + 10), "cube", 0.99)]
 
 
+class TwoTrials:
+    """A detector that knows an earlier trial's `screwdriver` and sees one at the image centre, and this
+    trial's `sugar_box` off to the side."""
+
+    classes = ["screwdriver", "sugar_box"]
+    version = 1
+
+    def predict(self, image, threshold=None):
+        h, w = image.shape[:2]
+        return [Detection((w / 2 - 10, h / 2 - 10, w / 2 + 10, h / 2 + 10), "screwdriver", 0.95),
+                Detection((w / 2 + 100, h / 2 - 10, w / 2 + 140, h / 2 + 30), "sugar_box", 0.9)]
+
+
 async def run_find(driver, services, ticks=600) -> Find:
     find = Find()
     tree = py_trees.trees.BehaviourTree(find)
@@ -63,6 +76,25 @@ async def test_find_drives_the_base_back_to_the_first_position_then_finds_the_ob
             reader.register_key(key=keys.TARGET, access=py_trees.common.Access.READ)
             assert reader.get(keys.TARGET).label == "cube"
             assert mission_log.task_seconds["Find"] == mission_log.robot_seconds > 0.3   # the drive home: Find's
+
+
+async def test_find_looks_for_the_task_objects_only_when_it_is_given_them():
+    """bench vosvs: a trial's mission knows the classes of the earlier trials; a food trial found an
+    earlier trial's screwdriver three times (three updates). With find.targets it finds the sugar box."""
+    found = {}
+    for targets in ("[]", "[sugar_box]"):
+        cfg = load_config(None, ["robot.frame_timeout_s=10", f"find.targets={targets}"])
+        with synthetic_robot() as endpoint:
+            async with ZenohDriver(cfg.robot, cfg.zenoh, endpoint) as driver:
+                init_blackboard()
+                services = MissionServices(cfg=cfg, driver=driver, perception=Perception(TwoTrials()), learner=None)
+                services.extra["home_pose"] = np.asarray(driver.base_pose(), dtype=float)
+                find = await run_find(driver, services)
+                assert find.status == py_trees.common.Status.SUCCESS, find.error
+                reader = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
+                reader.register_key(key=keys.TARGET, access=py_trees.common.Access.READ)
+                found[targets] = reader.get(keys.TARGET).label
+    assert found == {"[]": "screwdriver", "[sugar_box]": "sugar_box"}
 
 
 async def test_an_arm_held_beside_a_support_reaches_the_find_pose_from_home():

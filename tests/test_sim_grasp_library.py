@@ -123,3 +123,18 @@ def test_the_simulator_reports_a_pot_between_fingers_closed_12_mm_below_its_top(
         assert o.body not in results[-0.01]["between_fingers"], results[-0.01]
     finally:
         w.close()
+
+
+def test_fingers_resting_at_the_full_opening_have_not_closed_on_the_object():
+    """bench vosvs seed 2: the 220 mm plate and the 300 mm tray were touched by both fingers at the full
+    135 mm opening (the fingers on them, not around them) and scored as closed on; the 3 kg pot, closed
+    from one side to 125 mm, is."""
+    from types import SimpleNamespace
+
+    from app.evaluation.scorer import closed_on_object
+
+    resting = SimpleNamespace(opening_m=kin.MAX_OPENING_M, between_fingers=[7], left_finger=[7], right_finger=[7])
+    assert not closed_on_object(resting, [7])
+    pot = SimpleNamespace(opening_m=0.1254, between_fingers=[7], left_finger=[], right_finger=[7])
+    assert closed_on_object(pot, [7])
+    assert not closed_on_object(pot, [8])                                   # another body's closing

@@ -6,7 +6,9 @@ Eight consecutive trials over the four object sets (tool, food, kitchen, shape; 
 six different objects of the set, sim_driver/objects.py `benchmark_objects`, those the HSR cannot
 grasp included), three objects per trial on the supports 0.0 / 0.125 / 0.25 m (an object wider
 than a support's top goes on the floor). The TFOD store carries over from trial to trial: each
-trial's mission fits the detector on what the earlier ones annotated before it starts. Per object
+trial's mission fits the detector on what the earlier ones annotated before it starts, and looks for
+the trial's three objects only (`find.targets`: the paper's "for each trial object", not the earlier
+trials' classes the detector knows). Per object
 the mission (`vosvs` kind, behaviours/tree.py `vosvs_tree`) runs Find, Servo (to 10 px), Depth (to
 0.2 m) and closes the gripper at the estimated depth without grasping (behaviours/close_at_depth.py);
 this harness removes the object once the gripper has closed, its first full attempt without an
@@ -136,6 +138,7 @@ class VosvsEvaluation(SimEvaluation):
 async def run_trial(cfg, trial: dict, index: int, out: Path, max_seconds: float | None) -> dict:
     """One trial's mission on the shared store; its scored objects and what it cost."""
     run_cfg = with_scene(cfg, "vosvs", 100 * int(cfg.sim.seed) + index)
+    run_cfg = run_cfg.model_copy(update={"find": run_cfg.find.model_copy(update={"targets": tuple(trial["objects"])})})
     evaluation = VosvsEvaluation(run_cfg, trial)
     spec = MissionSpec(kind="vosvs", annotator="oracle", report=out / f"trial{index}.json", store=out / "store",
                        max_seconds=max_seconds)

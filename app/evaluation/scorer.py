@@ -5,7 +5,7 @@ label; this scorer, which reads simulator state through app/evaluation/sim_servi
 checks each against ground truth at that moment:
 - servoed: the object's ground-truth box centre is within 2x the servo tolerance of s*;
 - depth (the VOSVS criterion, checked when the gripper closes): the fingers close on the object
-  (it is between them or touched by both) and touch no support;
+  (they closed, and it is between them or touched by both) and touch no support;
 - grasped: the simulator reports the object held after the lift;
 - placed: the object rests inside a bin's footprint after release.
 """
@@ -24,6 +24,16 @@ log = logging.getLogger(__name__)
 
 TASK_OBJECT_KINDS = ("object", "cup")      # what a mission tidies (bins and supports are not)
 PLACEMENT_KINDS = ("bin", "hands")          # what it puts them in or on
+CLOSED_BY_M = 0.002                         # a closing moved the fingers at least this far in from the full opening
+
+
+def closed_on_object(contacts, ids) -> bool:
+    """The VOSVS closing's "closed on the object": the fingers closed (the opening is below the full one)
+    and one of the object's bodies `ids` is between them or touched by both. Fingers held at the full
+    opening touched an object they rest on (a plate or tray wider than the opening), not one they closed on."""
+    closed = float(contacts.opening_m) < kinematics.MAX_OPENING_M - CLOSED_BY_M
+    return closed and any(i in contacts.between_fingers or (i in contacts.left_finger and i in contacts.right_finger)
+                          for i in ids)
 
 
 class MissionScorer:
@@ -79,7 +89,7 @@ class MissionScorer:
             poses = self.sim.object_poses()            # one snapshot for every measure of this closing
             ids, supports, _ = self._ids(label, poses)
             c = self.sim.contacts()
-            on_object = any(i in c.between_fingers or (i in c.left_finger and i in c.right_finger) for i in ids)
+            on_object = closed_on_object(c, ids)
             hit_support = any(s in c.left_finger or s in c.right_finger for s in supports)
             rec["depth"] = rec["depth"] or (on_object and not hit_support)
             rec["closed_on_object"] = on_object
