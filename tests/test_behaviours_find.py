@@ -35,8 +35,8 @@ class OneObject:
 
 
 class TwoTrials:
-    """A detector that knows an earlier trial's `screwdriver` and sees one at the image centre, and this
-    trial's `sugar_box` off to the side."""
+    """A detector that knows an earlier trial's `screwdriver` and sees one at the image centre (the nearest
+    to s*), and this trial's `sugar_box` in the top-left corner."""
 
     classes = ["screwdriver", "sugar_box"]
     version = 1
@@ -44,7 +44,7 @@ class TwoTrials:
     def predict(self, image, threshold=None):
         h, w = image.shape[:2]
         return [Detection((w / 2 - 10, h / 2 - 10, w / 2 + 10, h / 2 + 10), "screwdriver", 0.95),
-                Detection((w / 2 + 100, h / 2 - 10, w / 2 + 140, h / 2 + 30), "sugar_box", 0.9)]
+                Detection((0, 0, 20, 20), "sugar_box", 0.9)]
 
 
 async def run_find(driver, services, ticks=600) -> Find:
