@@ -17,26 +17,37 @@ TINY = ["robot.hand_camera.width=64", "robot.hand_camera.height=48", "robot.hand
         "robot.hand_camera.fy=20.55", "robot.hand_camera.cx=32.0", "robot.hand_camera.cy=24.0"]
 
 
-def grasp_and_lift(w: SimWorld, s: ob.ObjectSpec, yaw: float) -> tuple[bool, float]:
-    """Object under the grasp frame, fingertips up to 6 cm below its top, 10 N grasp, lift 0.3 m."""
-    w.reset("empty", 0)
-    o = ob.spawn(s, w.cid, (0.0, 0.0))
-    w._objects[o.body] = o
+def tips_below_top(o, below_m: float) -> tuple[dict, np.ndarray]:
+    """The find_floor arm pose lowered until the fingertips are `below_m` below the top of `o` (standing
+    on the floor), and its grasp point in the world."""
     q = kin.pose_joints("find_floor")
     q["arm_lift_joint"] = 0.0
     tip0 = kin.link_pose("hand_palm_link", q)[2, 3] - kin.FINGER_LENGTH
-    q["arm_lift_joint"] = max(0.008, 2 * o.half_extents[2] - 0.06) - tip0
-    g = kin.link_pose("hand_grasp_frame", q)[:3, 3]
-    rz = kin.axis_angle_matrix((0, 0, 1), yaw)
-    xy = g[:2] - (rz @ o.center_offset)[:2]
-    pb.resetBasePositionAndOrientation(o.body, [xy[0], xy[1], o.half_extents[2] - o.center_offset[2] + 0.001],
-                                       pb.getQuaternionFromEuler([0, 0, yaw]), physicsClientId=w.cid)
+    q["arm_lift_joint"] = 2 * o.half_extents[2] - below_m - tip0
+    return q, kin.link_pose("hand_grasp_frame", q)[:3, 3]
+
+
+def lower_and_grasp(w: SimWorld, q: dict) -> None:
+    """Move the arm to `q` in 3 s, let it settle, then close with 10 N."""
     w.robot.set_joint_trajectory(w.sim_time, list(kin.ARM_JOINTS), [(3.0, [q[n] for n in kin.ARM_JOINTS])])
     for _ in range(240 * 4):
         w.step()
     w.robot.grasp(10.0)
     for _ in range(240):
         w.step()
+
+
+def grasp_and_lift(w: SimWorld, s: ob.ObjectSpec, yaw: float) -> tuple[bool, float]:
+    """Object under the grasp frame, fingertips up to 6 cm below its top, 10 N grasp, lift 0.3 m."""
+    w.reset("empty", 0)
+    o = ob.spawn(s, w.cid, (0.0, 0.0))
+    w._objects[o.body] = o
+    q, g = tips_below_top(o, min(0.06, 2 * o.half_extents[2] - 0.008))
+    rz = kin.axis_angle_matrix((0, 0, 1), yaw)
+    xy = g[:2] - (rz @ o.center_offset)[:2]
+    pb.resetBasePositionAndOrientation(o.body, [xy[0], xy[1], o.half_extents[2] - o.center_offset[2] + 0.001],
+                                       pb.getQuaternionFromEuler([0, 0, yaw]), physicsClientId=w.cid)
+    lower_and_grasp(w, q)
     w.robot.set_joint_trajectory(w.sim_time, ["arm_lift_joint"], [(2.0, [q["arm_lift_joint"] + 0.3])])
     for _ in range(240 * 3):
         w.step()
@@ -102,20 +113,11 @@ def test_the_simulator_reports_a_pot_between_fingers_closed_12_mm_below_its_top(
         w._objects[o.body] = o
         results = {}
         for below in (0.012, -0.01):
-            q = kin.pose_joints("find_floor")
-            q["arm_lift_joint"] = 0.0
-            tip0 = kin.link_pose("hand_palm_link", q)[2, 3] - kin.FINGER_LENGTH
-            q["arm_lift_joint"] = 2 * o.half_extents[2] - below - tip0
-            g = kin.link_pose("hand_grasp_frame", q)[:3, 3]
+            q, g = tips_below_top(o, below)
             pb.resetBasePositionAndOrientation(o.body, [g[0], g[1] + 0.004, o.half_extents[2] + 0.001], [0, 0, 0, 1],
                                                physicsClientId=w.cid)
             w.robot.set_gripper_opening(kin.MAX_OPENING_M)
-            w.robot.set_joint_trajectory(w.sim_time, list(kin.ARM_JOINTS), [(3.0, [q[n] for n in kin.ARM_JOINTS])])
-            for _ in range(240 * 4):
-                w.step()
-            w.robot.grasp(10.0)
-            for _ in range(240):
-                w.step()
+            lower_and_grasp(w, q)
             results[below] = w.contacts()
         closed = results[0.012]
         assert o.body in closed["between_fingers"], closed
