@@ -8,12 +8,12 @@ grasp included), three objects per trial on the supports 0.0 / 0.125 / 0.25 m (a
 than a support's top goes on the floor). The TFOD store carries over from trial to trial: each
 trial's mission fits the detector on what the earlier ones annotated before it starts, and looks for
 the trial's three objects only (`find.targets`: the paper's "for each trial object", not the earlier
-trials' classes the detector knows). Per object
-the mission (`vosvs` kind, behaviours/tree.py `vosvs_tree`) runs Find, Servo (to 10 px), Depth (to
-0.2 m) and closes the gripper at the estimated depth without grasping (behaviours/close_at_depth.py);
-this harness removes the object once the gripper has closed, its first full attempt without an
-update. Scored by the simulator (app/evaluation/scorer.py): VS success = Servo reached Depth with the
-object centred; DE success = the fingers closed on the object without touching its support.
+trials' classes the detector knows). Per object the mission (`vosvs` kind, behaviours/tree.py
+`vosvs_tree`) runs Find, Servo (to 10 px), Depth (to 0.2 m) and closes the gripper at the estimated
+depth without grasping (behaviours/close_at_depth.py); this harness removes the object once the
+gripper has closed, its first full attempt without an update. Scored by the simulator
+(app/evaluation/scorer.py): VS success = Servo reached Depth with the object centred; DE success =
+the fingers closed on the object without touching its support.
 
 The harness (not the mission) stages each trial with the simulator's services: the `vosvs` scene's
 own three objects are parked far away and the trial's three spawned onto the support slots.
