@@ -135,7 +135,8 @@ depth:                      # Depth task (owned by behaviours/config.py)
   min_travel_m: 0.15        # m: ... and only after advancing this far
   min_growth_fraction: 0.5  # 0-1: ... and once the boxes grew this share of what the estimate implies (0 = off)
   settle_m: 0.03            # m: ... and once the estimated point moved less than this over the last 0.05 m (0 = off)
-  unsettled_stop_m: 0.13    # m: ... but, settled or not, done once the estimate is within this
+  unsettled_stop_m: 0.13    # m: ... but, settled or not, done once the estimate is within this, and Box_LS on the
+                            # widths alone and on the heights alone agrees
   grasp_estimate: final     # depth for grasping: median of the kept estimates (paper) | final (the last estimate)
   method: box_ls            # estimator: box_ls (ODMD's, box sizes only) | fits (pinhole fits) | hybrid (fits + network)
 

@@ -40,7 +40,7 @@ class DepthConfig(Section):
                                                        # estimate implies (0 = off; models/depth.py growth_supports)
     settle_m: float = Field(0.03, ge=0)                # ... and once the estimate moved less than this over the last
                                                        # aggregate_every_m of approach (0 = off; depth.py settled)
-    unsettled_stop_m: float = Field(0.13, ge=0)        # ... or, settled or not, once it is within this
+    unsettled_stop_m: float = Field(0.13, ge=0)        # ... or, settled or not, once both box sizes say within this
     grasp_estimate: Literal["median", "final"] = "final"   # median of the 5 cm estimates (paper) | Box_LS on all
     method: Literal["box_ls", "fits", "hybrid"] = "box_ls"   # the estimator (models/depth_methods.py)
 

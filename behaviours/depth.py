@@ -16,10 +16,11 @@ import numpy as np
 
 from behaviours import keys
 from behaviours.async_task import AsyncTask
+from behaviours.config import DepthConfig
 from behaviours.failure import TaskAborted
 from behaviours.servo import servo_to
 from drivers.interface import Frame
-from models.depth import CannotEstimate, DepthEstimate
+from models.depth import ActiveDepthEstimator, CannotEstimate, DepthEstimate
 from models.depth_methods import active_estimator
 from models.servo import box_size_px
 
@@ -56,6 +57,20 @@ def box_xywh(box) -> list[float]:
     return [(x1 + x2) / 2.0, (y1 + y2) / 2.0, x2 - x1, y2 - y1]
 
 
+def approach_done(estimator: ActiveDepthEstimator, travelled_m: float, cfg: DepthConfig) -> bool:
+    """Depth's stop rule: the estimate is within cfg.stop_m, once enough motion backs it (one tiny
+    motion can't: a 10-14 px domino box over 9 cm of travel gave 0.03 m for a 0.3 m depth), only
+    once the boxes grew as much as the estimate says they should, and once the estimate has stopped
+    moving, or is so near, by the widths and by the heights alike, that the fingertips come close
+    (docs/experiments/config-rationale.md, depth.*)."""
+    near = cfg.unsettled_stop_m
+    return (estimator.done and len(estimator.aggregated_points()) >= cfg.min_estimates
+            and travelled_m >= cfg.min_travel_m
+            and estimator.growth_supports(cfg.min_growth_fraction)
+            and (cfg.settle_m <= 0 or estimator.settled(cfg.settle_m, cfg.aggregate_every_m)
+                 or (estimator.latest.depth_m <= near and estimator.near_by_each_size(near))))
+
+
 class Depth(AsyncTask):
     task_name = "depth"
     reads = (keys.LPLUS, keys.TARGET)
@@ -81,15 +96,7 @@ class Depth(AsyncTask):
             travelled = float(np.linalg.norm(pose[:3, 3] - start["pose"][:3, 3]))
             if travelled > cfg.depth.max_travel_m:
                 raise TaskAborted("depth", f"advanced {travelled:.2f} m without reaching {cfg.depth.stop_m} m")
-            # done when within stop_m, once enough motion backs the estimate (one tiny motion can't:
-            # a 10-14 px domino box over 9 cm of travel gave 0.03 m for a 0.3 m depth)
-            # and only once the boxes grew as much as the estimate says they should
-            # and the estimate has stopped moving (or is so near that the fingertips come close)
-            return (estimator.done and len(estimator.aggregated_points()) >= cfg.depth.min_estimates
-                    and travelled >= cfg.depth.min_travel_m
-                    and estimator.growth_supports(cfg.depth.min_growth_fraction)
-                    and (cfg.depth.settle_m <= 0 or estimator.settled(cfg.depth.settle_m, cfg.depth.aggregate_every_m)
-                         or estimator.latest.depth_m <= cfg.depth.unsettled_stop_m))
+            return approach_done(estimator, travelled, cfg.depth)
 
         end = await servo_to(self, target.label, cfg.servo.s_star, cfg.servo.tolerance_depth_px, "depth",
                              start_box=target.box, extra_twist=[0.0, 0.0, cfg.depth.speed_m_s, 0.0, 0.0, 0.0],

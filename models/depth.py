@@ -87,6 +87,15 @@ def box_ls_solve(w: np.ndarray, h: np.ndarray, dz: np.ndarray) -> np.ndarray:
     return np.linalg.lstsq(a, b, rcond=None)[0]
 
 
+def box_ls_one_size(sizes: np.ndarray, dz: np.ndarray) -> float:
+    """Box_LS on one box dimension alone (the widths or the heights): least squares of
+    s_i z + c = s_i dz_i. The depth at the last observation; nan when the sizes do not change."""
+    sizes, dz = np.asarray(sizes, dtype=float), np.asarray(dz, dtype=float)
+    if len(sizes) < 2 or np.ptp(sizes) == 0:
+        return float("nan")
+    return float(np.linalg.lstsq(np.c_[sizes, np.ones_like(sizes)], sizes * dz, rcond=None)[0][0])
+
+
 def check_observations(boxes: np.ndarray, dz: np.ndarray) -> CannotEstimate | None:
     """The reason these observations cannot give a depth, or None when they can."""
     if len(boxes) != len(dz):
@@ -226,6 +235,21 @@ class ActiveDepthEstimator:
         z = self.latest.depth_m
         predicted = float((z - np.mean(dz[first])) / (z - np.mean(dz[last])))
         return observed - 1.0 >= min_fraction * (predicted - 1.0)
+
+    def near_by_each_size(self, within_m: float) -> bool:
+        """True when Box_LS on the widths alone and on the heights alone both put the object
+        in front of the camera and within `within_m`.
+
+        Why: a standing domino's learned boxes grew from 13 to 19 px wide while their height jumped
+        from 5-6 px to 10-13 px after 0.1 m of approach. Box_LS on both sizes put it 0.12 m away
+        after 0.15 m of approach when it was 0.43 m away; the widths alone said 0.29 m and the
+        heights alone 0.05 m. Depth stopped on that estimate, and the fingers closed 0.34 m above the
+        domino. Boxes that really do grow as the camera nears give about the same depth from
+        either size."""
+        boxes, dz = self.observations()
+        valid = valid_box_mask(boxes)
+        depths = [box_ls_one_size(boxes[valid, i], dz[valid]) for i in (2, 3)]
+        return all(0.0 < z <= within_m for z in depths)
 
     def settled(self, tolerance_m: float, window_m: float = 0.05) -> bool:
         """True when the estimated object point moved less than tolerance_m along the optical axis

@@ -3,6 +3,8 @@ degenerate input."""
 import numpy as np
 import pytest
 
+from behaviours.config import DepthConfig
+from behaviours.depth import approach_done
 from models.depth import ActiveDepthEstimator, CannotEstimate, DepthEstimate, box_ls, fill_missing_boxes, relative_dz
 
 
@@ -177,3 +179,23 @@ def test_an_estimate_still_rising_is_not_settled_and_a_steady_one_is():
     for d in (0.0, -0.01, -0.02):                                  # under 5 cm of approach: nothing to compare
         early.add([320, 240, 20, 20], pose(0.5 + d))
     assert not early.settled(0.03)
+
+
+def test_a_near_estimate_the_widths_and_heights_disagree_on_is_not_near_by_each_size():
+    """A standing domino on a learned detector's boxes (bench vosvs seed 2, 2026-12-22): the heights
+    jumped from 5-6 px to 10-13 px after 0.1 m of approach. Box_LS said 0.12 m when the domino
+    was 0.43 m away, under depth.unsettled_stop_m, and Depth stopped unsettled; the widths alone
+    put it much farther. Exact boxes of an object that is that near agree on both sizes."""
+    w = [12.61, 14.03, 12.65, 14.99, 13.95, 15.12, 17.39, 18.02, 18.22, 15.77, 17.55, 16.92, 18.81]
+    h = [5.26, 5.95, 5.21, 5.56, 5.03, 5.94, 12.65, 11.73, 11.6, 9.81, 12.54, 11.65, 10.74]
+    dz = [-0.152, -0.152, -0.149, -0.131, -0.109, -0.088, -0.056, -0.051, -0.042, -0.032, -0.022, -0.011, 0.0]
+    noisy, exact = ActiveDepthEstimator(stop_m=0.2), ActiveDepthEstimator(stop_m=0.2)
+    for bw, bh, d in zip(w, h, dz):
+        noisy.add([320, 240, bw, bh], pose(0.63 - d))
+        depth = 0.12 - d                                               # exact: 0.12 m away at the end
+        exact.add([320, 240, 205.5 * 0.024 / depth, 205.5 * 0.008 / depth], pose(0.63 - d))
+    assert noisy.latest.depth_m < 0.13 and not noisy.settled(0.03)      # the unsettled stop would fire
+    assert not noisy.near_by_each_size(0.13)
+    assert exact.near_by_each_size(0.13) and not exact.near_by_each_size(0.10)
+    assert not approach_done(noisy, 0.152, DepthConfig())               # Depth goes on approaching
+    assert approach_done(exact, 0.152, DepthConfig())
