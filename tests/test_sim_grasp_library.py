@@ -3,12 +3,14 @@ the scorer measures how far a closing is turned from an object's narrow side."""
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pybullet as pb
 import pytest
 
 from app.config import load_config
+from app.evaluation.scorer import closed_on_object
 from drivers import kinematics as kin
 from sim_driver import objects as ob
 from sim_driver.world import SimWorld
@@ -131,10 +133,6 @@ def test_fingers_resting_at_the_full_opening_have_not_closed_on_the_object():
     """bench vosvs seed 2: the 220 mm plate and the 300 mm tray were touched by both fingers at the full
     135 mm opening (the fingers on them, not around them) and scored as closed on; the 3 kg pot, closed
     from one side to 125 mm, is."""
-    from types import SimpleNamespace
-
-    from app.evaluation.scorer import closed_on_object
-
     resting = SimpleNamespace(opening_m=kin.MAX_OPENING_M, between_fingers=[7], left_finger=[7], right_finger=[7])
     assert not closed_on_object(resting, [7])
     pot = SimpleNamespace(opening_m=0.1254, between_fingers=[7], left_finger=[], right_finger=[7])
