@@ -4,7 +4,7 @@ import pytest
 import torch
 from helpers import FAST, floor_with_square, make_store
 
-from app.bench.lost_targets import BenchError, parse_thresholds, run, summary
+from app.bench.lost_targets import BenchError, parse_thresholds, run, score_3dp, summary
 from app.config import load_config
 from app.tfod_store import TfodStore
 from models.checkpoint import save_checkpoint
@@ -44,6 +44,12 @@ def test_summary_counts_kept_targets_and_false_boxes_per_threshold():
     low, high = summary(rows, (0.35, 0.5))
     assert low == {"threshold": 0.35, "lost": 2, "kept": 1, "false_in_gate": 1, "false_boxes_per_image": 0.5}
     assert high == {"threshold": 0.5, "lost": 2, "kept": 0, "false_in_gate": 0, "false_boxes_per_image": 0.5}
+
+
+def test_a_score_below_a_threshold_stays_below_it_when_rounded():
+    assert score_3dp(0.9995) == 0.999 and score_3dp(0.35) == 0.35 and score_3dp(0.0) == 0.0
+    (top,) = summary([{"best": score_3dp(0.9995), "best_false_in_gate": 0.0, "false_scores": []}], (1.0,))
+    assert top["kept"] == 0
 
 
 def test_a_missing_checkpoint_or_a_bad_threshold_is_named(tmp_path):

@@ -202,8 +202,11 @@ def test_replay_with_the_missions_checkpoint_reproduces_its_detections_and_names
     out = replay(cfg, tmp_path / "m.mcap")                    # default: the newest checkpoint of the log's store
     assert out["checkpoint"] == str(checkpoint) and out["frames"] == 3
     servo = out["tasks"]["servo"]
-    assert {k: servo[k] for k in ("frames", "targets", "found", "lost", "gained", "same")} == {
-        "frames": 3, "targets": 3, "found": 3, "lost": 0, "gained": 0, "same": 3}
+    assert {k: servo[k] for k in ("frames", "targets", "found", "lost", "gained")} == {
+        "frames": 3, "targets": 3, "found": 3, "lost": 0, "gained": 0}
+    # the CI-sized detector boxes a square twice in some views (two boxes of IoU ~0.5, both above 0.99), and
+    # the JPEG frame may merge such a pair: which frame does depends on the CPU's arithmetic
+    assert servo["same"] >= 2
     assert servo["box_iou"] > 0.6                             # JPEG frames: the same boxes, a few pixels off
 
     detector.classes = ("ball",)                           # a checkpoint of other classes

@@ -16,6 +16,7 @@ matter to a tracker, those within the gate of a lost target that are not it.
 """
 from __future__ import annotations
 
+import math
 import os
 import sys
 from pathlib import Path
@@ -29,6 +30,12 @@ from app.bench.tfod import BenchError
 TRACKED_TASKS = ("servo", "depth", "grasp", "place")
 NO_OBJECT_IOU = 0.1          # a box overlapping no annotated box of its label more than this is a false box
 THRESHOLDS = (0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5)
+
+
+def score_3dp(score: float) -> float:
+    """A score to 3 decimals, rounded down: the summary compares these with the thresholds, and a
+    score that did not reach a threshold must not reach it by its rounding (0.9995 is not 1.0)."""
+    return math.floor(float(score) * 1000.0 + 1e-9) / 1000.0   # + 1e-9: 0.285 * 1000 is 284.99999999999997
 
 
 def lost_target_scores(cfg, detector, frame, target, boxes) -> dict:
@@ -52,10 +59,10 @@ def lost_target_scores(cfg, detector, frame, target, boxes) -> dict:
     false_boxes = [d.score for d in full
                    if all(iou(d.box, (b.x1, b.y1, b.x2, b.y2)) < NO_OBJECT_IOU for b in boxes if b.label == d.label)]
     return {"size_px": round(box_size_px(gt), 1),
-            "best_full": round(max((d.score for d in on_full), default=0.0), 3),
-            "best": round(max((d.score for d in on_full + on_zoomed), default=0.0), 3),
-            "best_false_in_gate": round(max((d.score for d in off_full + off_zoomed), default=0.0), 3),
-            "false_scores": [round(s, 3) for s in sorted(false_boxes, reverse=True) if s >= min(THRESHOLDS)]}
+            "best_full": score_3dp(max((d.score for d in on_full), default=0.0)),
+            "best": score_3dp(max((d.score for d in on_full + on_zoomed), default=0.0)),
+            "best_false_in_gate": score_3dp(max((d.score for d in off_full + off_zoomed), default=0.0)),
+            "false_scores": [score_3dp(s) for s in sorted(false_boxes, reverse=True) if s >= min(THRESHOLDS)]}
 
 
 def lost_target_rows(cfg, store) -> list[dict]:
