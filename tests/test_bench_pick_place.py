@@ -1,4 +1,4 @@
-"""The pick-and-place ablations: without TFOD the mission makes no updates and detects at 0.1; a prior
+"""The pick-and-place ablations: without TFOD the mission makes no updates and detects and tracks at 0.1; a prior
 store is copied fresh for every seed (images and annotation, never its checkpoints, never changed);
 rates are over every task object; a missing prior store is refused with its path."""
 import json
@@ -16,6 +16,7 @@ def test_no_tfod_turns_updates_off_and_the_threshold_down_the_others_keep_the_co
     cfg = load_config()
     off = configured(cfg, "no-tfod")
     assert off.tfod.updates is False and off.detector.confidence == 0.1
+    assert off.detector.track_confidence == 0.1     # the tracked target's cut too: Servo..Place see boxes of 0.1 up
     assert cfg.tfod.updates is True and configured(cfg, "prior") is cfg
 
 

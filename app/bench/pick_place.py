@@ -8,7 +8,8 @@ configurations, as in the paper's table "Pick-and-Place Results":
 - `prior`: ClickBot with prior annotation, a copy of a finished VOSVS benchmark's store (--prior,
   default that of `clickbot bench vosvs`), the detector fitted on it before the mission starts;
 - `no-tfod`: the same prior annotation only, no TFOD updates (`tfod.updates: false`) and a 0.1
-  detector confidence threshold.
+  detector threshold, for new boxes and tracked targets alike (`detector.confidence` and
+  `detector.track_confidence`).
 The bin is learned like an object (behaviours/place.py): a VOSVS store never places, so it has no bin
 class; with `prior`, Place learns the bin by TFOD and those clicks are counted apart
 (`placement_clicks`, also in `clicks`). `no-tfod` cannot learn it, so it refuses a prior store without
@@ -49,11 +50,18 @@ def store_labels(store: Path) -> set[str]:
 
 
 def configured(cfg, config: str):
-    """cfg for one of the ablation's configurations (no-tfod: updates off, confidence 0.1)."""
+    """cfg for one of the ablation's configurations (no-tfod: updates off, every score cut 0.1).
+
+    The paper's detector without TFOD has one threshold, 0.1. ClickBot's has two: `confidence` for a
+    new box and `track_confidence` for a tracked target's box, and Servo..Place ask the detector for
+    nothing below the latter. Both go down to 0.1 (at most), and the section is validated again, so
+    the two cuts cannot come out in an order the config itself refuses."""
     if config != "no-tfod":
         return cfg
-    return cfg.model_copy(update={"tfod": cfg.tfod.model_copy(update={"updates": False}),
-                                  "detector": cfg.detector.model_copy(update={"confidence": NO_TFOD_CONFIDENCE})})
+    detector = type(cfg.detector).model_validate(
+        {**cfg.detector.model_dump(), "confidence": NO_TFOD_CONFIDENCE,
+         "track_confidence": min(cfg.detector.track_confidence, NO_TFOD_CONFIDENCE)})
+    return cfg.model_copy(update={"tfod": cfg.tfod.model_copy(update={"updates": False}), "detector": detector})
 
 
 def copy_prior(prior: Path, store: Path) -> None:
