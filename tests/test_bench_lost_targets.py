@@ -4,7 +4,8 @@ import pytest
 import torch
 from helpers import FAST, floor_with_square, make_store
 
-from app.bench.lost_targets import BenchError, parse_thresholds, run, score_3dp, summary
+from app.bench.lost_targets import BenchError, parse_thresholds, run, summary
+from app.bench.store_transfer import score_3dp
 from app.config import load_config
 from app.tfod_store import TfodStore
 from models.checkpoint import save_checkpoint

@@ -16,7 +16,6 @@ matter to a tracker, those within the gate of a lost target that are not it.
 """
 from __future__ import annotations
 
-import math
 import os
 import sys
 from pathlib import Path
@@ -24,18 +23,12 @@ from pathlib import Path
 import numpy as np
 
 from app.bench import print_result
-from app.bench.store_transfer import iou
+from app.bench.store_transfer import iou, score_3dp
 from app.bench.tfod import BenchError
 
 TRACKED_TASKS = ("servo", "depth", "grasp", "place")
 NO_OBJECT_IOU = 0.1          # a box overlapping no annotated box of its label more than this is a false box
 THRESHOLDS = (0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5)
-
-
-def score_3dp(score: float) -> float:
-    """A score to 3 decimals, rounded down: the summary compares these with the thresholds, and a
-    score that did not reach a threshold must not reach it by its rounding (0.9995 is not 1.0)."""
-    return math.floor(float(score) * 1000.0 + 1e-9) / 1000.0   # + 1e-9: 0.285 * 1000 is 284.99999999999997
 
 
 def lost_target_scores(cfg, detector, frame, target, boxes) -> dict:

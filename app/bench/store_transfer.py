@@ -16,6 +16,7 @@ field for an ablation, e.g. --fit paste_size_p=0.
 """
 from __future__ import annotations
 
+import math
 import os
 import sys
 import time
@@ -27,6 +28,12 @@ from app.bench.tfod import BenchError
 
 SIZE_BANDS = ((0.0, 25.0), (25.0, 60.0), (60.0, float("inf")))   # find/servo views, Depth, under the gripper
 MATCH_IOU = 0.5
+
+
+def score_3dp(score: float) -> float:
+    """A score to 3 decimals, rounded down: the benches compare these with score cuts, and a score
+    that did not reach a cut must not reach it by its rounding (0.9995 is not 1.0)."""
+    return math.floor(float(score) * 1000.0 + 1e-9) / 1000.0   # + 1e-9: 0.285 * 1000 is 284.99999999999997
 
 
 def iou(a, b) -> float:
@@ -63,7 +70,7 @@ def best_scores(detector, store) -> list[dict]:
             score = max((d.score for d in dets if d.label == b.label and iou(d.box, gt) > MATCH_IOU), default=0.0)
             rows.append({"store": str(store.root), "image": image["id"], "task": image.get("task"),
                          "label": b.label, "size_px": round(((b.x2 - b.x1) * (b.y2 - b.y1)) ** 0.5, 1),
-                         "score": round(score, 3)})
+                         "score": score_3dp(score)})
     return rows
 
 
