@@ -118,11 +118,45 @@ def hands_position(person_xy, yaw: float) -> tuple[float, float, float]:
     return (person_xy[0] + c * fx - s * fy, person_xy[1] + s * fx + c * fy, z)
 
 
+def _scene_rng(name: str, seed: int) -> np.random.Generator:
+    return np.random.default_rng([seed, SCENES.index(name)])
+
+
+def _vosvs_picks(rng: np.random.Generator, seed: int) -> list[ob.ObjectSpec]:
+    """The `vosvs` scene's three objects: of the seed's set, those that stand stably and fit a support top."""
+    pool = ob.scene_objects((ob.SETS[seed % len(ob.SETS)],))
+    pool = [s for s in pool if max(s.size[:2]) <= 0.2] or pool
+    return [pool[i] for i in rng.choice(len(pool), size=3, replace=False)]
+
+
+def _clutter_picks(rng: np.random.Generator) -> tuple[list[ob.ObjectSpec], list[ob.ObjectSpec]]:
+    """The `clutter` scene's objects: 4-6 to place face to face, then 3 to scatter as distractors."""
+    pool = ob.scene_objects()
+    n = int(rng.integers(4, 7))
+    idx = rng.choice(len(pool), size=n + 3, replace=False)
+    return [pool[k] for k in idx[:n]], [pool[k] for k in idx[n:]]
+
+
+def task_labels(name: str, seed: int) -> list[str]:
+    """The labels of the objects scene `name` (`vosvs` or `clutter`) holds for `seed`, without building
+    it: the task a benchmark gives the robot ("for each trial object"). The same draws as `build`'s,
+    in its order."""
+    if name not in ("vosvs", "clutter"):
+        raise ValueError(f"task_labels: scene {name!r} has no fixed object list; known: vosvs, clutter")
+    rng = _scene_rng(name, seed)
+    _lighting(rng)
+    _floor_texture(rng)
+    if name == "vosvs":
+        return [s.label for s in _vosvs_picks(rng, seed)]
+    cluster, distractors = _clutter_picks(rng)
+    return [s.label for s in cluster + distractors]
+
+
 def build(name: str, seed: int, cid: int) -> Scene:
     """Create scene `name` with `seed` in the (empty but for nothing) pybullet world `cid`."""
     if name not in SCENES:
         raise ValueError(f"unknown scene {name!r}; known: {list(SCENES)}")
-    rng = np.random.default_rng([seed, SCENES.index(name)])
+    rng = _scene_rng(name, seed)
     scene = Scene(name=name, seed=seed, lighting=_lighting(rng))
     scene.floor = pb.loadURDF("plane.urdf", physicsClientId=cid)
     tex = pb.loadTexture(ob.texture_file(_floor_texture(rng), seed), physicsClientId=cid)
@@ -133,11 +167,7 @@ def build(name: str, seed: int, cid: int) -> Scene:
                       physicsClientId=cid)
     placed: list[tuple[float, float, float]] = [(0.0, 0.0, 0.32)]    # the robot's base
     if name == "vosvs":
-        set_name = ob.SETS[seed % len(ob.SETS)]
-        pool = ob.scene_objects((set_name,))
-        # objects that stand stably and fit a support top
-        pool = [s for s in pool if max(s.size[:2]) <= 0.2] or pool
-        picks = [pool[i] for i in rng.choice(len(pool), size=3, replace=False)]
+        picks = _vosvs_picks(rng, seed)
         heights = list(VOSVS_HEIGHTS)
         rng.shuffle(heights)
         for i, (s, h) in enumerate(zip(picks, heights)):
@@ -152,13 +182,11 @@ def build(name: str, seed: int, cid: int) -> Scene:
             placed.append((xy[0], xy[1], 0.2))
         _spawn_at(ob.bin_spec(), cid, rng, (0.35, -0.85), 0.0, 0.0, scene, "placement")
     elif name == "clutter":
-        pool = ob.scene_objects()
-        n = int(rng.integers(4, 7))
-        idx = rng.choice(len(pool), size=n + 3, replace=False)
+        cluster_specs, distractors = _clutter_picks(rng)
         centre = (0.75 + float(rng.uniform(-0.05, 0.05)), float(rng.uniform(-0.15, 0.15)))
         cluster: list[tuple[float, float, float, float]] = []       # AABB centre x, y and half extents
-        for k in idx[:n]:
-            obj = _spawn_at(pool[k], cid, rng, (50.0, 50.0), 0.0, 0.0, scene, "target")
+        for spec in cluster_specs:
+            obj = _spawn_at(spec, cid, rng, (50.0, 50.0), 0.0, 0.0, scene, "target")
             hx, hy = float(obj.half_extents[0]), float(obj.half_extents[1])
             c = centre
             for _ in range(300 if cluster else 0):
@@ -178,7 +206,7 @@ def build(name: str, seed: int, cid: int) -> Scene:
             cluster.append((c[0], c[1], hx, hy))
         cluster = [(x, y, math.hypot(hx, hy)) for x, y, hx, hy in cluster]
         placed.extend((x, y, r + 0.05) for x, y, r in cluster)
-        _scatter([pool[k] for k in idx[n:]], cid, rng, ((0.45, 1.15), (-0.9, 0.9)), placed, "distractor", scene)
+        _scatter(distractors, cid, rng, ((0.45, 1.15), (-0.9, 0.9)), placed, "distractor", scene)
         _spawn_at(ob.bin_spec(), cid, rng, (0.35, -0.85), 0.0, 0.0, scene, "placement")
         placed.append((0.35, -0.85, 0.25))
     elif name == "cups":

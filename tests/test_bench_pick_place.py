@@ -6,7 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from app.bench.pick_place import configured, copy_prior, markdown, summarise
+from app.bench.pick_place import configured, copy_prior, markdown, seed_config, summarise
 from app.config import load_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -18,6 +18,15 @@ def test_no_tfod_turns_updates_off_and_the_threshold_down_the_others_keep_the_co
     assert off.tfod.updates is False and off.detector.confidence == 0.1
     assert off.detector.track_confidence == 0.1     # the tracked target's cut too: Servo..Place see boxes of 0.1 up
     assert cfg.tfod.updates is True and configured(cfg, "prior") is cfg
+
+
+def test_each_seed_names_the_scenes_objects_to_find_and_the_config_keeps_none():
+    cfg = load_config()
+    run_cfg = seed_config(cfg, "vosvs", 12)
+    assert run_cfg.sim.scene == "vosvs" and run_cfg.sim.seed == 12
+    assert len(run_cfg.find.targets) == 3 and "bin" not in run_cfg.find.targets
+    assert len(seed_config(cfg, "clutter", 23).find.targets) >= 7      # 4-6 face to face and 3 distractors
+    assert cfg.find.targets == ()
 
 
 def test_the_prior_store_is_copied_fresh_without_its_checkpoints(tmp_path):

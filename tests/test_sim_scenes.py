@@ -8,6 +8,7 @@ import pytest
 from app.config import load_config
 from drivers import kinematics as kin
 from sim_driver import objects as ob
+from sim_driver import scenes
 from sim_driver.world import SimWorld
 
 SMALL = ["robot.hand_camera.width=320", "robot.hand_camera.height=240", "robot.hand_camera.fx=102.75",
@@ -67,6 +68,16 @@ def test_vosvs_objects_rest_at_the_three_support_heights(world):
         lo, _ = pb.getAABB(o.body, physicsClientId=world.cid)
         bottoms.append(lo[2])
     assert sorted(np.round(bottoms, 2)) == pytest.approx([0.0, 0.125, 0.25], abs=0.015)
+
+
+@pytest.mark.parametrize("scene, seed", [("vosvs", 0), ("vosvs", 1), ("vosvs", 8), ("vosvs", 13), ("clutter", 5),
+                                         ("clutter", 23)])
+def test_task_labels_names_the_built_scenes_objects(world, scene, seed):
+    world.reset(scene, seed)
+    built = [o.label for o in world.scene.objects if world.scene.roles[o.body] in ("target", "distractor")]
+    assert len(built) >= 3 and scenes.task_labels(scene, seed) == built
+    with pytest.raises(ValueError, match="'cups' has no fixed object list"):
+        scenes.task_labels("cups", seed)
 
 
 def test_clutter_objects_touch(world):

@@ -15,6 +15,8 @@ class; with `prior`, Place learns the bin by TFOD and those clicks are counted a
 (`placement_clicks`, also in `clicks`). `no-tfod` cannot learn it, so it refuses a prior store without
 a bin class; the paper's chain gives it one: the store of a finished `prior` seed (VOSVS annotation plus
 what pick-and-place added, as the paper's clutter prior includes the non-cluttered trials' annotation).
+Each mission's Find looks for the scene's objects only (`find.targets`, sim_driver/scenes.py
+`task_labels`), the paper's "for each trial object": the robot is told the task, not shown the scene.
 The paper ran the tool and food sets: `vosvs` seeds s with s % 4 in {0, 1} are those two sets
 (sim_driver/scenes.py); a `clutter` scene draws from all four sets. Rates are fractions of all
 the scenes' task objects (never found = failed at every stage): VS (servoed), DE (the fingers closed
@@ -73,9 +75,20 @@ def copy_prior(prior: Path, store: Path) -> None:
     shutil.copy2(prior / "store.json", store / "store.json")
 
 
+def seed_config(cfg, scene: str, seed: int):
+    """cfg for one seed's mission: the scene and seed, and Find told the scene's objects (`find.targets`),
+    as the paper's trials name each trial object. Without the list, a prior detector's false boxes of
+    classes the scene does not hold became targets too (no-tfod, 2026-12-24: 142 attempts in one seed)."""
+    from sim_driver.scenes import task_labels  # pybullet: only when a benchmark runs
+
+    run_cfg = with_scene(cfg, scene, seed)
+    return run_cfg.model_copy(update={"find": run_cfg.find.model_copy(
+        update={"targets": tuple(task_labels(scene, seed))})})
+
+
 async def run_seed(cfg, config: str, scene: str, seed: int, folder: Path, prior: Path | None,
                    max_seconds: float | None) -> dict:
-    run_cfg = with_scene(cfg, scene, seed)
+    run_cfg = seed_config(cfg, scene, seed)
     store = folder / "store"
     if config == "zero":
         if store.exists():
