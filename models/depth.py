@@ -73,18 +73,22 @@ def fill_missing_boxes(boxes: np.ndarray) -> np.ndarray:
     return filled
 
 
-def box_ls_solve(w: np.ndarray, h: np.ndarray, dz: np.ndarray) -> np.ndarray:
-    """Box_LS (ODMD eq.): least squares of w_i z + c_w = w_i dz_i, h_i z + c_h = h_i dz_i.
+def box_ls_system(w: np.ndarray, h: np.ndarray, dz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Box_LS (ODMD eq.): the least-squares system of w_i z + c_w = w_i dz_i, h_i z + c_h = h_i dz_i in
+    x = [z, c_w, c_h], for one sequence ((n,) arrays) or a batch ((N, n)): A (..., 2n, 3) and b (..., 2n)."""
+    w, h, dz = (np.asarray(v, dtype=float) for v in (w, h, dz))
+    lead, n = w.shape[:-1], w.shape[-1]
+    a = np.zeros(lead + (2 * n, 3))
+    a[..., 0::2, 0], a[..., 0::2, 1] = w, 1.0
+    a[..., 1::2, 0], a[..., 1::2, 2] = h, 1.0
+    b = np.empty(lead + (2 * n,))
+    b[..., 0::2], b[..., 1::2] = w * dz, h * dz
+    return a, b
 
-    Returns x = [z, c_w, c_h]; z is the depth at the last observation. No checks (see `box_ls`).
-    """
-    n = len(w)
-    a = np.zeros((2 * n, 3))
-    a[0::2, 0], a[0::2, 1] = w, 1.0
-    a[1::2, 0], a[1::2, 2] = h, 1.0
-    b = np.empty(2 * n)
-    b[0::2], b[1::2] = w * dz, h * dz
-    return np.linalg.lstsq(a, b, rcond=None)[0]
+
+def box_ls_solve(w: np.ndarray, h: np.ndarray, dz: np.ndarray) -> np.ndarray:
+    """Box_LS of one sequence: x = [z, c_w, c_h]; z is the depth at the last observation. No checks (see `box_ls`)."""
+    return np.linalg.lstsq(*box_ls_system(w, h, dz), rcond=None)[0]
 
 
 def box_ls_one_size(sizes: np.ndarray, dz: np.ndarray) -> float:

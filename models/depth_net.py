@@ -45,6 +45,7 @@ from models.depth import (
     DepthResult,
     as_box_array,
     box_ls_solve,
+    box_ls_system,
     check_observations,
     fill_missing_boxes,
     valid_box_mask,
@@ -58,12 +59,7 @@ RESIDUAL_EXACT = 1e-6
 
 def box_ls_batch(boxes: np.ndarray, dz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Box_LS for (N,n,4) boxes and (N,n) dz at once: (depth (N,), relative residual (N,))."""
-    n_seq, n = dz.shape
-    a = np.zeros((n_seq, 2 * n, 3))
-    a[:, 0::2, 0], a[:, 0::2, 1] = boxes[..., 2], 1.0
-    a[:, 1::2, 0], a[:, 1::2, 2] = boxes[..., 3], 1.0
-    b = np.empty((n_seq, 2 * n))
-    b[:, 0::2], b[:, 1::2] = boxes[..., 2] * dz, boxes[..., 3] * dz
+    a, b = box_ls_system(boxes[..., 2], boxes[..., 3], dz)
     q, r = np.linalg.qr(a)                                   # stacked QR: accurate, no normal equations
     with np.errstate(all="ignore"):
         x = np.linalg.solve(r + 1e-300 * np.eye(3), (q.transpose(0, 2, 1) @ b[..., None]))[..., 0]
