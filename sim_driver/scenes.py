@@ -118,8 +118,11 @@ def hands_position(person_xy, yaw: float) -> tuple[float, float, float]:
     return (person_xy[0] + c * fx - s * fy, person_xy[1] + s * fx + c * fy, z)
 
 
-def _scene_rng(name: str, seed: int) -> np.random.Generator:
-    return np.random.default_rng([seed, SCENES.index(name)])
+def _scene_start(name: str, seed: int) -> tuple[np.random.Generator, Lighting, ob.Texture]:
+    """The scene's generator and its first draws, the light and the floor texture: `build` and
+    `task_labels` both start here, so the objects they draw next are the same."""
+    rng = np.random.default_rng([seed, SCENES.index(name)])
+    return rng, _lighting(rng), _floor_texture(rng)
 
 
 def _vosvs_picks(rng: np.random.Generator, seed: int) -> list[ob.ObjectSpec]:
@@ -139,13 +142,10 @@ def _clutter_picks(rng: np.random.Generator) -> tuple[list[ob.ObjectSpec], list[
 
 def task_labels(name: str, seed: int) -> list[str]:
     """The labels of the objects scene `name` (`vosvs` or `clutter`) holds for `seed`, without building
-    it: the task a benchmark gives the robot ("for each trial object"). The same draws as `build`'s,
-    in its order."""
+    it: the task a benchmark gives the robot ("for each trial object")."""
     if name not in ("vosvs", "clutter"):
         raise ValueError(f"task_labels: scene {name!r} has no fixed object list; known: vosvs, clutter")
-    rng = _scene_rng(name, seed)
-    _lighting(rng)
-    _floor_texture(rng)
+    rng, _, _ = _scene_start(name, seed)
     if name == "vosvs":
         return [s.label for s in _vosvs_picks(rng, seed)]
     cluster, distractors = _clutter_picks(rng)
@@ -156,10 +156,10 @@ def build(name: str, seed: int, cid: int) -> Scene:
     """Create scene `name` with `seed` in the (empty but for nothing) pybullet world `cid`."""
     if name not in SCENES:
         raise ValueError(f"unknown scene {name!r}; known: {list(SCENES)}")
-    rng = _scene_rng(name, seed)
-    scene = Scene(name=name, seed=seed, lighting=_lighting(rng))
+    rng, lighting, floor_texture = _scene_start(name, seed)
+    scene = Scene(name=name, seed=seed, lighting=lighting)
     scene.floor = pb.loadURDF("plane.urdf", physicsClientId=cid)
-    tex = pb.loadTexture(ob.texture_file(_floor_texture(rng), seed), physicsClientId=cid)
+    tex = pb.loadTexture(ob.texture_file(floor_texture, seed), physicsClientId=cid)
     pb.changeVisualShape(scene.floor, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1], physicsClientId=cid)
     # the floor needs rolling and spinning friction of its own: with Bullet's default 0 a nudged
     # apple rolled 52 m away in a clutter run and no Find view showed it again

@@ -34,6 +34,12 @@ def simulated(cfg, bench: str, scene: str | None, seed: int | None = None, **mis
     return cfg.model_copy(update={"mission": cfg.mission.model_copy(update=mission)}) if mission else cfg
 
 
+def with_targets(cfg, labels):
+    """cfg whose Find looks for `labels` only (`find.targets`): a benchmark's trial objects, the task it
+    gives the robot ("for each trial object")."""
+    return cfg.model_copy(update={"find": cfg.find.model_copy(update={"targets": tuple(labels)})})
+
+
 def mission_overrides(args) -> dict:
     """The `mission` fields a mission benchmark's --detector and --stepped set."""
     mission = {"detector": args.detector} if getattr(args, "detector", None) else {}

@@ -31,7 +31,7 @@ import shutil
 import sys
 from pathlib import Path
 
-from app.bench import NotSimulated, mission_overrides, refused, simulated
+from app.bench import NotSimulated, mission_overrides, refused, simulated, with_targets
 from app.bench.store_cost import store_state
 from app.bench.trials import TrialLog, mission_trial, run_and_print
 from app.evaluation import SimEvaluation, with_scene
@@ -81,9 +81,7 @@ def seed_config(cfg, scene: str, seed: int):
     classes the scene does not hold became targets too (no-tfod, 2026-12-24: 142 attempts in one seed)."""
     from sim_driver.scenes import task_labels  # pybullet: only when a benchmark runs
 
-    run_cfg = with_scene(cfg, scene, seed)
-    return run_cfg.model_copy(update={"find": run_cfg.find.model_copy(
-        update={"targets": tuple(task_labels(scene, seed))})})
+    return with_targets(with_scene(cfg, scene, seed), task_labels(scene, seed))
 
 
 async def run_seed(cfg, config: str, scene: str, seed: int, folder: Path, prior: Path | None,

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.bench import NotSimulated, mission_overrides, refused, simulated
+from app.bench import NotSimulated, mission_overrides, refused, simulated, with_targets
 from app.bench.trials import TrialLog, mission_trial, run_and_print
 from app.evaluation import SimEvaluation, with_scene
 from app.missions import MissionSpec
@@ -137,8 +137,7 @@ class VosvsEvaluation(SimEvaluation):
 
 async def run_trial(cfg, trial: dict, index: int, out: Path, max_seconds: float | None) -> dict:
     """One trial's mission on the shared store; its scored objects and what it cost."""
-    run_cfg = with_scene(cfg, "vosvs", 100 * int(cfg.sim.seed) + index)
-    run_cfg = run_cfg.model_copy(update={"find": run_cfg.find.model_copy(update={"targets": tuple(trial["objects"])})})
+    run_cfg = with_targets(with_scene(cfg, "vosvs", 100 * int(cfg.sim.seed) + index), trial["objects"])
     evaluation = VosvsEvaluation(run_cfg, trial)
     spec = MissionSpec(kind="vosvs", annotator="oracle", report=out / f"trial{index}.json", store=out / "store",
                        max_seconds=max_seconds)
