@@ -6,7 +6,9 @@ frame; the robot starts at the origin facing +x in the `find_floor` pose, whose 
 sees the floor about x in [-0.4, 1.3] m, y in [-1.1, 1.2] m.
 
 - `vosvs`: three objects of one set on supports 0.0 / 0.125 / 0.25 m high, in view.
-- `clutter`: several objects touching each other, plus scattered distractors.
+- `clutter`: the paper's trials "in a cluttered environment": three objects of one set (as in
+  `vosvs`, the targets), face to face with 1-3 objects of the other sets, plus 3 more of the other
+  sets scattered (the clutter: role `distractor`).
 - `cups`: scattered cups and colour-matched bins.
 - `empty`: only a bin.
 - `person`: three scattered cups, a bin and a person sitting on the floor holding out open hands
@@ -125,31 +127,37 @@ def _scene_start(name: str, seed: int) -> tuple[np.random.Generator, Lighting, o
     return rng, _lighting(rng), _floor_texture(rng)
 
 
-def _vosvs_picks(rng: np.random.Generator, seed: int) -> list[ob.ObjectSpec]:
-    """The `vosvs` scene's three objects: of the seed's set, those that stand stably and fit a support top."""
-    pool = ob.scene_objects((ob.SETS[seed % len(ob.SETS)],))
+def trial_set(seed: int) -> str:
+    """The object set of a `vosvs` or `clutter` seed's trial: tool, food, kitchen, shape in turn."""
+    return ob.SETS[seed % len(ob.SETS)]
+
+
+def _trial_picks(rng: np.random.Generator, seed: int) -> list[ob.ObjectSpec]:
+    """A trial's three objects: of the seed's set, those that stand stably and fit a support top."""
+    pool = ob.scene_objects((trial_set(seed),))
     pool = [s for s in pool if max(s.size[:2]) <= 0.2] or pool
     return [pool[i] for i in rng.choice(len(pool), size=3, replace=False)]
 
 
-def _clutter_picks(rng: np.random.Generator) -> tuple[list[ob.ObjectSpec], list[ob.ObjectSpec]]:
-    """The `clutter` scene's objects: 4-6 to place face to face, then 3 to scatter as distractors."""
-    pool = ob.scene_objects()
-    n = int(rng.integers(4, 7))
-    idx = rng.choice(len(pool), size=n + 3, replace=False)
-    return [pool[k] for k in idx[:n]], [pool[k] for k in idx[n:]]
+def _clutter_picks(rng: np.random.Generator, seed: int) -> tuple[list[ob.ObjectSpec], ...]:
+    """The `clutter` scene's objects: the trial's three (`_trial_picks`), 1-3 of the other sets to
+    place face to face with them, and 3 more of the other sets to scatter."""
+    trial = _trial_picks(rng, seed)
+    others = ob.scene_objects(tuple(s for s in ob.SETS if s != trial_set(seed)))
+    n = int(rng.integers(1, 4))
+    idx = rng.choice(len(others), size=n + 3, replace=False)
+    return trial, [others[k] for k in idx[:n]], [others[k] for k in idx[n:]]
 
 
 def task_labels(name: str, seed: int) -> list[str]:
-    """The labels of the objects scene `name` (`vosvs` or `clutter`) holds for `seed`, without building
-    it: the task a benchmark gives the robot ("for each trial object")."""
+    """The labels of the trial objects scene `name` (`vosvs` or `clutter`) holds for `seed` (role
+    `target`; not the clutter), without building it: the task a benchmark gives the robot ("for each
+    trial object")."""
     if name not in ("vosvs", "clutter"):
         raise ValueError(f"task_labels: scene {name!r} has no fixed object list; known: vosvs, clutter")
     rng, _, _ = _scene_start(name, seed)
-    if name == "vosvs":
-        return [s.label for s in _vosvs_picks(rng, seed)]
-    cluster, distractors = _clutter_picks(rng)
-    return [s.label for s in cluster + distractors]
+    picks = _trial_picks(rng, seed) if name == "vosvs" else _clutter_picks(rng, seed)[0]
+    return [s.label for s in picks]
 
 
 def build(name: str, seed: int, cid: int) -> Scene:
@@ -167,7 +175,7 @@ def build(name: str, seed: int, cid: int) -> Scene:
                       physicsClientId=cid)
     placed: list[tuple[float, float, float]] = [(0.0, 0.0, 0.32)]    # the robot's base
     if name == "vosvs":
-        picks = _vosvs_picks(rng, seed)
+        picks = _trial_picks(rng, seed)
         heights = list(VOSVS_HEIGHTS)
         rng.shuffle(heights)
         for i, (s, h) in enumerate(zip(picks, heights)):
@@ -182,11 +190,12 @@ def build(name: str, seed: int, cid: int) -> Scene:
             placed.append((xy[0], xy[1], 0.2))
         _spawn_at(ob.bin_spec(), cid, rng, (0.35, -0.85), 0.0, 0.0, scene, "placement")
     elif name == "clutter":
-        cluster_specs, distractors = _clutter_picks(rng)
+        trial, near, distractors = _clutter_picks(rng, seed)
+        cluster_specs = [(trial + near)[k] for k in rng.permutation(len(trial) + len(near))]
         centre = (0.75 + float(rng.uniform(-0.05, 0.05)), float(rng.uniform(-0.15, 0.15)))
         cluster: list[tuple[float, float, float, float]] = []       # AABB centre x, y and half extents
         for spec in cluster_specs:
-            obj = _spawn_at(spec, cid, rng, (50.0, 50.0), 0.0, 0.0, scene, "target")
+            obj = _spawn_at(spec, cid, rng, (50.0, 50.0), 0.0, 0.0, scene, "target" if spec in trial else "distractor")
             hx, hy = float(obj.half_extents[0]), float(obj.half_extents[1])
             c = centre
             for _ in range(300 if cluster else 0):

@@ -304,6 +304,40 @@ async def test_the_oracle_leaves_objects_already_placed_unboxed_and_unknown_to_t
     assert result.boxes == 3 and "unboxed_labels" not in other.image(ids[0])
 
 
+async def test_told_the_trials_objects_the_oracle_boxes_them_only_and_leaves_the_clutter_unboxed(tmp_path):
+    """A clutter trial names its three objects (find.targets): the person boxes the domino, not the
+    mug and sponge it lies among (one click, not three), says so in the image's `unboxed_labels`, and
+    a view of clutter alone is neither annotated nor a negative. Place's bin is boxed as before."""
+    import types
+
+    from app.evaluation.oracle import OracleAnnotator
+
+    truth = {1.0: [("domino", (10, 10, 60, 50)), ("mug", (60, 10, 120, 60)), ("sponge", (0, 50, 60, 90))],
+             2.0: [("mug", (300, 300, 360, 380))], 3.0: [("bin", (100, 100, 300, 200)), ("mug", (0, 0, 50, 50))]}
+
+    class Sim:
+        def boxes(self, stamp, camera):
+            return types.SimpleNamespace(boxes=[{"label": label, "box": box, "kind": "object"}
+                                                for label, box in truth[stamp]])
+
+    image = np.zeros((480, 640, 3), np.uint8)
+    cfg = load_config(None, ["find.targets=[domino, marker, lego_brick]"])
+    store = TfodStore(tmp_path / "store")
+    failure = types.SimpleNamespace(task="servo", images=[types.SimpleNamespace(stamp=1.0),
+                                                          types.SimpleNamespace(stamp=2.0)])
+    ids = store.add_failure([image, image], "servo", "lost", stamp=2.0, robot_pose=np.eye(4), detector_version=1)
+    oracle = OracleAnnotator(store, Sim(), cfg)
+    result = await oracle.annotate(ids, failure)
+    assert result.labels == ["domino"] and oracle.clicks == 1 and result.negatives == []
+    assert store.image(ids[0])["unboxed_labels"] == ["mug", "sponge"] and store.image(ids[1])["state"] == "pending"
+    place = types.SimpleNamespace(task="place", images=[types.SimpleNamespace(stamp=3.0)])
+    (bin_view,) = store.add_failure([image], "place", "no bin", stamp=3.0, robot_pose=np.eye(4), detector_version=1)
+    assert (await oracle.annotate([bin_view], place)).labels == ["bin"]
+    untold = OracleAnnotator(TfodStore(tmp_path / "other"), Sim(), load_config())
+    other_ids = untold.store.add_failure([image], "servo", "lost", stamp=1.0, robot_pose=np.eye(4), detector_version=1)
+    assert (await untold.annotate(other_ids, failure)).boxes == 3       # not told: every object is the task's
+
+
 def test_each_failure_image_is_trained_as_annotated_for_its_tasks_objects_only(tmp_path):
     """A Servo image has its pick objects boxed and a Place image its bin: the bin beside the mug in
     the Servo view, and the mug in a Place view without the bin, are not known background."""

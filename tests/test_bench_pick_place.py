@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from app.bench import with_targets
 from app.bench.pick_place import configured, copy_prior, markdown, seed_config, summarise
 from app.config import load_config
 
@@ -25,7 +26,7 @@ def test_each_seed_names_the_scenes_objects_to_find_and_the_config_keeps_none():
     run_cfg = seed_config(cfg, "vosvs", 12)
     assert run_cfg.sim.scene == "vosvs" and run_cfg.sim.seed == 12
     assert len(run_cfg.find.targets) == 3 and "bin" not in run_cfg.find.targets
-    assert len(seed_config(cfg, "clutter", 23).find.targets) >= 7      # 4-6 face to face and 3 distractors
+    assert len(seed_config(cfg, "clutter", 23).find.targets) == 3      # the trial's objects, not the clutter
     assert cfg.find.targets == ()
 
 
@@ -92,3 +93,27 @@ def test_a_negative_seed_is_refused_by_name_before_anything_runs():
     proc = subprocess.run([sys.executable, "-m", "app.cli", "bench", "pick-place", "--config", "zero", "--seeds", "4",
                            "-1"], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "--seeds: -1: a seed is an integer >= 0" in proc.stderr, proc.stderr
+
+
+async def test_told_the_trials_objects_the_evaluation_scores_them_and_not_the_clutter(monkeypatch):
+    """A clutter scene holds the trial's three objects among others: the mission's task objects
+    (the report's `task_objects`, the pick-place rate's denominator) are those Find was told."""
+    import types
+
+    import app.evaluation as evaluation
+
+    poses = types.SimpleNamespace(objects=[types.SimpleNamespace(label=label, kind=kind, position=(1.0, 0.0, 0.0))
+                                           for label, kind in (("domino", "object"), ("mug", "object"),
+                                                               ("marker", "object"), ("bin", "bin"))])
+
+    class Sim:
+        def __init__(self, *args, **kwargs):
+            pass
+
+        def object_poses(self):
+            return poses
+
+    monkeypatch.setattr(evaluation, "SimServices", Sim)
+    told = with_targets(load_config(), ["marker", "domino", "lego_brick"])
+    assert await evaluation.SimEvaluation(told).start("tcp/x") == ["domino", "marker"]
+    assert await evaluation.SimEvaluation(load_config()).start("tcp/x") == ["domino", "mug", "marker"]

@@ -74,17 +74,23 @@ def test_vosvs_objects_rest_at_the_three_support_heights(world):
                                          ("clutter", 23)])
 def test_task_labels_names_the_built_scenes_objects(world, scene, seed):
     world.reset(scene, seed)
-    built = [o.label for o in world.scene.objects if world.scene.roles[o.body] in ("target", "distractor")]
-    assert len(built) >= 3 and scenes.task_labels(scene, seed) == built
+    built = [o.label for o in world.scene.objects if world.scene.roles[o.body] == "target"]
+    assert len(built) == 3 and sorted(scenes.task_labels(scene, seed)) == sorted(built)
     with pytest.raises(ValueError, match="'cups' has no fixed object list"):
         scenes.task_labels("cups", seed)
 
 
-def test_clutter_objects_touch(world):
-    world.reset("clutter", 5)
-    targets = [o.body for o in world.scene.objects if world.scene.roles[o.body] == "target"]
-    touching = {c[2] for b in targets for c in pb.getContactPoints(bodyA=b, physicsClientId=world.cid)}
-    assert len(set(targets) & touching) >= 2
+@pytest.mark.parametrize("seed", [4, 5])
+def test_clutter_is_a_trials_three_objects_touching_objects_of_the_other_sets(world, seed):
+    world.reset("clutter", seed)
+    roles = world.scene.roles
+    targets = [o for o in world.scene.objects if roles[o.body] == "target"]
+    clutter = [o for o in world.scene.objects if roles[o.body] == "distractor"]
+    assert {o.set for o in targets} == {scenes.trial_set(seed)} and len(targets) == 3
+    assert 4 <= len(clutter) <= 6 and scenes.trial_set(seed) not in {o.set for o in clutter}
+    world.step()
+    touching = {c[2] for o in targets for c in pb.getContactPoints(bodyA=o.body, physicsClientId=world.cid)}
+    assert touching & {o.body for o in clutter}                         # a target is in the clutter, not beside it
 
 
 def test_ground_truth_boxes_contain_projected_object_centres(world):

@@ -17,9 +17,11 @@ a bin class; the paper's chain gives it one: the store of a finished `prior` see
 what pick-and-place added, as the paper's clutter prior includes the non-cluttered trials' annotation).
 Each mission's Find looks for the scene's objects only (`find.targets`, sim_driver/scenes.py
 `task_labels`), the paper's "for each trial object": the robot is told the task, not shown the scene.
-The paper ran the tool and food sets: `vosvs` seeds s with s % 4 in {0, 1} are those two sets
-(sim_driver/scenes.py); a `clutter` scene draws from all four sets. Rates are fractions of all
-the scenes' task objects (never found = failed at every stage): VS (servoed), DE (the fingers closed
+The paper ran the tool and food sets: `vosvs` and `clutter` seeds s with s % 4 in {0, 1} are those two
+sets (sim_driver/scenes.py `trial_set`). A `clutter` seed is the paper's trial "in a cluttered
+environment": its three trial objects lie face to face with objects of the other sets, with more of
+them scattered; Find is told the three, the oracle boxes only them, and only they are scored. Rates
+are fractions of the trial objects (never found = failed at every stage): VS (servoed), DE (the fingers closed
 on the object without touching its support), Grasp (moved without dropping and released in the bin:
 placed). Clicks and annotation are what each mission added to its store, not the prior annotation.
 Finished seeds are kept in --out/trials.json; the same command resumes. --out/pick_place.md holds

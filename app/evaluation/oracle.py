@@ -83,12 +83,20 @@ class OracleAnnotator(Annotator):
             out.append((x1, y1, x2, y2, label))
         return out
 
+    def _not_the_task(self, labels) -> set[str]:
+        """Of `labels` in view, those the person was not asked about: with `find.targets` set (a
+        benchmark's trial objects), every other object is clutter, left unboxed (the image's
+        `unboxed`, so the fit takes it for no class's background) and never worth a click."""
+        targets = set(self.cfg.find.targets)
+        return {label for label in labels if targets and label not in targets}
+
     async def annotate(self, image_ids: list[int], failure, done_labels=(), placed_labels=()) -> AnnotationResult:
         """Box the task objects of the failure's most informative image(s), those of `placed_labels`
         only with mission.oracle_boxes_placed (else they are left unboxed: the image's `unboxed`, and
-        a view of placed objects alone is neither annotated nor negative); views without any task
-        object become negatives. Why: late in a clutter mission the views round the bin hold the
-        objects already in it, and each update boxed five to seven of them (seed 22: 112 clicks)."""
+        a view of placed objects alone is neither annotated nor negative), clutter (`_not_the_task`)
+        never; views without any task object become negatives. Why: late in a clutter mission the
+        views round the bin hold the objects already in it, and each update boxed five to seven of
+        them (seed 22: 112 clicks)."""
         per_update = self.cfg.tfod.images_per_update
         annotated, negatives, boxes_drawn = [], [], 0
         unanswered = 0
@@ -105,6 +113,7 @@ class OracleAnnotator(Annotator):
                 continue
             judged.append((image_id, self._task_boxes(truth, failure.task)))
         skipped = set() if self.cfg.mission.oracle_boxes_placed else set(placed_labels)
+        skipped |= self._not_the_task(b[4] for _, boxes in judged for b in boxes if failure.task != "place")
         unboxed = {image_id: sorted({b[4] for b in boxes} & skipped) for image_id, boxes in judged}
         everything = dict(judged)                          # every task object in view, boxed or not
         judged = [(image_id, [b for b in boxes if b[4] not in skipped]) for image_id, boxes in judged]
