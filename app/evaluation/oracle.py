@@ -85,8 +85,9 @@ class OracleAnnotator(Annotator):
 
     def _not_the_task(self, labels) -> set[str]:
         """Of `labels` in view, those the person was not asked about: with `find.targets` set (a
-        benchmark's trial objects), every other object is clutter, left unboxed (the image's
-        `unboxed`, so the fit takes it for no class's background) and never worth a click."""
+        benchmark's trial objects), every other object is clutter: never worth a click, and named in
+        the image's `unboxed` (with detector.label_scope on, the fit then takes it for no class's
+        background; with it off, the default, every unboxed object is background)."""
         targets = set(self.cfg.find.targets)
         return {label for label in labels if targets and label not in targets}
 
