@@ -156,8 +156,7 @@ def task_labels(name: str, seed: int) -> list[str]:
     if name not in ("vosvs", "clutter"):
         raise ValueError(f"task_labels: scene {name!r} has no fixed object list; known: vosvs, clutter")
     rng, _, _ = _scene_start(name, seed)
-    picks = _trial_picks(rng, seed) if name == "vosvs" else _clutter_picks(rng, seed)[0]
-    return [s.label for s in picks]
+    return [s.label for s in _trial_picks(rng, seed)]      # both scenes draw the trial's objects first
 
 
 def build(name: str, seed: int, cid: int) -> Scene:
@@ -191,7 +190,8 @@ def build(name: str, seed: int, cid: int) -> Scene:
         _spawn_at(ob.bin_spec(), cid, rng, (0.35, -0.85), 0.0, 0.0, scene, "placement")
     elif name == "clutter":
         trial, near, distractors = _clutter_picks(rng, seed)
-        cluster_specs = [(trial + near)[k] for k in rng.permutation(len(trial) + len(near))]
+        pool = trial + near
+        cluster_specs = [pool[k] for k in rng.permutation(len(pool))]
         centre = (0.75 + float(rng.uniform(-0.05, 0.05)), float(rng.uniform(-0.15, 0.15)))
         cluster: list[tuple[float, float, float, float]] = []       # AABB centre x, y and half extents
         for spec in cluster_specs:

@@ -48,8 +48,9 @@ class SimEvaluation:
             objects = prune_scene(self.sim, cfg.mission.sim_keep_targets, cfg.mission.sim_keep_labels)
         else:
             objects = [o.label for o in self.sim.object_poses().objects if o.kind in TASK_OBJECT_KINDS]
-        if cfg.find.targets:                 # told the trial's objects: the rest of the scene is clutter
-            objects = [label for label in objects if label in set(cfg.find.targets)]
+        targets = set(cfg.find.targets)
+        if targets:                          # told the trial's objects: the rest of the scene is clutter
+            objects = [label for label in objects if label in targets]
         self.scorer.remember_start()
         return objects
 

@@ -114,7 +114,8 @@ class OracleAnnotator(Annotator):
                 continue
             judged.append((image_id, self._task_boxes(truth, failure.task)))
         skipped = set() if self.cfg.mission.oracle_boxes_placed else set(placed_labels)
-        skipped |= self._not_the_task(b[4] for _, boxes in judged for b in boxes if failure.task != "place")
+        if failure.task != "place":                        # the bin is Place's task whatever Find was told
+            skipped |= self._not_the_task(b[4] for _, boxes in judged for b in boxes)
         unboxed = {image_id: sorted({b[4] for b in boxes} & skipped) for image_id, boxes in judged}
         everything = dict(judged)                          # every task object in view, boxed or not
         judged = [(image_id, [b for b in boxes if b[4] not in skipped]) for image_id, boxes in judged]
