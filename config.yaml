@@ -81,6 +81,8 @@ detector:                   # the few-shot detector (owned by models/config.py)
   seed: 0                   # random seed of a fit (augmentation, initialisation)
   samples: 128              # augmented training images per update (the frozen backbone runs once on each)
   rpn_iterations: 300       # proposal-net steps per update, on the cached feature maps
+  recent_images: 4          # the store's newest images (the last failures) are each drawn at least ...
+  recent_views: 16          # ... this many times in an update's samples, however big the store (0 = uniform)
   fit_threads: 2            # CPU threads of an update (inference runs on 1; the robot waits while it fits)
   input_long: 640           # px, long image side fed to the network (640 = the full hand-camera frame)
   zoom: 2.0                 # zoom factor of the second look at a small tracked target the frame missed (1.0 = off)

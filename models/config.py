@@ -15,6 +15,8 @@ class DetectorConfig(Section):
     seed: int = 0
     samples: int = Field(128, gt=0)          # augmented training images per update (one frozen-backbone pass each)
     rpn_iterations: int = Field(300, gt=0)   # proposal-net steps per update on the cached feature maps
+    recent_images: int = Field(4, ge=1)      # the store's newest images are each drawn at least recent_views
+    recent_views: int = Field(16, ge=0)      # times per update, however big the store (0 = uniform draw)
     fit_threads: int = Field(2, ge=1)        # CPU threads of an update (the robot waits, the still sim renders nothing)
     input_long: int = Field(640, ge=64)      # long image side fed to the network (640 = the hand camera's full size)
     zoom: float = Field(2.0, ge=1)           # a tracked target smaller than zoom_below_px that the full frame

@@ -56,6 +56,8 @@ class FitConfig:
     """Recipe of one fine-tuning update (chosen on tfod_dev.json: docs/experiments/tfod-detector.md)."""
 
     samples: int = 128                     # augmented training images (one backbone pass each)
+    recent_images: int = 4                 # the newest images of E (highest ids) are each drawn at least ...
+    recent_views: int = 0                  # ... this many times, so a big store does not dilute a new example (0 = off)
     rpn_iterations: int = 300              # proposal-net steps over the cached maps
     iterations: int = 600                  # box-classifier steps over the cached RoI features
     rpn_batch: int = 4
@@ -231,9 +233,7 @@ class FewShotDetector:
                 if x2 - x1 >= 4 and y2 - y1 >= 4:
                     crops.setdefault(int(lab), []).append((img[y1:y2, x1:x2].copy(), int(lab)))
         by_class = [crops[c] for c in sorted(crops)]
-        order = rng.permutation(len(base))
-        for i in range(cfg.samples):
-            j = order[i % len(base)]
+        for j in sample_order(es.image_ids, cfg.samples, rng, cfg.recent_images, cfg.recent_views):
             s = base[j]
             if by_class and rng.random() < cfg.copy_paste_p:
                 pool = []
@@ -341,6 +341,26 @@ class FewShotDetector:
         return net, losses
 
 
+def sample_order(image_ids: list[int], samples: int, rng: np.random.Generator, recent_images: int = 0,
+                 recent_views: int = 0) -> list[int]:
+    """Which example each of `samples` augmented images comes from: each image once before any twice.
+    When that would draw each image fewer than `recent_views` times, the newest `recent_images` images
+    (highest ids: the last failures' views) are drawn `recent_views` times each and the others share
+    the remaining samples, so a new example is not lost in a big store
+    (docs/experiments/2026-12-24-prior-dilution.md)."""
+    n = len(image_ids)
+
+    def cycle(pool: np.ndarray, count: int) -> list[int]:
+        order = rng.permutation(pool)
+        return [int(order[i % len(order)]) for i in range(count)]
+
+    if recent_views <= 0 or n <= recent_images or samples >= n * recent_views:
+        return cycle(np.arange(n), samples)
+    by_age = np.argsort(np.asarray(image_ids), kind="stable")
+    k = min(samples, recent_images * recent_views)
+    return cycle(by_age[-recent_images:], k) + cycle(by_age[:-recent_images], samples - k)
+
+
 def known_classes(example, classes: tuple[str, ...]) -> np.ndarray:
     """(C + 1,) bool over [background, *classes]: the classes whose every instance is boxed in the
     example (all of them for plain COCO); background is always known."""
@@ -394,7 +414,7 @@ def detector_from(cfg_detector) -> FewShotDetector:
 def fit_config_from(cfg_detector, **overrides) -> FitConfig:
     """FitConfig from the `detector` section of config.yaml (fields that exist there)."""
     kw = {}
-    for name in ("samples", "rpn_iterations", "iterations", "seed"):
+    for name in ("samples", "rpn_iterations", "iterations", "seed", "recent_images", "recent_views"):
         if hasattr(cfg_detector, name):
             kw[name] = getattr(cfg_detector, name)
     if hasattr(cfg_detector, "fit_threads"):
@@ -403,4 +423,4 @@ def fit_config_from(cfg_detector, **overrides) -> FitConfig:
 
 
 __all__ = ["Detection", "FewShotDetector", "FitCancelled", "FitConfig", "FitReport", "HeadConfig", "detector_from",
-           "fit_config_from"]
+           "fit_config_from", "sample_order"]

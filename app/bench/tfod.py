@@ -213,7 +213,8 @@ def main(args, cfg) -> int:
     torch.set_num_threads(int(getattr(args, "threads", 1) or 1))
     try:
         result = run(Path(args.data), list(args.k), int(args.trials), args.eval,
-                     fit_config=fit_config_from(cfg.detector), seed=cfg.detector.seed,
+                     # a dataset's image ids are no annotation order: no newest images to weight
+                     fit_config=fit_config_from(cfg.detector, recent_views=0), seed=cfg.detector.seed,
                      confidence=cfg.detector.confidence, input_long=cfg.detector.input_long, out=Path(args.out))
     except (BenchError, TrialsMismatch) as exc:
         print(f"clickbot bench tfod: {exc}", file=sys.stderr)
