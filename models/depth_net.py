@@ -44,7 +44,6 @@ from models.depth import (
     DepthEstimate,
     DepthResult,
     as_box_array,
-    box_ls_solve,
     box_ls_system,
     check_observations,
     fill_missing_boxes,
@@ -249,11 +248,9 @@ class HybridDepth:
         if isinstance(checked, CannotEstimate):
             return checked
         boxes, movement = checked
-        filled = fill_missing_boxes(boxes)
-        x = box_ls_solve(filled[:, 2], filled[:, 3], movement[:, 2])
-        _, res = box_ls_batch(filled[None], movement[None, :, 2])
-        if res[0] < RESIDUAL_EXACT and x[0] > 0:
-            return DepthEstimate(float(x[0]), "box_ls", len(boxes))
+        z, res = box_ls_batch(fill_missing_boxes(boxes)[None], movement[None, :, 2])
+        if res[0] < RESIDUAL_EXACT and z[0] > 0:
+            return DepthEstimate(float(z[0]), "box_ls", len(boxes))
         return self.net(boxes, movement)
 
 
