@@ -185,6 +185,12 @@ def build_parser() -> argparse.ArgumentParser:
                    choices=["clickbot", "vosvs", "broyden_4_12", "broyden_4_5"], help="default: all four")
     p.add_argument("--full-fit", action="store_true",
                    help="fit the detector with config detector.* instead of the fast one-object recipe")
+    p.add_argument("--max-updates", type=int, default=200,
+                   help="updates before a learning run stops unconverged (default 200; "
+                        "missions stop at vs_learning.max_updates)")
+    p.add_argument("--looser-stops", nargs="+", type=float, default=None, metavar="T",
+                   help="also report the updates each run would stop at under ||dL+||_1 < T "
+                        "(default 1e-5, the stop the paper's figure ran)")
     p.add_argument("--out", default="runs/bench-vs-learning", help="finished trials (trials.json): a rerun resumes")
     p.set_defaults(handler="bench vs-learning")
 

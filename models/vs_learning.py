@@ -91,6 +91,18 @@ def lplus_change(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.abs(np.asarray(a) - np.asarray(b)).sum())
 
 
+def updates_to_converge(history, convergence: float) -> int | None:
+    """The number of updates after which the stop rule ||L+_{t+1} - L+_t||_1 < convergence ends a run
+    whose L+ after every update is `history` (L+_0 first); None if it never does.
+
+    A run made under a tight stop also holds every looser stop's count: up to that update the motions
+    and observations are the same, so the count is read off the history rather than rerun."""
+    for t in range(1, len(history)):
+        if lplus_change(history[t], history[t - 1]) < convergence:
+            return t
+    return None
+
+
 @dataclass(frozen=True)
 class Formulation:
     name: str

@@ -58,9 +58,10 @@ def test_learned_controller_servos_object_to_target_in_sim(updates, checks):
 
 
 def test_the_bench_keeps_each_trial_and_a_rerun_resumes_without_learning_again(tmp_path, capsys):
-    cfg = load_config(None, SMALL + ["vs_learning.max_updates=4"])
+    cfg = load_config(None, SMALL)                         # the bench's own cap, not the mission's 32
     args = type("A", (), {"trials": 1, "oracle_boxes": True, "formulations": ["clickbot"], "full_fit": False,
-                          "out": str(tmp_path), "plot": str(tmp_path / "entries.png"), "json": None})()
+                          "max_updates": 4, "out": str(tmp_path), "plot": str(tmp_path / "entries.png"),
+                          "json": None})()
     first = asyncio.run(bench.run(args, cfg))
     assert first["formulations"]["clickbot"]["updates"] == [4]
     assert first["servo_trials"] and first["servo_trials"][0]["success"]
@@ -71,3 +72,29 @@ def test_the_bench_keeps_each_trial_and_a_rerun_resumes_without_learning_again(t
     assert (tmp_path / "trials.json").read_text() == kept                 # nothing ran again
     assert "kept from" in capsys.readouterr().err
     assert again["formulations"] == first["formulations"]
+
+
+def test_the_bench_reports_the_updates_at_a_looser_stop_from_the_same_runs():
+    def run(steps, converged=True):        # L+ after each update, dx/ds_x changing by `steps`
+        history = [np.zeros((6, 2))]
+        for d in steps:
+            history.append(history[-1] + np.diag([d, 0, 0, 0, 0, 0])[:, :2])
+        return {"updates": len(steps), "converged": converged, "lplus": history[-1].tolist(),
+                "history": [h.tolist() for h in history], "seconds": 1.0, "robot_seconds": 1.0}
+
+    records = [run([1e-4, 4e-6, 1e-6, 4e-7]), run([1e-4, 2e-5, 4e-7]), run([1e-4, 2e-5, 8e-6, 2e-6, 4e-7]),
+               run([1e-4, 5e-5], converged=False)]                 # hit max_updates
+    out = bench.summarise(records, (1e-5, 5e-6))
+    assert out["updates"] == [4, 3, 5, 2] and out["converged"] == 3
+    at = out["looser_stops"]["1e-05"]
+    assert at["stopped"] == 3 and at["updates"] == [2, 3, 3]
+    assert at["entry_mean"]["dx/ds_x"] == pytest.approx((1.04e-4 + 1.204e-4 + 1.28e-4) / 3)
+    assert out["looser_stops"]["5e-06"]["updates"] == [2, 3, 4]
+
+
+def test_the_bench_refuses_a_looser_stop_that_is_not_looser(tmp_path):
+    cfg = load_config(None, SMALL)
+    args = type("A", (), {"trials": 1, "oracle_boxes": True, "formulations": ["clickbot"], "looser_stops": [1e-7],
+                          "out": str(tmp_path), "plot": None, "json": None})()
+    with pytest.raises(ValueError, match="looser-stops"):
+        asyncio.run(bench.run(args, cfg))

@@ -137,3 +137,54 @@ def test_on_clean_motions_the_papers_rule_needs_19_updates_at_the_papers_scale()
     assert n == 19 and lplus[0, 0] == pytest.approx(-6.45e-4, rel=1e-2)
     assert updates(step_m=0.02)[0] == 19                      # scale-free in the step
     assert updates(convergence=6e-6)[0] == 14                 # the paper's count needs a 6x looser stop
+    assert updates(convergence=1e-5)[0] == 13                 # the stop its figure ran (next test)
+
+
+# The paper's figure of the learned entries per update (dx/ds_x, dy/ds_y after updates 1-13) and the camera
+# motions it measured for them (base forward, lateral; m), as printed in the paper.
+PAPER_DX_DSX = [-1.6851e-4, -2.7179e-4, -3.7079e-4, -4.4657e-4, -5.3809e-4, -5.7704e-4, -5.7551e-4,
+                -5.7536e-4, -5.8485e-4, -5.9060e-4, -6.0270e-4, -6.1003e-4, -6.0461e-4]
+PAPER_DY_DSY = [1.4908e-4, 2.5015e-4, 3.4058e-4, 4.2442e-4, 4.2398e-4, 4.2357e-4, 5.3076e-4,
+                5.7221e-4, 6.1358e-4, 5.8128e-4, 6.1995e-4, 6.0857e-4, 6.0927e-4]
+PAPER_FORWARD = [0.02636, -0.02709, -0.02369, 0.02749, -0.02777, 0.02711, -0.00009, -0.00082, 0.02665,
+                 -0.02685, -0.02505, 0.02757, -0.02666]
+PAPER_LATERAL = [0.02787, 0.02541, -0.02261, -0.02738, -0.00127, -0.00005, -0.02557, 0.02639, 0.02698,
+                 0.02405, -0.02261, -0.02654, -0.00263]
+
+
+def test_the_papers_figure_stopped_under_1e_5_not_the_stated_1e_6():
+    """The run the paper plots ends after 13 updates on a change of 6.1e-6 (the one before: 1.9e-5), so it
+    stopped under a threshold between the two; its own motions, replayed without noise, need 13 updates
+    at 1e-5 and 20 at 1e-6."""
+    history = [np.zeros((6, 2))]
+    for xx, yy in zip(PAPER_DX_DSX, PAPER_DY_DSY):
+        lplus = np.zeros((6, 2))
+        lplus[0, 0], lplus[1, 1] = xx, yy
+        history.append(lplus)
+    assert vl.updates_to_converge(history, 1e-5) == 13
+    assert vl.updates_to_converge(history, 1e-6) is None
+    assert vl.lplus_change(history[13], history[12]) == pytest.approx(6.1e-6, rel=0.02)
+
+    jac = np.diag([-1 / 6.07e-4, 1 / 6.07e-4])                 # the figure's final entries
+    replay = [np.zeros((6, 2))]
+    for k in range(40):
+        dx = np.zeros(6)
+        i = k if k < 13 else k % 8                                # then the cycle of 8 again
+        dx[:2] = PAPER_FORWARD[i], PAPER_LATERAL[i]
+        replay.append(vl.clickbot_update(replay[-1], dx, jac @ dx[:2]))
+    assert vl.updates_to_converge(replay, 1e-5) == 13
+    assert vl.updates_to_converge(replay, 1e-6) == 20
+
+
+def test_a_looser_stop_read_off_a_run_is_where_a_run_under_it_stops():
+    counts = {}
+    for convergence in (1e-6, 1e-5):
+        plant = PinholePlant(np.random.default_rng(3), motion_noise=0.02, pixel_noise=0.1)
+        learner = vl.ServoLearner("clickbot", convergence=convergence, max_updates=200)
+        asyncio.run(learner.learn(plant, plant.observe, label="ball"))
+        counts[convergence] = learner.record
+    tight, loose = counts[1e-6], counts[1e-5]
+    assert loose.converged and tight.updates > loose.updates
+    assert vl.updates_to_converge(tight.history, 1e-5) == loose.updates
+    assert vl.updates_to_converge(tight.history, 1e-6) == tight.updates
+    assert vl.updates_to_converge(tight.history[:loose.updates], 1e-5) is None

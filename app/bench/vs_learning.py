@@ -17,6 +17,13 @@ finishes: the same command resumes an interrupted run without redoing finished t
 gives per formulation the mean and range of the updates and of each learned L+ entry; --plot the
 paper's figure (learned entries per update).
 
+The paper states the stop as ||ΔL+||_1 < 1e-6, but the run its figure plots (13 updates, its table's
+13.6 comes from the same code) ends on a change of 6.1e-6, after one of 1.9e-5: that run stopped under a
+threshold between the two, not under 1e-6 (tests/test_servo_updates.py replays the figure). Learning
+runs under the configured `vs_learning.convergence`; the JSON also gives, per formulation, the updates
+at each --looser-stops threshold (default `FIGURE_STOP` = 1e-5), read off the same runs' histories
+(models/vs_learning.updates_to_converge), so the two stops are compared on the same trials.
+
 Only this scorer touches ground truth (app/evaluation/sim_services.py): to stage the scene, to draw the
 one click, and for --oracle-boxes; the learner sees detections and driver measurements only.
 """
@@ -35,7 +42,7 @@ import numpy as np
 from app.bench import print_result
 from app.bench.trials import TrialLog
 from models.servo import FeatureTracker, control, feature_error
-from models.vs_learning import ENTRY_NAMES, FORMULATIONS, LearningLost, ServoLearner
+from models.vs_learning import ENTRY_NAMES, FORMULATIONS, LearningLost, ServoLearner, updates_to_converge
 
 log = logging.getLogger(__name__)
 
@@ -47,15 +54,23 @@ ABOVE_OBJECT_M = 0.12              # camera this far above the object's top whil
                                    # learned 6e-4 m/px at f = 205.5 px means about 0.12 m)
 SERVO_OFFSETS_M = 0.04             # how far the object is pushed before the servo check
 SERVO_MAX_STEPS = 150
+FIGURE_STOP = 1e-5                 # the round threshold between the paper's figure's last two changes
 FRAME_HZ = 5.0                     # hand-camera rate in the bench: one frame per motion is all learning
                                    # needs, and 640x480 rendering is the simulator's main cost here
 
 
-def bench_config(cfg):
-    """cfg with the hand camera at FRAME_HZ and a frame timeout that tolerates a loaded machine."""
+def bench_config(cfg, max_updates: int | None = None):
+    """cfg with the hand camera at FRAME_HZ, a frame timeout that tolerates a loaded machine and, when
+    given, the benchmark's own cap on updates (it counts updates, so it lets a run go on far past the
+    mission's `vs_learning.max_updates`)."""
     cam = cfg.robot.hand_camera.model_copy(update={"rate_hz": FRAME_HZ})
     robot = cfg.robot.model_copy(update={"hand_camera": cam, "frame_timeout_s": max(cfg.robot.frame_timeout_s, 60.0)})
-    return cfg.model_copy(update={"robot": robot})
+    update = {"robot": robot}
+    if max_updates is not None:
+        if max_updates < 1:
+            raise ValueError(f"--max-updates must be >= 1, got {max_updates}")
+        update["vs_learning"] = cfg.vs_learning.model_copy(update={"max_updates": int(max_updates)})
+    return cfg.model_copy(update=update)
 
 
 @dataclass(frozen=True)
@@ -219,18 +234,30 @@ def trial_record(record, robot_seconds: float) -> dict:
             "seconds": round(float(record.seconds), 2), "robot_seconds": round(float(robot_seconds), 2)}
 
 
-def summarise(records: list[dict]) -> dict:
-    """Mean and range of the updates and of each learned L+ entry over a formulation's trials."""
-    updates = [r["updates"] for r in records]
-    finals = np.array([r["lplus"] for r in records])
+def summarise_updates(updates: list[int], finals: np.ndarray) -> dict:
+    """Mean and range of the updates and of each learned L+ entry (finals: trials x 6 x 2)."""
     return {"updates_mean": round(float(np.mean(updates)), 2), "updates_min": int(min(updates)),
             "updates_max": int(max(updates)), "updates": updates,
-            "converged": int(sum(r["converged"] for r in records)),
             "entry_mean": {name: float(finals[:, i, j].mean()) for name, (i, j) in ENTRY_NAMES.items()},
             "entry_range": {name: [float(finals[:, i, j].min()), float(finals[:, i, j].max())]
-                            for name, (i, j) in ENTRY_NAMES.items()},
-            "seconds": round(float(np.mean([r["seconds"] for r in records])), 2),
-            "robot_seconds": round(float(np.mean([r["robot_seconds"] for r in records])), 2)}
+                            for name, (i, j) in ENTRY_NAMES.items()}}
+
+
+def summarise(records: list[dict], looser_stops: tuple[float, ...] = ()) -> dict:
+    """A formulation's trials: updates and learned entries under the run's stop, and under each looser
+    stop (the trials that stop under it, with the L+ they would have stopped with)."""
+    out = summarise_updates([r["updates"] for r in records], np.array([r["lplus"] for r in records]))
+    out.update(converged=int(sum(r["converged"] for r in records)),
+               seconds=round(float(np.mean([r["seconds"] for r in records])), 2),
+               robot_seconds=round(float(np.mean([r["robot_seconds"] for r in records])), 2))
+    out["looser_stops"] = {}
+    for stop in looser_stops:
+        at = [(n, r["history"][n]) for r in records if (n := updates_to_converge(r["history"], stop)) is not None]
+        key = f"{stop:g}"
+        out["looser_stops"][key] = {"stopped": len(at)}
+        if at:
+            out["looser_stops"][key].update(summarise_updates([n for n, _ in at], np.array([h for _, h in at])))
+    return out
 
 
 def plot_entries(path: str, results: dict[str, list]) -> None:
@@ -264,11 +291,17 @@ async def run(args, cfg) -> dict:
     from app.evaluation.sim_services import SimServices
     from drivers.factory import make_driver
 
-    cfg = bench_config(cfg)
+    cfg = bench_config(cfg, getattr(args, "max_updates", None))
     trials = int(args.trials)
     if trials < 1:
         raise ValueError("--trials must be >= 1")
     formulations = list(getattr(args, "formulations", None) or FORMULATIONS)
+    looser_stops = getattr(args, "looser_stops", None)
+    if looser_stops is None:
+        looser_stops = tuple(s for s in (FIGURE_STOP,) if s > cfg.vs_learning.convergence)
+    if any(stop <= cfg.vs_learning.convergence for stop in looser_stops):
+        raise ValueError(f"--looser-stops {list(looser_stops)}: each must be above vs_learning.convergence "
+                         f"{cfg.vs_learning.convergence:g} (a run cannot show where a tighter stop would end)")
     seed = cfg.sim.seed
     full_fit = bool(getattr(args, "full_fit", False))
     trial_log = TrialLog(getattr(args, "out", None) or "runs/bench-vs-learning", "vs-learning",
@@ -329,7 +362,7 @@ async def run(args, cfg) -> dict:
            "image_size": [cfg.robot.hand_camera.width, cfg.robot.hand_camera.height], "frame_hz": FRAME_HZ,
            "motion_speed_m_s": cfg.vs_learning.speed_m_s, "convergence": cfg.vs_learning.convergence,
            "max_updates": cfg.vs_learning.max_updates,
-           "formulations": {n: summarise(r) for n, r in results.items() if r},
+           "formulations": {n: summarise(r, looser_stops) for n, r in results.items() if r},
            "lost_trials": {n: sum(1 for r in trial_log.ordered(keys) if "lost" in r) for n, keys in learn_keys.items()},
            "servo_success_rate": round(sum(bool(c.get("success")) for c in servo) / len(servo), 3) if servo else None,
            "servo_trials": servo, "wall_seconds": round(time.perf_counter() - t_start, 1),
