@@ -124,7 +124,8 @@ vs_learning:                # learning L+ (owned by models/config.py)
   alpha: 0.5                # update rate of the L+ update, 0-1 (paper)
   convergence: 1.0e-6       # ||L+_{t+1} - L+_t||_1 (entrywise) below this ends learning (paper)
   step_m: 0.05              # m, size of the 8 motions of {-step, 0, step} in x and y (paper: 5 cm)
-  max_updates: 200          # L+ updates before learning stops unconverged
+  max_updates: 32           # L+ updates before learning stops unconverged (4 cycles of the 8 motions,
+                            # back at the start pose; bench vs-learning counts with its own --max-updates)
   speed_m_s: 0.05           # m/s, camera speed of each learning motion
 
 depth:                      # Depth task (owned by behaviours/config.py)

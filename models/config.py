@@ -51,5 +51,5 @@ class VsLearningConfig(Section):
     alpha: float = Field(0.5, gt=0, le=1)
     convergence: float = Field(1e-6, gt=0)
     step_m: float = Field(0.05, gt=0)
-    max_updates: int = Field(200, ge=1)
+    max_updates: int = Field(32, ge=1)                 # a learning that has not converged stops here
     speed_m_s: float = Field(0.05, gt=0)               # camera speed of each learning motion
