@@ -74,4 +74,6 @@ class LearnServo(AsyncTask):
         self.bb.set(keys.LPLUS, np.asarray(lplus, dtype=float))
         if path is not None:
             save_lplus(path, lplus)
-        log.info("%s: learned L+ in %d updates: %s", self.name, learner.updates, np.round(lplus, 6).tolist())
+        log.info("%s: learned L+ in %d updates (%s): %s", self.name, learner.updates,
+                 "converged" if learner.record.converged else "stopped at vs_learning.max_updates",
+                 np.round(lplus, 6).tolist())
