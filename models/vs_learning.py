@@ -158,7 +158,7 @@ class ServoLearner:
     """Learns L+ with one formulation by the paper's 8-motion cycle on a (real or simulated) robot."""
 
     def __init__(self, formulation: str = "clickbot", alpha: float = 0.5, convergence: float = 1e-6,
-                 step_m: float = 0.05, max_updates: int = 200, h: np.ndarray = H_OPTICAL,
+                 step_m: float = 0.05, max_updates: int = 32, h: np.ndarray = H_OPTICAL,
                  discontinuity_px: float = math.inf, max_missing: int = 20, speed: float = 0.05) -> None:
         if formulation not in FORMULATIONS:
             raise ValueError(f"formulation: one of {sorted(FORMULATIONS)}, got {formulation!r}")
