@@ -194,11 +194,13 @@ place:                      # Place task (owned by behaviours/config.py)
   variant: bin              # bin | bin-by-colour | moving-bin | person (hot-swappable: clickbot swap place VARIANT)
   bin_prefix: bin           # detector labels starting with this are bins
   person_label: hands       # detector label the person variant hands the object to: the open hands held out
-  tolerance_px: 10.0        # px: servo the target under the gripper to this before releasing
+  tolerance_px: 10.0        # px: servo the target under the gripper to this before releasing; a servo ending
+                            # farther from its rim's centre (over the inner half of its box) moves the rest open loop
   max_attempts: 3           # Place tries per held object (PlaceRetry)
   hidden_steps: 3           # frames: target gone this many next to the gripper = hidden by the held object
-  whole_box_share: 0.95     # 0-1: a bin box at least this share of its widest rim box (both axes) shows the whole bin;
-                            # the servo ending on a narrower one moves the rest open loop from the last whole one
+  whole_box_share: 0.95     # 0-1: a bin box at least this share of its median rim box seen away from the held object
+                            # (both axes) shows the whole bin; the servo ending on a narrower one moves the rest
+                            # open loop from the last whole one
   release_above_rim_m: 0.08 # m: fingertips lowered to this above the triangulated rim before opening
   min_baseline_m: 0.03      # m: less sideways motion than this gives no rim depth: release where the servo ended
   check_landing: true       # after a release into a bin the risen hand camera looks: an object seen only outside

@@ -86,7 +86,8 @@ class PlaceConfig(Section):
     tolerance_px: float = Field(10.0, gt=0)            # servo the bin under the gripper to this before release
     max_attempts: int = Field(3, ge=1)
     hidden_steps: int = Field(3, ge=1)                 # target gone this long by the gripper: hidden by the held object
-    whole_box_share: float = Field(0.95, gt=0, le=1)   # a target box this share of its widest rim box shows it whole
+    # a target box this share of its median rim box (seen away from the held object) shows it whole
+    whole_box_share: float = Field(0.95, gt=0, le=1)
     release_above_rim_m: float = Field(0.08, ge=0)     # lower the fingertips to this above the target's rim, release
     min_baseline_m: float = Field(0.03, gt=0)          # sideways camera motion that triangulates the rim
     check_landing: bool = True                         # after a release into a bin, look: seen outside, not placed

@@ -12,8 +12,9 @@ the gripper, the target passes behind the held object (the hand camera looks pas
 it vanishes within one box size of the gripper pixel, or at the edge of the held object's own box,
 the rest of the way is moved open loop (pinhole at the rim's depth) instead of counting as a detection
 failure; so it is when the servo ends on a box under detector.confidence (tracked only: often a
-piece of the target) or on one narrower than the target's whole rim (place.whole_box_share). The
-centre then comes from the target's last sure box (at or above detector.confidence) that showed its
+piece of the target), on one narrower than the target's whole rim (place.whole_box_share), or more
+than place.tolerance_px from the centre of its rim (over the inner half of its box). The centre
+comes from the target's last sure box (at or above detector.confidence) that showed its
 whole rim (else from the last sure box's far edges, which the held object does not hide), carried
 into the current view by the camera's own motion. Before the release the gripper is lowered to
 place.release_above_rim_m over the rim, whose depth is triangulated from the servo's own sideways
@@ -62,8 +63,7 @@ class GoToPlacement(AsyncTask):
         if placement is None:
             raise TaskAborted("place", "no placement target on the blackboard")
         cfg = self.cfg
-        depth_guess = max(0.3, float(np.asarray(placement.camera_pose)[2, 3]) - 0.1)  # bin rim below the camera
-        s_drop = gripper_pixel(grasp_offset_in_camera(), depth_guess, cfg.robot.hand_camera)
+        depth_guess, s_drop = drop_pixel(placement.camera_pose, cfg.robot.hand_camera)
         def over_target(box) -> bool:        # the gripper above the inner half of the target's box
             x1, y1, x2, y2 = box
             mx, my = (x2 - x1) / 4.0, (y2 - y1) / 4.0
@@ -71,7 +71,7 @@ class GoToPlacement(AsyncTask):
 
         seen: list = []             # (box, camera pose, image size) of every detection: the rim's parallax
         sure: list[int] = []        # which of them were at or above detector.confidence (not only tracked)
-        held_box: dict = {}         # the held object's box nearest the gripper at the last detection
+        held_boxes: list = []       # the held object's box nearest the gripper at each of them (None: not seen)
         holding = self.bb.get(keys.HOLDING)
 
         def remember(frame, box) -> None:
@@ -81,7 +81,7 @@ class GoToPlacement(AsyncTask):
                 if any(np.allclose(d.box, box) for d in label_boxes(monitored, placement.label)):
                     sure.append(len(seen) - 1)
                 held = nearest_detection(label_boxes(monitored, holding), s_drop)
-                held_box["last"] = held.box if held is not None else None
+                held_boxes.append(held.box if held is not None else None)
 
         how = None                  # why the rest of the way is moved open loop, if it is
         try:
@@ -90,19 +90,18 @@ class GoToPlacement(AsyncTask):
             if sure and sure[-1] != len(seen) - 1:
                 how = "ended on a weaker box"
         except TaskFailure:
-            if not seen or not (hidden_by_held_object(seen[-1][0], s_drop, held_box.get("last"))
+            if not seen or not (hidden_by_held_object(seen[-1][0], s_drop, held_boxes[-1])
                                 or self.hides_view(holding, seen[-1])):
                 raise
             how = "hidden under the held object"
-        rim = rim_depth([seen[k] for k in sure] if sure else seen, cfg)   # a weaker box's far edges are no rim's
-        depth = rim or depth_guess
-        whole = whole_rim_views(seen, sure, depth, cfg)
-        if how is None and sure and sure[-1] not in whole:
-            how = "ended on a box that shows part of it"
-        if how is not None:
-            cam = cfg.robot.hand_camera
-            pose_now = np.asarray(self.driver.camera_pose("hand"), dtype=float)
-            centre = hidden_centre(seen, sure, whole, s_drop, pose_now, depth, cam)
+        rim, depth, whole = rim_and_whole_views(seen, sure, s_drop, depth_guess, cfg, held_boxes)
+        cam = cfg.robot.hand_camera
+        centre = None
+        if seen:
+            centre = hidden_centre(seen, sure, whole, s_drop, np.asarray(self.driver.camera_pose("hand"), dtype=float),
+                                   depth, cam)
+            how = open_loop_reason(how, sure, whole, centre, s_drop, cfg.place.tolerance_px)
+        if how is not None and centre is not None:
             made = await self.driver.move_camera_by(final_approach(centre, s_drop, depth, cam))
             log.info("%s: %s %s, %d weaker boxes after its last sure one: its centre %.0f px from the gripper "
                      "(the last box's %.0f px from it): moved the last %.2f m open loop", self.name, placement.label,
@@ -124,6 +123,41 @@ class GoToPlacement(AsyncTask):
         box was whole (a target that left the view across the image border was not hidden)."""
         box, _, image_size = last_seen
         return holding in self.bb.get(keys.VIEW_BLOCKERS) and not cut_by_border(box, image_size)
+
+
+def drop_pixel(find_camera_pose, cam) -> tuple[float, np.ndarray]:
+    """The placement target's rim depth guessed from the camera pose that found it (a bin's rim 0.1 m
+    below the camera's height, at least 0.3 m away) and the gripper pixel at that depth: where the
+    servo brings the target."""
+    depth_guess = max(0.3, float(np.asarray(find_camera_pose)[2, 3]) - 0.1)
+    return depth_guess, gripper_pixel(grasp_offset_in_camera(), depth_guess, cam)
+
+
+def open_loop_reason(servo_reason: str | None, sure, whole, centre, s_drop, tolerance_px: float) -> str | None:
+    """Why the rest of the way to the target's centre (`centre`, from `hidden_centre`) is moved open loop
+    after the servo, or None: the servo's own reason (the target hidden, or ended on a weaker box), else
+    a last sure box that shows only part of the target, else a servo that stopped more than
+    `tolerance_px` from the centre (over the inner half of the target's box: up to a quarter of the
+    bin's box, 10 cm, from its centre). Why the last: a servo ending on the inner half released an
+    apple 12 cm off the bin's centre, replayed (clutter seed 33); the whole box's centre is nearer."""
+    if servo_reason is not None:
+        return servo_reason
+    if sure and sure[-1] not in whole:
+        return "ended on a box that shows part of it"
+    off = float(np.linalg.norm(np.asarray(centre, dtype=float) - np.asarray(s_drop, dtype=float)))
+    return f"ended {off:.0f} px from its rim's centre" if off > tolerance_px else None
+
+
+def rim_and_whole_views(seen, sure, s_drop, depth_guess: float, cfg,
+                        held_boxes=None) -> tuple[float | None, float, list[int]]:
+    """What the servo's detections (`seen`: box, camera pose, image size; `sure`: the indices of those at
+    or above detector.confidence; `held_boxes`: the held object's box in each, or None) tell of the
+    target: its rim's depth (None: too little sideways motion; a weaker box's far edges are no rim's),
+    the depth an open-loop rest works at (the rim's, else `depth_guess`) and the views that show its
+    whole rim (`whole_rim_views`)."""
+    rim = rim_depth([seen[k] for k in sure] if sure else seen, cfg)
+    depth = rim or depth_guess
+    return rim, depth, whole_rim_views(seen, sure, depth, s_drop, cfg, held_boxes)
 
 
 def rim_depth(seen, cfg) -> float | None:
@@ -167,15 +201,22 @@ def lowering_to_rim(rim_depth_m: float, above_rim_m: float) -> float:
 
 def hidden_by_held_object(box, s_drop, held_box=None) -> bool:
     """The target vanished behind the object in the gripper: its last box had reached the gripper
-    pixel (centre within one box size of it) or touched the held object's own detected box
-    (a big held object covers much of the view, so the target disappears at its edge)."""
+    pixel (`near_gripper`) or touched the held object's own detected box (`touches`: a big held
+    object covers much of the view, so the target disappears at its edge)."""
+    return near_gripper(box, s_drop) or (held_box is not None and touches(box, held_box))
+
+
+def near_gripper(box, s_drop) -> bool:
+    """The box's centre is within one box size of the gripper pixel."""
     x1, y1, x2, y2 = box
-    if float(np.linalg.norm(box_centre(box) - s_drop)) <= max(x2 - x1, y2 - y1):
-        return True
-    if held_box is None:
-        return False
+    return float(np.linalg.norm(box_centre(box) - s_drop)) <= max(x2 - x1, y2 - y1)
+
+
+def touches(box, held_box, margin_share: float = 0.25) -> bool:
+    """The box overlaps or meets the held object's box, or comes within `margin_share` of its own size of it."""
+    x1, y1, x2, y2 = box
     hx1, hy1, hx2, hy2 = held_box
-    margin = 0.25 * max(x2 - x1, y2 - y1)
+    margin = margin_share * max(x2 - x1, y2 - y1)
     return x1 - margin <= hx2 and hx1 <= x2 + margin and y1 - margin <= hy2 and hy1 <= y2 + margin
 
 
@@ -228,22 +269,35 @@ def rim_of(box, pose, rim_m: float | None, cam):
     return box if floor is None else rim_box(box, rim_m, floor, cam)
 
 
-def whole_rim_views(seen, sure, rim_m: float | None, cfg) -> list[int]:
+def whole_rim_views(seen, sure, rim_m: float | None, s_drop, cfg, held_boxes=None) -> list[int]:
     """Which sure boxes (indices into `seen`) show the target's whole rim: not cut by the image border,
-    and their rim box (`rim_of`) at least place.whole_box_share of the widest such on both axes (a box
-    the held object cuts is narrower on the side it covers; the rim box's extent does not change with
-    the view, as the box's own does with the wall it shows)."""
+    not meeting the held object's box where it was detected (`held_boxes[k]`: a box cut by it ends on
+    its outline), and their rim box (`rim_of`) at least place.whole_box_share of the target's whole
+    extent on both axes (a box the held object cuts is narrower on the side it covers). The whole
+    extent, per axis, is the median of those rim boxes that lay away from the gripper pixel
+    (`near_gripper` false; all of them if none did): the rim box's extent does not change with the
+    view, as the box's own does with the wall it shows, but the detector's does, by 10-20 % between
+    views.
+
+    Why the median: against the widest box, one merged box 157 x 106 px among bins seen at 100-139 x
+    121-158 px (and a turned bin's box, wider where it is shorter) left no view whole in each of a
+    clutter mission's three placements (seed 33): the far edges then put the bin 4-11 cm off its
+    centre and a cracker box fell out of it (`clickbot bench place-replay`)."""
     cam = cfg.robot.hand_camera
-    rims = {k: rim_of(seen[k][0], seen[k][1], rim_m, cam) for k in sure if not cut_by_border(seen[k][0], seen[k][2])}
+    def held(k):
+        return held_boxes[k] if held_boxes is not None and k < len(held_boxes) else None
+    rims = {k: rim_of(seen[k][0], seen[k][1], rim_m, cam) for k in sure
+            if not cut_by_border(seen[k][0], seen[k][2]) and (held(k) is None or not touches(seen[k][0], held(k), 0.0))}
     if not rims:
         return []
-    widest = [max(r[axis + 2] - r[axis] for r in rims.values()) for axis in (0, 1)]
+    away = [k for k in rims if not near_gripper(seen[k][0], s_drop)] or list(rims)
+    whole = [float(np.median([rims[k][axis + 2] - rims[k][axis] for k in away])) for axis in (0, 1)]
     share = cfg.place.whole_box_share
-    return [k for k, r in rims.items() if all(r[axis + 2] - r[axis] >= share * widest[axis] for axis in (0, 1))]
+    return [k for k, r in rims.items() if all(r[axis + 2] - r[axis] >= share * whole[axis] for axis in (0, 1))]
 
 
 def hidden_centre(seen, sure, whole, s_drop, pose_now: np.ndarray, depth_m: float, cam) -> np.ndarray:
-    """The hidden target's centre pixel in the current view (camera at `pose_now`): the rim-box centre
+    """The target's centre pixel in the current view (camera at `pose_now`), hidden or not: the rim-box centre
     of its last box at or above the detector's confidence (`sure`: indices into `seen`) that shows the
     whole rim (`whole`: `whole_rim_views`), carried into the current view by the camera's own motion since
     (carried_into_view, on the rim's plane `depth_m` ahead). Without one, the far-edge centre

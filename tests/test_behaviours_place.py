@@ -120,18 +120,20 @@ class VirtualBin:
     bottle): the bin's box is cut at its outline to the largest piece outside it and is lost once
     less than half of it shows. `weak_within_px`: nearer the gripper pixel than this the bin is
     detected only weakly (0.5), as a piece of its box on the gripper's side (two fifths of each
-    side), like a bin the held object begins to cover."""
+    side), like a bin the held object begins to cover. `merged_at`: that detection (0: the first, the
+    placement Find's) boxes the bin together with something beside it, a third wider."""
 
     classes = ["bin"]
     version = 1
 
     def __init__(self, centre_xy, rim_z: float, hide_near, hide_px: float = 45.0, held_region=None,
-                 weak_within_px: float = 0.0):
+                 weak_within_px: float = 0.0, merged_at: int | None = None):
         from helpers import cuboid_corners
 
         self.corners = cuboid_corners(centre_xy, 0.16, rim_z)
         self.hide_near, self.hide_px, self.held_region = np.asarray(hide_near, float), hide_px, held_region
         self.weak_within_px = weak_within_px
+        self.merged_at, self.calls = merged_at, 0
 
     def predict_frame(self, frame):
         from helpers import projected_box
@@ -139,6 +141,9 @@ class VirtualBin:
         from models.detector import Detection
 
         box = projected_box(self.corners, frame.camera_pose, CAM)
+        if self.calls == self.merged_at:
+            box = (box[0], box[1], box[2] + (box[2] - box[0]) / 3, box[3])
+        self.calls += 1
         centre = np.array([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2])
         if np.linalg.norm(centre - self.hide_near) < self.hide_px or box[2] < 0 or box[0] > 2 * CAM.cx:
             return []
@@ -233,6 +238,16 @@ async def test_a_bin_half_hidden_on_its_far_side_is_placed_from_its_last_whole_b
     as it comes up under it: the servo ends over the part it sees, 8 cm off the bin's centre on the old
     code. The rest is moved from the last box that showed the whole bin, carried by the camera's motion."""
     bin_xy, gripper, *_ = await place_over_virtual_bin([0.15, 0.40], hide_px=0.0,
+                                                       held_region=(200.0, 250.0, 440.0, 2 * CAM.cy))
+    assert np.linalg.norm(gripper[:2] - bin_xy) < 0.02, np.linalg.norm(gripper[:2] - bin_xy)
+
+
+async def test_one_merged_box_does_not_keep_the_whole_bin_from_counting_as_whole():
+    """One box of the bin merged with something beside it, a third wider than the bin, was the widest
+    the servo saw; against it no later box looked whole, and the far edges of the part the held object
+    left were taken for the bin's (clutter seed 33: three releases 4-11 cm off, a cracker box fell out).
+    The whole extent is the median of the boxes seen away from the held object."""
+    bin_xy, gripper, *_ = await place_over_virtual_bin([0.15, 0.40], hide_px=0.0, merged_at=2,
                                                        held_region=(200.0, 250.0, 440.0, 2 * CAM.cy))
     assert np.linalg.norm(gripper[:2] - bin_xy) < 0.02, np.linalg.norm(gripper[:2] - bin_xy)
 
