@@ -33,6 +33,7 @@ HANDLERS = {
     "bench vs-learning": "app.bench.vs_learning:main",
     "bench odmd": "app.bench.odmd:main",
     "bench depth-replay": "app.bench.depth_replay:main",
+    "bench place-replay": "app.bench.place_replay:main",
     "bench run-log": "app.bench.run_log:main",
     "replay": "app.replay:main",
     "report": "app.report_plots:main",
@@ -281,6 +282,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", default=None, help="PNG: the depth convergence figure of one run")
     p.add_argument("--plot-run", type=int, default=0, help="which run (in the order of the JSON's rows)")
     p.set_defaults(handler="bench depth-replay")
+
+    p = bench.add_parser("place-replay", help="Place's open-loop estimate of the bin's centre, replayed on run logs")
+    p.add_argument("logs", nargs="+", help="simulated missions' run logs (.mcap: report.mcap beside a report)")
+    p.add_argument("--json", default=None)
+    p.set_defaults(handler="bench place-replay")
     return parser
 
 

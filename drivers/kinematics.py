@@ -306,6 +306,12 @@ def camera_pose(joint_positions: dict[str, float], base_pose: np.ndarray, camera
     return link_pose(_camera_link(camera), joint_positions, base_pose)
 
 
+def fingertips(joint_positions: dict[str, float], base_pose: np.ndarray) -> np.ndarray:
+    """World (odom) position of the fingertips: the palm plus the finger length along its z (the approach)."""
+    palm = link_pose("hand_palm_link", joint_positions, base_pose)
+    return palm[:3, 3] + palm[:3, 2] * FINGER_LENGTH
+
+
 def jacobian(joint_positions: dict[str, float], camera: CameraName = "hand") -> np.ndarray:
     """6x8 Jacobian of the camera twist (v, w in the camera frame) w.r.t. `JACOBIAN_DOFS`.
 

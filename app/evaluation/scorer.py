@@ -250,9 +250,8 @@ def _palm(poses) -> np.ndarray:
 
 
 def _fingertips(poses) -> np.ndarray:
-    """World position of the fingertips (palm + finger length along the approach axis, palm z)."""
-    palm = _palm(poses)
-    return palm[:3, 3] + palm[:3, 2] * kinematics.FINGER_LENGTH
+    """World position of the fingertips from the simulator's joints and base (`kinematics.fingertips`)."""
+    return kinematics.fingertips(poses.joints, kinematics.base_pose_matrix(*poses.base))
 
 
 def _nearest(bins, xy):
