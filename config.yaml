@@ -103,6 +103,9 @@ find:                       # Find task (owned by behaviours/config.py)
   approach_height_m: 0.45   # m: GoToMapped lowers the hand camera to this above the mapped point
   targets: []               # class names Find looks for, the task's objects (empty: every class the detector knows
                             # but the placement labels); bench vosvs sets each trial's three
+  vantages_m: [[0.0, 0.45], [0.0, -0.45]] # m (x forward, y left of the mission's first pose): tidy-up: places Find
+                            # sweeps from in turn once the scene is clear from where it stands but for learned
+                            # objects not tidied (one hidden behind another); [] = the first place only
 
 servo:                      # visual servo (owned by models/config.py)
   discontinuity_px: 150.0   # px: failure F when ||s - s_{t-1}||_1 is above this (paper)

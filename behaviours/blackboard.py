@@ -12,8 +12,8 @@ def init_blackboard(lplus=None) -> MissionLog:
     bb = py_trees.blackboard.Client(name="mission", namespace=keys.NAMESPACE)
     mission_log = MissionLog()
     for key, value in ((keys.TARGET, None), (keys.PLACEMENT, None), (keys.LPLUS, lplus), (keys.DEPTH, None),
-                       (keys.HOLDING, None), (keys.LOWERED, 0.0), (keys.SCENE_CLEAR, False), (keys.SKIP_LABELS, {}),
-                       (keys.VIEW_BLOCKERS, frozenset()), (keys.LOG, mission_log)):
+                       (keys.HOLDING, None), (keys.LOWERED, 0.0), (keys.SCENE_CLEAR, False), (keys.VANTAGE, 0),
+                       (keys.SKIP_LABELS, {}), (keys.VIEW_BLOCKERS, frozenset()), (keys.LOG, mission_log)):
         bb.register_key(key=key, access=py_trees.common.Access.WRITE)
         bb.set(key, value)
     return mission_log

@@ -26,6 +26,9 @@ class FindConfig(Section):
     merge_radius_m: float = Field(0.15, gt=0)          # a sighting this near a mapped one of its label is that one
     approach_height_m: float = Field(0.45, gt=0)       # GoToMapped: the hand camera this far above the mapped point
     targets: tuple[str, ...] = ()                      # the classes Find looks for (empty: all the detector knows)
+    # tidy-up: places beside the first (m: x forward, y left, in its frame) Find sweeps from in turn when the
+    # scene is clear from where it stands but for learned objects not tidied (empty: the first place only)
+    vantages_m: tuple[tuple[float, float], ...] = ((0.0, 0.45), (0.0, -0.45))
 
 
 class DepthConfig(Section):

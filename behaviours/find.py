@@ -1,7 +1,10 @@
 """Find: a sweep of n kinematic poses, one image each, until a task label is detected.
 
 Pose 0 is the named find pose (arm looking down at the floor); every further pose turns the base by
-`find.yaw_step_rad`, so n poses look all around the robot. Failure F: all n images without a
+`find.yaw_step_rad`, so n poses look all around the robot. The sweep is made from the mission's first
+base position, or from the place beside it (`find.vantages_m`) the mission loop moved it to when the
+scene was clear from there but for objects the detector has learned and the robot has not tidied (an
+object behind another, from where the robot stands). Failure F: all n images without a
 detection -> every image is saved (I_F = all n). In sentry mode F is discontinued: an empty sweep is
 not a false negative, just nothing to do (TaskAborted, no example).
 
@@ -27,7 +30,7 @@ log = logging.getLogger(__name__)
 
 
 class Find(AsyncTask):
-    reads = (keys.SKIP_LABELS, keys.HOLDING)
+    reads = (keys.SKIP_LABELS, keys.HOLDING, keys.VANTAGE)
     writes = (keys.TARGET, keys.PLACEMENT)
 
     def __init__(self, name: str = "Find", placement: bool = False, sentry: bool = False,
@@ -53,16 +56,28 @@ class Find(AsyncTask):
         """The mission's first base pose (odom), remembered on first use."""
         return self.services.extra.setdefault("home_pose", np.asarray(self.driver.base_pose(), dtype=float))
 
-    def home_in_base(self) -> np.ndarray:
-        """The mission's first base pose in the current base frame."""
-        return np.linalg.inv(np.asarray(self.driver.base_pose(), dtype=float)) @ self.home()
+    def sweep_place(self) -> np.ndarray:
+        """The base pose Find sweeps from (odom): the mission's first, or for vantage k > 0 the first
+        moved by find.vantages_m[k - 1] (x forward, y left in the first pose's frame), heading kept."""
+        k = int(self.bb.get(keys.VANTAGE) or 0)
+        if not k:
+            return self.home()
+        dx, dy = self.cfg.find.vantages_m[k - 1]
+        offset = np.eye(4)
+        offset[:2, 3] = dx, dy
+        return self.home() @ offset
 
-    async def drive_home(self, turn: bool = False) -> None:
-        """The base back to the mission's first position (and heading, with `turn`). When the straight
-        way is blocked - the base left beside the bin it placed into, the bin's corner in the way - it
-        steps back `find.home_back_off_m` along its own -x, away from what it faced, and goes on from there."""
+    def home_in_base(self, place: np.ndarray | None = None) -> np.ndarray:
+        """The mission's first base pose (or `place`) in the current base frame."""
+        return np.linalg.inv(np.asarray(self.driver.base_pose(), dtype=float)) @ (
+            self.home() if place is None else place)
+
+    async def drive_home(self, turn: bool = False, place: np.ndarray | None = None) -> None:
+        """The base back to the mission's first position (or `place`; and heading, with `turn`). When the
+        straight way is blocked - the base left beside the bin it placed into, the bin's corner in the way -
+        it steps back `find.home_back_off_m` along its own -x, away from what it faced, and goes on from there."""
         for attempt in range(2):
-            back = self.home_in_base()
+            back = self.home_in_base(place)
             try:
                 await self.driver.move_base_relative(float(back[0, 3]), float(back[1, 3]),
                                                      wrap_angle(base_yaw(back)) if turn else 0.0)
@@ -74,13 +89,15 @@ class Find(AsyncTask):
                 await self.driver.move_base_relative(-self.cfg.find.home_back_off_m, 0.0, 0.0)
 
     async def move_to_sweep_pose(self, i: int) -> None:
-        """Pose i: the find arm pose at the mission's first base position, the base turned i steps
-        from its first heading (odometry), so every sweep looks from the same n kinematic poses.
-        Going back to that position first also frees a base that the last task left pressed
-        against something (e.g. the bin it just placed into); an arm that does not reach the find
-        pose beside something is given a second try from there."""
+        """Pose i: the find arm pose at the sweep's base position (`sweep_place`), the base turned i
+        steps from the mission's first heading (odometry), so every sweep from there looks from the
+        same n kinematic poses. Going back to that position first also frees a base that the last task
+        left pressed against something (e.g. the bin it just placed into); an arm that does not reach
+        the find pose beside something is given a second try from the mission's first position. A
+        vantage the base cannot reach is swept from where the base stopped."""
         cfg = self.cfg.find
         home = self.home()
+        place = self.sweep_place()
         if i == 0:
             try:
                 await self.driver.go_to_pose(cfg.pose)
@@ -90,9 +107,15 @@ class Find(AsyncTask):
                 log.info("%s: %s; driving home first", self.name, exc)
                 await self.drive_home()
                 await self.driver.go_to_pose(cfg.pose)
-            back = self.home_in_base()
+            back = self.home_in_base(place)
             if float(np.hypot(back[0, 3], back[1, 3])) > cfg.home_tolerance_m:
-                await self.drive_home()
+                try:
+                    await self.drive_home(place=place)
+                except BaseBlocked as exc:
+                    if place is home:
+                        raise
+                    log.info("%s: vantage %d not reached (%s); sweeping from where the base stopped",
+                             self.name, self.bb.get(keys.VANTAGE), exc)
         yaw = base_yaw(self.driver.base_pose())
         turn = wrap_angle(base_yaw(home) + i * cfg.yaw_step_rad - yaw)
         if abs(turn) > 0.01:

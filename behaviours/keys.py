@@ -12,5 +12,6 @@ HOLDING = "holding"                # label of the object in the gripper, or None
 VIEW_BLOCKERS = "view_blockers"    # held objects that hid the placement target from the hand camera (PlaceRetry)
 LOWERED = "lowered"                # metres GoToPlacement lowered the hand over the target (Release rises back)
 SCENE_CLEAR = "scene_clear"        # Find saw nothing and the annotator found no task object in its images
+VANTAGE = "vantage"                # the place Find sweeps from: 0 the mission's first, k find.vantages_m[k - 1]
 SKIP_LABELS = "skip_labels"        # labels not to pick again (placed, or given up after repeated failures)
 LOG = "log"                        # MissionLog: per-object outcome and counters (app reads it for the report)

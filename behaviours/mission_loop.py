@@ -23,6 +23,11 @@ by the detector as every later update left it (each update annotates every objec
 skipped object keeps being learned from). Skipped again, they stay skipped; "never found" objects are
 not revisited (Find's annotations of them did not pay before).
 
+With `vantages` (the count of `find.vantages_m`), a scene clear from where Find sweeps while the
+detector knows objects that are neither tidied nor given up (Find's failure still wanted them: one
+lies behind another from here) is not the end either: Find sweeps from the next vantage, and the
+mission goes on from there until the scene is clear from the last one too.
+
 In sentry mode (`sentry_period_s` set) nothing ever ends the loop: when Find sees nothing the loop
 waits the sentry period (RUNNING, without ticking the child) before looking again.
 """
@@ -36,7 +41,7 @@ import py_trees
 from py_trees.common import Access, Status
 
 from behaviours import keys
-from behaviours.failure import TaskAborted
+from behaviours.failure import TaskAborted, TaskFailure
 
 log = logging.getLogger(__name__)
 
@@ -56,9 +61,10 @@ class MissionLoop(py_trees.decorators.Decorator):
     def __init__(self, child: py_trees.behaviour.Behaviour, max_attempts: int = 3,
                  max_passes_per_object: int = 12, sentry_period_s: float | None = None,
                  max_errors_in_row: int = 5, skip_done: bool = True, max_updates_in_row: int = 3,
-                 revisit_skipped: bool = False, name: str = "MissionLoop"):
+                 revisit_skipped: bool = False, vantages: int = 0, name: str = "MissionLoop"):
         super().__init__(name=name, child=child)
         self.revisit_skipped = revisit_skipped
+        self.vantages = vantages           # places beside the first one Find can sweep from (keys.VANTAGE)
         self._passes_before: dict[str, int] = {}  # label -> its passes before that round
         self.max_updates_in_row = max_updates_in_row
         self._updates_in_row: dict[str, tuple[str, int]] = {}   # label -> (task, updates in a row)
@@ -71,7 +77,7 @@ class MissionLoop(py_trees.decorators.Decorator):
         self.max_passes_per_object = max_passes_per_object
         self.sentry_period_s = sentry_period_s
         self.bb = self.attach_blackboard_client(name=name, namespace=keys.NAMESPACE)
-        for key in (keys.SCENE_CLEAR, keys.SKIP_LABELS, keys.LOG, keys.TARGET, keys.HOLDING):
+        for key in (keys.SCENE_CLEAR, keys.SKIP_LABELS, keys.LOG, keys.TARGET, keys.HOLDING, keys.VANTAGE):
             self.bb.register_key(key=key, access=Access.WRITE)
         self.passes = 0
         self.picked = 0
@@ -115,7 +121,7 @@ class MissionLoop(py_trees.decorators.Decorator):
         if self.bb.get(keys.SCENE_CLEAR):
             if self.sentry_period_s is not None:       # sentry: look again after the period
                 self.bb.set(keys.SCENE_CLEAR, False)
-            elif self._revisit():
+            elif self._revisit() or self._look_elsewhere():
                 self.bb.set(keys.SCENE_CLEAR, False)
                 self.bb.set(keys.TARGET, None)
                 return Status.RUNNING
@@ -176,6 +182,25 @@ class MissionLoop(py_trees.decorators.Decorator):
         self._find_repeats = (frozenset(), 0)
         log.info("%s: scene clear but for %s, skipped for not progressing: trying %s once more with the detector "
                  "as it is now", self.name, ", ".join(again), "it" if len(again) == 1 else "them")
+        return True
+
+    def _look_elsewhere(self) -> bool:
+        """At a scene clear from where Find sweeps: move Find to the next vantage while its failure still
+        wanted learned labels (neither tidied nor given up); whether it did."""
+        k = int(self.bb.get(keys.VANTAGE) or 0)
+        if k >= self.vantages:
+            return False
+        skip = self.bb.get(keys.SKIP_LABELS) or {}
+        failures = [node.failure for node in self.decorated.iterate()
+                    if isinstance(getattr(node, "failure", None), TaskFailure) and node.failure.task == "find"]
+        wanted = sorted({label for failure in failures for label in failure.labels if label not in skip})
+        if not wanted:
+            return False
+        self.bb.set(keys.VANTAGE, k + 1)
+        self.bb.get(keys.LOG).current = None
+        self._find_repeats = (frozenset(), 0)
+        log.info("%s: scene clear from vantage %d but %s not found: sweeping from vantage %d of %d",
+                 self.name, k, ", ".join(wanted), k + 1, self.vantages)
         return True
 
     def _task_failed_last_pass(self) -> bool:

@@ -77,10 +77,13 @@ def mission_loop(child, limits: LoopLimits, name: str, **kwargs) -> MissionLoop:
 
 
 def tidy_up_tree(cfg, limits: LoopLimits, variant: str | None = None) -> MissionLoop:
-    """The tidy-up: skipped objects get a second round (the VOSVS protocol's loop does not: it removes
-    an object after its first full attempt)."""
+    """The tidy-up: skipped objects get a second round, and objects learned but not found from where
+    Find sweeps are looked for from `find.vantages_m` (the VOSVS protocol's loop does neither: it removes
+    an object after its first full attempt; the head map sees from where the head looks)."""
+    hand = cfg.find.camera != "head"
     return mission_loop(pick_and_place(cfg, variant or cfg.place.variant), limits, "TidyUp",
-                        skip_done=cfg.find.camera != "head", revisit_skipped=limits.revisit_skipped)
+                        skip_done=hand, revisit_skipped=limits.revisit_skipped,
+                        vantages=len(cfg.find.vantages_m) if hand else 0)
 
 
 def sentry_tree(cfg, limits: LoopLimits, variant: str | None = None) -> MissionLoop:

@@ -171,6 +171,24 @@ class ScriptedTask(AsyncTask):
         self.successes += 1
 
 
+class SameBoxesLearner:
+    """Every Find failure is annotated with the same boxes, and nothing it learns makes Find find them
+    (an object lying against the bin, which Find takes as tidied)."""
+
+    training_seconds = 0.0
+    enabled = True
+
+    def __init__(self, labels):
+        self.labels, self.updates = list(labels), 0
+
+    async def learn(self, failure, done_labels=(), placed_labels=()):
+        from behaviours.failure import LearningOutcome
+
+        self.updates += 1
+        return LearningOutcome(task=failure.task, reason=failure.reason, annotated=1, boxes=len(self.labels),
+                               labels=self.labels, nothing_new=not set(self.labels) - set(done_labels))
+
+
 class Mover(AsyncTask):
     """Streams a camera twist (so the base moves) for `seconds`, then fails its criterion F (or,
     with fail=False, succeeds); `runs` counts its starts."""
@@ -263,6 +281,16 @@ def cuboid_corners(centre_xy, half_xy: float, top_z: float) -> np.ndarray:
     """The eight corners (homogeneous, odom) of a square cuboid standing on the floor."""
     return np.array([[centre_xy[0] + sx * half_xy, centre_xy[1] + sy * half_xy, z, 1.0]
                      for sx in (-1, 1) for sy in (-1, 1) for z in (0.0, top_z)])
+
+
+async def tick_until(tree, cond, timeout=20.0, period=0.04):
+    """Tick `tree` until `cond()` holds; fails the test after `timeout` seconds."""
+    import asyncio
+    deadline = asyncio.get_running_loop().time() + timeout
+    while not cond():
+        assert asyncio.get_running_loop().time() < deadline, "condition not reached in time"
+        tree.tick()
+        await asyncio.sleep(period)
 
 
 async def run_leaf(leaf, services, seconds=60.0):

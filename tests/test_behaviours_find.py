@@ -11,13 +11,15 @@ import asyncio
 import numpy as np
 import py_trees
 import pytest
-from helpers import SMALL, sim_process, synthetic_robot
+from helpers import SMALL, SameBoxesLearner, ScriptedTask, sim_process, synthetic_robot, tick_until
 
 from app.config import load_config
 from behaviours import keys
 from behaviours.blackboard import init_blackboard
 from behaviours.find import Find
+from behaviours.mission_loop import MissionLoop
 from behaviours.services import MissionServices, Perception
+from behaviours.tfod import TfodOnFailure
 from drivers.interface import BaseBlocked
 from drivers.zenoh_driver import ZenohDriver
 from models.detector import Detection
@@ -166,3 +168,54 @@ async def test_a_bin_in_the_straight_way_back_is_stepped_back_from_and_the_base_
             await driver.move_base_relative(0.2, 0.0, 0.0)
             find = await run_find(driver, services)                       # without stepping back: stuck
             assert find.status == py_trees.common.Status.FAILURE and isinstance(find.error, BaseBlocked), find.error
+
+
+class HiddenFromHome:
+    """A detector that knows a `marker` and sees it only from left of the mission's start (from the
+    start it lies behind a cube: clutter seed 60's marker, pushed 3 cm, was never in view again)."""
+
+    classes = ["marker"]
+    version = 1
+
+    def __init__(self, driver, home_xy):
+        self.driver, self.home_xy = driver, home_xy
+
+    def predict(self, image, threshold=None):
+        h, w = image.shape[:2]
+        left = float(self.driver.base_pose()[1, 3] - self.home_xy[1])
+        return [Detection((w / 2 - 10, h / 2 - 10, w / 2 + 10, h / 2 + 10), "marker", 0.99)] if left > 0.3 else []
+
+
+async def tidy_up_a_hidden_marker(vantages: int):
+    """Find (hand sweep) then a pick that always succeeds, under the mission loop, until the scene is
+    clear; (the skipped labels, the vantage Find ended at, the base's last offset from the start)."""
+    cfg = load_config(None, ["robot.frame_timeout_s=10", "find.n_poses=2"])
+    init_blackboard()
+    with synthetic_robot() as endpoint:
+        async with ZenohDriver(cfg.robot, cfg.zenoh, endpoint) as driver:
+            home = np.asarray(driver.base_pose(), dtype=float)
+            hidden = Perception(HiddenFromHome(driver, home[:2, 3]))
+            services = MissionServices(cfg=cfg, driver=driver, perception=hidden,
+                                       learner=SameBoxesLearner([]))     # the person: nothing new to box
+            services.extra["home_pose"] = home
+            root = MissionLoop(py_trees.composites.Sequence("Pass", memory=True, children=[
+                TfodOnFailure("find", Find()), ScriptedTask("Pick", "grasp", fail_times=0)]), vantages=vantages)
+            tree = py_trees.trees.BehaviourTree(root)
+            tree.setup(services=services)
+            await tick_until(tree, lambda: root.status == py_trees.common.Status.SUCCESS, timeout=120.0, period=0.05)
+            storage = py_trees.blackboard.Blackboard.storage
+            offset = (np.linalg.inv(home) @ np.asarray(driver.base_pose(), dtype=float))[:2, 3]
+            skipped, vantage = (storage[f"{keys.NAMESPACE}/{key}"] for key in (keys.SKIP_LABELS, keys.VANTAGE))
+            return skipped, vantage, offset
+
+
+async def test_an_object_not_seen_from_the_start_is_found_from_the_next_vantage():
+    """The scene clear from the start but for the learned marker: Find sweeps from find.vantages_m's
+    first place (0.45 m left), finds and tidies it, and the mission ends there (nothing wanted is left,
+    so the second vantage is not visited). Without vantages the mission ends with the marker out."""
+    cfg = load_config()
+    skipped, vantage, offset = await tidy_up_a_hidden_marker(vantages=len(cfg.find.vantages_m))
+    assert skipped == {"marker": "done"} and vantage == 1
+    assert np.allclose(offset, cfg.find.vantages_m[0], atol=cfg.find.home_tolerance_m), offset
+    skipped, vantage, offset = await tidy_up_a_hidden_marker(vantages=0)
+    assert skipped == {} and vantage == 0 and np.linalg.norm(offset) < cfg.find.home_tolerance_m

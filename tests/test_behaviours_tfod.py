@@ -9,7 +9,7 @@ import asyncio
 import numpy as np
 import py_trees
 import pytest
-from helpers import ScriptedTask, synthetic_robot
+from helpers import SameBoxesLearner, ScriptedTask, synthetic_robot, tick_until
 from py_trees.common import Status
 
 from app.annotators import HumanAnnotator
@@ -47,14 +47,6 @@ def make_services(cfg, driver, store, annotator, versions):
     learner = TfodLearner(save=store_saver(store), annotate=annotator.annotate, refit=versions.refit,
                           detector_version=lambda: versions.version, robot_pose=driver.base_pose)
     return MissionServices(cfg=cfg, driver=driver, perception=None, learner=learner)
-
-
-async def tick_until(tree, cond, timeout=20.0, period=0.04):
-    deadline = asyncio.get_running_loop().time() + timeout
-    while not cond():
-        assert asyncio.get_running_loop().time() < deadline, "condition not reached in time"
-        tree.tick()
-        await asyncio.sleep(period)
 
 
 @pytest.mark.parametrize("task", TASKS)
@@ -398,24 +390,6 @@ async def test_a_robot_stuck_on_the_same_error_ends_the_mission_and_a_done_pass_
     tree.setup(services=MissionServices(cfg=load_config(), driver=StoppedDriver(), perception=None, learner=None))
     await tick_until(tree, lambda: root.status == Status.FAILURE, timeout=10.0, period=0.005)
     assert find.runs == 10 and root.picked == 1 and root.errors_in_row == 5   # 4 errors, a done pass, 5 errors
-
-
-class SameBoxesLearner:
-    """Every Find failure is annotated with the same boxes, and nothing it learns makes Find find them
-    (an object lying against the bin, which Find takes as tidied)."""
-
-    training_seconds = 0.0
-    enabled = True
-
-    def __init__(self, labels):
-        self.labels, self.updates = list(labels), 0
-
-    async def learn(self, failure, done_labels=(), placed_labels=()):
-        from behaviours.failure import LearningOutcome
-
-        self.updates += 1
-        return LearningOutcome(task=failure.task, reason=failure.reason, annotated=1, boxes=len(self.labels),
-                               labels=self.labels, nothing_new=not set(self.labels) - set(done_labels))
 
 
 async def test_find_failing_on_the_same_boxes_gives_them_up_and_the_mission_ends(robot):
