@@ -56,10 +56,9 @@ class Find(AsyncTask):
         """The mission's first base pose (odom), remembered on first use."""
         return self.services.extra.setdefault("home_pose", np.asarray(self.driver.base_pose(), dtype=float))
 
-    def sweep_place(self) -> np.ndarray:
-        """The base pose Find sweeps from (odom): the mission's first, or for vantage k > 0 the first
+    def sweep_place(self, k: int) -> np.ndarray:
+        """The base pose Find sweeps from at vantage k (odom): the mission's first, or for k > 0 the first
         moved by find.vantages_m[k - 1] (x forward, y left in the first pose's frame), heading kept."""
-        k = int(self.bb.get(keys.VANTAGE) or 0)
         if not k:
             return self.home()
         dx, dy = self.cfg.find.vantages_m[k - 1]
@@ -97,7 +96,8 @@ class Find(AsyncTask):
         vantage the base cannot reach is swept from where the base stopped."""
         cfg = self.cfg.find
         home = self.home()
-        place = self.sweep_place()
+        vantage = int(self.bb.get(keys.VANTAGE) or 0)
+        place = self.sweep_place(vantage)
         if i == 0:
             try:
                 await self.driver.go_to_pose(cfg.pose)
@@ -112,10 +112,10 @@ class Find(AsyncTask):
                 try:
                     await self.drive_home(place=place)
                 except BaseBlocked as exc:
-                    if place is home:
+                    if not vantage:
                         raise
                     log.info("%s: vantage %d not reached (%s); sweeping from where the base stopped",
-                             self.name, self.bb.get(keys.VANTAGE), exc)
+                             self.name, vantage, exc)
         yaw = base_yaw(self.driver.base_pose())
         turn = wrap_angle(base_yaw(home) + i * cfg.yaw_step_rad - yaw)
         if abs(turn) > 0.01:

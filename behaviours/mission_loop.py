@@ -41,7 +41,8 @@ import py_trees
 from py_trees.common import Access, Status
 
 from behaviours import keys
-from behaviours.failure import TaskAborted, TaskFailure
+from behaviours.failure import TaskAborted
+from behaviours.tfod import failure_in
 
 log = logging.getLogger(__name__)
 
@@ -190,10 +191,8 @@ class MissionLoop(py_trees.decorators.Decorator):
         k = int(self.bb.get(keys.VANTAGE) or 0)
         if k >= self.vantages:
             return False
-        skip = self.bb.get(keys.SKIP_LABELS) or {}
-        failures = [node.failure for node in self.decorated.iterate()
-                    if isinstance(getattr(node, "failure", None), TaskFailure) and node.failure.task == "find"]
-        wanted = sorted({label for failure in failures for label in failure.labels if label not in skip})
+        failure = failure_in(self.decorated)       # Find's: its labels leave out the tidied and given-up ones
+        wanted = sorted(failure.labels) if failure is not None and failure.task == "find" else []
         if not wanted:
             return False
         self.bb.set(keys.VANTAGE, k + 1)
