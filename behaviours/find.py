@@ -1,7 +1,10 @@
 """Find: a sweep of n kinematic poses, one image each, until a task label is detected.
 
 Pose 0 is the named find pose (arm looking down at the floor); every further pose turns the base by
-`find.yaw_step_rad`, so n poses look all around the robot. The sweep is made from the mission's first
+`find.yaw_step_rad`, so n poses look all around the robot. A pick sweep visits them in order; a
+placement sweep visits first the poses that found the placement target before, the latest first (the
+bin stays where it is: it used to be found at pose 1 or 5 of every sweep, after the poses before it),
+then the others in order, so a moved target is still found. The sweep is made from the mission's first
 base position, or from the place beside it (`find.vantages_m`) the mission loop moved it to when the
 scene was clear from there but for objects the detector has learned and the robot has not tidied (an
 object behind another, from where the robot stands). Failure F: all n images without a
@@ -40,6 +43,11 @@ class Find(AsyncTask):
         self.sentry = sentry
         self.variant = variant
         self.task_name = "place" if placement else "find"
+        self.found_at: list[int] = []      # placement: the poses that found the target, the latest first
+
+    def sweep_order(self) -> list[int]:
+        """The poses to visit, in order: a placement sweep's earlier finds first (`found_at`), then the rest."""
+        return self.found_at + [i for i in range(self.cfg.find.n_poses) if i not in self.found_at]
 
     def wanted_labels(self) -> list[str]:
         classes = self.services.perception.classes
@@ -87,18 +95,19 @@ class Find(AsyncTask):
                 log.info("%s: %s; stepping back %.2f m first", self.name, exc, self.cfg.find.home_back_off_m)
                 await self.driver.move_base_relative(-self.cfg.find.home_back_off_m, 0.0, 0.0)
 
-    async def move_to_sweep_pose(self, i: int) -> None:
+    async def move_to_sweep_pose(self, i: int, first: bool) -> None:
         """Pose i: the find arm pose at the sweep's base position (`sweep_place`), the base turned i
         steps from the mission's first heading (odometry), so every sweep from there looks from the
-        same n kinematic poses. Going back to that position first also frees a base that the last task
-        left pressed against something (e.g. the bin it just placed into); an arm that does not reach
-        the find pose beside something is given a second try from the mission's first position. A
-        vantage the base cannot reach is swept from where the base stopped."""
+        same n kinematic poses. The sweep's `first` pose goes back to that position first, which also
+        frees a base that the last task left pressed against something (e.g. the bin it just placed
+        into); an arm that does not reach the find pose beside something is given a second try from
+        the mission's first position. A vantage the base cannot reach is swept from where the base
+        stopped."""
         cfg = self.cfg.find
         home = self.home()
         vantage = int(self.bb.get(keys.VANTAGE) or 0)
         place = self.sweep_place(vantage)
-        if i == 0:
+        if first:
             try:
                 await self.driver.go_to_pose(cfg.pose)
             except TimeoutError as exc:
@@ -125,8 +134,8 @@ class Find(AsyncTask):
         cfg = self.cfg
         images = []
         s_star = np.asarray(cfg.servo.s_star, dtype=float)
-        for i in range(cfg.find.n_poses):
-            await self.move_to_sweep_pose(i)
+        for k, i in enumerate(self.sweep_order()):
+            await self.move_to_sweep_pose(i, first=not k)
             await self.driver.stop()
             after = self.driver.joint_state().stamp
             frame = await self.driver.latest_frame("hand", newer_than=after, timeout=cfg.robot.frame_timeout_s)
@@ -142,6 +151,7 @@ class Find(AsyncTask):
                                 stamp=frame.stamp, camera_pose=np.asarray(frame.camera_pose))
                 if self.placement:
                     self.bb.set(keys.PLACEMENT, target)
+                    self.found_at = [i] + [j for j in self.found_at if j != i]
                 else:
                     self.bb.set(keys.TARGET, target)
                     self.mission_log.current = target.label
@@ -151,7 +161,7 @@ class Find(AsyncTask):
                     await self.emit("found", target.label)
                 log.info("%s: %s at pose %d (score %.2f)", self.name, best.label, i, best.score)
                 return
-            log.info("%s: pose %d/%d: nothing of %s (%d detections)", self.name, i + 1, cfg.find.n_poses,
+            log.info("%s: pose %d (%d/%d): nothing of %s (%d detections)", self.name, i, k + 1, cfg.find.n_poses,
                      labels or ("(no classes yet)" if not self.services.perception.classes
                                 else "(no class left to look for: placed, skipped, placement labels or not a target)"),
                      len(dets))

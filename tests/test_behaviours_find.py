@@ -16,7 +16,7 @@ from helpers import SMALL, SameBoxesLearner, ScriptedTask, sim_process, syntheti
 from app.config import load_config
 from behaviours import keys
 from behaviours.blackboard import init_blackboard
-from behaviours.find import Find
+from behaviours.find import Find, base_yaw, wrap_angle
 from behaviours.mission_loop import MissionLoop
 from behaviours.services import MissionServices, Perception
 from behaviours.tfod import TfodOnFailure
@@ -219,3 +219,44 @@ async def test_an_object_not_seen_from_the_start_is_found_from_the_next_vantage(
     assert np.allclose(offset, cfg.find.vantages_m[0], atol=cfg.find.home_tolerance_m), offset
     skipped, vantage, offset = await tidy_up_a_hidden_marker(vantages=0)
     assert skipped == {} and vantage == 0 and np.linalg.norm(offset) < cfg.find.home_tolerance_m
+
+
+class BinAtHeading:
+    """A detector that knows a `bin` and sees it only with the base turned `steps` sweep steps from the
+    mission's first heading; it counts the images it is given (one per pose Find visits)."""
+
+    classes = ["bin"]
+    version = 1
+
+    def __init__(self, driver, step_rad: float, steps: int):
+        self.driver, self.step_rad, self.steps, self.images = driver, step_rad, steps, 0
+
+    def predict(self, image, threshold=None):
+        self.images += 1
+        h, w = image.shape[:2]
+        off = wrap_angle(base_yaw(self.driver.base_pose()) - self.steps * self.step_rad)
+        return [Detection((w / 2 - 10, h / 2 - 10, w / 2 + 10, h / 2 + 10), "bin", 0.99)] if abs(off) < 0.2 else []
+
+
+async def test_the_placement_sweep_looks_first_where_it_found_the_bin_and_still_finds_a_moved_one():
+    """The first placement sweep finds the bin at pose 5 after poses 0-4; the next one looks there first
+    (one image). The bin moved to pose 2: the sweep after looks at pose 5, then 0, 1, 2, and finds it."""
+    cfg = load_config(None, ["robot.frame_timeout_s=10"])
+    with synthetic_robot() as endpoint:
+        async with ZenohDriver(cfg.robot, cfg.zenoh, endpoint) as driver:
+            init_blackboard()
+            detector = BinAtHeading(driver, cfg.find.yaw_step_rad, steps=5)
+            services = MissionServices(cfg=cfg, driver=driver, perception=Perception(detector), learner=None)
+            services.extra["home_pose"] = np.asarray(driver.base_pose(), dtype=float)
+            find = Find("FindPlacement", placement=True, variant="bin")
+            tree = py_trees.trees.BehaviourTree(find)
+            tree.setup(services=services)
+            images, ended = [], (py_trees.common.Status.SUCCESS, py_trees.common.Status.FAILURE)
+            for steps in (5, 5, 2):
+                detector.steps, detector.images = steps, 0
+                find.stop(py_trees.common.Status.INVALID)
+                await tick_until(tree, lambda: find.status in ended, timeout=60.0)
+                assert find.status == py_trees.common.Status.SUCCESS, find.error
+                images.append(detector.images)
+            assert images == [6, 1, 4]
+            assert find.found_at == [2, 5]
