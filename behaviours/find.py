@@ -25,7 +25,7 @@ from behaviours import keys
 from behaviours.async_task import AsyncTask
 from behaviours.failure import TaskAborted, TaskFailure
 from behaviours.placement_labels import is_placement_label, placement_labels_for
-from behaviours.target import Target, failure_image, inside
+from behaviours.target import Target, failure_image, inside, size_on_floor_m
 from drivers.interface import BaseBlocked
 from models.servo import box_centre, nearest_detection
 
@@ -59,6 +59,22 @@ class Find(AsyncTask):
         targets = set(cfg.find.targets)
         return [c for c in classes if not is_placement_label(c, cfg.place) and c not in skip
                 and (not targets or c in targets)]
+
+    def big_enough(self, det, camera_pose) -> bool:
+        """A placement candidate that can be one: a bin box spanning at least place.min_bin_size_m on the
+        floor (size_on_floor_m). Why: a bin learned from one or two clicks was boxed at 0.93-1.00 on a
+        26-38 px object beside the real bin (clutter seeds 64, 77), nearer s* than the real bin's box;
+        GoToPlacement servoed onto it and one soup can was released on the floor. Real bins chosen in
+        eleven missions spanned 100-179 px from the find pose (0.38-0.68 m)."""
+        place = self.cfg.place
+        if not place.min_bin_size_m or not det.label.startswith(place.bin_prefix):
+            return True
+        size = size_on_floor_m(det.box, camera_pose, self.cfg.robot.hand_camera)
+        if size is None or size >= place.min_bin_size_m:
+            return True
+        log.info("%s: %s box %s spans %.2f m on the floor (under place.min_bin_size_m %.2f): not taken",
+                 self.name, det.label, [round(v) for v in det.box], size, place.min_bin_size_m)
+        return False
 
     def home(self) -> np.ndarray:
         """The mission's first base pose (odom), remembered on first use."""
@@ -145,6 +161,8 @@ class Find(AsyncTask):
             if not self.placement:
                 bins = [d.box for d in dets if is_placement_label(d.label, cfg.place)]
                 candidates = [d for d in candidates if not any(inside(box_centre(d.box), b) for b in bins)]
+            else:
+                candidates = [d for d in candidates if self.big_enough(d, frame.camera_pose)]
             if candidates:
                 best = nearest_detection(candidates, s_star)
                 target = Target(label=best.label, box=tuple(map(float, best.box)), score=float(best.score),

@@ -27,3 +27,16 @@ def failure_image(frame, camera: str = "hand") -> FailureImage:
 def inside(point, box) -> bool:
     x1, y1, x2, y2 = box
     return x1 <= point[0] <= x2 and y1 <= point[1] <= y2
+
+
+def size_on_floor_m(box, camera_pose, cam) -> float | None:
+    """The longer side of `box` in metres on the plane square to the optical axis through the point where the
+    ray of the box's centre meets the floor (z = 0 in the pose's world frame): pinhole, size = px * depth / f.
+    None where that ray does not go down to the floor."""
+    pose = np.asarray(camera_pose, dtype=float)
+    (x1, y1, x2, y2), (u, v) = box, ((box[0] + box[2]) / 2.0, (box[1] + box[3]) / 2.0)
+    ray = pose[:3, :3] @ np.array([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, 1.0])
+    if ray[2] >= 0 or pose[2, 3] <= 0:
+        return None
+    depth = -pose[2, 3] / ray[2]             # along the optical axis: the ray's z-component in the camera is 1
+    return float(max((x2 - x1) / cam.fx, (y2 - y1) / cam.fy) * depth)

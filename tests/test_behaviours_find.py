@@ -260,3 +260,35 @@ async def test_the_placement_sweep_looks_first_where_it_found_the_bin_and_still_
                 images.append(detector.images)
             assert images == [6, 1, 4]
             assert find.found_at == [2, 5]
+
+
+class FalseBinNearTheCentre:
+    """A detector that boxes a `bin` at 1.00 on a 26 px object near the image centre and the real bin,
+    cut by the image's corner, at 0.93 (clutter seed 77's placement sweep, in its 640 x 480 pixels)."""
+
+    classes = ["bin"]
+    version = 1
+
+    def predict(self, image, threshold=None):
+        return [Detection((447, 206, 468, 232), "bin", 1.0), Detection((501, 394, 640, 480), "bin", 0.93)]
+
+
+@pytest.mark.parametrize("min_size", [0.2, 0.0])
+async def test_the_placement_find_takes_no_bin_box_too_small_to_be_a_bin(min_size):
+    """Seed 77's soup can was released on the floor: the placement Find took the false bin nearer s*. With
+    place.min_bin_size_m (0.10 m on the floor against 0.53 m) it takes the real one; with the check off,
+    the false one."""
+    cfg = load_config(None, ["robot.frame_timeout_s=10", f"place.min_bin_size_m={min_size}"])
+    with synthetic_robot() as endpoint:
+        async with ZenohDriver(cfg.robot, cfg.zenoh, endpoint) as driver:
+            init_blackboard()
+            services = MissionServices(cfg=cfg, driver=driver, perception=Perception(FalseBinNearTheCentre()),
+                                       learner=None)
+            services.extra["home_pose"] = np.asarray(driver.base_pose(), dtype=float)
+            find = Find("FindPlacement", placement=True, variant="bin")
+            tree = py_trees.trees.BehaviourTree(find)
+            tree.setup(services=services)
+            await tick_until(tree, lambda: find.status == py_trees.common.Status.SUCCESS, timeout=60.0)
+            reader = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
+            reader.register_key(key=keys.PLACEMENT, access=py_trees.common.Access.READ)
+            assert reader.get(keys.PLACEMENT).box == ((501, 394, 640, 480) if min_size else (447, 206, 468, 232))
