@@ -223,19 +223,22 @@ async def test_an_object_not_seen_from_the_start_is_found_from_the_next_vantage(
 
 class BinAtHeading:
     """A detector that knows a `bin` and sees it only with the base turned `steps` sweep steps from the
-    mission's first heading; it counts the images it is given (one per pose Find visits)."""
+    mission's first heading (within half a step); it counts the images it is given (one per pose Find visits)."""
 
     classes = ["bin"]
     version = 1
 
     def __init__(self, driver, step_rad: float, steps: int):
         self.driver, self.step_rad, self.steps, self.images = driver, step_rad, steps, 0
+        self.home_yaw = base_yaw(driver.base_pose())
 
     def predict(self, image, threshold=None):
         self.images += 1
         h, w = image.shape[:2]
-        off = wrap_angle(base_yaw(self.driver.base_pose()) - self.steps * self.step_rad)
-        return [Detection((w / 2 - 10, h / 2 - 10, w / 2 + 10, h / 2 + 10), "bin", 0.99)] if abs(off) < 0.2 else []
+        off = wrap_angle(base_yaw(self.driver.base_pose()) - self.home_yaw - self.steps * self.step_rad)
+        seen = abs(off) < self.step_rad / 2
+        bin_size = (w / 2 - 60, h / 2 - 50, w / 2 + 60, h / 2 + 50)   # 0.46 m on the floor: place.min_bin_size_m
+        return [Detection(bin_size, "bin", 0.99)] if seen else []
 
 
 async def test_the_placement_sweep_looks_first_where_it_found_the_bin_and_still_finds_a_moved_one():
