@@ -6,6 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from behaviours.failure import FailureImage
+from models.servo import box_centre
 
 
 @dataclass(frozen=True)
@@ -34,7 +35,7 @@ def size_on_floor_m(box, camera_pose, cam) -> float | None:
     ray of the box's centre meets the floor (z = 0 in the pose's world frame): pinhole, size = px * depth / f.
     None where that ray does not go down to the floor."""
     pose = np.asarray(camera_pose, dtype=float)
-    (x1, y1, x2, y2), (u, v) = box, ((box[0] + box[2]) / 2.0, (box[1] + box[3]) / 2.0)
+    (x1, y1, x2, y2), (u, v) = box, box_centre(box)
     ray = pose[:3, :3] @ np.array([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, 1.0])
     if ray[2] >= 0 or pose[2, 3] <= 0:
         return None
