@@ -24,7 +24,7 @@ import numpy as np
 from behaviours import keys
 from behaviours.async_task import AsyncTask
 from behaviours.failure import TaskAborted, TaskFailure
-from behaviours.placement_labels import is_placement_label, placement_labels_for
+from behaviours.placement_labels import is_bin_label, is_placement_label, placement_labels_for
 from behaviours.target import Target, failure_image, inside, size_on_floor_m
 from drivers.interface import BaseBlocked
 from models.servo import box_centre, nearest_detection
@@ -67,7 +67,7 @@ class Find(AsyncTask):
         GoToPlacement servoed onto it and one soup can was released on the floor. Real bins chosen in
         eleven missions spanned 100-179 px from the find pose (0.38-0.68 m)."""
         place = self.cfg.place
-        if not place.min_bin_size_m or not det.label.startswith(place.bin_prefix):
+        if not place.min_bin_size_m or not is_bin_label(det.label, place):
             return True
         size = size_on_floor_m(det.box, camera_pose, self.cfg.robot.hand_camera)
         if size is None or size >= place.min_bin_size_m:

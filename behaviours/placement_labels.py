@@ -5,8 +5,12 @@ VARIANTS = ("bin", "bin-by-colour", "moving-bin", "person")
 COLOURS = ("red", "green", "blue", "yellow", "orange", "purple", "white", "black")
 
 
+def is_bin_label(label: str, place_cfg) -> bool:
+    return label.startswith(place_cfg.bin_prefix)
+
+
 def is_placement_label(label: str, place_cfg) -> bool:
-    return label.startswith(place_cfg.bin_prefix) or label == place_cfg.person_label
+    return is_bin_label(label, place_cfg) or label == place_cfg.person_label
 
 
 def colour_of(label: str | None) -> str | None:
@@ -25,7 +29,7 @@ def placement_labels_for(variant: str, classes: list[str], holding: str | None, 
         raise ValueError(f"unknown placement variant {variant!r}; expected one of {VARIANTS}")
     if variant == "person":
         return [place_cfg.person_label]
-    bins = [c for c in classes if c.startswith(place_cfg.bin_prefix)]
+    bins = [c for c in classes if is_bin_label(c, place_cfg)]
     if variant == "bin-by-colour":
         colour = colour_of(holding)
         matching = [c for c in bins if colour_of(c) == colour] if colour else []

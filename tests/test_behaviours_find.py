@@ -221,6 +221,17 @@ async def test_an_object_not_seen_from_the_start_is_found_from_the_next_vantage(
     assert skipped == {} and vantage == 0 and np.linalg.norm(offset) < cfg.find.home_tolerance_m
 
 
+def placement_find(cfg, driver, detector):
+    """A placement Find (variant bin) over `detector`, set up in a tree from the robot's pose now: (find, tree)."""
+    init_blackboard()
+    services = MissionServices(cfg=cfg, driver=driver, perception=Perception(detector), learner=None)
+    services.extra["home_pose"] = np.asarray(driver.base_pose(), dtype=float)
+    find = Find("FindPlacement", placement=True, variant="bin")
+    tree = py_trees.trees.BehaviourTree(find)
+    tree.setup(services=services)
+    return find, tree
+
+
 class BinAtHeading:
     """A detector that knows a `bin` and sees it only with the base turned `steps` sweep steps from the
     mission's first heading (within half a step); it counts the images it is given (one per pose Find visits)."""
@@ -247,13 +258,8 @@ async def test_the_placement_sweep_looks_first_where_it_found_the_bin_and_still_
     cfg = load_config(None, ["robot.frame_timeout_s=10"])
     with synthetic_robot() as endpoint:
         async with ZenohDriver(cfg.robot, cfg.zenoh, endpoint) as driver:
-            init_blackboard()
             detector = BinAtHeading(driver, cfg.find.yaw_step_rad, steps=5)
-            services = MissionServices(cfg=cfg, driver=driver, perception=Perception(detector), learner=None)
-            services.extra["home_pose"] = np.asarray(driver.base_pose(), dtype=float)
-            find = Find("FindPlacement", placement=True, variant="bin")
-            tree = py_trees.trees.BehaviourTree(find)
-            tree.setup(services=services)
+            find, tree = placement_find(cfg, driver, detector)
             images, ended = [], (py_trees.common.Status.SUCCESS, py_trees.common.Status.FAILURE)
             for steps in (5, 5, 2):
                 detector.steps, detector.images = steps, 0
@@ -284,13 +290,7 @@ async def test_the_placement_find_takes_no_bin_box_too_small_to_be_a_bin(min_siz
     cfg = load_config(None, ["robot.frame_timeout_s=10", f"place.min_bin_size_m={min_size}"])
     with synthetic_robot() as endpoint:
         async with ZenohDriver(cfg.robot, cfg.zenoh, endpoint) as driver:
-            init_blackboard()
-            services = MissionServices(cfg=cfg, driver=driver, perception=Perception(FalseBinNearTheCentre()),
-                                       learner=None)
-            services.extra["home_pose"] = np.asarray(driver.base_pose(), dtype=float)
-            find = Find("FindPlacement", placement=True, variant="bin")
-            tree = py_trees.trees.BehaviourTree(find)
-            tree.setup(services=services)
+            find, tree = placement_find(cfg, driver, FalseBinNearTheCentre())
             await tick_until(tree, lambda: find.status == py_trees.common.Status.SUCCESS, timeout=60.0)
             reader = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
             reader.register_key(key=keys.PLACEMENT, access=py_trees.common.Access.READ)
