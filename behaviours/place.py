@@ -339,11 +339,16 @@ def final_approach(centre, s_drop, depth_m: float, cam) -> np.ndarray:
 
 
 class Release(AsyncTask):
-    """Open the gripper over the placement target; the object is placed (unless the fingers had
-    already closed on nothing: then it was lost on the way and the task aborts). Either way the
-    hand then rises back by what GoToPlacement lowered it. With `check_landing` (a bin, and
-    place.check_landing), the risen hand camera then looks: an object seen only outside the target's
-    box missed it and is not placed (the task aborts; the next pass picks it again)."""
+    """Open the gripper over the placement target; the object is placed. Either way the hand then
+    rises back by what GoToPlacement lowered it. With `check_landing` (a bin, and place.check_landing),
+    the risen hand camera then looks (`landing`): an object seen only outside the target's box missed
+    it and is not placed (the task aborts; the next pass picks it again).
+
+    Fingers that had already closed on nothing lost the object on the way: it is placed only if the
+    risen camera sees it inside the target's box (it fell in at the end of the lowering), else the
+    task aborts and the next pass picks it again. Why: a soup can dropped at the end of the 0.45 m
+    lowering over the bin, into it; counted lost, the next four pick Finds tried to pick it out of
+    the bin (clutter seed 69)."""
 
     task_name = "place"
     swap_guard = True
@@ -358,40 +363,51 @@ class Release(AsyncTask):
         holding = self.bb.get(keys.HOLDING)
         if holding is None:
             raise TaskAborted("place", "nothing in the gripper to place")
+        placement = self.bb.get(keys.PLACEMENT)
+        looks = self.check_landing and self.cfg.place.check_landing and placement is not None
         opening = gripper_opening(self.driver)
+        self.bb.set(keys.HOLDING, None)
         if opening < self.cfg.grasp.held_min_opening_m:
             # the fingers closed on nothing: the object slipped out on the way (a 4 cm brick fell during the
-            # placement Find's base turns); it is not placed, the next pass finds and picks it again
-            self.bb.set(keys.HOLDING, None)
+            # placement Find's base turns, a soup can at the end of the lowering over the bin)
             await self.rise_back()
-            raise TaskAborted("place", f"{holding} was lost on the way (gripper opening {opening * 1000:.0f} mm)")
-        await self.driver.open_gripper()
-        self.bb.set(keys.HOLDING, None)
-        await self.emit("placed", holding)     # the release (the sim's scorer judges where it comes to rest)
-        await self.rise_back()
-        placement = self.bb.get(keys.PLACEMENT)
-        if self.check_landing and self.cfg.place.check_landing and placement is not None:
-            missed = await self.landed_outside(holding, placement.label)
-            if missed is not None:
-                raise TaskAborted("place", f"{holding} landed outside the {placement.label}: {missed}")
+            lost = f"{holding} was lost on the way (gripper opening {opening * 1000:.0f} mm)"
+            if not looks:
+                raise TaskAborted("place", lost)
+            landed, why = await self.landing(holding, placement.label)
+            if landed != "inside":
+                raise TaskAborted("place", f"{lost}; {why}")
+            log.info("%s: %s, and the risen camera sees it in the %s (%s): it fell in, placed", self.name, lost,
+                     placement.label, why)
+            await self.emit("placed", holding)
+        else:
+            await self.driver.open_gripper()
+            await self.emit("placed", holding)     # the release (the sim's scorer judges where it comes to rest)
+            await self.rise_back()
+            if looks:
+                landed, why = await self.landing(holding, placement.label)
+                if landed == "outside":
+                    raise TaskAborted("place", f"{holding} landed outside the {placement.label}: {why}")
         self.mission_log.mark(holding, "placed")
 
-    async def landed_outside(self, label: str, target: str) -> str | None:
-        """Why `label` is seen to have missed `target` in a fresh hand frame (None: it is in it, or
-        either is out of sight). Missed: no box of `label` is centred inside a box of `target`, and one
-        is seen elsewhere. Why: a bottle released 18.6 cm off the bin's centre rolled 0.8 m away and
-        the mission counted it placed (clutter seed 12)."""
+    async def landing(self, label: str, target: str) -> tuple[str, str]:
+        """Where `label` lies against `target` in a fresh hand frame, and why: "inside" (a box of `label`
+        centred inside a box of `target`), "outside" (boxes of both, none so), or "unseen" (either
+        not detected). Why: a bottle released 18.6 cm off the bin's centre rolled 0.8 m away and the
+        mission counted it placed (clutter seed 12)."""
         frame = await self.driver.latest_frame("hand", newer_than=self.driver.joint_state().stamp,
                                                timeout=self.cfg.robot.frame_timeout_s)
         dets = await self.services.perception.detect(frame, [label, target])
         objects, targets = label_boxes(dets, label), label_boxes(dets, target)
         if not objects or not targets:
-            return None
-        if any(inside(box_centre(o.box), t.box) for o in objects for t in targets):
-            return None
+            return "unseen", f"{label if not objects else target} not detected"
+        for o in objects:
+            for t in targets:
+                if inside(box_centre(o.box), t.box):
+                    return "inside", f"its box {[round(v) for v in o.box]} centred in {[round(v) for v in t.box]}"
         seen = min(objects, key=lambda o: min(float(np.linalg.norm(box_centre(o.box) - box_centre(t.box)))
                                              for t in targets))
-        return f"its box {[round(v) for v in seen.box]} outside every {target} box"
+        return "outside", f"its box {[round(v) for v in seen.box]} outside every {target} box"
 
     async def rise_back(self) -> None:
         """Move the hand back up by what GoToPlacement lowered it over the target."""

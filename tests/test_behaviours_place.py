@@ -429,3 +429,40 @@ async def test_release_looks_after_rising_and_an_object_beside_the_bin_is_not_pl
     assert mission_log.obj("lego_brick").placed is placed
     if not placed:
         assert "landed outside the bin" in str(leaf.error)
+
+
+@pytest.mark.parametrize("brick_box, placed", [
+    ((300, 200, 340, 240), True),                  # seen in the bin: it fell in at the end of the lowering
+    ((520, 40, 560, 80), False),                   # seen beside it
+    (None, False),                                 # not seen: nothing says it is in the bin
+])
+async def test_an_object_lost_on_the_way_is_placed_only_where_the_risen_camera_sees_it_in_the_bin(brick_box, placed):
+    """Counted lost, a soup can that fell into the bin at the end of the lowering was picked at again,
+    from the bin, four times (clutter seed 69)."""
+    from behaviours.place import Release
+    from behaviours.target import Target
+    from models.detector import Detection
+
+    mission_log = init_blackboard()
+    bb = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
+    for key in (keys.HOLDING, keys.PLACEMENT, keys.LOWERED):
+        bb.register_key(key=key, access=py_trees.common.Access.WRITE)
+    bb.set(keys.HOLDING, "lego_brick")
+    bb.set(keys.LOWERED, 0.45)
+    bb.set(keys.PLACEMENT, Target("bin", (200, 150, 420, 330), 0.99, 0.0, np.eye(4)))
+    seen = [Detection((200, 150, 420, 330), "bin", 0.98)]
+    if brick_box is not None:
+        seen.append(Detection(brick_box, "lego_brick", 0.95))
+    driver = Hand(0.0)                                              # the fingers closed on nothing
+    leaf = Release("Release")
+    tree = py_trees.trees.BehaviourTree(leaf)
+    tree.setup(services=MissionServices(cfg=load_config(), driver=driver, perception=Seen(*seen), learner=None))
+    tree.tick()
+    await asyncio.sleep(0.05)
+    tree.tick()
+    assert driver.opened == 0 and bb.get(keys.HOLDING) is None
+    assert np.allclose(driver.moves[0], [0, 0, -0.45, 0, 0, 0])      # risen before it looked
+    assert leaf.status == (Status.SUCCESS if placed else Status.FAILURE)
+    assert mission_log.obj("lego_brick").placed is placed
+    if not placed:
+        assert "was lost on the way" in str(leaf.error)
