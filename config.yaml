@@ -207,7 +207,8 @@ place:                      # Place task (owned by behaviours/config.py)
   release_above_rim_m: 0.08 # m: fingertips lowered to this above the triangulated rim before opening
   min_baseline_m: 0.03      # m: less sideways motion than this gives no rim depth: release where the servo ended
   check_landing: true       # after a release into a bin the risen hand camera looks: an object seen only outside
-                            # the bin's box is not placed, and the next pass picks it again
+                            # the bin's box is not placed, and the next pass picks it again; a hold found lost at
+                            # the release is placed only if seen inside the bin's box (it fell in on the way down)
   min_bin_size_m: 0.2       # m: the placement Find takes no bin box whose longer side spans less than this where its
                             # centre's ray meets the floor (0 = off): a false bin on a small object is no place to release
   bin_radius_m: 0.2         # m: head map: an object mapped this near a bin is in it (tidied)
