@@ -271,27 +271,38 @@ async def test_the_placement_sweep_looks_first_where_it_found_the_bin_and_still_
             assert find.found_at == [2, 5]
 
 
+REAL_BIN_IN_THE_CORNER = (501, 394, 640, 480)
+FALSE_BINS = {"seed 77": (447, 206, 468, 232),      # a 26 px object: 0.10 m on the floor
+              "seed 92": (440, 220, 496, 258)}      # the wood block: 0.21 m
+
+
 class FalseBinNearTheCentre:
-    """A detector that boxes a `bin` at 1.00 on a 26 px object near the image centre and the real bin,
-    cut by the image's corner, at 0.93 (clutter seed 77's placement sweep, in its 640 x 480 pixels)."""
+    """A detector that boxes a `bin` at 1.00 on an object near the image centre and the real bin, cut by the
+    image's corner, at 0.93 (0.53 m on the floor): clutter seeds 77's and 92's placement sweeps, in their
+    640 x 480 pixels."""
 
     classes = ["bin"]
     version = 1
 
+    def __init__(self, false_box):
+        self.false_box = false_box
+
     def predict(self, image, threshold=None):
-        return [Detection((447, 206, 468, 232), "bin", 1.0), Detection((501, 394, 640, 480), "bin", 0.93)]
+        return [Detection(self.false_box, "bin", 1.0), Detection(REAL_BIN_IN_THE_CORNER, "bin", 0.93)]
 
 
-@pytest.mark.parametrize("min_size", [0.2, 0.0])
-async def test_the_placement_find_takes_no_bin_box_too_small_to_be_a_bin(min_size):
-    """Seed 77's soup can was released on the floor: the placement Find took the false bin nearer s*. With
-    place.min_bin_size_m (0.10 m on the floor against 0.53 m) it takes the real one; with the check off,
-    the false one."""
-    cfg = load_config(None, ["robot.frame_timeout_s=10", f"place.min_bin_size_m={min_size}"])
+@pytest.mark.parametrize("seed, check, takes", [("seed 77", "default", "real"), ("seed 92", "default", "real"),
+                                                ("seed 77", "off", "false")])
+async def test_the_placement_find_takes_no_bin_box_too_small_to_be_a_bin(seed, check, takes):
+    """Seed 77's soup can was released on the floor, seed 92's on the wood block: the placement Find took
+    the false bin nearer s*. With place.min_bin_size_m at its default it takes the real one; with the
+    check off, the false one."""
+    overrides = ["robot.frame_timeout_s=10"] + (["place.min_bin_size_m=0"] if check == "off" else [])
+    cfg = load_config(None, overrides)
     with synthetic_robot() as endpoint:
         async with ZenohDriver(cfg.robot, cfg.zenoh, endpoint) as driver:
-            find, tree = placement_find(cfg, driver, FalseBinNearTheCentre())
+            find, tree = placement_find(cfg, driver, FalseBinNearTheCentre(FALSE_BINS[seed]))
             await tick_until(tree, lambda: find.status == py_trees.common.Status.SUCCESS, timeout=60.0)
             reader = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
             reader.register_key(key=keys.PLACEMENT, access=py_trees.common.Access.READ)
-            assert reader.get(keys.PLACEMENT).box == ((501, 394, 640, 480) if min_size else (447, 206, 468, 232))
+            assert reader.get(keys.PLACEMENT).box == (REAL_BIN_IN_THE_CORNER if takes == "real" else FALSE_BINS[seed])
