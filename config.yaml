@@ -209,7 +209,7 @@ place:                      # Place task (owned by behaviours/config.py)
   check_landing: true       # after a release into a bin the risen hand camera looks: an object seen only outside
                             # the bin's box is not placed, and the next pass picks it again; a hold found lost at
                             # the release is placed only if seen inside the bin's box (it fell in on the way down)
-  min_bin_size_m: 0.2       # m: the placement Find takes no bin box whose longer side spans less than this where its
+  min_bin_size_m: 0.3       # m: the placement Find takes no bin box whose longer side spans less than this where its
                             # centre's ray meets the floor (0 = off): a false bin on a small object is no place to release
   bin_radius_m: 0.2         # m: head map: an object mapped this near a bin is in it (tidied)
   standoff_m: 0.55          # m: head map: GoToMapped stops the hand camera this far beside a placement target

@@ -95,6 +95,6 @@ class PlaceConfig(Section):
     min_baseline_m: float = Field(0.03, gt=0)          # sideways camera motion that triangulates the rim
     check_landing: bool = True                         # after a release into a bin, look: seen outside, not placed;
                                                        # a hold lost on the way placed only if seen in the bin
-    min_bin_size_m: float = Field(0.2, ge=0)           # placement Find: a bin box spanning less on the floor is no bin
+    min_bin_size_m: float = Field(0.3, ge=0)           # placement Find: a bin box spanning less on the floor is no bin
     bin_radius_m: float = Field(0.2, gt=0)             # head map: an object mapped this near a bin is in it (tidied)
     standoff_m: float = Field(0.55, ge=0)              # head map: the hand camera stops this far beside a target

@@ -64,8 +64,9 @@ class Find(AsyncTask):
         """A placement candidate that can be one: a bin box spanning at least place.min_bin_size_m on the
         floor (size_on_floor_m). Why: a bin learned from one or two clicks was boxed at 0.93-1.00 on a
         26-38 px object beside the real bin (clutter seeds 64, 77), nearer s* than the real bin's box;
-        GoToPlacement servoed onto it and one soup can was released on the floor. Real bins chosen in
-        eleven missions spanned 100-179 px from the find pose (0.38-0.68 m)."""
+        GoToPlacement servoed onto it and one soup can was released on the floor; in seed 92 one on a wood
+        block, 0.21 m on the floor, nearer s* than the real bin in the same frame, and the held can was
+        released on it. Real bins seen in fifteen missions spanned 0.38-0.68 m."""
         place = self.cfg.place
         if not place.min_bin_size_m or not is_bin_label(det.label, place):
             return True
