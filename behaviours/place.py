@@ -339,8 +339,8 @@ def final_approach(centre, s_drop, depth_m: float, cam) -> np.ndarray:
 
 
 class Release(AsyncTask):
-    """Open the gripper over the placement target; the object is placed. Either way the hand then
-    rises back by what GoToPlacement lowered it. With `check_landing` (a bin, and place.check_landing),
+    """Open the gripper over the placement target and rise back by what GoToPlacement lowered the hand;
+    the object is placed. With `check_landing` (a bin, and place.check_landing),
     the risen hand camera then looks (`landing`): an object seen only outside the target's box missed
     it and is not placed (the task aborts; the next pass picks it again).
 
