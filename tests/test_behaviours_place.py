@@ -398,32 +398,41 @@ def test_a_place_update_the_person_saw_no_bin_in_marks_the_held_object_as_hiding
     assert node.status == Status.FAILURE
 
 
-@pytest.mark.parametrize("brick_box, placed", [
-    ((300, 200, 340, 240), True),                  # its centre inside the bin's box
-    ((520, 40, 560, 80), False),                   # beside the bin: it fell over the edge
-    (None, True),                                  # out of sight: nothing says it missed
-])
-async def test_release_looks_after_rising_and_an_object_beside_the_bin_is_not_placed(brick_box, placed):
+async def release_over_the_bin(opening_m: float, *seen, lowered_m: float = 0.0):
+    """Release ticked to its end with the fingers `opening_m` apart, holding a lego brick over a bin box
+    (200, 150, 420, 330), the risen camera seeing `seen`: (leaf, driver, blackboard client, mission log)."""
     from behaviours.place import Release
     from behaviours.target import Target
-    from models.detector import Detection
 
     mission_log = init_blackboard()
     bb = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
-    for key in (keys.HOLDING, keys.PLACEMENT):
+    for key in (keys.HOLDING, keys.PLACEMENT, keys.LOWERED):
         bb.register_key(key=key, access=py_trees.common.Access.WRITE)
     bb.set(keys.HOLDING, "lego_brick")
+    bb.set(keys.LOWERED, lowered_m)
     bb.set(keys.PLACEMENT, Target("bin", (200, 150, 420, 330), 0.99, 0.0, np.eye(4)))
-    seen = [Detection((200, 150, 420, 330), "bin", 0.98), Detection((0, 0, 40, 40), "mug", 0.97)]
-    if brick_box is not None:
-        seen.append(Detection(brick_box, "lego_brick", 0.95))
-    driver = Hand(0.04)
+    driver = Hand(opening_m)
     leaf = Release("Release")
     tree = py_trees.trees.BehaviourTree(leaf)
     tree.setup(services=MissionServices(cfg=load_config(), driver=driver, perception=Seen(*seen), learner=None))
     tree.tick()
     await asyncio.sleep(0.05)
     tree.tick()
+    return leaf, driver, bb, mission_log
+
+
+@pytest.mark.parametrize("brick_box, placed", [
+    ((300, 200, 340, 240), True),                  # its centre inside the bin's box
+    ((520, 40, 560, 80), False),                   # beside the bin: it fell over the edge
+    (None, True),                                  # out of sight: nothing says it missed
+])
+async def test_release_looks_after_rising_and_an_object_beside_the_bin_is_not_placed(brick_box, placed):
+    from models.detector import Detection
+
+    seen = [Detection((200, 150, 420, 330), "bin", 0.98), Detection((0, 0, 40, 40), "mug", 0.97)]
+    if brick_box is not None:
+        seen.append(Detection(brick_box, "lego_brick", 0.95))
+    leaf, driver, bb, mission_log = await release_over_the_bin(0.04, *seen)
     assert driver.opened == 1 and bb.get(keys.HOLDING) is None          # released either way
     assert leaf.status == (Status.SUCCESS if placed else Status.FAILURE)
     assert mission_log.obj("lego_brick").placed is placed
@@ -439,27 +448,12 @@ async def test_release_looks_after_rising_and_an_object_beside_the_bin_is_not_pl
 async def test_an_object_lost_on_the_way_is_placed_only_where_the_risen_camera_sees_it_in_the_bin(brick_box, placed):
     """Counted lost, a soup can that fell into the bin at the end of the lowering was picked at again,
     from the bin, four times (clutter seed 69)."""
-    from behaviours.place import Release
-    from behaviours.target import Target
     from models.detector import Detection
 
-    mission_log = init_blackboard()
-    bb = py_trees.blackboard.Client(name="test", namespace=keys.NAMESPACE)
-    for key in (keys.HOLDING, keys.PLACEMENT, keys.LOWERED):
-        bb.register_key(key=key, access=py_trees.common.Access.WRITE)
-    bb.set(keys.HOLDING, "lego_brick")
-    bb.set(keys.LOWERED, 0.45)
-    bb.set(keys.PLACEMENT, Target("bin", (200, 150, 420, 330), 0.99, 0.0, np.eye(4)))
     seen = [Detection((200, 150, 420, 330), "bin", 0.98)]
     if brick_box is not None:
         seen.append(Detection(brick_box, "lego_brick", 0.95))
-    driver = Hand(0.0)                                              # the fingers closed on nothing
-    leaf = Release("Release")
-    tree = py_trees.trees.BehaviourTree(leaf)
-    tree.setup(services=MissionServices(cfg=load_config(), driver=driver, perception=Seen(*seen), learner=None))
-    tree.tick()
-    await asyncio.sleep(0.05)
-    tree.tick()
+    leaf, driver, bb, mission_log = await release_over_the_bin(0.0, *seen, lowered_m=0.45)   # closed on nothing
     assert driver.opened == 0 and bb.get(keys.HOLDING) is None
     assert np.allclose(driver.moves[0], [0, 0, -0.45, 0, 0, 0])      # risen before it looked
     assert leaf.status == (Status.SUCCESS if placed else Status.FAILURE)
